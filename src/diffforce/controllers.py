@@ -1,0 +1,98 @@
+"""Stiffness control (Table 9.2.1) and hybrid position/force control (Table 9.3.1).
+
+A controller is its gains (a NamedTuple whose type selects the law) plus a `Model`: what the
+controller believes about the arm, the surface and k_e, set apart from the plant when needed.
+"""
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jax import Array
+
+from . import robot, surfaces
+from .reference import Reference
+from .surfaces import Surface
+from .vec import Vec2
+
+
+class Model(NamedTuple):
+    """The controller's model of the world (defaults to the plant's true values)."""
+
+    arm: robot.Arm
+    surface: Surface
+    k_e: Array  # assumed environment stiffness [N/m]
+
+
+class StiffnessGains(NamedTuple):
+    """K_p = kp·I [N/m] and K_v = kv·I [N s/m] of Table 9.2.1."""
+
+    kp: Array
+    kv: Array
+
+
+class HybridGains(NamedTuple):
+    """Table 9.3.1 gains: tangent position loop kTp [1/s²], kTv [1/s]; force loop kNp [1/s²], kNv [1/s]."""
+
+    kTp: Array
+    kTv: Array
+    kNp: Array
+    kNv: Array
+
+
+Gains = StiffnessGains | HybridGains
+GAIN_NAMES = {StiffnessGains: StiffnessGains._fields, HybridGains: HybridGains._fields}
+
+
+def solve2(A: Vec2, b: Vec2) -> Vec2:
+    """A⁻¹ b for a 2×2 A given as rows, by Cramer's rule."""
+    det = A[0][0] * A[1][1] - A[0][1] * A[1][0]
+    return Vec2(A[1][1] * b[0] - A[0][1] * b[1], A[0][0] * b[1] - A[1][0] * b[0]) / det
+
+
+def stiffness_torque(gains: StiffnessGains, model: Model, ref: Reference, t, q, dq, f):
+    """Table 9.2.1: τ = Jᵀ(K_p x̃ - K_v ẋ) + G + F, with x̃ = x_d - x.
+
+    The seed's Ex. 9.2-3 eq. (3) prints -K_v d/dt x̃ = +K_v ẋ (negative damping); the table's sign
+    is used. u_d = u_e + f_d/kp (Ex. 9.2-3, eq. (4)) with the model's own u_e at v_d.
+    """
+    del f  # stiffness control needs no force measurement
+    x, dx = surfaces.velocity(model.surface, q, dq)
+    v_d = ref.position(t)
+    f_d = ref.force(t)
+    u_e = model.surface.normal_coordinate_at(v_d)
+    # K_p (x_d - x) with u_d = u_e + f_d/kp, written without dividing by kp inside the time step.
+    w = Vec2(gains.kp * (u_e - x[0]) + f_d, gains.kp * (v_d - x[1])) - gains.kv * dx
+    tau = surfaces.transpose_apply(model.surface, q, w) + robot.gravity(model.arm) + robot.friction(model.arm, dq)
+    return tau, {"v_d": v_d, "f_d": f_d, "u_d": u_e + f_d / gains.kp}
+
+
+def hybrid_torque(gains: HybridGains, model: Model, ref: Reference, t, q, dq, f):
+    """Table 9.3.1: τ = M J⁻¹(a - J̇q̇) + V_m q̇ + G + F + Jᵀ f with a = (a_N, a_T); V_m = 0 here.
+
+    f: measured contact force (f_n, f_t) [N]. The force derivative is manufactured as ḟ_n = k_e u̇
+    (eq. (9.3.16)) with the model's k_e.
+    """
+    x, dx = surfaces.velocity(model.surface, q, dq)
+    v_d, dv_d, ddv_d = ref.position.derivatives(t)
+    f_d, df_d, ddf_d = ref.force.derivatives(t)
+    a_T = ddv_d + gains.kTv * (dv_d - dx[1]) + gains.kTp * (v_d - x[1])  # position loop
+    df_n = model.k_e * dx[0]  # eq. (9.3.16)
+    a_N = (ddf_d + gains.kNv * (df_d - df_n) + gains.kNp * (f_d - f[0])) / model.k_e  # force loop
+    a = Vec2(a_N, a_T)
+    J = surfaces.jacobian(model.surface, q)
+    qdd = solve2(J, a - surfaces.jdot_qdot(model.surface, q, dq))
+    tau = (
+        robot.mass_diagonal(model.arm) * qdd
+        + robot.gravity(model.arm)
+        + robot.friction(model.arm, dq)
+        + surfaces.transpose_apply(model.surface, q, f)
+    )
+    return tau, {"v_d": v_d, "f_d": f_d}
+
+
+def torque(gains: Gains, model: Model, ref: Reference, t, q, dq, f):
+    """(τ: joint forces [N], desired values) of the law the gains' type selects."""
+    if isinstance(gains, StiffnessGains):
+        return stiffness_torque(gains, model, ref, t, q, dq, f)
+    if isinstance(gains, HybridGains):
+        return hybrid_torque(gains, model, ref, t, q, dq, f)
+    raise NotImplementedError(f"controller for gains of type {type(gains).__name__} not implemented")

@@ -1,0 +1,152 @@
+"""Equations of motion, integrators and the `lax.scan` rollout.
+
+A rollout visits the samples t_k = k·dt, k = 0..N. Each sample is a flat dict of scalars named as
+the CSV columns of `diffforce simulate`: t, q1, q2, dq1, dq2, u, v, f_n, f_t, tau1, tau2, v_d, f_d
+(and u_d for stiffness control). It either stacks them into a
+trajectory or feeds them to a `Reducer`, which keeps only what it accumulates (no per-step
+storage): metrics and losses are reducers.
+"""
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from . import contact as contact_lib
+from . import controllers, robot, surfaces
+from .scenarios import Scenario, check
+from .vec import Vec2
+
+Sample = dict[str, Array]
+
+
+class Reducer(NamedTuple):
+    """A streaming reduction over samples, as a pair of pure functions plus a finaliser.
+
+    init(sample0) -> acc; update(acc, sample, w) -> acc, where w is the sample's left-Riemann
+    quadrature weight (dt for k < N, 0 for the last sample, so ∑ w·y ≈ ∫ y dt over [0, N·dt]);
+    finalize(acc) -> result.
+    """
+
+    init: Callable[[Sample], Any]
+    update: Callable[[Any, Sample, Array], Any]
+    finalize: Callable[[Any], Any]
+
+
+def inverse_mass(scn: Scenario) -> Vec2:
+    """Diagonal of M⁻¹ [1/kg]. Computed once per rollout: a division by a traced value inside the
+    time step splits XLA's fused kernel (measured 7× slower than multiplying by the reciprocal)."""
+    m = robot.mass_diagonal(scn.plant.arm)
+    return Vec2(1.0 / m[0], 1.0 / m[1])
+
+
+def accelerations(scn: Scenario, q: Vec2, dq: Vec2, tau: Vec2, inv_mass: Vec2) -> tuple[Vec2, Vec2]:
+    """Joint accelerations q̈ [m/s²] from M q̈ + G + F(q̇) + Jᵀ f = τ, and the contact force f [N]."""
+    plant = scn.plant
+    f = contact_lib.contact_force(plant.contact, plant.surface, q, dq, scn.spring)
+    return (tau - _passive(scn, q, dq, f)) * inv_mass, f
+
+
+def _passive(scn: Scenario, q, dq, f) -> Vec2:
+    """G + F(q̇) + Jᵀ f of the plant [N]."""
+    arm = scn.plant.arm
+    return robot.gravity(arm) + robot.friction(arm, dq) + surfaces.transpose_apply(scn.plant.surface, q, f)
+
+
+def controlled(scn: Scenario, t: Array, q: Vec2, dq: Vec2):
+    """(τ, f, desired) of the controller at state (q, dq) and time t."""
+    f = contact_lib.contact_force(scn.plant.contact, scn.plant.surface, q, dq, scn.spring)
+    tau, desired = controllers.torque(scn.gains, scn.model, scn.reference, t, q, dq, f)
+    return tau, f, desired
+
+
+def _vector_field(scn: Scenario, held_tau, inv_mass):
+    """(t, q, dq) -> (dq, q̈): continuous control when held_tau is None, else zero-order hold."""
+    def field(t, q, dq):
+        if held_tau is None:
+            tau, f, _ = controlled(scn, t, q, dq)
+            return dq, (tau - _passive(scn, q, dq, f)) * inv_mass
+        return dq, accelerations(scn, q, dq, held_tau, inv_mass)[0]
+    return field
+
+
+def _rk4(field, t, q, dq, h):
+    k1 = field(t, q, dq)
+    k2 = field(t + h / 2, q + h / 2 * k1[0], dq + h / 2 * k1[1])
+    k3 = field(t + h / 2, q + h / 2 * k2[0], dq + h / 2 * k2[1])
+    k4 = field(t + h, q + h * k3[0], dq + h * k3[1])
+    sixth = h * (1 / 6)  # a multiply: XLA keeps h / 6 a division, which splits the fused step
+    q = q + sixth * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+    dq = dq + sixth * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+    return q, dq
+
+
+def _semi_implicit_euler(field, t, q, dq, h):
+    dq = dq + h * field(t, q, dq)[1]
+    return q + h * dq, dq
+
+
+INTEGRATOR_STEPS = {"rk4": _rk4, "semi_implicit_euler": _semi_implicit_euler}
+
+
+def _advance(scn: Scenario, t, q, dq, held_tau, inv_mass):
+    """Integrate over one period dt in `substeps` steps."""
+    field = _vector_field(scn, held_tau, inv_mass)
+    step = INTEGRATOR_STEPS[scn.integrator]
+    h = scn.dt * (1 / scn.substeps)
+    for i in range(scn.substeps):  # static and small: unrolled
+        q, dq = step(field, t + i * h, q, dq, h)
+    return q, dq
+
+
+def _sample(scn: Scenario, t, q, dq, tau, f, desired) -> Sample:
+    u, v = scn.plant.surface.h(q)
+    return {"t": t, "q1": q[0], "q2": q[1], "dq1": dq[0], "dq2": dq[1], "u": u, "v": v,
+            "f_n": f[0], "f_t": f[1], "tau1": tau[0], "tau2": tau[1], **desired}
+
+
+def rollout(scn: Scenario, reducer: Reducer | None = None):
+    """Simulate the scenario over [0, steps·dt]; pure and jittable.
+
+    Returns the trajectory (a dict of arrays with a leading axis of N + 1 samples) when reducer is
+    None, else reducer.finalize of the reduction over all N + 1 samples.
+    """
+    sampled = scn.control == "sampled"
+    dtype = scn.q0.dtype
+    inv_mass = inverse_mass(scn)
+
+    def observe(k, q, dq, pending):
+        t = k.astype(dtype) * scn.dt  # from the counter: no drift from summing dt
+        tau, f, desired = controlled(scn, t, q, dq)
+        if sampled and scn.delay:
+            applied, pending = pending[0], (*pending[1:], tau)
+        else:
+            applied = tau
+        return t, applied, pending, _sample(scn, t, q, dq, applied, f, desired)
+
+    def step(carry, _):
+        k, q, dq, pending, acc = carry
+        t, applied, pending, sample = observe(k, q, dq, pending)
+        q, dq = _advance(scn, t, q, dq, applied if sampled else None, inv_mass)
+        if reducer is not None:
+            acc = reducer.update(acc, sample, scn.dt)
+        return (k + 1, q, dq, pending, acc), (sample if reducer is None else None)
+
+    k0 = jnp.zeros((), jnp.int32)
+    # The delay line starts full of the torque the controller asks for at the initial state.
+    q0, dq0 = Vec2.of(scn.q0), Vec2.of(scn.dq0)
+    pending = (controlled(scn, jnp.zeros((), dtype), q0, dq0)[0],) * scn.delay
+    acc = None if reducer is None else reducer.init(observe(k0, q0, dq0, pending)[3])
+    (k, q, dq, pending, acc), stacked = jax.lax.scan(step, (k0, q0, dq0, pending, acc), length=scn.steps)
+    last = observe(k, q, dq, pending)[3]
+    if reducer is None:
+        return jax.tree.map(lambda xs, x: jnp.concatenate([xs, x[None]]), stacked, last)
+    return reducer.finalize(reducer.update(acc, last, jnp.zeros((), dtype)))
+
+
+_trajectory = jax.jit(rollout)
+
+
+def simulate(scn: Scenario) -> dict[str, Array]:
+    """Validate the scenario (SPEC §9) and return its trajectory; compiled once per static setup."""
+    return _trajectory(check(scn))

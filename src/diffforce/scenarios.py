@@ -1,0 +1,331 @@
+"""A scenario: plant, controller, reference, initial state and the static rollout configuration.
+
+`Scenario` is a pytree: its arrays (plant, gains, model, reference, initial state, dt) are traced,
+so new values never recompile; its static fields (steps, integrator, control timing, spring law)
+select what gets compiled.
+"""
+import dataclasses
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from . import contact as contact_lib
+from . import controllers, robot, surfaces
+from .controllers import HybridGains, Model, StiffnessGains
+from .reference import Reference, signal
+from .vec import Vec2
+
+INTEGRATORS = ("rk4", "semi_implicit_euler")
+CONTROL_TIMINGS = ("continuous", "sampled")
+# Largest sqrt(stiffness/mass)·h each integrator accepts: RK4 is stable to 2.83 on the imaginary
+# axis, semi-implicit Euler to 2; accuracy wants a good margin below both.
+STABLE_STEP = {"rk4": 1.0, "semi_implicit_euler": 0.5}
+
+
+class Plant(NamedTuple):
+    """The true system: arm, surface and spring environment."""
+
+    arm: robot.Arm
+    surface: surfaces.Surface
+    contact: contact_lib.Contact
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """Everything one rollout needs.
+
+    Arguments:
+        plant: the true arm, surface and environment.
+        gains: StiffnessGains or HybridGains; their type selects the control law.
+        model: the controller's model (arm, surface, k_e), by default equal to the plant's.
+        reference: desired v_d(t) [m] and f_d(t) [N].
+        q0, dq0: (2,) initial joint positions [m] and velocities [m/s].
+        dt: sample period [s]: one control period, and the spacing of recorded samples.
+        steps: number of periods N (static); the rollout covers [0, N·dt].
+        integrator: "rk4" or "semi_implicit_euler" (static).
+        control: "continuous" (controller inside every integrator stage) or "sampled" (zero-order
+            hold over each period) (static).
+        delay: whole periods of delay of the sampled controller (static).
+        substeps: integrator steps per period, for stiff environments (static).
+        spring: "one_sided" (pushes only, default) or "two_sided" (the seed's eq. (1) literally).
+        name: label of the scenario (static).
+    """
+
+    plant: Plant
+    gains: controllers.Gains
+    model: Model
+    reference: Reference
+    q0: Array
+    dq0: Array
+    dt: Array
+    steps: int = dataclasses.field(metadata=dict(static=True))
+    integrator: str = dataclasses.field(default="rk4", metadata=dict(static=True))
+    control: str = dataclasses.field(default="continuous", metadata=dict(static=True))
+    delay: int = dataclasses.field(default=0, metadata=dict(static=True))
+    substeps: int = dataclasses.field(default=1, metadata=dict(static=True))
+    spring: str = dataclasses.field(default="one_sided", metadata=dict(static=True))
+    name: str = dataclasses.field(default="custom", metadata=dict(static=True))
+
+    def replace(self, **changes) -> "Scenario":
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def duration(self) -> float:
+        return float(self.dt) * self.steps
+
+    def astype(self, dtype) -> "Scenario":
+        """The same scenario with every floating-point array cast to dtype (float32 runs)."""
+        return jax.tree.map(lambda x: jnp.asarray(x, dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, self)
+
+
+# ---------------------------------------------------------------------------------------------
+# Named scenarios (SPEC §3)
+
+def _slanted_start(u, v):
+    return jnp.array([(u + v) / math.sqrt(2), (v - u) / math.sqrt(2)])
+
+
+def _make(name, surface, gains, position, force, q0, duration=10.0, dt=1e-3, **static):
+    plant = Plant(robot.arm(), surface, contact_lib.environment(1000.0))
+    model = Model(plant.arm, plant.surface, plant.contact.k_e)
+    gains = type(gains)(*(jnp.asarray(g, dtype=float) for g in gains))
+    return Scenario(
+        plant=plant, gains=gains, model=model, reference=Reference(position, force),
+        q0=jnp.asarray(q0, dtype=float), dq0=jnp.zeros(2), dt=jnp.asarray(dt, dtype=float),
+        steps=steps_for(duration, dt), name=name, **static,
+    )
+
+
+def stiffness_slanted(**static) -> Scenario:
+    u_e = 3 / math.sqrt(2)
+    return _make("stiffness_slanted", surfaces.plane(45.0, u_e), StiffnessGains(10.0, 10.0),
+                 signal(offset=3.0), signal(offset=2.0), _slanted_start(u_e, 5.0), **static)
+
+
+def hybrid_slanted(**static) -> Scenario:
+    u_e = 3 / math.sqrt(2)
+    return _make("hybrid_slanted", surfaces.plane(45.0, u_e), HybridGains(10.0, 10.0, 10.0, 10.0),
+                 signal(amplitude=1.0, omega=1.0), signal(rise=1.0, rate=1.0), _slanted_start(u_e, 0.0), **static)
+
+
+def hybrid_wall(**static) -> Scenario:
+    return _make("hybrid_wall", surfaces.wall(3.0), HybridGains(10.0, 10.0, 10.0, 10.0),
+                 signal(amplitude=1.0, omega=1.0), signal(rise=1.0, rate=1.0), [3.0, 0.0], **static)
+
+
+def stiffness_ellipse(**static) -> Scenario:
+    surface = surfaces.ellipse(2.0, 1.0)
+    v_target = surface.h(surface.point(jnp.deg2rad(20.0)))[1]  # the point at phi_d = 20°
+    return _make("stiffness_ellipse", surface, StiffnessGains(10.0, 10.0),
+                 signal(offset=v_target), signal(offset=2.0), [2.0, 0.0], **static)
+
+
+def hybrid_ellipse(**static) -> Scenario:
+    return _make("hybrid_ellipse", surfaces.ellipse(2.0, 1.0), HybridGains(10.0, 10.0, 10.0, 10.0),
+                 signal(amplitude=0.5, omega=1.0), signal(rise=1.0, rate=1.0), [2.0, 0.0], **static)
+
+
+SCENARIOS = {
+    "stiffness_slanted": (stiffness_slanted, "Ex. 9.2-3, Fig. 9.2.7: stiffness control on the 45° plane, v_d = 3 m, f_d = 2 N"),
+    "hybrid_slanted": (hybrid_slanted, "Ex. 9.3-1, Fig. 9.3.2: hybrid control on the 45° plane, v_d = sin t, f_d = 1 - e^-t"),
+    "hybrid_wall": (hybrid_wall, "Sec. 9.3, Fig. 9.3.1: hybrid control on the wall q1 = 3, v_d = sin t, f_d = 1 - e^-t"),
+    "stiffness_ellipse": (stiffness_ellipse, "Ex. 9.2-2 + Table 9.2.1: stiffness control on the ellipse, point at 20°, 2 N"),
+    "hybrid_ellipse": (hybrid_ellipse, "Ex. 9.2-2 + Table 9.3.1: hybrid control on the ellipse, v_d = 0.5 sin t, f_d = 1 - e^-t"),
+}
+
+
+def scenario(name: str, **static) -> Scenario:
+    """The named scenario of SPEC §3; static options (integrator, control, ...) as keywords."""
+    if name not in SCENARIOS:
+        raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
+    return SCENARIOS[name][0](**static)
+
+
+def steps_for(duration: float, dt: float) -> int:
+    """Number of periods dt in duration, which must be a whole multiple of dt."""
+    for pname, value in (("duration", duration), ("dt", dt)):
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{pname}={value!r}: must be a positive finite number of seconds")
+    steps = round(duration / dt)
+    if steps < 1 or abs(steps * dt - duration) > 1e-9 * max(duration, 1.0):
+        raise ValueError(f"duration={duration!r} must be a whole positive multiple of dt={dt!r}")
+    return steps
+
+
+# ---------------------------------------------------------------------------------------------
+# Parameters by name: one mapping for the command line, the tuner, sweeps and sensitivities.
+
+# name -> (part of Plant / Model, field, conversion from the user's unit)
+_ARM_KEYS = {k: ("arm", k) for k in ("m1", "m2", "g", "viscous", "coulomb")}
+_SURFACE_KEYS = {
+    surfaces.Plane: {"angle_deg": ("surface", "tangent"), "offset": ("surface", "offset")},
+    surfaces.Ellipse: {"a": ("surface", "a"), "b": ("surface", "b")},
+}
+_CONTACT_KEYS = {"k_e": ("contact", "k_e"), "b_e": ("contact", "damping"), "mu": ("contact", "friction")}
+_CONVERT = {"angle_deg": surfaces.tangent_at}
+
+
+def parameter_names(scn: Scenario) -> list[str]:
+    """Every name `with_params` accepts for this scenario."""
+    gains = list(type(scn.gains)._fields)
+    plant = [*_ARM_KEYS, *_SURFACE_KEYS[type(scn.plant.surface)], *_CONTACT_KEYS]
+    model = [f"{k}_model" for k in (*_ARM_KEYS, *_SURFACE_KEYS[type(scn.model.surface)], "k_e")]
+    return gains + plant + model
+
+
+def _set(tree, part, field, value):
+    sub = getattr(tree, part)
+    dtype = jax.tree.leaves(sub)[-1].dtype  # absent terms take the dtype of their neighbours
+    value = jax.tree.map(lambda x: jnp.asarray(x, dtype=dtype), value)
+    return tree._replace(**{part: sub._replace(**{field: value})})
+
+
+def with_params(scn: Scenario, **values) -> Scenario:
+    """The scenario with parameters changed by name; works on traced values (grad, vmap).
+
+    Gains: kp, kv (stiffness) or kTp, kTv, kNp, kNv (hybrid). Plant: m1, m2, g, viscous, coulomb
+    [kg, m/s², N s/m, N], k_e [N/m], b_e [N s/m], mu, and the surface's angle_deg [deg] and offset [m]
+    (plane) or a, b [m] (ellipse). A plant parameter also sets the controller's model, unless the
+    same call gives `<name>_model` too (e.g. k_e=3000, k_e_model=1000).
+    """
+    allowed = parameter_names(scn)
+    unknown = [k for k in values if k not in allowed]
+    if unknown:
+        raise ValueError(f"unknown parameter {unknown[0]!r} for scenario {scn.name!r}; allowed: {', '.join(allowed)}")
+    gains, plant, model = scn.gains, scn.plant, scn.model
+    plant_keys = {**_ARM_KEYS, **_SURFACE_KEYS[type(plant.surface)], **_CONTACT_KEYS}
+    model_keys = {**_ARM_KEYS, **_SURFACE_KEYS[type(model.surface)], "k_e": (None, "k_e")}
+    for key, value in values.items():
+        value = _CONVERT.get(key.removesuffix("_model"), lambda x: x)(value)
+        if key in type(gains)._fields:
+            gains = gains._replace(**{key: jnp.asarray(value, dtype=getattr(gains, key).dtype)})
+            continue
+        base = key.removesuffix("_model")
+        if key in plant_keys:
+            plant = _set(plant, *plant_keys[key], value)
+        if base in model_keys and (key.endswith("_model") or f"{key}_model" not in values):
+            part, field = model_keys[base]
+            if part is None:
+                model = model._replace(k_e=jnp.asarray(value, dtype=model.k_e.dtype))
+            else:
+                model = _set(model, part, field, value)
+    return scn.replace(gains=gains, plant=plant, model=model)
+
+
+def get_param(scn: Scenario, key: str) -> Array:
+    """Current value of a named parameter, in the unit `with_params` takes."""
+    if key in type(scn.gains)._fields:
+        return getattr(scn.gains, key)
+    base, tree = (key.removesuffix("_model"), scn.model) if key.endswith("_model") else (key, scn.plant)
+    keys = {**_ARM_KEYS, **_SURFACE_KEYS[type(tree.surface)], **_CONTACT_KEYS}
+    if key not in parameter_names(scn):
+        raise ValueError(f"unknown parameter {key!r} for scenario {scn.name!r}; allowed: {', '.join(parameter_names(scn))}")
+    if tree is scn.model and base == "k_e":
+        return scn.model.k_e
+    part, field = keys[base]
+    value = getattr(getattr(tree, part), field)
+    return jnp.rad2deg(getattr(tree, part).angle) if base == "angle_deg" else value
+
+
+# ---------------------------------------------------------------------------------------------
+# Eager validation (SPEC §9): only values that are concrete here are checked.
+
+def _concrete(x):
+    try:
+        return np.asarray(x)
+    except jax.errors.TracerArrayConversionError:
+        return None
+
+
+def _require(name, value, ok, allowed):
+    if value is None:  # an absent term
+        return None
+    v = _concrete(value)
+    if v is not None and not np.all(ok(v)):
+        shown = v.item() if v.size == 1 else v.tolist()
+        raise ValueError(f"{name}={shown!r} is invalid: must be {allowed}")
+    return v
+
+
+def check(scn: Scenario) -> Scenario:
+    """Raise ValueError naming the parameter, its value and what is allowed; return scn."""
+    if scn.integrator not in INTEGRATORS:
+        raise ValueError(f"integrator={scn.integrator!r} is not one of {INTEGRATORS}")
+    if scn.control not in CONTROL_TIMINGS:
+        raise ValueError(f"control={scn.control!r} is not one of {CONTROL_TIMINGS}")
+    if scn.spring not in contact_lib.SPRING_LAWS:
+        raise ValueError(f"spring={scn.spring!r} is not one of {contact_lib.SPRING_LAWS}")
+    for name, value in (("steps", scn.steps), ("substeps", scn.substeps)):
+        if not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name}={value!r} is invalid: must be a positive integer")
+    if not isinstance(scn.delay, int) or scn.delay < 0:
+        raise ValueError(f"delay={scn.delay!r} is invalid: must be a non-negative integer number of periods")
+    if scn.delay and scn.control != "sampled":
+        raise ValueError(f"delay={scn.delay!r} needs control='sampled', not {scn.control!r}")
+
+    for path, leaf in jax.tree_util.tree_flatten_with_path(scn)[0]:
+        _require(jax.tree_util.keystr(path).lstrip("."), leaf, np.isfinite, "finite")
+    positive, nonneg = (lambda v: v > 0), (lambda v: v >= 0)
+    for who, arm in (("", scn.plant.arm), ("_model", scn.model.arm)):
+        _require(f"m1{who}", arm.m1, positive, "> 0 kg")
+        _require(f"m2{who}", arm.m2, positive, "> 0 kg")
+        _require(f"viscous{who}", arm.viscous, nonneg, ">= 0 N s/m")
+        _require(f"coulomb{who}", arm.coulomb, nonneg, ">= 0 N")
+        _require(f"slip_speed{who}", arm.slip_speed, positive, "> 0 m/s")
+    _require("k_e", scn.plant.contact.k_e, positive, "> 0 N/m")
+    _require("k_e_model", scn.model.k_e, positive, "> 0 N/m")
+    _require("b_e", scn.plant.contact.damping, nonneg, ">= 0 N s/m")
+    _require("mu", scn.plant.contact.friction, nonneg, ">= 0")
+    _require("slip_speed", scn.plant.contact.slip_speed, positive, "> 0 m/s")
+    dt = _require("dt", scn.dt, positive, "> 0 s")
+    for who, surface in (("", scn.plant.surface), ("_model", scn.model.surface)):
+        if isinstance(surface, surfaces.Ellipse):
+            a = _require(f"a{who}", surface.a, positive, "> 0 m")
+            b = _require(f"b{who}", surface.b, positive, "> 0 m")
+            if a is not None and b is not None and np.any(np.isclose(a, b, rtol=1e-6)):
+                raise ValueError(f"a{who}={a.item()!r}, b{who}={b.item()!r}: the semi-axes must differ (on a circle v vanishes)")
+    for name in type(scn.gains)._fields:
+        rule, allowed = (positive, "> 0 (u_d = u_e + f_d/kp)") if name == "kp" else (nonneg, ">= 0")
+        _require(name, getattr(scn.gains, name), rule, allowed)
+
+    _check_step_size(scn, dt)
+    q0 = _concrete(scn.q0)
+    if q0 is not None:
+        for who, surface in (("plant", scn.plant.surface), ("model", scn.model.surface)):
+            if not bool(surface.valid(Vec2.of(q0))):
+                raise ValueError(f"q0={q0.tolist()!r} lies outside the valid region of the {who} surface "
+                                 f"{type(surface).__name__} (q1 > 0 and v monotone along the surface)")
+        if isinstance(scn.gains, HybridGains):
+            det = float(np.linalg.det(np.asarray(surfaces.jacobian(scn.model.surface, Vec2.of(q0)))))
+            if abs(det) < 1e-9:
+                raise ValueError(f"q0={q0.tolist()!r}: the task Jacobian is singular (det J = {det:.3g}); the hybrid controller needs J⁻¹")
+    return scn
+
+
+def _check_step_size(scn: Scenario, dt):
+    b_e = scn.plant.contact.damping if scn.plant.contact.damping is not None else jnp.zeros(())
+    values = [_concrete(x) for x in (scn.plant.contact.k_e, scn.model.k_e, b_e,
+                                     scn.plant.arm.m1, scn.plant.arm.m2, *scn.gains)]
+    if dt is None or any(v is None for v in values):
+        return
+    k_e, k_model, b_e, m1, m2, *gains = (np.asarray(v, float) for v in values)
+    g = dict(zip(type(scn.gains)._fields, gains))
+    if isinstance(scn.gains, StiffnessGains):
+        stiff, damp = k_e + g["kp"], b_e + g["kv"]
+    else:  # closed-loop rates of Table 9.3.1, the force loop scaled by the model's k_e error
+        ratio = k_e / k_model
+        stiff, damp = m1 * np.maximum(g["kTp"], ratio * g["kNp"]) + k_e, m1 * np.maximum(g["kTv"], ratio * g["kNv"]) + b_e
+    h = dt / scn.substeps
+    rate = np.maximum(np.sqrt(stiff / np.minimum(m1, m1 + m2)), damp / np.minimum(m1, m1 + m2)) * h
+    limit = STABLE_STEP[scn.integrator]
+    if np.any(rate > limit):
+        worst = float(np.max(rate))
+        need = int(np.ceil(scn.substeps * worst / limit))
+        raise ValueError(f"dt={float(np.max(dt))!r} s is too large for the stiffest mode: sqrt((k_e + k_p)/m)·dt/substeps = "
+                         f"{worst:.3g} exceeds {limit} allowed for {scn.integrator}; use dt <= {float(np.max(dt)) * limit / worst:.3g} s "
+                         f"or substeps >= {need}")
