@@ -1,0 +1,155 @@
+"""The `diffforce` command line (SPEC §7)."""
+import argparse
+import sys
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)  # the command line computes in float64 (SPEC §4)
+
+import numpy as np  # noqa: E402
+
+from . import _io, metrics, plots  # noqa: E402
+from .rollouts import simulate  # noqa: E402
+from .scenarios import SCENARIOS, Scenario, scenario, steps_for, with_params  # noqa: E402
+
+FIGURES = {  # scenario -> (file name, title)
+    "stiffness_slanted": ("fig_9_2_7.png", "Stiffness control on the slanted plane (seed Fig. 9.2.7)"),
+    "hybrid_slanted": ("fig_9_3_2.png", "Hybrid position/force control on the slanted plane (seed Fig. 9.3.2)"),
+    "hybrid_wall": ("fig_hybrid_wall.png", "Hybrid position/force control on the wall q1 = 3 m (seed Sec. 9.3)"),
+    "stiffness_ellipse": ("fig_stiffness_ellipse.png", "Stiffness control on the ellipse, target at 20° (seed Ex. 9.2-2)"),
+    "hybrid_ellipse": ("fig_hybrid_ellipse.png", "Hybrid control on the ellipse (seed Ex. 9.2-2 + Table 9.3.1)"),
+}
+TRAJECTORY_COLUMNS = ("t", "q1", "q2", "dq1", "dq2", "u", "v", "f_n", "f_t", "tau1", "tau2", "v_d", "f_d", "u_d")
+
+
+class UsageError(ValueError):
+    """A command-line mistake: reported as one line, exit status 2."""
+
+
+def parse_assignments(text: str | None, option: str) -> dict[str, float]:
+    """'kp=25,kv=7' -> {'kp': 25.0, 'kv': 7.0}."""
+    values = {}
+    for item in filter(None, (text or "").split(",")):
+        name, sep, value = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            values[name.strip()] = float(value)
+        except ValueError:
+            raise UsageError(f"{option}: {item!r} is not NAME=NUMBER (e.g. {option} kp=25,kv=7)") from None
+    return values
+
+
+def configured(name: str, gains=None, overrides=None, duration=None, dt=None, control="continuous") -> Scenario:
+    """A named scenario with the command line's changes applied."""
+    scn = scenario(name, control=control)
+    if dt is not None or duration is not None:
+        dt = float(scn.dt) if dt is None else dt
+        duration = scn.duration if duration is None else duration
+        scn = scn.replace(dt=np.asarray(dt), steps=steps_for(duration, dt))
+    gains = gains or {}
+    for key in gains:
+        if key not in type(scn.gains)._fields:
+            raise UsageError(f"--gains: unknown gain {key!r} for {name}; allowed: {', '.join(type(scn.gains)._fields)}")
+    return with_params(scn, **gains, **(overrides or {}))
+
+
+def trajectory_columns(traj) -> dict[str, np.ndarray]:
+    return {k: np.asarray(traj[k]) for k in TRAJECTORY_COLUMNS if k in traj}
+
+
+def cmd_scenarios(args) -> None:
+    width = max(map(len, SCENARIOS))
+    for name, (_, source) in SCENARIOS.items():
+        print(f"{name:<{width}}  {source}")
+
+
+def cmd_simulate(args) -> None:
+    scn = configured(args.name, parse_assignments(args.gains, "--gains"), parse_assignments(args.set, "--set"),
+                     args.duration, args.dt, args.control)
+    traj = simulate(scn)
+    _io.write_csv(args.out, trajectory_columns(traj))
+    print(f"wrote {args.out}: {scn.steps + 1} samples of {args.name}, f_n(T) = {float(traj['f_n'][-1]):.6f} N, "
+          f"v(T) = {float(traj['v'][-1]):.6f} m")
+
+
+def _fmt(value, settled=True, unit="s"):
+    return f"{value:.3f} {unit}" if settled and np.isfinite(value) else "never"
+
+
+def summary_rows():
+    """(name, trajectory, row of the summary table) of each named scenario."""
+    rows = []
+    for name in SCENARIOS:
+        traj = simulate(scenario(name))
+        m = {ch: jax.tree.map(float, metrics.trajectory_metrics(traj, ch)) for ch in metrics.CHANNELS}
+        step = name.startswith("stiffness")  # step settling is defined for set points, not for tracking
+        rows.append({
+            "scenario": name,
+            "f_n(T) [N]": f"{m['force']['final']:.6f}",
+            "v(T) [m]": f"{m['position']['final']:.6f}",
+            "t_s position (2 %)": _fmt(m["position"]["settling_time"], m["position"]["settled"]) if step else "n/a (tracking)",
+            "t_s force (2 %)": _fmt(m["force"]["settling_time"], m["force"]["settled"]) if step else "n/a (tracking)",
+            "position error < 1 cm after": _fmt(m["position"]["error_settling_time"]),
+            "force error < 0.01 N after": _fmt(m["force"]["error_settling_time"]),
+        })
+        yield name, traj, rows[-1]
+
+
+def markdown_table(rows) -> str:
+    head = list(rows[0])
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(str(r[h]) for h in head) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def cmd_reproduce(args) -> None:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for name, traj, row in summary_rows():
+        file, title = FIGURES[name]
+        plots.plot_response(traj, title, out / file)
+        rows.append(row)
+        print(f"wrote {out / file}")
+    table = markdown_table(rows)
+    _io.atomic_write_text(out / "summary.md", table)
+    print(f"wrote {out / 'summary.md'}\n")
+    print(table)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="diffforce", description="Differentiable simulator of robot force control (Lewis, Dawson & Abdallah, ch. 9).")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    sub.add_parser("scenarios", help="list the named scenarios and their source in the seed").set_defaults(run=cmd_scenarios)
+
+    p = sub.add_parser("simulate", help="simulate a scenario and write its trajectory as CSV")
+    p.add_argument("name", choices=list(SCENARIOS), metavar="NAME", help=f"one of: {', '.join(SCENARIOS)}")
+    p.add_argument("--gains", help="gain changes, e.g. kp=25,kv=7 or kTp=20,kNv=8")
+    p.add_argument("--set", help="parameter changes, e.g. k_e=3000,k_e_model=1000,m1=2")
+    p.add_argument("--duration", type=float, help="horizon [s] (default 10)")
+    p.add_argument("--dt", type=float, help="sample and control period [s] (default 0.001)")
+    p.add_argument("--control", choices=("continuous", "sampled"), default="continuous")
+    p.add_argument("--out", required=True, help="CSV file to write")
+    p.set_defaults(run=cmd_simulate)
+
+    p = sub.add_parser("reproduce", help="the seed's figures and a summary table")
+    p.add_argument("--out", default="figures", help="folder for the figures (default: figures)")
+    p.set_defaults(run=cmd_reproduce)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        args.run(args)
+    except (UsageError, ValueError) as err:
+        print(f"diffforce {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,106 @@
+"""An independent NumPy model of the seed's system, for SciPy's solve_ivp.
+
+Written from the seed's closed forms (Ex. 9.2-1 eq. (5), Ex. 9.2-2 eqs. (10)-(11), Tables 9.2.1 and
+9.3.1), not from diffforce's code: Jacobians are the printed formulas, J̇ comes from a complex-step
+derivative of them, nothing uses JAX.
+"""
+import numpy as np
+from scipy.optimize import brentq
+
+G_ACC = 9.81
+
+
+def plane_J(angle):
+    s, c = np.sin(angle), np.cos(angle)
+    return np.array([[s, -c], [c, s]])
+
+
+def ellipse_h(q):
+    q1, q2 = q
+    delta = np.sqrt(1 + 16 * q2**2 / q1**2)
+    return np.array([q1 + 4 * q2**2 / q1, -3 * q2]) / delta  # eq. (10)
+
+
+def ellipse_J(q):
+    q1, q2 = q
+    D = (q1**2 / 4 + 4 * q2**2) ** -1.5
+    return np.array([  # eq. (11)
+        [0.5 * q1 * (q1**2 / 4 + 7 * q2**2) * D, q2 * (8 * q2**2 - q1**2) * D],
+        [-6 * q2**3 * D, -3 / 8 * q1**3 * D],
+    ])
+
+
+def ellipse_Jdot(q, dq, step=1e-20):
+    """dJ/dt along dq by the complex-step derivative of eq. (11): exact to rounding."""
+    return np.imag(ellipse_J(np.asarray(q, complex) + 1j * step * np.asarray(dq))) / step
+
+
+class System:
+    """Plant + controller as in SPEC §1-2; kind is 'plane' (angle, offset) or 'ellipse' (seed axes)."""
+
+    def __init__(self, kind, controller, gains, v_d, f_d, k_e=1000.0, k_e_model=None, angle=np.pi / 4,
+                 offset=3 / np.sqrt(2), m1=1.0, m2=1.0, two_sided=False):
+        self.kind, self.controller, self.gains = kind, controller, gains
+        self.v_d, self.f_d = v_d, f_d  # callables t -> (y, dy, ddy)
+        self.k_e, self.k_e_model = k_e, (k_e if k_e_model is None else k_e_model)
+        self.angle, self.offset, self.two_sided = angle, offset, two_sided
+        self.M = np.array([m1, m1 + m2])
+        self.G = np.array([0.0, (m1 + m2) * G_ACC])
+
+    def h(self, q):
+        return plane_J(self.angle) @ q if self.kind == "plane" else ellipse_h(q)
+
+    def J(self, q):
+        return plane_J(self.angle) if self.kind == "plane" else ellipse_J(q)
+
+    def depth(self, q):
+        if self.kind == "plane":
+            return self.h(q)[0] - self.offset
+        phi = q[0] ** 2 / 4 + q[1] ** 2 - 1
+        return phi / (2 * np.hypot(q[0] / 4, q[1]))
+
+    def force(self, q):
+        d = self.depth(q)
+        return np.array([self.k_e * (d if self.two_sided else max(d, 0.0)), 0.0])
+
+    def u_e_at(self, v):
+        """Normal coordinate of the surface point whose tangent coordinate is v."""
+        if self.kind == "plane":
+            return self.offset
+        point = lambda phi: np.array([2 * np.cos(phi), np.sin(phi)])
+        phi = brentq(lambda p: ellipse_h(point(p))[1] - v, -0.6, 0.6, xtol=1e-15)
+        return ellipse_h(point(phi))[0]
+
+    def torque(self, t, q, dq, f):
+        J = self.J(q)
+        x, dx = self.h(q), J @ dq
+        v_d, dv_d, ddv_d = self.v_d(t)
+        f_d, df_d, ddf_d = self.f_d(t)
+        if self.controller == "stiffness":
+            kp, kv = self.gains
+            x_d = np.array([self.u_e_at(v_d) + f_d / kp, v_d])
+            return J.T @ (kp * (x_d - x) - kv * dx) + self.G
+        kTp, kTv, kNp, kNv = self.gains
+        a_T = ddv_d + kTv * (dv_d - dx[1]) + kTp * (v_d - x[1])
+        a_N = (ddf_d + kNv * (df_d - self.k_e_model * dx[0]) + kNp * (f_d - f[0])) / self.k_e_model
+        Jdot = np.zeros((2, 2)) if self.kind == "plane" else ellipse_Jdot(q, dq)
+        return self.M * np.linalg.solve(J, np.array([a_N, a_T]) - Jdot @ dq) + self.G + J.T @ f
+
+    def rhs(self, t, y):
+        q, dq = y[:2], y[2:]
+        f = self.force(q)
+        tau = self.torque(t, q, dq, f)
+        return np.concatenate([dq, (tau - self.G - self.J(q).T @ f) / self.M])
+
+
+def constant(c):
+    return lambda t: (c, 0.0, 0.0)
+
+
+def sine(a):
+    return lambda t: (a * np.sin(t), a * np.cos(t), -a * np.sin(t))
+
+
+def rise(t):
+    e = np.exp(-t)
+    return 1 - e, e, -e

@@ -1,0 +1,42 @@
+"""The command line's contracts (SPEC §7)."""
+import csv
+
+import numpy as np
+
+from diffforce import cli
+
+REQUIRED = ["t", "q1", "q2", "dq1", "dq2", "u", "v", "f_n", "f_t", "tau1", "tau2", "v_d", "f_d"]
+
+
+def read_csv(path):
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+
+
+def test_scenarios_lists_all_with_sources(capsys):
+    assert cli.main(["scenarios"]) == 0
+    out = capsys.readouterr().out
+    for name in ("stiffness_slanted", "hybrid_slanted", "hybrid_wall", "stiffness_ellipse", "hybrid_ellipse"):
+        assert name in out
+    assert "Fig. 9.2.7" in out and "Fig. 9.3.2" in out
+
+
+def test_simulate_writes_the_csv_contract(tmp_path):
+    out = tmp_path / "traj.csv"
+    assert cli.main(["simulate", "stiffness_slanted", "--gains", "kp=25,kv=7", "--set", "k_e=3000,k_e_model=1000",
+                     "--duration", "0.5", "--out", str(out)]) == 0
+    data = read_csv(out)
+    assert set(REQUIRED) <= set(data) and "u_d" in data
+    assert len(data["t"]) == 501 and data["t"][0] == 0.0 and abs(data["t"][-1] - 0.5) < 1e-12
+    # the controller's own k_e and kp set u_d: u_e + f_d/kp
+    np.testing.assert_allclose(data["u_d"], 3 / np.sqrt(2) + 2.0 / 25, rtol=1e-12)
+    np.testing.assert_allclose(np.hypot(data["u"], data["v"]), np.hypot(data["q1"], data["q2"]), rtol=1e-12)
+
+
+def test_simulate_sampled_hybrid(tmp_path):
+    out = tmp_path / "h.csv"
+    assert cli.main(["simulate", "hybrid_wall", "--control", "sampled", "--dt", "0.002", "--duration", "0.2", "--out", str(out)]) == 0
+    data = read_csv(out)
+    assert "u_d" not in data and len(data["t"]) == 101
+    np.testing.assert_allclose(data["u"], data["q1"])  # the wall's task coordinates are q
