@@ -119,6 +119,16 @@ def cmd_reproduce(args) -> None:
     print(table)
 
 
+def cmd_tune(args) -> None:
+    from . import config, tuning
+    result = tuning.tune(config.load(args.config), args.out, steps=args.steps, resume=args.resume)
+    fmt = lambda g: ", ".join(f"{k}={v:.4g}" for k, v in g.items())
+    print(f"{result['task']}: J {result['initial']['loss']:.6g} -> {result['final']['loss']:.6g} "
+          f"in {result['evaluations']} evaluations ({result['rollouts']} rollouts, {result['wall_s']:.1f} s); "
+          f"gains {fmt(result['final']['gains'])}")
+    print(f"wrote {Path(args.out) / 'result.json'}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="diffforce", description="Differentiable simulator of robot force control (Lewis, Dawson & Abdallah, ch. 9).")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -138,6 +148,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("reproduce", help="the seed's figures and a summary table")
     p.add_argument("--out", default="figures", help="folder for the figures (default: figures)")
     p.set_defaults(run=cmd_reproduce)
+
+    p = sub.add_parser("tune", help="tune gains by gradient descent through the simulator")
+    p.add_argument("config", metavar="CONFIG.toml")
+    p.add_argument("--out", required=True, help="output folder (result.json, checkpoint, figures)")
+    p.add_argument("--steps", type=int, help="iterations (default: the config's)")
+    p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
+    p.set_defaults(run=cmd_tune)
     return parser
 
 

@@ -195,3 +195,27 @@ def response_metrics(scn: Scenario, channel: str, target=None, threshold=0.02, t
     if target is None:
         target = rollout(scn, final_value(channel))
     return rollout(scn, step_metrics(channel, spec(target, threshold, tolerance, scn.q0)))
+
+
+def smooth_settling_time(scn: Scenario, channel: str, target=None, threshold=0.02, sharpness=20.0):
+    """Smooth surrogate of the settling time for optimisation: ∫ σ(sharpness·g(t)/band) dt.
+
+    g = |y - y_final| - band. The integral is the (smoothed) total time spent outside the band: it
+    equals the settling time for a response that leaves the band once, and is a lower bound
+    otherwise (time back inside the band between excursions is not counted). Its gradient never
+    jumps, unlike that of the exact metric, which it approaches as sharpness grows.
+    """
+    key = CHANNELS[channel][0]
+    if target is None:
+        target = rollout(scn, final_value(channel))
+
+    def init(s0):
+        return s0[key], jnp.zeros_like(s0[key])
+
+    def update(acc, s, w):
+        y0, total = acc
+        band = threshold * jnp.abs(target - y0)
+        g = jnp.abs(s[key] - target) - band
+        return y0, total + w * jax.nn.sigmoid(sharpness * g / band)
+
+    return rollout(scn, Reducer(init, update, lambda acc: acc[1]))

@@ -49,3 +49,46 @@ def plot_response(traj, title: str, path) -> None:
     fig, axes = response_axes(title)
     plot_traces(axes, traj, "", {"color": "C0", "lw": 1.6})
     save(fig, path)
+
+
+def plot_loss_history(history, task: str, path) -> None:
+    """Loss against iteration (log scale); rejected steps marked."""
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    steps = [h["step"] for h in history]
+    ax.semilogy(steps, [h["loss"] for h in history], "C0-", lw=1.5, label="loss J")
+    rejected = [h for h in history if h.get("rejected")]
+    if rejected:
+        ax.semilogy([h["step"] for h in rejected], [h["loss"] for h in rejected], "rx", label="rejected step (non-finite)")
+    best = min(history, key=lambda h: h["loss"])
+    ax.axhline(best["loss"], color="0.5", ls=":", lw=1, label=f"best J = {best['loss']:.4g}")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("loss J [-]")
+    ax.set_title(f"Tuning {task}: loss against iteration")
+    ax.grid(alpha=0.3, which="both")
+    save(fig, path)
+
+
+def plot_tuning_responses(task, initial_gains, final_gains, path) -> None:
+    """Responses before and after tuning, one column per plant of the batch."""
+    from .rollouts import rollout
+    before, after = (jax.jit(jax.vmap(rollout))(task.plants(g)) for g in (initial_gains, final_gains))
+    n = task.n_plants
+    fig, axes = plt.subplots(2, n, figsize=(4.2 * n, 5.5), sharex=True, squeeze=False)
+    fmt = lambda g: ", ".join(f"{k}={v:.3g}" for k, v in zip(task.gains, np.asarray(g)))
+    fig.suptitle(f"Tuning {task.name}: before ({fmt(initial_gains)})\nafter ({fmt(final_gains)})", fontsize=10)
+    for i in range(n):
+        label = ", ".join(f"{k}={float(v[i]):g}" for k, v in task.batch.items()) or task.base.name
+        ax_v, ax_f = axes[0, i], axes[1, i]
+        t = np.asarray(before["t"][i])
+        for traj, style, name in ((before, dict(color="C3", lw=1.2), "before"), (after, dict(color="C0", lw=1.6), "after")):
+            ax_v.plot(t, np.asarray(traj["v"][i]), label=name, **style)
+            ax_f.plot(t, np.asarray(traj["f_n"][i]), label=name, **style)
+        ax_v.plot(t, np.asarray(before["v_d"][i]), "k--", lw=1, label="desired")
+        ax_f.plot(t, np.asarray(before["f_d"][i]), "k--", lw=1, label="desired")
+        ax_v.set_title(label, fontsize=9)
+        ax_f.set_xlabel("time t [s]")
+        for ax in (ax_v, ax_f):
+            ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("tangent position v [m]")
+    axes[1, 0].set_ylabel("normal force $f_n$ [N]")
+    save(fig, path)

@@ -1,0 +1,84 @@
+"""Tracking losses as composable pieces.
+
+A term maps a sample to an integrand; `time_average` turns terms into a Reducer computing
+(1/T) ∫ Σ terms dt as a left Riemann sum over the samples t_0 .. t_{N-1} (the last sample has weight
+0), i.e. (1/N) Σ_k. `aggregate` combines the losses of a batch of plants (mean, max, CVaR).
+"""
+from typing import Callable
+
+import jax.numpy as jnp
+from jax import Array
+from jax.nn import softplus
+
+from . import robot
+from .metrics import CHANNELS
+from .rollouts import Reducer, Sample
+from .scenarios import Scenario
+
+Term = Callable[[Sample], Array]
+ERRORS = ("ise", "iae", "itae")
+
+
+def tracking(channel: str, scale: float = 1.0, kind: str = "ise") -> Term:
+    """Integrand of the tracking error e = (reference - response)/scale of a channel.
+
+    kind: "ise" (e²), "iae" (|e|) or "itae" (t·|e|).
+    """
+    if channel not in CHANNELS:
+        raise ValueError(f"channel={channel!r} is not one of {tuple(CHANNELS)}")
+    if kind not in ERRORS:
+        raise ValueError(f"kind={kind!r} is not one of {ERRORS}")
+    if not scale > 0:
+        raise ValueError(f"scale={scale!r} is invalid: must be > 0")
+    key, ref = CHANNELS[channel]
+
+    def term(s: Sample) -> Array:
+        e = (s[ref] - s[key]) / scale
+        return {"ise": e**2, "iae": jnp.abs(e), "itae": s["t"] * jnp.abs(e)}[kind]
+
+    return term
+
+
+def effort(weight: float, gravity: tuple[float, float]) -> Term:
+    """weight·‖τ - G‖², the control effort beyond gravity compensation (G of the plant)."""
+    g1, g2 = gravity
+    return lambda s: weight * ((s["tau1"] - g1) ** 2 + (s["tau2"] - g2) ** 2)
+
+
+def torque_limit(limit: float, weight: float = 1.0, softness: float = 0.1) -> Term:
+    """Smooth penalty weight·softplus((|τ_i| - limit)/softness)²·softness², ≈ the squared excess
+    over the limit [N²], differentiable everywhere (a smooth saturation of the actuators' range)."""
+    if not limit > 0:
+        raise ValueError(f"limit={limit!r} is invalid: must be > 0 N")
+    excess = lambda tau: (softness * softplus((jnp.abs(tau) - limit) / softness)) ** 2
+    return lambda s: weight * (excess(s["tau1"]) + excess(s["tau2"]))
+
+
+def time_average(terms: list[Term], duration) -> Reducer:
+    """Reducer of (1/T) Σ_k w_k Σ terms(sample_k)."""
+    def update(acc, s, w):
+        return acc + w * sum(term(s) for term in terms)
+
+    return Reducer(lambda s0: jnp.zeros_like(s0["t"]), update, lambda acc: acc / duration)
+
+
+def plant_gravity(scn: Scenario) -> tuple[Array, Array]:
+    return tuple(robot.gravity(scn.plant.arm))
+
+
+AGGREGATES = ("mean", "max", "cvar")
+
+
+def aggregate(losses: Array, how: str = "mean", alpha: float = 0.5) -> Array:
+    """Combine per-plant losses: mean, max, or CVaR_alpha (mean of the worst alpha fraction)."""
+    if how == "mean":
+        return jnp.mean(losses)
+    if how == "max":
+        return jnp.max(losses)
+    if how == "cvar":
+        if not 0 < alpha <= 1:
+            raise ValueError(f"alpha={alpha!r} is invalid: must be in (0, 1]")
+        n = losses.shape[0]
+        k = max(1, int(round(alpha * n)))
+        return jnp.mean(jnp.sort(losses)[n - k:])
+    raise ValueError(f"aggregate={how!r} is not one of {AGGREGATES}")
