@@ -110,11 +110,16 @@ class Ellipse(NamedTuple):
 
     def angle_at(self, v: Array) -> Array:
         """Parameter phi [rad] of the ellipse point whose tangent coordinate is v [m] (Newton)."""
-        phi = v / (self.b - self.a**2 / self.b)  # small-angle slope dv/dphi at phi = 0
-        for _ in range(_NEWTON_STEPS):
+        def newton(phi):
             value, slope = jax.jvp(self._v_along, (phi,), (jnp.ones_like(phi),))
-            phi = phi - (value - v) / slope
-        return phi
+            return phi - (value - v) / slope
+
+        phi = jax.lax.stop_gradient(v / (self.b - self.a**2 / self.b))  # small-angle slope at phi = 0
+        for _ in range(_NEWTON_STEPS - 1):
+            phi = jax.lax.stop_gradient(newton(phi))
+        # Only the last step is differentiated: at the converged root it carries the exact
+        # implicit-function derivative, and autodiff does not unroll the whole iteration.
+        return newton(phi)
 
     def normal_coordinate_at(self, v: Array) -> Array:
         """u of the ellipse point whose tangent coordinate is v [m]."""
