@@ -11,6 +11,7 @@ import numpy as np  # noqa: E402
 
 from . import _io, metrics, plots  # noqa: E402
 from .rollouts import simulate  # noqa: E402
+from .controllers import StiffnessGains  # noqa: E402
 from .scenarios import SCENARIOS, Scenario, scenario, steps_for, with_params  # noqa: E402
 
 FIGURES = {  # scenario -> (file name, title)
@@ -129,6 +130,18 @@ def cmd_tune(args) -> None:
     print(f"wrote {Path(args.out) / 'result.json'}")
 
 
+def cmd_settling(args) -> None:
+    from . import settling
+    scn = configured(args.name, parse_assignments(args.gains, "--gains"), parse_assignments(args.set, "--set"), args.duration)
+    metric = args.metric or ("step" if isinstance(scn.gains, StiffnessGains) else "tracking")
+    curve, columns = settling.run(scn, args.channel, settling.parse_ke(args.ke), args.out, metric, args.check_fd)
+    n_jumps = int(columns["jump_to_next"].sum())
+    print(f"{args.name} {args.channel} ({metric}): t_s from {np.nanmin(columns['t_s']):.4g} to {np.nanmax(columns['t_s']):.4g} s "
+          f"over k_e = {columns['k_e'][0]:g}..{columns['k_e'][-1]:g} N/m, {n_jumps} jumps, "
+          f"{int((1 - columns['settled']).sum())} points never settle")
+    print(f"wrote {Path(args.out) / 'settling.csv'} and {Path(args.out) / 'settling.png'}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="diffforce", description="Differentiable simulator of robot force control (Lewis, Dawson & Abdallah, ch. 9).")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -155,6 +168,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, help="iterations (default: the config's)")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
     p.set_defaults(run=cmd_tune)
+
+    p = sub.add_parser("settling", help="settling time and its exact derivative against the plant's k_e")
+    p.add_argument("name", choices=list(SCENARIOS), metavar="NAME")
+    p.add_argument("--channel", choices=("position", "force"), required=True)
+    p.add_argument("--ke", required=True, help="plant stiffness values: lo:hi:n (log-spaced) or a comma list [N/m]")
+    p.add_argument("--metric", choices=("step", "tracking"), help="step settling (2 %% band; default for stiffness control) or "
+                   "tracking-error settling (|e| < 0.01; default for hybrid control)")
+    p.add_argument("--gains")
+    p.add_argument("--set", help="e.g. k_e_model=1000 (the controller keeps it while the plant's k_e varies)")
+    p.add_argument("--duration", type=float)
+    p.add_argument("--check-fd", action="store_true", help="add a central finite-difference column dts_dke_fd")
+    p.add_argument("--out", required=True)
+    p.set_defaults(run=cmd_settling)
     return parser
 
 

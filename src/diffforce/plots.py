@@ -92,3 +92,24 @@ def plot_tuning_responses(task, initial_gains, final_gains, path) -> None:
     axes[0, 0].set_ylabel("tangent position v [m]")
     axes[1, 0].set_ylabel("normal force $f_n$ [N]")
     save(fig, path)
+
+
+def plot_settling(curve, jump_after, scenario: str, channel: str, metric: str, k_e_model: float, path) -> None:
+    """t_s against k_e (log axis) with its derivative as the sensitivity dt_s/d ln k_e; jumps marked."""
+    k, ts, ok = curve["k_e"], curve["t_s"], curve["settled"]
+    fig, (ax, ax_d) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    what = "settling time (2 % band)" if metric == "step" else "tracking-error settling time"
+    fig.suptitle(f"{scenario}: {channel} {what} against plant stiffness\n(controller assumes k_e = {k_e_model:g} N/m)", fontsize=10)
+    ax.semilogx(k[ok], ts[ok], "C0.-", ms=3, lw=1, label="$t_s$")
+    if (~ok).any():
+        ax.semilogx(k[~ok], np.full((~ok).sum(), np.nanmax(np.where(ok, ts, np.nan)) if ok.any() else 0), "rx", label="never settles")
+    ax_d.semilogx(k[ok], (k * curve["dts_dke"])[ok], "C1.-", ms=3, lw=1, label=r"exact $k_e\,dt_s/dk_e$ (implicit function theorem)")
+    for i in np.flatnonzero(jump_after):
+        for a in (ax, ax_d):
+            a.axvspan(k[i], k[i + 1], color="C3", alpha=0.25, lw=0, label="jump (peak enters/leaves band)" if i == np.flatnonzero(jump_after)[0] else None)
+    ax.set_ylabel("$t_s$ [s]")
+    ax_d.set_ylabel(r"$dt_s/d\ln k_e$ [s]")
+    ax_d.set_xlabel("plant environment stiffness $k_e$ [N/m]")
+    for a in (ax, ax_d):
+        a.grid(alpha=0.3, which="both")
+    save(fig, path)
