@@ -1,0 +1,90 @@
+"""Metrics against python-control's step_info, and the exact settling-time derivative against
+finite differences, on second-order step responses."""
+import control
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import diffforce as df
+from diffforce import metrics, settling
+
+DT = 1e-3
+T = jnp.arange(0, 12, DT)
+
+
+def second_order_step(wn, zeta):
+    """Unit step response of wn²/(s² + 2ζwn s + wn²), closed form (underdamped)."""
+    wd = wn * jnp.sqrt(1 - zeta**2)
+    return 1 - jnp.exp(-zeta * wn * T) * (jnp.cos(wd * T) + zeta / jnp.sqrt(1 - zeta**2) * jnp.sin(wd * T))
+
+
+def as_trajectory(y):
+    zeros = jnp.zeros_like(y)
+    traj = {k: zeros for k in ("q1", "q2", "dq1", "dq2", "f_n", "f_d")}
+    return {**traj, "t": T, "v": y, "v_d": jnp.ones_like(y)}
+
+
+@pytest.mark.parametrize("wn,zeta", [(2.0, 0.3), (3.0, 0.6), (1.5, 0.8)])
+def test_metrics_agree_with_python_control(wn, zeta):
+    y = second_order_step(wn, zeta)
+    m = metrics.trajectory_metrics(as_trajectory(y), "position", target=1.0)
+    info = control.step_info(np.asarray(y), T=np.asarray(T), yfinal=1.0)
+    # python-control takes the first sample outside the band (no interpolation): within one dt
+    assert abs(float(m["settling_time"]) - info["SettlingTime"]) <= DT
+    assert abs(float(m["rise_time"]) - info["RiseTime"]) <= 2 * DT
+    np.testing.assert_allclose(float(m["overshoot"]), info["Overshoot"], rtol=1e-6)
+    np.testing.assert_allclose(float(m["peak"]), info["Peak"], rtol=1e-9)
+    assert abs(float(m["peak_time"]) - info["PeakTime"]) <= DT
+
+
+def test_never_settling_is_reported():
+    y = 1 + 0.5 * jnp.sin(5 * T)  # keeps oscillating beyond the band
+    m = metrics.trajectory_metrics(as_trajectory(y), "position", target=1.0)
+    assert not bool(m["settled"]) and np.isinf(float(m["settling_time"]))
+
+
+def test_exact_derivative_matches_finite_differences_where_smooth():
+    def t_s(wn):
+        return metrics.trajectory_metrics(as_trajectory(second_order_step(wn, 0.45)), "position", target=1.0)["settling_time"]
+
+    grad = jax.jit(jax.grad(t_s))
+    f = jax.jit(t_s)
+    checked = 0
+    for wn in np.linspace(1.5, 4.0, 25):
+        h = 1e-6 * wn
+        lo, hi, mid = float(f(wn - h)), float(f(wn + h)), float(f(wn))
+        # compare only where the last band entry stays between the same two samples
+        if int(lo / DT) != int(hi / DT) or int(mid / DT) != int(lo / DT):
+            continue
+        np.testing.assert_allclose(float(grad(wn)), (hi - lo) / (2 * h), rtol=1e-4)
+        checked += 1
+    assert checked >= 15
+
+
+def test_analytic_envelope_settling_time_scales_as_one_over_wn():
+    # For a fixed ζ the response is a function of wn·t, so t_s = c/wn and dt_s/dwn = -t_s/wn exactly
+    # (up to the sampling of the band entry).
+    def t_s(wn):
+        return metrics.trajectory_metrics(as_trajectory(second_order_step(wn, 0.45)), "position", target=1.0)["settling_time"]
+
+    for wn in (2.0, 3.0):
+        value, deriv = jax.jvp(t_s, (wn,), (1.0,))
+        np.testing.assert_allclose(float(deriv), -float(value) / wn, rtol=2e-3)
+
+
+def test_settling_curve_of_stiffness_slanted():
+    scn = df.scenario("stiffness_slanted")
+    k_e = np.array([500.0, 1000.0, 2000.0])
+    curve = settling.settling_curve(scn, "position", k_e)
+    np.testing.assert_allclose(curve["t_s"][1], 3.401, atol=1e-3)  # SPEC §4
+    fd = settling.finite_differences(curve)
+    np.testing.assert_allclose(curve["dts_dke"], fd, rtol=1e-3, atol=1e-9)
+    assert not settling.jumps(curve).any()
+
+
+def test_parse_ke():
+    np.testing.assert_allclose(settling.parse_ke("100:100000:4"), [100, 1000, 10000, 100000])
+    np.testing.assert_allclose(settling.parse_ke("500,1000"), [500, 1000])
+    with pytest.raises(ValueError, match="--ke='1:0:3'"):
+        settling.parse_ke("1:0:3")
