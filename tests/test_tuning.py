@@ -172,3 +172,9 @@ def test_malformed_nested_keys(tmp_path):
         tuning.task_from_config(cfg)
     with pytest.raises(config.ConfigError, match="does not exist"):
         config.load(tmp_path / "missing.toml")
+
+
+@pytest.mark.parametrize("path", sorted(__import__("pathlib").Path("tuning").glob("*.toml")), ids=str)
+def test_every_shipped_config_parses(path):
+    task, settings = tuning.task_from_config(config.load(path))
+    assert task.n_plants >= 1 and settings["steps"] >= 1
