@@ -41,22 +41,19 @@ def test_printed_damping_sign_is_unstable_and_table_sign_is_stable():
     assert abs(float(table["v"][-1]) - 3.0) < 0.1 and np.all(np.diff(np.asarray(table["v"])) <= 1e-9)  # converging
 
 
+def assert_vmap_equals_loop(base, key, values, channel):
+    batched = jax.jit(jax.vmap(lambda x: df.rollout(df.with_params(base, **{key: x}))))(jnp.array(values))
+    for i, x in enumerate(values):
+        single = df.simulate(df.with_params(base, **{key: x}))
+        np.testing.assert_allclose(batched[channel][i], single[channel], rtol=1e-12, atol=1e-12)
+
+
 def test_vmap_over_gains_equals_loop():
-    base = df.scenario("stiffness_slanted").replace(steps=500)
-    kps = jnp.array([5.0, 10.0, 40.0])
-    batched = jax.jit(jax.vmap(lambda kp: df.rollout(df.with_params(base, kp=kp))))(kps)
-    for i, kp in enumerate(kps):
-        single = df.simulate(df.with_params(base, kp=float(kp)))
-        np.testing.assert_allclose(batched["f_n"][i], single["f_n"], rtol=1e-12, atol=1e-12)
+    assert_vmap_equals_loop(df.scenario("stiffness_slanted").replace(steps=500), "kp", [5.0, 10.0, 40.0], "f_n")
 
 
 def test_vmap_over_surfaces_equals_loop():
-    base = df.scenario("stiffness_slanted").replace(steps=500)
-    angles = jnp.array([40.0, 45.0, 50.0])
-    batched = jax.jit(jax.vmap(lambda a: df.rollout(df.with_params(base, angle_deg=a))))(angles)
-    for i, a in enumerate(angles):
-        single = df.simulate(df.with_params(base, angle_deg=float(a)))
-        np.testing.assert_allclose(batched["v"][i], single["v"], rtol=1e-12, atol=1e-12)
+    assert_vmap_equals_loop(df.scenario("stiffness_slanted").replace(steps=500), "angle_deg", [40.0, 45.0, 50.0], "v")
     e_base = df.scenario("stiffness_ellipse").replace(steps=300)
     axes = jnp.array([[2.0, 1.0], [2.2, 1.1]])
     batched = jax.jit(jax.vmap(lambda ab: df.rollout(df.with_params(e_base, a=ab[0], b=ab[1]))))(axes)

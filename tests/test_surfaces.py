@@ -50,10 +50,8 @@ def test_ellipse_jdot_qdot_is_derivative_of_eq_11(q):
 
 def test_general_plane_normal_and_offset():
     p = df.plane(30.0, 1.5)
-    on_surface = p.point(0.7) if hasattr(p, "point") else None
     q = Vec2(1.5 * np.sin(np.pi / 6) + 0.7 * np.cos(np.pi / 6), -1.5 * np.cos(np.pi / 6) + 0.7 * np.sin(np.pi / 6))
     np.testing.assert_allclose(np.array(p.h(q)), [1.5, 0.7], atol=TOL)
-    assert on_surface is None or True
 
 
 def test_ellipse_inverse_tangent_coordinate():
