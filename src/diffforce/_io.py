@@ -54,8 +54,53 @@ def csv_text(columns: dict[str, np.ndarray]) -> str:
 
 def _cell(v):
     v = np.asarray(v).item()
+    if isinstance(v, bool):
+        return int(v)
     return repr(float(v)) if isinstance(v, float) else v
 
 
 def write_csv(path, columns: dict[str, np.ndarray]) -> None:
     atomic_write_text(path, csv_text(columns))
+
+
+# ---------------------------------------------------------------------------------------------
+# An append-only CSV log for long runs: each chunk of rows goes in with one write and an fsync, and
+# a run killed mid-write leaves at most one partial last line, which `complete_rows` cuts off.
+
+def csv_rows(columns: dict[str, np.ndarray]) -> str:
+    """The rows of csv_text, without its header."""
+    return csv_text(columns).split("\n", 1)[1]
+
+
+def append_text(path, text: str) -> None:
+    with open(path, "ab") as f:
+        f.write(text.encode())
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def complete_rows(path, header: list[str]) -> int:
+    """Number of complete data rows in the CSV log at path, cutting off a partial last line.
+
+    Raises ValueError when the file's header is not `header` (a log of another run).
+    """
+    path = Path(path)
+    data = path.read_bytes()
+    if not data.endswith(b"\n"):
+        cut = data.rfind(b"\n") + 1
+        with open(path, "r+b") as f:
+            f.truncate(cut)
+        data = data[:cut]
+    lines = data.decode().splitlines()
+    if not lines or lines[0].split(",") != header:
+        found = lines[0] if lines else "(empty)"
+        raise ValueError(f"{path}: header {found!r} does not match this run's columns {','.join(header)!r}")
+    return len(lines) - 1
+
+
+def read_csv(path) -> dict[str, np.ndarray]:
+    """A numeric CSV with a header as float columns (inf and nan allowed)."""
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    names, body = rows[0], np.array(rows[1:], dtype=float).reshape(-1, len(rows[0]))
+    return {n: body[:, i] for i, n in enumerate(names)}

@@ -7,6 +7,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)  # the command line computes in float64 (SPEC §4)
 
+import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from . import _io, metrics, plots  # noqa: E402
@@ -48,7 +49,7 @@ def configured(name: str, gains=None, overrides=None, duration=None, dt=None, co
     if dt is not None or duration is not None:
         dt = float(scn.dt) if dt is None else dt
         duration = scn.duration if duration is None else duration
-        scn = scn.replace(dt=np.asarray(dt), steps=steps_for(duration, dt))
+        scn = scn.replace(dt=jnp.asarray(dt, float), steps=steps_for(duration, dt))
     gains = gains or {}
     for key in gains:
         if key not in type(scn.gains)._fields:
@@ -142,6 +143,16 @@ def cmd_settling(args) -> None:
     print(f"wrote {Path(args.out) / 'settling.csv'} and {Path(args.out) / 'settling.png'}")
 
 
+def cmd_sweep(args) -> None:
+    from . import config, sweep
+    summary = sweep.run(config.load(args.config), args.out, resume=args.resume, chunk=args.chunk)
+    rate = summary["rollout_steps_per_s"]
+    print(f"{summary['scenario']}: {summary['rows']} rows ({summary['evaluated_rows']} evaluated now, from row "
+          f"{summary['resumed_at_row']}) in {summary['wall_s']:.1f} s on {len(summary['devices'])} device(s)"
+          + (f", {rate:.3g} rollout-steps/s" if rate else "") + f"; {summary['unstable_rows']} rows diverged")
+    print(f"wrote {Path(args.out) / 'sweep.csv'}" + "".join(f", {f}" for f in summary["figures"]))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="diffforce", description="Differentiable simulator of robot force control (Lewis, Dawson & Abdallah, ch. 9).")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -181,6 +192,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--check-fd", action="store_true", help="add a central finite-difference column dts_dke_fd")
     p.add_argument("--out", required=True)
     p.set_defaults(run=cmd_settling)
+
+    p = sub.add_parser("sweep", help="metrics over a grid or random sample of parameters, sharded over all devices")
+    p.add_argument("config", metavar="CONFIG.toml")
+    p.add_argument("--out", required=True, help="output folder (sweep.csv, sweep.json, figures)")
+    p.add_argument("--resume", action="store_true", help="continue the sweep in --out after its last complete row")
+    p.add_argument("--chunk", type=int, help="rows per chunk (default: the config's, else 4096); memory grows with it")
+    p.set_defaults(run=cmd_sweep)
     return parser
 
 

@@ -2,6 +2,7 @@
 import tomllib
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 
 from .scenarios import SCENARIOS, Scenario, parameter_names, scenario, steps_for, with_params
@@ -74,7 +75,7 @@ def base_scenario(cfg: dict) -> Scenario:
     dt = take(cfg, "dt", float, float(scn.dt))
     duration = take(cfg, "duration", float, scn.duration)
     try:
-        scn = scn.replace(dt=np.asarray(dt), steps=steps_for(duration, dt))
+        scn = scn.replace(dt=jnp.asarray(dt, float), steps=steps_for(duration, dt))
     except ValueError as err:
         raise ConfigError(f"config: {err}") from None
     fixed = take(cfg, "set", dict, {})

@@ -113,3 +113,122 @@ def plot_settling(curve, jump_after, scenario: str, channel: str, metric: str, k
     for a in (ax, ax_d):
         a.grid(alpha=0.3, which="both")
     save(fig, path)
+
+
+# ---------------------------------------------------------------------------------------------
+# Sweeps: heatmaps of a metric over two axes, small multiples over a third.
+
+PARAMETER_LABELS = {
+    "kp": "$k_p$ [N/m]", "kv": "$k_v$ [N s/m]", "kTp": "$k_{Tp}$ [1/s²]", "kTv": "$k_{Tv}$ [1/s]",
+    "kNp": "$k_{Np}$ [1/s²]", "kNv": "$k_{Nv}$ [1/s]", "k_e": "plant $k_e$ [N/m]", "k_e_model": "model $k_e$ [N/m]",
+    "angle_deg": "plane angle [°]", "offset": "plane offset [m]", "a": "semi-axis a [m]", "b": "semi-axis b [m]",
+    "m1": "$m_1$ [kg]", "m2": "$m_2$ [kg]", "b_e": "contact damping [N s/m]", "mu": "friction coefficient",
+}
+_METRIC_UNITS = {"settling_time": "s", "error_settling_time": "s", "rise_time": "s", "peak_time": "s", "overshoot": "%",
+                 "jump_margin": "of the band", "band_crossings": "count"}
+_CHANNEL_UNITS = {"position": "m", "force": "N"}
+
+
+def metric_label(column: str) -> str:
+    channel, metric = column.split("_", 1)
+    unit = _METRIC_UNITS.get(metric)
+    if unit is None:
+        base = _CHANNEL_UNITS[channel]
+        unit = {"ise": f"{base}² s", "iae": f"{base} s", "itae": f"{base} s²"}.get(metric, base)
+    return f"{channel} {metric.replace('_', ' ')} [{unit}]"
+
+
+def _is_log_spaced(v: np.ndarray) -> bool:
+    return len(v) > 2 and np.all(v > 0) and np.allclose(np.diff(np.log(v)), np.log(v[1] / v[0]), rtol=1e-6)
+
+
+def _edges(v: np.ndarray, log: bool) -> np.ndarray:
+    w = np.log(v) if log else v.astype(float)
+    if len(w) == 1:
+        w = np.array([w[0] - 0.5, w[0] + 0.5])
+        return np.exp(w) if log else w
+    mid = (w[1:] + w[:-1]) / 2
+    e = np.concatenate([[2 * w[0] - mid[0]], mid, [2 * w[-1] - mid[-1]]])
+    return np.exp(e) if log else e
+
+
+def plot_sweep(table: dict, sweep, spec: dict, path) -> None:
+    """One figure of a sweep: heatmaps (grid) or scatter plots (random samples) of spec['metric']
+    over spec['x'] × spec['y'], one panel per value of spec['facet']; cells that diverged are
+    hatched red, responses that never settle within the horizon grey."""
+    from matplotlib.colors import LogNorm, Normalize
+    from matplotlib.patches import Patch
+
+    x, y, metric, facet = spec["x"], spec["y"], spec["metric"], spec.get("facet")
+    keep = np.ones(len(table["row"]), bool)
+    axes = {a.name: a for a in sweep.axes}
+    for name, value in spec["at"].items():  # the nearest value the sweep has
+        have = np.unique(table[name])
+        keep &= table[name] == have[np.argmin(np.abs(have - value))]
+    facet_values = np.unique(table[facet][keep]) if facet else [None]
+    z_all = table[metric][keep]
+    finite = z_all[np.isfinite(z_all)]
+    log_color = spec.get("log_color", bool(finite.size and finite.min() > 0 and finite.max() > 20 * finite.min()))
+    if finite.size == 0:
+        norm = Normalize(0, 1)
+    elif log_color:
+        norm = LogNorm(max(finite.min(), 1e-12), finite.max())
+    else:
+        norm = Normalize(finite.min(), finite.max())
+
+    n = len(facet_values)
+    cols = min(n, 4)
+    rows = -(-n // cols)
+    fig, grid = plt.subplots(rows, cols, figsize=(3.6 * cols + 1.2, 3.4 * rows + 1.0), squeeze=False, sharex=True, sharey=True)
+    mappable = None
+    for k, fv in enumerate(facet_values):
+        ax = grid.flat[k]
+        sel = keep & (table[facet] == fv) if facet else keep
+        xv, yv, zv, stable = table[x][sel], table[y][sel], table[metric][sel], table["stable"][sel] == 1
+        if sweep.samples is None:
+            xs, ys = np.unique(xv), np.unique(yv)
+            xlog, ylog = _is_log_spaced(axes[x].values), _is_log_spaced(axes[y].values)
+            shape = (len(ys), len(xs))
+            index = (np.searchsorted(ys, yv), np.searchsorted(xs, xv))
+            z = np.full(shape, np.nan)
+            z[index] = zv
+            bad = np.zeros(shape, bool)
+            bad[index] = ~stable
+            never = np.zeros(shape, bool)
+            never[index] = stable & np.isinf(zv)
+            xe, ye = _edges(xs, xlog), _edges(ys, ylog)
+            mappable = ax.pcolormesh(xe, ye, np.ma.masked_invalid(z), norm=norm, cmap="viridis", shading="flat")
+            ax.pcolormesh(xe, ye, np.ma.masked_where(~never, never.astype(float)), cmap="Greys", vmin=0, vmax=2.5, shading="flat")
+            ax.pcolor(xe, ye, np.ma.masked_where(~bad, bad.astype(float)), cmap="Reds", vmin=0, vmax=1.2,
+                      hatch="xx", edgecolor="darkred", lw=0, shading="flat")
+            ax.set_xscale("log" if xlog else "linear")
+            ax.set_yscale("log" if ylog else "linear")
+        else:
+            ok = stable & np.isfinite(zv)
+            mappable = ax.scatter(xv[ok], yv[ok], c=zv[ok], norm=norm, cmap="viridis", s=6)
+            ax.scatter(xv[stable & np.isinf(zv)], yv[stable & np.isinf(zv)], c="0.6", s=6)
+            ax.scatter(xv[~stable], yv[~stable], c="red", marker="x", s=10)
+            for name, setter in ((x, ax.set_xscale), (y, ax.set_yscale)):
+                if axes[name].log:
+                    setter("log")
+        if facet:
+            ax.set_title(f"{PARAMETER_LABELS.get(facet, facet).split(' [')[0]} = {fv:g}", fontsize=9)
+        if k % cols == 0:
+            ax.set_ylabel(PARAMETER_LABELS.get(y, y))
+        if k // cols == rows - 1:
+            ax.set_xlabel(PARAMETER_LABELS.get(x, x))
+    for ax in grid.flat[n:]:
+        ax.set_visible(False)
+    fixed = ", ".join(f"{k} = {v:g}" for k, v in spec["at"].items())
+    title = spec.get("title") or f"{sweep.base.name}: {metric_label(metric)}"
+    fig.suptitle(title + (f" ({fixed})" if fixed else ""), fontsize=11)
+    fig.tight_layout(rect=(0, 0.06, 0.9, 1))
+    cax = fig.add_axes((0.91, 0.15, 0.015, 0.7))
+    fig.colorbar(mappable, cax=cax, label=metric_label(metric))
+    horizon = sweep.base.steps * float(sweep.base.dt)
+    fig.legend(handles=[Patch(facecolor="0.75", label=f"never settles within {horizon:g} s"),
+                        Patch(facecolor="mistyrose", edgecolor="darkred", hatch="xx", label="diverged (unstable)")],
+               loc="lower left", ncol=2, fontsize=8, frameon=False, bbox_to_anchor=(0.01, 0.0))
+    stamp(fig)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)

@@ -33,6 +33,13 @@ class Reducer(NamedTuple):
     finalize: Callable[[Any], Any]
 
 
+def combine(**reducers: Reducer) -> Reducer:
+    """One reducer running several side by side in the same rollout; finalises to a dict by name."""
+    return Reducer(lambda s0: {k: r.init(s0) for k, r in reducers.items()},
+                   lambda acc, s, w: {k: r.update(acc[k], s, w) for k, r in reducers.items()},
+                   lambda acc: {k: r.finalize(acc[k]) for k, r in reducers.items()})
+
+
 def inverse_mass(scn: Scenario) -> Vec2:
     """Diagonal of M⁻¹ [1/kg]. Computed once per rollout: a division by a traced value inside the
     time step splits XLA's fused kernel (measured 7× slower than multiplying by the reciprocal)."""

@@ -252,8 +252,11 @@ def _require(name, value, ok, allowed):
     return v
 
 
-def check(scn: Scenario) -> Scenario:
-    """Raise ValueError naming the parameter, its value and what is allowed; return scn."""
+def check(scn: Scenario, step_size: bool = True) -> Scenario:
+    """Raise ValueError naming the parameter, its value and what is allowed; return scn.
+
+    step_size=False skips the step-size rule (sweeps report it per row instead, as `dt_ok`).
+    """
     if scn.integrator not in INTEGRATORS:
         raise ValueError(f"integrator={scn.integrator!r} is not one of {INTEGRATORS}")
     if scn.control not in CONTROL_TIMINGS:
@@ -293,7 +296,8 @@ def check(scn: Scenario) -> Scenario:
         rule, allowed = (positive, "> 0 (u_d = u_e + f_d/kp)") if name == "kp" else (nonneg, ">= 0")
         _require(name, getattr(scn.gains, name), rule, allowed)
 
-    _check_step_size(scn, dt)
+    if step_size:
+        _check_step_size(scn, dt)
     q0 = _concrete(scn.q0)
     if q0 is not None:
         for who, surface in (("plant", scn.plant.surface), ("model", scn.model.surface)):
@@ -307,23 +311,32 @@ def check(scn: Scenario) -> Scenario:
     return scn
 
 
+def step_rate(scn: Scenario) -> Array:
+    """The stiffest closed-loop rate times the integrator step, max(sqrt(k/m), b/m)·dt/substeps; jittable.
+
+    The step is stable and accurate while this stays below STABLE_STEP[scn.integrator]. Stiffness
+    control adds k_p to the spring k_e; Table 9.3.1 closes its loops at the gains times m1, the
+    force loop scaled by the model's k_e error.
+    """
+    k_e, b_e, arm = scn.plant.contact.k_e, scn.plant.contact.damping, scn.plant.arm
+    b_e = jnp.zeros_like(k_e) if b_e is None else b_e
+    g = scn.gains
+    if isinstance(g, StiffnessGains):
+        stiff, damp = k_e + g.kp, b_e + g.kv
+    else:
+        ratio = k_e / scn.model.k_e
+        stiff = arm.m1 * jnp.maximum(g.kTp, ratio * g.kNp) + k_e
+        damp = arm.m1 * jnp.maximum(g.kTv, ratio * g.kNv) + b_e
+    m = jnp.minimum(arm.m1, arm.m1 + arm.m2)
+    return jnp.maximum(jnp.sqrt(stiff / m), damp / m) * scn.dt / scn.substeps
+
+
 def _check_step_size(scn: Scenario, dt):
-    b_e = scn.plant.contact.damping if scn.plant.contact.damping is not None else jnp.zeros(())
-    values = [_concrete(x) for x in (scn.plant.contact.k_e, scn.model.k_e, b_e,
-                                     scn.plant.arm.m1, scn.plant.arm.m2, *scn.gains)]
-    if dt is None or any(v is None for v in values):
+    if dt is None:
         return
-    k_e, k_model, b_e, m1, m2, *gains = (np.asarray(v, float) for v in values)
-    g = dict(zip(type(scn.gains)._fields, gains))
-    if isinstance(scn.gains, StiffnessGains):
-        stiff, damp = k_e + g["kp"], b_e + g["kv"]
-    else:  # closed-loop rates of Table 9.3.1, the force loop scaled by the model's k_e error
-        ratio = k_e / k_model
-        stiff, damp = m1 * np.maximum(g["kTp"], ratio * g["kNp"]) + k_e, m1 * np.maximum(g["kTv"], ratio * g["kNv"]) + b_e
-    h = dt / scn.substeps
-    rate = np.maximum(np.sqrt(stiff / np.minimum(m1, m1 + m2)), damp / np.minimum(m1, m1 + m2)) * h
+    rate = _concrete(step_rate(scn))
     limit = STABLE_STEP[scn.integrator]
-    if np.any(rate > limit):
+    if rate is not None and np.any(rate > limit):
         worst = float(np.max(rate))
         need = int(np.ceil(scn.substeps * worst / limit))
         raise ValueError(f"dt={float(np.max(dt))!r} s is too large for the stiffest mode: sqrt((k_e + k_p)/m)·dt/substeps = "

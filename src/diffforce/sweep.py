@@ -1,0 +1,362 @@
+"""Parameter studies: vmapped, chunked, resumable sweeps sharded over every JAX device.
+
+A sweep evaluates a grid (the Cartesian product of its axes) or a seeded random sample of
+parameter combinations. Each row is one scenario with its axis values; its metrics are reduced
+inside the rollout's scan (no per-step storage), so memory grows with the chunk size, not with the
+horizon or the number of rows. Chunks are laid out over a one-axis device mesh with `shard_map`:
+the same code runs on one CPU, on every GPU of a host, or, after `jax.distributed.initialize()`, on
+every device of several hosts. Each finished chunk is appended to sweep.csv with one write and an
+fsync, so a killed sweep loses at most the chunk in flight and `--resume` continues after the last
+complete row.
+"""
+import dataclasses
+import hashlib
+import json
+import math
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import NamedSharding, PartitionSpec
+from tqdm import tqdm
+
+from . import _io, config as cfglib, metrics
+from .config import ConfigError, take
+from .rollouts import combine, rollout
+from .scenarios import STABLE_STEP, Scenario, check, parameter_names, step_rate, with_params
+
+# Metrics of each channel written by default, and those that may be asked for as well.
+DEFAULT_METRICS = ("settling_time", "error_settling_time", "overshoot", "peak", "final", "steady_state_error", "ise")
+METRICS = (*DEFAULT_METRICS, "rise_time", "peak_time", "iae", "itae", "jump_margin", "band_crossings")
+TARGETS = ("final", "reference")
+MESH_AXIS = "rows"
+
+
+@dataclasses.dataclass(frozen=True)
+class Axis:
+    """One swept parameter: discrete values, or a continuous range (random samples only)."""
+
+    name: str
+    values: np.ndarray | None = None  # grid values
+    low: float | None = None  # continuous range [low, high]
+    high: float | None = None
+    log: bool = False  # log-uniform rather than uniform
+
+    def __len__(self) -> int:
+        return len(self.values)
+
+    @property
+    def extremes(self) -> np.ndarray:
+        """The values that bound this axis (for eager validation)."""
+        return self.values if self.values is not None else np.array([self.low, self.high])
+
+    def draw(self, u: np.ndarray) -> np.ndarray:
+        """Map uniform samples u in [0, 1) to this axis."""
+        if self.values is not None:
+            return self.values[np.minimum((u * len(self.values)).astype(np.int64), len(self.values) - 1)]
+        if self.log:
+            return np.exp(np.log(self.low) + u * (np.log(self.high) - np.log(self.low)))
+        return self.low + u * (self.high - self.low)
+
+
+@dataclasses.dataclass(frozen=True)
+class Sweep:
+    """A parameter study: base scenario, axes, what to measure and how to chunk it."""
+
+    base: Scenario
+    axes: tuple[Axis, ...]
+    pinned: dict  # model parameters held fixed while axes move the plant ([set] NAME_model)
+    samples: int | None = None  # None: the Cartesian product of the axes; else this many random rows
+    seed: int = 0
+    metrics: tuple[str, ...] = DEFAULT_METRICS
+    target: str = "final"  # settling band around the last sample ("final") or the reference's end value
+    threshold: float = 0.02
+    tolerance: float = 0.01
+    chunk: int = 4096
+    figures: tuple[dict, ...] = ()
+
+    @property
+    def names(self) -> list[str]:
+        return [a.name for a in self.axes]
+
+    @property
+    def n_rows(self) -> int:
+        return self.samples if self.samples is not None else math.prod(len(a) for a in self.axes)
+
+    @property
+    def passes(self) -> int:
+        """Rollouts per row: a first one finds y_final when the band is around the last sample."""
+        return 2 if self.target == "final" else 1
+
+    @property
+    def columns(self) -> list[str]:
+        metric_columns = [f"{c}_{m}" for c in metrics.CHANNELS for m in self.metrics]
+        return ["row", *self.names, *metric_columns, "stable", "dt_ok"]
+
+    def parameters(self, start: int, stop: int) -> np.ndarray:
+        """(stop - start, n_axes) parameter values of rows start..stop-1.
+
+        Grid rows run through the product with the last axis fastest. Random rows draw from
+        counter-based keys fold_in(seed, row), so a row's values depend on neither the chunk size
+        nor the device count.
+        """
+        rows = np.arange(start, stop)
+        if self.samples is None:
+            index = np.unravel_index(rows, [len(a) for a in self.axes])
+            return np.stack([a.values[i] for a, i in zip(self.axes, index)], axis=1)
+        key = jax.random.key(self.seed)
+        u = np.asarray(jax.vmap(lambda r: jax.random.uniform(jax.random.fold_in(key, r), (len(self.axes),)))(rows))
+        return np.stack([a.draw(u[:, i]) for i, a in enumerate(self.axes)], axis=1)
+
+    def scenario(self, values) -> Scenario:
+        """The scenario of one row: axis values (n_axes,) on the base, pinned model values kept."""
+        return with_params(self.base, **{n: values[i] for i, n in enumerate(self.names)}, **self.pinned)
+
+    def row_metrics(self, values) -> dict:
+        """Metrics of one row; pure and jittable. Unused metrics cost nothing: the scan drops them."""
+        scn = self.scenario(values)
+        channels = tuple(metrics.CHANNELS)
+        if self.target == "final":
+            targets = rollout(scn, combine(**{c: metrics.final_value(c) for c in channels}))
+        else:
+            end = scn.dt * scn.steps
+            targets = {"position": scn.reference.position(end), "force": scn.reference.force(end)}
+        reducers = {c: metrics.step_metrics(c, metrics.spec(targets[c], self.threshold, self.tolerance, scn.q0))
+                    for c in channels}
+        result = rollout(scn, combine(**reducers))
+        out = {f"{c}_{m}": result[c][m] for c in channels for m in self.metrics}
+        out["stable"] = result["force"]["stable"]
+        out["dt_ok"] = step_rate(scn) <= STABLE_STEP[scn.integrator]
+        return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Config
+
+def _axis(name: str, spec, random: bool) -> Axis:
+    where = f"[axes] {name}"
+    if isinstance(spec, dict) and len(spec) == 1 and next(iter(spec)) in ("uniform", "loguniform"):
+        (how, args), = spec.items()
+        if not random:
+            raise ConfigError(f"{where}: {how} ranges need random sampling ([sample] n = ...); a grid needs a list, linear or log")
+        if not (isinstance(args, list) and len(args) == 2 and all(isinstance(v, int | float) for v in args) and args[0] < args[1]):
+            raise ConfigError(f"{where}: {how} = {args!r} must be [lo, hi] with lo < hi")
+        if how == "loguniform" and args[0] <= 0:
+            raise ConfigError(f"{where}: loguniform = {args!r} needs lo > 0")
+        return Axis(name, low=float(args[0]), high=float(args[1]), log=how == "loguniform")
+    return Axis(name, values=cfglib.values_of(spec, where))
+
+
+def sweep_from_config(cfg: dict) -> Sweep:
+    """A Sweep from a parsed TOML config; ConfigError names a bad key."""
+    cfglib.check_keys(cfg, ("sweep", "scenario", "duration", "dt", "control", "delay", "substeps", "set", "axes",
+                            "sample", "metrics", "chunk", "figure"), "config")
+    base = cfglib.base_scenario(cfg)
+    try:
+        check(base)
+    except ValueError as err:
+        raise ConfigError(f"config: the base scenario is invalid: {err}") from None
+    fixed = take(cfg, "set", dict, {})
+    pinned = {k: float(v) for k, v in fixed.items() if k.endswith("_model")}
+
+    sample = take(cfg, "sample", dict, None)
+    samples, seed = None, 0
+    if sample is not None:
+        cfglib.check_keys(sample, ("n", "seed"), "[sample]")
+        samples, seed = take(sample, "n", int, where="[sample]"), take(sample, "seed", int, 0, "[sample]")
+        if samples < 1:
+            raise ConfigError(f"[sample]: key 'n' = {samples!r} must be a positive number of rows")
+
+    axes_cfg = take(cfg, "axes", dict)
+    if not axes_cfg:
+        raise ConfigError("[axes]: name at least one parameter to sweep")
+    cfglib.check_keys(axes_cfg, parameter_names(base), "[axes]")
+    axes = tuple(_axis(name, spec, samples is not None) for name, spec in axes_cfg.items())
+    overlap = [a.name for a in axes if a.name in pinned]
+    if overlap:
+        raise ConfigError(f"[axes]: {overlap[0]!r} is also fixed in [set]")
+
+    m_cfg = take(cfg, "metrics", dict, {})
+    cfglib.check_keys(m_cfg, ("names", "target", "threshold", "tolerance"), "[metrics]")
+    names = tuple(take(m_cfg, "names", list, list(DEFAULT_METRICS), "[metrics]"))
+    for n in names:
+        if n not in METRICS:
+            raise ConfigError(f"[metrics]: {n!r} in key 'names' is not one of {', '.join(METRICS)}")
+    target = take(m_cfg, "target", str, "final", "[metrics]")
+    if target not in TARGETS:
+        raise ConfigError(f"[metrics]: key 'target' = {target!r} is not one of {', '.join(TARGETS)}")
+    threshold = take(m_cfg, "threshold", float, 0.02, "[metrics]")
+    tolerance = take(m_cfg, "tolerance", float, 0.01, "[metrics]")
+    for key, value in (("threshold", threshold), ("tolerance", tolerance)):
+        if not value > 0:
+            raise ConfigError(f"[metrics]: key {key!r} = {value!r} must be > 0")
+    chunk = take(cfg, "chunk", int, 4096)
+    if chunk < 1:
+        raise ConfigError(f"config: key 'chunk' = {chunk!r} must be a positive number of rows")
+
+    sweep = Sweep(base, axes, pinned, samples, seed, names, target, threshold, tolerance, chunk,
+                  tuple(_figure_spec(f, i, axes, names) for i, f in enumerate(take(cfg, "figure", list, []))))
+    _validate_axes(sweep)
+    return sweep
+
+
+def _validate_axes(sweep: Sweep) -> None:
+    """Check every axis value on the base scenario (SPEC §9), so a bad value fails before the run.
+
+    The step-size rule depends on combinations (k_e with k_p, say): it is not raised here but
+    reported per row as `dt_ok`, beside `stable`, which says whether the rollout stayed finite.
+    """
+    for i, axis in enumerate(sweep.axes):
+        for v in axis.extremes:
+            values = np.array([a.extremes[0] if j != i else v for j, a in enumerate(sweep.axes)])
+            try:
+                check(sweep.scenario(values), step_size=False)
+            except ValueError as err:
+                raise ConfigError(f"[axes] {axis.name} = {float(v)!r}: {err}") from None
+
+
+FIGURE_KEYS = ("x", "y", "metric", "facet", "at", "log_color", "title", "file")
+
+
+def _figure_spec(spec: dict, i: int, axes, names) -> dict:
+    where = f"[[figure]] #{i + 1}"
+    cfglib.check_keys(spec, FIGURE_KEYS, where)
+    axis_names = [a.name for a in axes]
+    for key in ("x", "y", "facet"):
+        if key in spec and take(spec, key, str, where=where) not in axis_names:
+            raise ConfigError(f"{where}: key {key!r} = {spec[key]!r} is not one of the axes {', '.join(axis_names)}")
+    take(spec, "x", str, where=where), take(spec, "y", str, where=where)
+    metric = take(spec, "metric", str, where=where)
+    allowed = [f"{c}_{m}" for c in metrics.CHANNELS for m in names]
+    if metric not in allowed:
+        raise ConfigError(f"{where}: key 'metric' = {metric!r} is not a column of this sweep; allowed: {', '.join(allowed)}")
+    at = take(spec, "at", dict, {}, where)
+    cfglib.check_keys(at, axis_names, f"{where} at")
+    used = {spec["x"], spec["y"], spec.get("facet"), *at}
+    free = [a.name for a in axes if a.name not in used and a.values is not None and len(a.values) > 1]
+    if free:
+        raise ConfigError(f"{where}: axis {free[0]!r} is neither x, y nor facet: fix it with at = {{{free[0]} = VALUE}}")
+    return {**spec, "at": {k: take(at, k, float, where=f"{where} at") for k in at},
+            "file": take(spec, "file", str, f"sweep_{i + 1}_{metric}.png", where)}
+
+
+def config_digest(cfg: dict) -> str:
+    return hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:16]
+
+
+# ---------------------------------------------------------------------------------------------
+# Evaluation over a device mesh
+
+def mesh() -> jax.sharding.Mesh:
+    """A one-axis mesh over every device of every process."""
+    return jax.make_mesh((jax.device_count(),), (MESH_AXIS,))
+
+
+def evaluator(sweep: Sweep, device_mesh: jax.sharding.Mesh):
+    """jit(values (B, n_axes) -> {column: (B,)}) with the rows split over the mesh's devices.
+
+    check_vma=False: the controller's Jᵀ comes from jax.vjp of h, whose cotangent type check does
+    not yet see through the per-device (varying) batch; the computation has no collectives.
+    """
+    rows = PartitionSpec(MESH_AXIS)
+    body = jax.shard_map(jax.vmap(sweep.row_metrics), mesh=device_mesh, in_specs=rows, out_specs=rows, check_vma=False)
+    return jax.jit(body)
+
+
+def _on_mesh(values: np.ndarray, sharding: NamedSharding) -> jax.Array:
+    """A global array from host values that every process holds alike (each places its own shards)."""
+    return jax.make_array_from_callback(values.shape, sharding, lambda index: values[index])
+
+
+def _to_host(tree) -> dict[str, np.ndarray]:
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+        tree = multihost_utils.process_allgather(tree, tiled=True)
+    return {k: np.asarray(v) for k, v in tree.items()}
+
+
+def run_chunks(sweep: Sweep, start: int = 0, on_chunk=None, progress: bool = True, device_mesh=None):
+    """Evaluate rows start..n_rows-1 chunk by chunk; call on_chunk(columns) after each.
+
+    Rows that diverged (stable = 0) keep their parameters and flags, with NaN metrics: they never
+    stop the sweep, and rows are independent lanes of the vmap, so they never touch other rows.
+    Returns (rows evaluated, seconds).
+    """
+    device_mesh = device_mesh or mesh()
+    n_dev = device_mesh.size
+    chunk = -(-min(sweep.chunk, max(sweep.n_rows, 1)) // n_dev) * n_dev  # whole rows per device
+    sharding = NamedSharding(device_mesh, PartitionSpec(MESH_AXIS))
+    evaluate = evaluator(sweep, device_mesh)
+    bar = tqdm(total=sweep.n_rows, initial=start, unit="rollout", unit_scale=True, dynamic_ncols=True,
+               disable=not progress or jax.process_index() != 0, desc=f"sweep {sweep.base.name}")
+    t0, done = time.perf_counter(), 0
+    for lo in range(start, sweep.n_rows, chunk):
+        hi = min(lo + chunk, sweep.n_rows)
+        values = sweep.parameters(lo, hi)
+        padded = np.concatenate([values, np.repeat(values[-1:], chunk - len(values), axis=0)])  # same shape: no recompile
+        out = {k: v[: hi - lo] for k, v in _to_host(evaluate(_on_mesh(padded, sharding))).items()}
+        stable = out["stable"].astype(bool)
+        columns = {"row": np.arange(lo, hi), **{n: values[:, i] for i, n in enumerate(sweep.names)}}
+        for k in sweep.columns[1 + len(sweep.names):]:
+            v = out[k]
+            columns[k] = v.astype(np.int64) if v.dtype == bool else np.where(stable, v, np.nan)
+        if on_chunk is not None:
+            on_chunk(columns)
+        done += hi - lo
+        elapsed = time.perf_counter() - t0
+        bar.set_postfix_str(f"{done * sweep.passes * sweep.base.steps / elapsed:.3g} rollout-steps/s", refresh=False)
+        bar.update(hi - lo)
+    bar.close()
+    return done, time.perf_counter() - t0
+
+
+# ---------------------------------------------------------------------------------------------
+# The command
+
+def run(cfg: dict, out, resume: bool = False, chunk: int | None = None, progress: bool = True) -> dict:
+    """Run (or resume) the sweep of a config into out/: sweep.csv, sweep.json and its figures."""
+    sweep = sweep_from_config(cfg)
+    if chunk is not None:
+        if chunk < 1:
+            raise ConfigError(f"--chunk={chunk!r} must be a positive number of rows")
+        sweep = dataclasses.replace(sweep, chunk=chunk)
+    out = Path(out)
+    csv_path, meta_path = out / "sweep.csv", out / "sweep.json"
+    digest = config_digest(cfg)
+    writer = jax.process_index() == 0
+    start = 0
+    if csv_path.exists() and csv_path.stat().st_size > 0:
+        if not resume:
+            raise ValueError(f"{csv_path} exists: pass --resume to continue that sweep, or choose another --out")
+        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+        if meta.get("config_digest") != digest:
+            raise ValueError(f"{csv_path} was written by another config (digest {meta.get('config_digest')!r}, "
+                             f"this one {digest!r}): choose another --out")
+        start = _io.complete_rows(csv_path, sweep.columns)
+    elif writer:
+        _io.atomic_write_text(csv_path, ",".join(sweep.columns) + "\n")
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+        start = int(multihost_utils.broadcast_one_to_all(np.int64(start)))
+
+    meta = {"config": cfg, "config_digest": digest, "scenario": sweep.base.name, "rows": sweep.n_rows,
+            "columns": sweep.columns, "passes": sweep.passes, "steps": sweep.base.steps,
+            "devices": [str(d) for d in jax.devices()], "versions": {"jax": jax.__version__, "numpy": np.__version__}}
+    if writer:
+        _io.write_json(meta_path, {**meta, "complete": start >= sweep.n_rows})
+    append = (lambda cols: _io.append_text(csv_path, _io.csv_rows(cols))) if writer else None
+    evaluated, seconds = run_chunks(sweep, start, append, progress)
+
+    summary = {**meta, "complete": True, "resumed_at_row": start, "evaluated_rows": evaluated, "wall_s": seconds,
+               "rollout_steps_per_s": evaluated * sweep.passes * sweep.base.steps / seconds if evaluated else None}
+    if writer:
+        table = _io.read_csv(csv_path)
+        summary["unstable_rows"] = int(np.sum(table["stable"] == 0))
+        summary["figures"] = [str(out / f["file"]) for f in sweep.figures]
+        from . import plots
+        for fig in sweep.figures:
+            plots.plot_sweep(table, sweep, fig, out / fig["file"])
+        _io.write_json(meta_path, summary)
+    return summary
