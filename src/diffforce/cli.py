@@ -1,9 +1,16 @@
 """The `diffforce` command line (SPEC §7)."""
 import argparse
+import os
 import sys
 from pathlib import Path
 
-import jax
+# One XLA CPU device per core, so that `sweep` shards its rows over all of them (a single CPU device
+# leaves most of the second core idle). Only where the user has not chosen; the other commands run
+# on one device as before, and on GPU or TPU hosts the accelerators are the devices.
+if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={len(os.sched_getaffinity(0))}".strip()
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)  # the command line computes in float64 (SPEC §4)
 
@@ -148,7 +155,7 @@ def cmd_sweep(args) -> None:
     summary = sweep.run(config.load(args.config), args.out, resume=args.resume, chunk=args.chunk)
     rate = summary["rollout_steps_per_s"]
     print(f"{summary['scenario']}: {summary['rows']} rows ({summary['evaluated_rows']} evaluated now, from row "
-          f"{summary['resumed_at_row']}) in {summary['wall_s']:.1f} s on {len(summary['devices'])} device(s)"
+          f"{summary['resumed_at_row']}) in {summary['wall_s']:.1f} s (+ {summary['compile_s']:.1f} s compile) on {len(summary['devices'])} device(s)"
           + (f", {rate:.3g} rollout-steps/s" if rate else "") + f"; {summary['unstable_rows']} rows diverged")
     print(f"wrote {Path(args.out) / 'sweep.csv'}" + "".join(f", {f}" for f in summary["figures"]))
 

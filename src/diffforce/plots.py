@@ -155,7 +155,8 @@ def _edges(v: np.ndarray, log: bool) -> np.ndarray:
 def plot_sweep(table: dict, sweep, spec: dict, path) -> None:
     """One figure of a sweep: heatmaps (grid) or scatter plots (random samples) of spec['metric']
     over spec['x'] × spec['y'], one panel per value of spec['facet']; cells that diverged are
-    hatched red, responses that never settle within the horizon grey."""
+    hatched red. For settling times, responses still outside the band after 95 % of the horizon
+    are grey: with the band around the last sample they settle by definition at the very end."""
     from matplotlib.colors import LogNorm, Normalize
     from matplotlib.patches import Patch
 
@@ -166,18 +167,25 @@ def plot_sweep(table: dict, sweep, spec: dict, path) -> None:
         have = np.unique(table[name])
         keep &= table[name] == have[np.argmin(np.abs(have - value))]
     facet_values = np.unique(table[facet][keep]) if facet else [None]
+    horizon = sweep.base.steps * float(sweep.base.dt)
+    late = 0.95 * horizon if metric.endswith("settling_time") else np.inf
     z_all = table[metric][keep]
+    z_all = np.where(z_all > late, np.inf, z_all)
     finite = z_all[np.isfinite(z_all)]
+    # Times below one sample period show as "at once" (0 when the band is never left).
+    floor = float(sweep.base.dt) if metric.endswith("_time") else None
+    if floor is not None:
+        finite = np.maximum(finite, floor)
     log_color = spec.get("log_color", bool(finite.size and finite.min() > 0 and finite.max() > 20 * finite.min()))
     if finite.size == 0:
         norm = Normalize(0, 1)
     elif log_color:
-        norm = LogNorm(max(finite.min(), 1e-12), finite.max())
+        norm = LogNorm(max(finite.min(), 1e-12), finite.max(), clip=True)
     else:
         norm = Normalize(finite.min(), finite.max())
 
     n = len(facet_values)
-    cols = min(n, 4)
+    cols = 2 if n == 4 else min(n, 3)
     rows = -(-n // cols)
     fig, grid = plt.subplots(rows, cols, figsize=(3.6 * cols + 1.2, 3.4 * rows + 1.0), squeeze=False, sharex=True, sharey=True)
     mappable = None
@@ -185,6 +193,10 @@ def plot_sweep(table: dict, sweep, spec: dict, path) -> None:
         ax = grid.flat[k]
         sel = keep & (table[facet] == fv) if facet else keep
         xv, yv, zv, stable = table[x][sel], table[y][sel], table[metric][sel], table["stable"][sel] == 1
+        zv = np.where(zv > late, np.inf, zv)
+        if floor is not None:
+            zv = np.maximum(zv, floor)
+        risky = table["dt_ok"][sel] == 0
         if sweep.samples is None:
             xs, ys = np.unique(xv), np.unique(yv)
             xlog, ylog = _is_log_spaced(axes[x].values), _is_log_spaced(axes[y].values)
@@ -196,11 +208,16 @@ def plot_sweep(table: dict, sweep, spec: dict, path) -> None:
             bad[index] = ~stable
             never = np.zeros(shape, bool)
             never[index] = stable & np.isinf(zv)
+            over = np.zeros(shape)
+            over[index] = risky
             xe, ye = _edges(xs, xlog), _edges(ys, ylog)
             mappable = ax.pcolormesh(xe, ye, np.ma.masked_invalid(z), norm=norm, cmap="viridis", shading="flat")
             ax.pcolormesh(xe, ye, np.ma.masked_where(~never, never.astype(float)), cmap="Greys", vmin=0, vmax=2.5, shading="flat")
             ax.pcolor(xe, ye, np.ma.masked_where(~bad, bad.astype(float)), cmap="Reds", vmin=0, vmax=1.2,
                       hatch="xx", edgecolor="darkred", lw=0, shading="flat")
+            if over.any():
+                ax.contourf(xs, ys, over, levels=[0.5, 1.5], colors="none", hatches=[".."])
+                ax.contour(xs, ys, over, levels=[0.5], colors="k", linewidths=0.8, linestyles="--")
             ax.set_xscale("log" if xlog else "linear")
             ax.set_yscale("log" if ylog else "linear")
         else:
@@ -208,6 +225,7 @@ def plot_sweep(table: dict, sweep, spec: dict, path) -> None:
             mappable = ax.scatter(xv[ok], yv[ok], c=zv[ok], norm=norm, cmap="viridis", s=6)
             ax.scatter(xv[stable & np.isinf(zv)], yv[stable & np.isinf(zv)], c="0.6", s=6)
             ax.scatter(xv[~stable], yv[~stable], c="red", marker="x", s=10)
+            ax.scatter(xv[risky & stable], yv[risky & stable], facecolors="none", edgecolors="k", s=12, lw=0.5)
             for name, setter in ((x, ax.set_xscale), (y, ax.set_yscale)):
                 if axes[name].log:
                     setter("log")
@@ -222,13 +240,13 @@ def plot_sweep(table: dict, sweep, spec: dict, path) -> None:
     fixed = ", ".join(f"{k} = {v:g}" for k, v in spec["at"].items())
     title = spec.get("title") or f"{sweep.base.name}: {metric_label(metric)}"
     fig.suptitle(title + (f" ({fixed})" if fixed else ""), fontsize=11)
-    fig.tight_layout(rect=(0, 0.06, 0.9, 1))
-    cax = fig.add_axes((0.91, 0.15, 0.015, 0.7))
+    fig.tight_layout(rect=(0, 0.06, 0.86, 1))
+    cax = fig.add_axes((0.88, 0.15, 0.015, 0.7))
     fig.colorbar(mappable, cax=cax, label=metric_label(metric))
-    horizon = sweep.base.steps * float(sweep.base.dt)
-    fig.legend(handles=[Patch(facecolor="0.75", label=f"never settles within {horizon:g} s"),
-                        Patch(facecolor="mistyrose", edgecolor="darkred", hatch="xx", label="diverged (unstable)")],
-               loc="lower left", ncol=2, fontsize=8, frameon=False, bbox_to_anchor=(0.01, 0.0))
+    fig.legend(handles=[Patch(facecolor="0.75", label=f"not settled by {0.95 * horizon:g} s (95 % of the horizon)"),
+                        Patch(facecolor="mistyrose", edgecolor="darkred", hatch="xx", label="diverged"),
+                        Patch(facecolor="white", edgecolor="k", ls="--", hatch="..", label="dt beyond the step-size rule (dt_ok = 0)")],
+               loc="lower left", ncol=3, fontsize=7.5, frameon=False, bbox_to_anchor=(0.0, 0.015))
     stamp(fig)
     fig.savefig(path, dpi=130)
     plt.close(fig)

@@ -277,25 +277,30 @@ def _to_host(tree) -> dict[str, np.ndarray]:
     return {k: np.asarray(v) for k, v in tree.items()}
 
 
-def run_chunks(sweep: Sweep, start: int = 0, on_chunk=None, progress: bool = True, device_mesh=None):
+def run_chunks(sweep: Sweep, start: int = 0, on_chunk=None, progress: bool = True, device_mesh=None) -> dict:
     """Evaluate rows start..n_rows-1 chunk by chunk; call on_chunk(columns) after each.
 
     Rows that diverged (stable = 0) keep their parameters and flags, with NaN metrics: they never
     stop the sweep, and rows are independent lanes of the vmap, so they never touch other rows.
-    Returns (rows evaluated, seconds).
+    Returns the rows evaluated, the compile time and the run time [s] (compile excluded).
     """
+    if start >= sweep.n_rows:
+        return {"rows": 0, "compile_s": 0.0, "run_s": 0.0, "chunk": 0}
     device_mesh = device_mesh or mesh()
     n_dev = device_mesh.size
-    chunk = -(-min(sweep.chunk, max(sweep.n_rows, 1)) // n_dev) * n_dev  # whole rows per device
+    chunk = -(-min(sweep.chunk, sweep.n_rows - start) // n_dev) * n_dev  # whole rows per device
     sharding = NamedSharding(device_mesh, PartitionSpec(MESH_AXIS))
-    evaluate = evaluator(sweep, device_mesh)
+    t0 = time.perf_counter()
+    shape = jax.ShapeDtypeStruct((chunk, len(sweep.axes)), jnp.result_type(float), sharding=sharding)
+    evaluate = evaluator(sweep, device_mesh).lower(shape).compile()  # one shape for every chunk: one compile
+    compile_s = time.perf_counter() - t0
     bar = tqdm(total=sweep.n_rows, initial=start, unit="rollout", unit_scale=True, dynamic_ncols=True,
                disable=not progress or jax.process_index() != 0, desc=f"sweep {sweep.base.name}")
     t0, done = time.perf_counter(), 0
     for lo in range(start, sweep.n_rows, chunk):
         hi = min(lo + chunk, sweep.n_rows)
         values = sweep.parameters(lo, hi)
-        padded = np.concatenate([values, np.repeat(values[-1:], chunk - len(values), axis=0)])  # same shape: no recompile
+        padded = np.concatenate([values, np.repeat(values[-1:], chunk - len(values), axis=0)])
         out = {k: v[: hi - lo] for k, v in _to_host(evaluate(_on_mesh(padded, sharding))).items()}
         stable = out["stable"].astype(bool)
         columns = {"row": np.arange(lo, hi), **{n: values[:, i] for i, n in enumerate(sweep.names)}}
@@ -305,11 +310,11 @@ def run_chunks(sweep: Sweep, start: int = 0, on_chunk=None, progress: bool = Tru
         if on_chunk is not None:
             on_chunk(columns)
         done += hi - lo
-        elapsed = time.perf_counter() - t0
-        bar.set_postfix_str(f"{done * sweep.passes * sweep.base.steps / elapsed:.3g} rollout-steps/s", refresh=False)
+        rate = done * sweep.passes * sweep.base.steps / (time.perf_counter() - t0)
+        bar.set_postfix_str(f"{rate:.3g} rollout-steps/s", refresh=False)
         bar.update(hi - lo)
     bar.close()
-    return done, time.perf_counter() - t0
+    return {"rows": done, "compile_s": compile_s, "run_s": time.perf_counter() - t0, "chunk": chunk}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -347,9 +352,11 @@ def run(cfg: dict, out, resume: bool = False, chunk: int | None = None, progress
     if writer:
         _io.write_json(meta_path, {**meta, "complete": start >= sweep.n_rows})
     append = (lambda cols: _io.append_text(csv_path, _io.csv_rows(cols))) if writer else None
-    evaluated, seconds = run_chunks(sweep, start, append, progress)
+    timing = run_chunks(sweep, start, append, progress)
 
-    summary = {**meta, "complete": True, "resumed_at_row": start, "evaluated_rows": evaluated, "wall_s": seconds,
+    evaluated, seconds = timing["rows"], timing["run_s"]
+    summary = {**meta, "complete": True, "resumed_at_row": start, "evaluated_rows": evaluated, "chunk": timing["chunk"],
+               "compile_s": timing["compile_s"], "wall_s": seconds,
                "rollout_steps_per_s": evaluated * sweep.passes * sweep.base.steps / seconds if evaluated else None}
     if writer:
         table = _io.read_csv(csv_path)
