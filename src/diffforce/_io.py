@@ -98,9 +98,11 @@ def complete_rows(path, header: list[str]) -> int:
     return len(lines) - 1
 
 
-def read_csv(path) -> dict[str, np.ndarray]:
-    """A numeric CSV with a header as float columns (inf and nan allowed)."""
-    with open(path, newline="") as f:
-        rows = list(csv.reader(f))
-    names, body = rows[0], np.array(rows[1:], dtype=float).reshape(-1, len(rows[0]))
-    return {n: body[:, i] for i, n in enumerate(names)}
+def read_csv(path, columns=None) -> dict[str, np.ndarray]:
+    """A numeric CSV with a header as float columns (inf and nan allowed), or only the named ones."""
+    with open(path) as f:
+        names = f.readline().strip().split(",")
+    wanted = names if columns is None else list(columns)
+    index = [names.index(n) for n in wanted]
+    body = np.loadtxt(path, delimiter=",", skiprows=1, usecols=index, ndmin=2)
+    return {n: body[:, i] for i, n in enumerate(wanted)}

@@ -174,7 +174,7 @@ def sweep_from_config(cfg: dict) -> Sweep:
         raise ConfigError("[axes]: name at least one parameter to sweep")
     cfglib.check_keys(axes_cfg, parameter_names(base), "[axes]")
     axes = tuple(_axis(name, spec, samples is not None) for name, spec in axes_cfg.items())
-    overlap = [a.name for a in axes if a.name in pinned]
+    overlap = [a.name for a in axes if a.name in fixed]
     if overlap:
         raise ConfigError(f"[axes]: {overlap[0]!r} is also fixed in [set]")
 
@@ -359,11 +359,12 @@ def run(cfg: dict, out, resume: bool = False, chunk: int | None = None, progress
                "compile_s": timing["compile_s"], "wall_s": seconds,
                "rollout_steps_per_s": evaluated * sweep.passes * sweep.base.steps / seconds if evaluated else None}
     if writer:
-        table = _io.read_csv(csv_path)
-        summary["unstable_rows"] = int(np.sum(table["stable"] == 0))
+        summary["unstable_rows"] = int(np.sum(_io.read_csv(csv_path, ["stable"])["stable"] == 0))
         summary["figures"] = [str(out / f["file"]) for f in sweep.figures]
-        from . import plots
-        for fig in sweep.figures:
-            plots.plot_sweep(table, sweep, fig, out / fig["file"])
+        if sweep.figures:
+            from . import plots
+            table = _io.read_csv(csv_path)
+            for fig in sweep.figures:
+                plots.plot_sweep(table, sweep, fig, out / fig["file"])
         _io.write_json(meta_path, summary)
     return summary

@@ -1,0 +1,185 @@
+"""Sweeps: config, row layout, closed-form rows, sharding, resume, divergent rows."""
+import itertools
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from diffforce import _io, config, metrics, sweep
+from diffforce.config import ConfigError
+
+SHORT = """
+scenario = "stiffness_slanted"
+duration = {duration}
+chunk = {chunk}
+[axes]
+k_e = [300.0, 3000.0]
+kp = {{ log = [2.0, 50.0, 3] }}
+kv = [15.0, 40.0]
+"""
+
+
+def parsed(text: str) -> dict:
+    import tomllib
+    return tomllib.loads(textwrap.dedent(text))
+
+
+def short_sweep(duration=1.0, chunk=5, **changes):
+    return parsed(SHORT.format(duration=duration, chunk=chunk)) | changes
+
+
+def evaluate_all(s) -> dict[str, np.ndarray]:
+    """All rows of a sweep, chunk by chunk, without files."""
+    chunks = []
+    sweep.run_chunks(s, on_chunk=chunks.append, progress=False)
+    return {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
+
+
+def test_grid_rows_run_through_the_product_last_axis_fastest():
+    s = sweep.sweep_from_config(short_sweep())
+    expected = np.array(list(itertools.product([300.0, 3000.0], np.geomspace(2, 50, 3), [15.0, 40.0])))
+    assert s.n_rows == 12
+    np.testing.assert_array_equal(s.parameters(0, 12), expected)
+    np.testing.assert_array_equal(s.parameters(5, 9), expected[5:9])
+
+
+def test_random_rows_are_seeded_in_range_and_independent_of_chunking():
+    cfg = parsed("""
+        scenario = "stiffness_slanted"
+        [axes]
+        kp = { loguniform = [1.0, 100.0] }
+        kv = { uniform = [5.0, 6.0] }
+        k_e = [300.0, 1000.0]
+        [sample]
+        n = 1000
+        seed = 7
+    """)
+    s = sweep.sweep_from_config(cfg)
+    rows = s.parameters(0, 1000)
+    np.testing.assert_array_equal(np.concatenate([s.parameters(0, 333), s.parameters(333, 1000)]), rows)
+    np.testing.assert_array_equal(sweep.sweep_from_config(cfg).parameters(0, 1000), rows)
+    assert rows[:, 0].min() >= 1 and rows[:, 0].max() <= 100 and rows[:, 1].min() >= 5 and rows[:, 1].max() <= 6
+    assert set(rows[:, 2]) == {300.0, 1000.0}
+    # log-uniform: about half the samples below the geometric midpoint 10
+    assert 0.4 < np.mean(rows[:, 0] < 10) < 0.6
+    other = sweep.sweep_from_config(cfg | {"sample": {"n": 1000, "seed": 8}}).parameters(0, 1000)
+    assert not np.array_equal(other, rows)
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"axes": {"kq": [1.0]}}, "unknown key 'kq'"),
+    ({"axes": {"kp": [-1.0, 2.0]}}, "kp = -1.0"),
+    ({"axes": {"k_e": [0.0]}}, "k_e = 0.0"),
+    ({"axes": {"kp": {"uniform": [1.0, 2.0]}}}, "need random sampling"),
+    ({"axes": {}}, "at least one"),
+    ({"metrics": {"names": ["settling"]}}, "'settling' in key 'names'"),
+    ({"metrics": {"target": "middle"}}, "key 'target'"),
+    ({"chunk": 0}, "key 'chunk' = 0"),
+    ({"figure": [{"x": "kp", "y": "m1", "metric": "force_peak"}]}, "key 'y' = 'm1'"),
+    ({"figure": [{"x": "kp", "y": "kv", "metric": "force_peak"}]}, "axis 'k_e' is neither"),
+    ({"figure": [{"x": "kp", "y": "kv", "metric": "force_rise_time", "facet": "k_e"}]}, "not a column"),
+    ({"set": {"kp": 3.0}}, "'kp' is also fixed"),
+])
+def test_bad_configs_name_the_key_and_value(change, message):
+    with pytest.raises(ConfigError, match=message):
+        sweep.sweep_from_config(short_sweep() | change)
+
+
+def test_final_force_matches_the_closed_form_steady_state():
+    # Stiffness control on the plane settles at f = k_e k_p (u_d - u_e) / (k_p + k_e) = k_e f_d / (k_p + k_e).
+    s = sweep.sweep_from_config(short_sweep(duration=10.0, chunk=16) | {"axes": {"k_e": [300.0, 3000.0],
+                                                                               "kp": [20.0, 60.0, 180.0], "kv": [15.0]}})
+    rows = evaluate_all(s)
+    expected = rows["k_e"] * 2.0 / (rows["kp"] + rows["k_e"])
+    np.testing.assert_allclose(rows["force_final"], expected, rtol=2e-4)
+    np.testing.assert_allclose(rows["position_final"], 3.0, atol=1e-3)
+    assert np.all(rows["stable"] == 1) and np.all(rows["dt_ok"] == 1)
+
+
+def test_rows_equal_the_single_rollout_metrics():
+    s = sweep.sweep_from_config(short_sweep())
+    rows = evaluate_all(s)
+    for i in (0, 7, 11):
+        scn = s.scenario(s.parameters(i, i + 1)[0])
+        for channel in metrics.CHANNELS:
+            m = metrics.response_metrics(scn, channel)  # y_final from its own first rollout
+            for name in s.metrics:
+                np.testing.assert_allclose(rows[f"{channel}_{name}"][i], float(m[name]), rtol=1e-12, atol=1e-12)
+
+
+def test_diverging_rows_are_flagged_and_leave_the_others_alone():
+    # kv = 4000 N s/m with dt = 1 ms puts the damping mode far outside RK4's stability region.
+    good = short_sweep() | {"axes": {"k_e": [1000.0], "kp": [10.0, 20.0], "kv": [15.0]}}
+    mixed = short_sweep() | {"axes": {"k_e": [1000.0], "kp": [10.0, 20.0], "kv": [15.0, 4000.0]}}
+    got = {name: evaluate_all(sweep.sweep_from_config(cfg)) for name, cfg in (("good", good), ("mixed", mixed))}
+    bad = got["mixed"]["kv"] == 4000.0
+    assert np.all(got["mixed"]["stable"][bad] == 0) and np.all(got["mixed"]["dt_ok"][bad] == 0)
+    assert np.all(np.isnan(got["mixed"]["force_settling_time"][bad]))
+    for k in got["good"]:
+        if k != "row":  # equal to rounding: a batch of another size is vectorised differently
+            np.testing.assert_allclose(got["mixed"][k][~bad], got["good"][k], rtol=1e-10, atol=1e-12, err_msg=k)
+
+
+def _run_cli(args, devices: int, tmp_path):
+    env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}", "JAX_PLATFORMS": "cpu"}
+    return subprocess.run([sys.executable, "-m", "diffforce.cli", "sweep", *args], env=env, capture_output=True,
+                          text=True, cwd=tmp_path, timeout=300)
+
+
+def test_two_devices_give_the_same_rows_as_one(tmp_path):
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_text(SHORT.format(duration=0.5, chunk=6) + '[[figure]]\nx = "kp"\ny = "kv"\nmetric = "force_peak"\nfacet = "k_e"\n')
+    for devices in (1, 2):
+        run = _run_cli([str(cfg), "--out", f"out{devices}"], devices, tmp_path)
+        assert run.returncode == 0, run.stderr
+        assert f"on {devices} device(s)" in run.stdout
+    one, two = (_io.read_csv(tmp_path / f"out{d}" / "sweep.csv") for d in (1, 2))
+    assert len(one["row"]) == 12
+    for k in one:
+        np.testing.assert_array_equal(one[k], two[k], err_msg=k)
+    assert (tmp_path / "out2" / "sweep_1_force_peak.png").stat().st_size > 10_000
+
+
+def test_a_killed_sweep_resumes_where_it_stopped(tmp_path, monkeypatch):
+    cfg = short_sweep(chunk=4)
+    sweep.run(cfg, tmp_path / "whole", progress=False)
+
+    writes = []
+    real_append = _io.append_text
+
+    def dying_append(path, text):  # the third chunk is torn mid-write, then the process dies
+        writes.append(text)
+        if len(writes) == 3:
+            real_append(path, text[: len(text) // 2])
+            raise KeyboardInterrupt
+        real_append(path, text)
+
+    monkeypatch.setattr(_io, "append_text", dying_append)
+    with pytest.raises(KeyboardInterrupt):
+        sweep.run(cfg, tmp_path / "killed", progress=False)
+    monkeypatch.setattr(_io, "append_text", real_append)
+    with pytest.raises(ValueError, match="--resume"):
+        sweep.run(cfg, tmp_path / "killed", progress=False)
+    assert not (tmp_path / "killed" / "sweep.csv").read_text().endswith("\n")  # torn
+    summary = sweep.run(cfg, tmp_path / "killed", resume=True, progress=False)
+    kept = 8 + writes[2][: len(writes[2]) // 2].count("\n")  # the torn chunk's complete lines stay
+    assert summary["resumed_at_row"] == kept and summary["evaluated_rows"] == 12 - kept
+    killed, whole = (_io.read_csv(tmp_path / d / "sweep.csv") for d in ("killed", "whole"))
+    np.testing.assert_array_equal(killed["row"], np.arange(12))
+    for k in whole:  # equal to rounding: the last chunk is shorter, so vectorised differently
+        np.testing.assert_allclose(killed[k], whole[k], rtol=1e-10, atol=1e-12, err_msg=k)
+
+    other = cfg | {"axes": {**cfg["axes"], "kv": [15.0, 41.0]}}
+    with pytest.raises(ValueError, match="another config"):
+        sweep.run(other, tmp_path / "killed", resume=True, progress=False)
+
+
+def test_the_committed_sweep_configs_parse():
+    root = Path(__file__).resolve().parents[1] / "sweeps"
+    for path in sorted(root.glob("*.toml")):
+        s = sweep.sweep_from_config(config.load(path))
+        assert s.n_rows >= 64 * 64 and s.figures, path
