@@ -144,6 +144,34 @@ def test_two_devices_give_the_same_rows_as_one(tmp_path):
     assert (tmp_path / "out2" / "sweep_1_force_peak.png").stat().st_size > 10_000
 
 
+MULTIPROCESS = """
+import sys, jax
+jax.config.update("jax_cpu_collectives_implementation", "gloo")
+jax.distributed.initialize(sys.argv[1], num_processes=2, process_id=int(sys.argv[2]))
+from diffforce.cli import main
+sys.exit(main(["sweep", sys.argv[3], "--out", sys.argv[4]]))
+"""
+
+
+def test_two_processes_through_jax_distributed_give_the_same_rows(tmp_path):
+    import socket
+    with socket.socket() as sock:
+        sock.bind(("localhost", 0))
+        address = f"localhost:{sock.getsockname()[1]}"
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_text(SHORT.format(duration=0.5, chunk=6))
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=1", "JAX_PLATFORMS": "cpu"}
+    procs = [subprocess.Popen([sys.executable, "-c", MULTIPROCESS, address, str(i), str(cfg), str(tmp_path / f"p{i}")],
+                              env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in (0, 1)]
+    outputs = [p.communicate(timeout=300) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outputs
+    assert "on 2 device(s)" in outputs[0][0]
+    assert not (tmp_path / "p1").exists()  # only process 0 writes
+    single = _run_cli([str(cfg), "--out", "single"], 1, tmp_path)
+    assert single.returncode == 0, single.stderr
+    assert (tmp_path / "p0" / "sweep.csv").read_text() == (tmp_path / "single" / "sweep.csv").read_text()
+
+
 def test_a_killed_sweep_resumes_where_it_stopped(tmp_path, monkeypatch):
     cfg = short_sweep(chunk=4)
     sweep.run(cfg, tmp_path / "whole", progress=False)

@@ -152,7 +152,9 @@ def cmd_settling(args) -> None:
 
 def cmd_sweep(args) -> None:
     from . import config, sweep
-    summary = sweep.run(config.load(args.config), args.out, resume=args.resume, chunk=args.chunk)
+    summary = sweep.run(config.load(args.config), args.out, resume=args.resume, chunk=args.chunk, figures=args.figures)
+    if jax.process_index() != 0:  # several hosts: process 0 reports and writes
+        return
     rate = summary["rollout_steps_per_s"]
     print(f"{summary['scenario']}: {summary['rows']} rows ({summary['evaluated_rows']} evaluated now, from row "
           f"{summary['resumed_at_row']}) in {summary['wall_s']:.1f} s (+ {summary['compile_s']:.1f} s compile) on {len(summary['devices'])} device(s)"
@@ -205,6 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder (sweep.csv, sweep.json, figures)")
     p.add_argument("--resume", action="store_true", help="continue the sweep in --out after its last complete row")
     p.add_argument("--chunk", type=int, help="rows per chunk (default: the config's, else 4096); memory grows with it")
+    p.add_argument("--figures", help="folder for the figures (default: --out)")
     p.set_defaults(run=cmd_sweep)
     return parser
 

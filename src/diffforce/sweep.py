@@ -320,8 +320,9 @@ def run_chunks(sweep: Sweep, start: int = 0, on_chunk=None, progress: bool = Tru
 # ---------------------------------------------------------------------------------------------
 # The command
 
-def run(cfg: dict, out, resume: bool = False, chunk: int | None = None, progress: bool = True) -> dict:
-    """Run (or resume) the sweep of a config into out/: sweep.csv, sweep.json and its figures."""
+def run(cfg: dict, out, resume: bool = False, chunk: int | None = None, progress: bool = True, figures=None) -> dict:
+    """Run (or resume) the sweep of a config into out/: sweep.csv, sweep.json and its figures
+    (into the folder `figures` when given)."""
     sweep = sweep_from_config(cfg)
     if chunk is not None:
         if chunk < 1:
@@ -360,11 +361,13 @@ def run(cfg: dict, out, resume: bool = False, chunk: int | None = None, progress
                "rollout_steps_per_s": evaluated * sweep.passes * sweep.base.steps / seconds if evaluated else None}
     if writer:
         summary["unstable_rows"] = int(np.sum(_io.read_csv(csv_path, ["stable"])["stable"] == 0))
-        summary["figures"] = [str(out / f["file"]) for f in sweep.figures]
+        fig_dir = Path(figures) if figures is not None else out
+        summary["figures"] = [str(fig_dir / f["file"]) for f in sweep.figures]
         if sweep.figures:
             from . import plots
+            fig_dir.mkdir(parents=True, exist_ok=True)
             table = _io.read_csv(csv_path)
             for fig in sweep.figures:
-                plots.plot_sweep(table, sweep, fig, out / fig["file"])
+                plots.plot_sweep(table, sweep, fig, fig_dir / fig["file"])
         _io.write_json(meta_path, summary)
     return summary
