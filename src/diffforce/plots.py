@@ -243,10 +243,15 @@ def plot_sweep(table: dict, sweep, spec: dict, path) -> None:
     fig.tight_layout(rect=(0, 0.06, 0.86, 1))
     cax = fig.add_axes((0.88, 0.15, 0.015, 0.7))
     fig.colorbar(mappable, cax=cax, label=metric_label(metric))
-    fig.legend(handles=[Patch(facecolor="0.75", label=f"not settled by {0.95 * horizon:g} s (95 % of the horizon)"),
-                        Patch(facecolor="mistyrose", edgecolor="darkred", hatch="xx", label="diverged"),
-                        Patch(facecolor="white", edgecolor="k", ls="--", hatch="..", label="dt beyond the step-size rule (dt_ok = 0)")],
-               loc="lower left", ncol=3, fontsize=7.5, frameon=False, bbox_to_anchor=(0.0, 0.015))
+    handles = []
+    if np.isfinite(late):
+        handles.append(Patch(facecolor="0.75", label=f"not settled by {0.95 * horizon:g} s (95 % of the horizon)"))
+    n_bad = int(np.sum(table["stable"][keep] == 0))
+    handles.append(Patch(facecolor="mistyrose", edgecolor="darkred", hatch="xx",
+                         label=f"diverged ({n_bad} rows)" if n_bad else "diverged (no row here)"))
+    if np.any(table["dt_ok"][keep] == 0):
+        handles.append(Patch(facecolor="white", edgecolor="k", ls="--", hatch="..", label="dt beyond the step-size rule (dt_ok = 0)"))
+    fig.legend(handles=handles, loc="lower left", ncol=3, fontsize=7.5, frameon=False, bbox_to_anchor=(0.0, 0.015))
     stamp(fig)
     fig.savefig(path, dpi=130)
     plt.close(fig)
