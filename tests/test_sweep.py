@@ -211,3 +211,27 @@ def test_the_committed_sweep_configs_parse():
     for path in sorted(root.glob("*.toml")):
         s = sweep.sweep_from_config(config.load(path))
         assert s.n_rows >= 64 * 64 and s.figures, path
+
+
+def test_a_random_sweep_runs_and_draws_its_scatter_figure(tmp_path):
+    cfg = parsed("""
+        scenario = "stiffness_slanted"
+        duration = 0.5
+        [axes]
+        kp = { loguniform = [1.0, 100.0] }
+        kv = [10.0, 300.0, 8000.0]
+        [sample]
+        n = 40
+        [[figure]]
+        x = "kp"
+        y = "kv"
+        metric = "force_peak"
+        file = "scatter.png"
+    """)
+    summary = sweep.run(cfg, tmp_path, progress=False)
+    table = _io.read_csv(tmp_path / "sweep.csv")
+    assert len(table["row"]) == 40 and summary["complete"]
+    # kv = 8000 N s/m is far beyond RK4's stability at dt = 1 ms: those rows, and only those, diverge
+    np.testing.assert_array_equal(table["stable"] == 0, table["kv"] == 8000.0)
+    assert summary["unstable_rows"] == int(np.sum(table["kv"] == 8000.0)) > 0
+    assert (tmp_path / "scatter.png").stat().st_size > 10_000

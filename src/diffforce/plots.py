@@ -187,7 +187,8 @@ def plot_sweep(table: dict, sweep, spec: dict, path) -> None:
     n = len(facet_values)
     cols = 2 if n == 4 else min(n, 3)
     rows = -(-n // cols)
-    fig, grid = plt.subplots(rows, cols, figsize=(3.6 * cols + 1.2, 3.4 * rows + 1.0), squeeze=False, sharex=True, sharey=True)
+    width = 3.6 * cols + 1.8
+    fig, grid = plt.subplots(rows, cols, figsize=(width, 3.4 * rows + 1.0), squeeze=False, sharex=True, sharey=True)
     mappable = None
     for k, fv in enumerate(facet_values):
         ax = grid.flat[k]
@@ -240,8 +241,8 @@ def plot_sweep(table: dict, sweep, spec: dict, path) -> None:
     fixed = ", ".join(f"{k} = {v:g}" for k, v in spec["at"].items())
     title = spec.get("title") or f"{sweep.base.name}: {metric_label(metric)}"
     fig.suptitle(title + (f" ({fixed})" if fixed else ""), fontsize=11)
-    fig.tight_layout(rect=(0, 0.06, 0.86, 1))
-    cax = fig.add_axes((0.88, 0.15, 0.015, 0.7))
+    fig.tight_layout(rect=(0, 0.06, 1 - 1.6 / width, 1))  # room for the colour bar and its label
+    cax = fig.add_axes((1 - 1.45 / width, 0.15, 0.12 / width, 0.7))
     fig.colorbar(mappable, cax=cax, label=metric_label(metric))
     handles = []
     if np.isfinite(late):
