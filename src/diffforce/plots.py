@@ -169,13 +169,10 @@ def plot_sweep(table: dict, sweep, spec: dict, path) -> None:
     facet_values = np.unique(table[facet][keep]) if facet else [None]
     horizon = sweep.base.steps * float(sweep.base.dt)
     late = 0.95 * horizon if metric.endswith("settling_time") else np.inf
-    z_all = table[metric][keep]
-    z_all = np.where(z_all > late, np.inf, z_all)
-    finite = z_all[np.isfinite(z_all)]
-    # Times below one sample period show as "at once" (0 when the band is never left).
-    floor = float(sweep.base.dt) if metric.endswith("_time") else None
-    if floor is not None:
-        finite = np.maximum(finite, floor)
+    shown = np.where(table[metric] > late, np.inf, table[metric])
+    if metric.endswith("_time"):  # times below one sample period show as "at once" (0: never left the band)
+        shown = np.maximum(shown, float(sweep.base.dt))
+    finite = shown[keep][np.isfinite(shown[keep])]
     log_color = spec.get("log_color", bool(finite.size and finite.min() > 0 and finite.max() > 20 * finite.min()))
     if finite.size == 0:
         norm = Normalize(0, 1)
@@ -193,10 +190,7 @@ def plot_sweep(table: dict, sweep, spec: dict, path) -> None:
     for k, fv in enumerate(facet_values):
         ax = grid.flat[k]
         sel = keep & (table[facet] == fv) if facet else keep
-        xv, yv, zv, stable = table[x][sel], table[y][sel], table[metric][sel], table["stable"][sel] == 1
-        zv = np.where(zv > late, np.inf, zv)
-        if floor is not None:
-            zv = np.maximum(zv, floor)
+        xv, yv, zv, stable = table[x][sel], table[y][sel], shown[sel], table["stable"][sel] == 1
         risky = table["dt_ok"][sel] == 0
         if sweep.samples is None:
             xs, ys = np.unique(xv), np.unique(yv)

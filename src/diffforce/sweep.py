@@ -14,6 +14,7 @@ import hashlib
 import json
 import math
 import time
+from functools import partial
 from pathlib import Path
 
 import jax
@@ -106,8 +107,7 @@ class Sweep:
         if self.samples is None:
             index = np.unravel_index(rows, [len(a) for a in self.axes])
             return np.stack([a.values[i] for a, i in zip(self.axes, index)], axis=1)
-        key = jax.random.key(self.seed)
-        u = np.asarray(jax.vmap(lambda r: jax.random.uniform(jax.random.fold_in(key, r), (len(self.axes),)))(rows))
+        u = np.asarray(_uniform_rows(self.seed, rows, len(self.axes)))
         return np.stack([a.draw(u[:, i]) for i, a in enumerate(self.axes)], axis=1)
 
     def scenario(self, values) -> Scenario:
@@ -130,6 +130,13 @@ class Sweep:
         out["stable"] = result["force"]["stable"]
         out["dt_ok"] = step_rate(scn) <= STABLE_STEP[scn.integrator]
         return out
+
+
+@partial(jax.jit, static_argnums=2)  # compiled once per chunk shape, not re-traced every chunk
+def _uniform_rows(seed, rows, n_axes):
+    """U[0, 1) samples (len(rows), n_axes) from counter-based keys fold_in(key(seed), row)."""
+    key = jax.random.key(seed)
+    return jax.vmap(lambda r: jax.random.uniform(jax.random.fold_in(key, r), (n_axes,)))(rows)
 
 
 # ---------------------------------------------------------------------------------------------
