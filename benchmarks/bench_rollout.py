@@ -1,13 +1,20 @@
-"""Rollout speed (SPEC §8): one stiffness_slanted rollout, 10⁴ RK4 steps, float64, against SciPy.
+"""Rollout speed (SPEC §8): one stiffness_slanted rollout, 10⁴ RK4 steps, float64.
+
+Anchors timed in the same process:
+- a hand-written scalar-carry JAX rollout of the same system (the fastest this machine allows for
+  the same arithmetic: four scalars in the carry, the plane's Jacobian folded in by hand);
+- SciPy solve_ivp(RK45, rtol=1e-6, atol=1e-9) on a lean scalar right-hand side (no arrays).
 
 Run: python benchmarks/bench_rollout.py   (writes benchmarks/results/rollout.json)
 """
 import json
+import math
+import os
 import platform
-import sys
 import time
 from pathlib import Path
 
+import diffforce as df  # first: it configures XLA before JAX starts its backend
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -16,11 +23,43 @@ import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 
-import diffforce as df  # noqa: E402
 from diffforce import metrics  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-import reference_ode as ref  # noqa: E402  (the independent NumPy model of the tests)
+S2 = math.sqrt(2.0)
+U_E, K_E, KP, KV, V_D, F_D, M1, M12 = 3 / S2, 1000.0, 10.0, 10.0, 3.0, 2.0, 1.0, 2.0
+DT, STEPS = 1e-3, 10_000
+
+
+def scalar_field(q1, q2, dq1, dq2):
+    """Stiffness control on the 45° plane, one-sided spring, written on scalars (G cancels)."""
+    u, v, du, dv = (q1 - q2) / S2, (q1 + q2) / S2, (dq1 - dq2) / S2, (dq1 + dq2) / S2
+    f_n = K_E * jnp.maximum(u - U_E, 0.0)
+    w0, w1 = KP * (U_E - u) + F_D - KV * du, KP * (V_D - v) - KV * dv
+    return dq1, dq2, (w0 + w1 - f_n) / S2 / M1, (w1 - w0 + f_n) / S2 / M12, f_n
+
+
+@jax.jit
+def scalar_anchor(q0):
+    """ISE of the force error over the same samples as df.rollout: the hand-written anchor."""
+    def step(carry, _):
+        q1, q2, dq1, dq2, ise = carry
+        k1 = scalar_field(q1, q2, dq1, dq2)
+        k2 = scalar_field(*(x + DT / 2 * d for x, d in zip((q1, q2, dq1, dq2), k1[:4])))
+        k3 = scalar_field(*(x + DT / 2 * d for x, d in zip((q1, q2, dq1, dq2), k2[:4])))
+        k4 = scalar_field(*(x + DT * d for x, d in zip((q1, q2, dq1, dq2), k3[:4])))
+        new = [x + DT / 6 * (a + 2 * b + 2 * c + d) for x, a, b, c, d in zip((q1, q2, dq1, dq2), k1, k2, k3, k4)]
+        return (*new, ise + DT * (F_D - k1[4]) ** 2), None
+
+    zero = jnp.zeros(())
+    return jax.lax.scan(step, (q0[0], q0[1], zero, zero, zero), length=STEPS)[0][4]
+
+
+def scipy_rhs(t, y):
+    q1, q2, dq1, dq2 = y
+    u, v, du, dv = (q1 - q2) / S2, (q1 + q2) / S2, (dq1 - dq2) / S2, (dq1 + dq2) / S2
+    f_n = K_E * (u - U_E) if u > U_E else 0.0
+    w0, w1 = KP * (U_E - u) + F_D - KV * du, KP * (V_D - v) - KV * dv
+    return [dq1, dq2, (w0 + w1 - f_n) / S2 / M1, (w1 - w0 + f_n) / S2 / M12]
 
 
 def median_time(fn, repeats):
@@ -32,34 +71,40 @@ def median_time(fn, repeats):
     return float(np.median(times))
 
 
+def timed(fn, arg, repeats=100):
+    t0 = time.perf_counter()
+    value = jax.block_until_ready(fn(arg))
+    return {"compile_s": time.perf_counter() - t0, "median_s": median_time(lambda: fn(arg), repeats)}, value
+
+
 def main():
     scn = df.scenario("stiffness_slanted")
     ise = df.Reducer(lambda s0: jnp.zeros(()), lambda acc, s, w: acc + w * (s["f_d"] - s["f_n"]) ** 2, lambda acc: acc)
-    reduced = jax.jit(lambda s: df.rollout(s, ise))
-    with_metrics = jax.jit(lambda s: metrics.response_metrics(s, "force", target=1.980198))
-    stored = jax.jit(df.rollout)
-    results = {}
-    for name, fn in (("reduced (ISE in the carry)", reduced), ("step metrics in the carry", with_metrics), ("whole trajectory stored", stored)):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(scn))
-        compile_s = time.perf_counter() - t0
-        results[name] = {"compile_s": compile_s, "median_s": median_time(lambda: fn(scn), 50)}
+    results, values = {}, {}
+    results["hand-written scalar-carry JAX (anchor)"], values["anchor"] = timed(scalar_anchor, scn.q0)
+    results["df.rollout, ISE in the carry"], values["api"] = timed(jax.jit(lambda s: df.rollout(s, ise)), scn)
+    results["df.rollout, step metrics in the carry"], _ = timed(
+        jax.jit(lambda s: metrics.response_metrics(s, "force", target=1.980198)), scn)
+    results["df.simulate, whole trajectory stored"], _ = timed(df.simulate, scn, 20)
+    y0 = [float(scn.q0[0]), float(scn.q0[1]), 0.0, 0.0]
+    solve = lambda: solve_ivp(scipy_rhs, (0, 10.0), y0, method="RK45", rtol=1e-6, atol=1e-9)
+    results["SciPy solve_ivp RK45 (rtol 1e-6, atol 1e-9), scalar rhs"] = {"compile_s": 0.0, "median_s": median_time(solve, 5)}
+    assert abs(float(values["api"]) - float(values["anchor"])) <= 1e-9 * abs(float(values["anchor"])), values
 
-    system = ref.System("plane", "stiffness", [10.0, 10.0], ref.constant(3.0), ref.constant(2.0))
-    y0 = np.concatenate([np.asarray(scn.q0), np.zeros(2)])
-    solve = lambda: solve_ivp(system.rhs, (0, 10.0), y0, method="RK45", rtol=1e-6, atol=1e-9)
-    results["SciPy solve_ivp RK45 (rtol 1e-6, atol 1e-9)"] = {"compile_s": 0.0, "median_s": median_time(solve, 5)}
-
-    scipy_s = results["SciPy solve_ivp RK45 (rtol 1e-6, atol 1e-9)"]["median_s"]
-    print("| rollout of stiffness_slanted (10⁴ steps, float64) | median | compile | SciPy / this |")
-    print("|---|---|---|---|")
+    anchor = results["hand-written scalar-carry JAX (anchor)"]["median_s"]
+    scipy_s = results["SciPy solve_ivp RK45 (rtol 1e-6, atol 1e-9), scalar rhs"]["median_s"]
+    print(f"one rollout of stiffness_slanted, 10⁴ RK4 steps, float64, {os.cpu_count()} CPUs, JAX {jax.__version__}")
+    print("| rollout | median | compile | / anchor | SciPy / this |")
+    print("|---|---|---|---|---|")
     for name, r in results.items():
-        print(f"| {name} | {r['median_s'] * 1e3:.2f} ms | {r['compile_s']:.2f} s | {scipy_s / r['median_s']:.1f}× |")
+        print(f"| {name} | {r['median_s'] * 1e3:.3f} ms | {r['compile_s']:.2f} s | {r['median_s'] / anchor:.2f}× | "
+              f"{scipy_s / r['median_s']:.1f}× |")
     out = Path(__file__).parent / "results" / "rollout.json"
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps({"results": results, "jax": jax.__version__, "scipy": scipy.__version__,
                                "numpy": np.__version__, "python": platform.python_version(),
-                               "machine": platform.machine(), "cpus": __import__("os").cpu_count()}, indent=2))
+                               "machine": platform.machine(), "cpus": os.cpu_count(),
+                               "xla_flags": os.environ.get("XLA_FLAGS", "")}, indent=2))
 
 
 if __name__ == "__main__":

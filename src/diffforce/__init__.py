@@ -1,4 +1,8 @@
 """diffforce: a differentiable simulator of robot force control (Lewis, Dawson & Abdallah, ch. 9)."""
+from . import _xla
+
+_xla.configure()  # before anything starts JAX's backend: every rollout loop becomes one kernel
+
 from .contact import Contact, contact_force, environment
 from .controllers import HybridGains, Model, StiffnessGains, torque
 from .reference import Reference, Signal, signal

@@ -10,6 +10,8 @@ from pathlib import Path
 if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={len(os.sched_getaffinity(0))}".strip()
 
+from . import _xla  # noqa: E402  (importing the package adds the loop options to XLA_FLAGS)
+
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)  # the command line computes in float64 (SPEC §4)
@@ -212,8 +214,38 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+CACHE_SWITCH, CACHE_DIR = "DIFFFORCE_COMPILATION_CACHE", "DIFFFORCE_CACHE_DIR"
+
+
+def compilation_cache_dir() -> Path | None:
+    """Where the commands keep JAX's persistent compilation cache; None when switched off.
+
+    $DIFFFORCE_CACHE_DIR, else $XDG_CACHE_HOME/diffforce/jax (~/.cache/diffforce/jax);
+    DIFFFORCE_COMPILATION_CACHE=0 switches it off.
+    """
+    if os.environ.get(CACHE_SWITCH, "1").strip().lower() in ("0", "false", "no", "off"):
+        return None
+    if os.environ.get(CACHE_DIR):
+        return Path(os.environ[CACHE_DIR])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "diffforce" / "jax"
+
+
+def _start_jax(command: str) -> None:
+    """Configure what must be set before JAX's backend starts: XLA options and the compilation cache."""
+    if command == "sweep":  # takes no gradients: multi-output fusion computes each batched step once
+        _xla.configure(_xla.NO_GRADIENT_OPTIONS)
+    cache = compilation_cache_dir()
+    if cache is not None and jax.config.jax_compilation_cache_dir is None:
+        jax.config.update("jax_compilation_cache_dir", str(cache))
+        # every compile, however short: a command compiles a few programs of 0.1-1 s each
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+        jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+        jax.config.update("jax_compilation_cache_max_size", 2**30)  # evicts least recently used beyond 1 GiB
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    _start_jax(args.command)
     try:
         args.run(args)
     except (UsageError, ValueError) as err:

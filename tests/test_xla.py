@@ -1,0 +1,78 @@
+"""XLA configured by the package: tested by what it does to the compiled program, in fresh processes."""
+import json
+import os
+import subprocess
+import sys
+import warnings
+
+import pytest
+
+from diffforce import _xla
+
+COMPILED = """
+import json, sys, warnings
+warnings.simplefilter("always")
+{before}
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    import diffforce as df
+import jax
+jax.config.update("jax_enable_x64", True)  # float64: the loop's carry is above XLA's 1 kB default
+import jax.numpy as jnp
+scn = df.scenario("stiffness_slanted")
+ise = df.Reducer(lambda s0: jnp.zeros(()), lambda acc, s, w: acc + w * (s["f_d"] - s["f_n"]) ** 2, lambda acc: acc)
+text = jax.jit(lambda s: df.rollout(s, ise)).lower(scn).compile().as_text()
+print(json.dumps({{"one_kernel": "xla_cpu_small_call" in text, "flags": __import__("os").environ.get("XLA_FLAGS", ""),
+                  "warnings": [str(w.message) for w in caught]}}))
+"""
+
+
+def compiled(env=None, before=""):
+    full = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", _xla.OFF_SWITCH)}
+    full.update(env or {})
+    out = subprocess.run([sys.executable, "-c", COMPILED.format(before=before)], env=full, capture_output=True,
+                         text=True, check=True, cwd=os.path.dirname(__file__))
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_importing_diffforce_makes_the_rollout_loop_one_kernel():
+    assert compiled()["one_kernel"]
+
+
+def test_the_off_switch_leaves_xla_alone():
+    result = compiled({_xla.OFF_SWITCH: "0"})
+    assert not result["one_kernel"] and "xla_backend_extra_options" not in result["flags"]
+
+
+def test_the_users_flags_and_values_are_kept():
+    user = "--xla_cpu_enable_fast_math=false --xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1"
+    result = compiled({"XLA_FLAGS": user})
+    assert "--xla_cpu_enable_fast_math=false" in result["flags"]
+    assert "xla_cpu_small_while_loop_byte_threshold=1" in result["flags"].split("=", 2)[-1].split(",")
+    assert not result["one_kernel"]  # the user's threshold (1 byte) wins over ours
+
+
+def test_a_backend_started_first_gets_one_warning_saying_what_to_set():
+    result = compiled(before="import jax; jax.numpy.zeros(1).block_until_ready()")
+    assert not result["one_kernel"]
+    assert len(result["warnings"]) == 1 and "XLA_FLAGS=" in result["warnings"][0]
+    assert "xla_cpu_small_while_loop_byte_threshold=1000000000" in result["warnings"][0]
+
+
+def test_merged_adds_only_missing_options():
+    flags = "--a=1 --xla_backend_extra_options=x=2,y"
+    out = _xla.merged(flags, {"x": "9", "z": None, "w": "3"})
+    assert out.split()[0] == "--a=1"
+    assert _xla._parse(out.split()[1].split("=", 1)[1]) == {"x": "2", "y": None, "z": None, "w": "3"}
+    assert _xla.missing({"x": "1", "q": None}, flags) == {"q": None}
+
+
+def test_a_second_command_in_a_fresh_process_compiles_nothing_new(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env.update({"DIFFFORCE_CACHE_DIR": str(tmp_path / "cache"), "DIFFFORCE_COMPILATION_CACHE": "1"})
+    cmd = [sys.executable, "-m", "diffforce.cli", "simulate", "hybrid_wall", "--duration", "0.05", "--out", str(tmp_path / "t.csv")]
+    subprocess.run(cmd, env=env, check=True, capture_output=True, cwd=tmp_path)
+    first = sorted(p.name for p in (tmp_path / "cache").iterdir())
+    assert first, "the first run wrote no cache entries"
+    subprocess.run(cmd, env=env, check=True, capture_output=True, cwd=tmp_path)
+    assert sorted(p.name for p in (tmp_path / "cache").iterdir()) == first  # every program came from the cache
