@@ -6,6 +6,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -35,7 +36,7 @@ def short_sweep(duration=1.0, chunk=5, **changes):
 def evaluate_all(s) -> dict[str, np.ndarray]:
     """All rows of a sweep, chunk by chunk, without files."""
     chunks = []
-    sweep.run_chunks(s, on_chunk=chunks.append, progress=False)
+    sweep.run_chunks(s, on_chunk=lambda lo, columns: chunks.append(columns), progress=False)
     return {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
 
 
@@ -141,6 +142,11 @@ def test_two_devices_give_the_same_rows_as_one(tmp_path):
     assert len(one["row"]) == 12
     for k in one:
         np.testing.assert_array_equal(one[k], two[k], err_msg=k)
+    # The command's process uses multi-output fusion and maps rows in lanes; here: a plain vmap.
+    s = sweep.sweep_from_config(parsed(cfg.read_text()))
+    plain = jax.jit(jax.vmap(s.row_metrics))(s.parameters(0, 12))
+    for k, v in plain.items():
+        np.testing.assert_allclose(one[k], np.where(one["stable"] == 1, v, np.nan), rtol=1e-10, atol=1e-10, err_msg=k)
     assert (tmp_path / "out2" / "sweep_1_force_peak.png").stat().st_size > 10_000
 
 
@@ -176,34 +182,61 @@ def test_a_killed_sweep_resumes_where_it_stopped(tmp_path, monkeypatch):
     cfg = short_sweep(chunk=4)
     sweep.run(cfg, tmp_path / "whole", progress=False)
 
-    writes = []
-    real_append = _io.append_text
+    real_write, chunks = _io.atomic_write_bytes, []
 
-    def dying_append(path, text):  # the third chunk is torn mid-write, then the process dies
-        writes.append(text)
-        if len(writes) == 3:
-            real_append(path, text[: len(text) // 2])
-            raise KeyboardInterrupt
-        real_append(path, text)
+    def dying_write(path, data):  # the process dies while the third chunk's Parquet file is written
+        if str(path).endswith(".parquet"):
+            chunks.append(path)
+            if len(chunks) == 3:
+                raise KeyboardInterrupt
+        real_write(path, data)
 
-    monkeypatch.setattr(_io, "append_text", dying_append)
+    monkeypatch.setattr(_io, "atomic_write_bytes", dying_write)
     with pytest.raises(KeyboardInterrupt):
         sweep.run(cfg, tmp_path / "killed", progress=False)
-    monkeypatch.setattr(_io, "append_text", real_append)
+    monkeypatch.setattr(_io, "atomic_write_bytes", real_write)
+    killed_csv = tmp_path / "killed" / "sweep.csv"
+    with open(killed_csv, "ab") as f:
+        f.write(b"8,300,2.0,0.1")  # and sweep.csv ends in a torn line
     with pytest.raises(ValueError, match="--resume"):
         sweep.run(cfg, tmp_path / "killed", progress=False)
-    assert not (tmp_path / "killed" / "sweep.csv").read_text().endswith("\n")  # torn
     summary = sweep.run(cfg, tmp_path / "killed", resume=True, progress=False)
-    kept = 8 + writes[2][: len(writes[2]) // 2].count("\n")  # the torn chunk's complete lines stay
-    assert summary["resumed_at_row"] == kept and summary["evaluated_rows"] == 12 - kept
-    killed, whole = (_io.read_csv(tmp_path / d / "sweep.csv") for d in ("killed", "whole"))
-    np.testing.assert_array_equal(killed["row"], np.arange(12))
-    for k in whole:  # equal to rounding: the last chunk is shorter, so vectorised differently
-        np.testing.assert_allclose(killed[k], whole[k], rtol=1e-10, atol=1e-12, err_msg=k)
+    assert summary["resumed_at_row"] == 8 and summary["evaluated_rows"] == 4
+    assert killed_csv.read_bytes() == (tmp_path / "whole" / "sweep.csv").read_bytes()
+    assert summary["unstable_rows"] == 0 and summary["complete"]
 
     other = cfg | {"axes": {**cfg["axes"], "kv": [15.0, 41.0]}}
     with pytest.raises(ValueError, match="another config"):
         sweep.run(other, tmp_path / "killed", resume=True, progress=False)
+
+
+def test_a_resumed_sweep_refuses_a_damaged_folder(tmp_path):
+    cfg = short_sweep(chunk=4)
+    sweep.run(cfg, tmp_path, progress=False)
+    first = sorted((tmp_path / "chunks").iterdir())[0]
+    first.write_bytes(b"not parquet")
+    with pytest.raises(ValueError, match="unreadable chunk"):
+        sweep.run(cfg, tmp_path, resume=True, progress=False)
+    first.unlink()
+    with pytest.raises(ValueError, match="starts at row 4"):
+        sweep.run(cfg, tmp_path, resume=True, progress=False)
+    (tmp_path / "sweep.json").unlink()
+    with pytest.raises(ValueError, match="no sweep.json"):
+        sweep.run(cfg, tmp_path, resume=True, progress=False)
+
+
+def test_float32_rows_are_close_to_float64_and_the_difference_is_reported(tmp_path):
+    cfg = short_sweep(chunk=12)
+    summary = sweep.run(cfg | {"dtype": "float32"}, tmp_path / "f32", progress=False)
+    sweep.run(cfg, tmp_path / "f64", progress=False)
+    f32, f64 = (_io.read_csv(tmp_path / d / "sweep.csv") for d in ("f32", "f64"))
+    for k in ("force_final", "force_peak", "position_final", "force_ise"):
+        np.testing.assert_allclose(f32[k], f64[k], rtol=2e-2, err_msg=k)  # float32: ~1e-3, peaks ~1e-2
+        assert not np.array_equal(f32[k], f64[k])  # really computed in float32
+    report = summary["float64_difference"]
+    assert report["rows"] == 12
+    worst = max(abs(f32["force_final"] - f64["force_final"]) / abs(f64["force_final"]))
+    assert report["relative_difference"]["force_final"]["max"] == pytest.approx(worst, rel=1e-6)
 
 
 def test_the_committed_sweep_configs_parse():

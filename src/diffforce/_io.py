@@ -1,6 +1,5 @@
 """Files written atomically (write to a temporary file, then rename): a killed run never leaves a
 half-written result behind."""
-import csv
 import io
 import json
 import os
@@ -8,6 +7,16 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+# Files get the permissions the umask gives (mkstemp alone would make them 0600).
+FILE_MODE = 0o666 & ~_umask()
 
 
 def atomic_write_bytes(path, data: bytes) -> None:
@@ -18,11 +27,29 @@ def atomic_write_bytes(path, data: bytes) -> None:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
+            os.fchmod(f.fileno(), FILE_MODE)
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    fsync_dir(path.parent)
+
+
+def fsync_dir(folder) -> None:
+    """Make a rename in `folder` durable (the new name lives in the directory's own data)."""
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def append_bytes(path, data: bytes) -> None:
+    with open(path, "ab") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def atomic_write_text(path, text: str) -> None:
@@ -40,62 +67,23 @@ def _jsonable(x):
     raise TypeError(f"cannot write {type(x).__name__} as JSON")
 
 
-def csv_text(columns: dict[str, np.ndarray]) -> str:
-    """CSV with a header from equal-length columns; floats written with full precision."""
-    names = list(columns)
-    data = [np.asarray(columns[n]) for n in names]
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(names)
-    for row in zip(*data):
-        writer.writerow([_cell(v) for v in row])
+def csv_bytes(columns, header: bool = True) -> bytes:
+    """CSV of equal-length columns (a dict of arrays or a pyarrow Table), with a header unless told
+    not to; floats in their shortest round-trip form, booleans as 0/1. Written in bulk by Arrow."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+    if not isinstance(columns, pa.Table):
+        columns = pa.table({k: (lambda a: a.astype(np.int64) if a.dtype == bool else a)(np.asarray(v))
+                            for k, v in columns.items()})
+    buf = io.BytesIO()
+    if header:
+        buf.write((",".join(columns.column_names) + "\n").encode())
+    pacsv.write_csv(columns, buf, pacsv.WriteOptions(include_header=False))
     return buf.getvalue()
 
 
-def _cell(v):
-    v = np.asarray(v).item()
-    if isinstance(v, bool):
-        return int(v)
-    return repr(float(v)) if isinstance(v, float) else v
-
-
 def write_csv(path, columns: dict[str, np.ndarray]) -> None:
-    atomic_write_text(path, csv_text(columns))
-
-
-# ---------------------------------------------------------------------------------------------
-# An append-only CSV log for long runs: each chunk of rows goes in with one write and an fsync, and
-# a run killed mid-write leaves at most one partial last line, which `complete_rows` cuts off.
-
-def csv_rows(columns: dict[str, np.ndarray]) -> str:
-    """The rows of csv_text, without its header."""
-    return csv_text(columns).split("\n", 1)[1]
-
-
-def append_text(path, text: str) -> None:
-    with open(path, "ab") as f:
-        f.write(text.encode())
-        f.flush()
-        os.fsync(f.fileno())
-
-
-def complete_rows(path, header: list[str]) -> int:
-    """Number of complete data rows in the CSV log at path, cutting off a partial last line.
-
-    Raises ValueError when the file's header is not `header` (a log of another run).
-    """
-    path = Path(path)
-    data = path.read_bytes()
-    if not data.endswith(b"\n"):
-        cut = data.rfind(b"\n") + 1
-        with open(path, "r+b") as f:
-            f.truncate(cut)
-        data = data[:cut]
-    lines = data.decode().splitlines()
-    if not lines or lines[0].split(",") != header:
-        found = lines[0] if lines else "(empty)"
-        raise ValueError(f"{path}: header {found!r} does not match this run's columns {','.join(header)!r}")
-    return len(lines) - 1
+    atomic_write_bytes(path, csv_bytes(columns))
 
 
 def read_csv(path, columns=None) -> dict[str, np.ndarray]:

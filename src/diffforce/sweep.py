@@ -5,9 +5,9 @@ parameter combinations. Each row is one scenario with its axis values; its metri
 inside the rollout's scan (no per-step storage), so memory grows with the chunk size, not with the
 horizon or the number of rows. Chunks are laid out over a one-axis device mesh with `shard_map`:
 the same code runs on one CPU, on every GPU of a host, or, after `jax.distributed.initialize()`, on
-every device of several hosts. Each finished chunk is appended to sweep.csv with one write and an
-fsync, so a killed sweep loses at most the chunk in flight and `--resume` continues after the last
-complete row.
+every device of several hosts. Each finished chunk is written as a Parquet file of its own and
+appended to sweep.csv (table.RowStore), in the background while the next chunk computes, so a killed
+sweep loses at most the chunks in flight and `--resume` continues after the last complete one.
 """
 import dataclasses
 import hashlib
@@ -26,13 +26,19 @@ from tqdm import tqdm
 from . import _io, config as cfglib, metrics
 from .config import ConfigError, take
 from .rollouts import combine, rollout
+from .table import RowStore
 from .scenarios import STABLE_STEP, Scenario, check, parameter_names, step_rate, with_params
 
 # Metrics of each channel written by default, and those that may be asked for as well.
 DEFAULT_METRICS = ("settling_time", "error_settling_time", "overshoot", "peak", "final", "steady_state_error", "ise")
 METRICS = (*DEFAULT_METRICS, "rise_time", "peak_time", "iae", "itae", "jump_margin", "band_crossings")
 TARGETS = ("final", "reference")
+DTYPES = ("float64", "float32")
 MESH_AXIS = "rows"
+# Rows each device advances together. On the 2-core CPU with multi-output fusion, 4096 rows of
+# stiffness_slanted ran fastest in batches of 64 (1.05e8 counted steps/s, against 0.8e8 at 32 and
+# 128, and 0.47e8 for the whole share at once without fusion); benchmarks/bench_sweep.py measures it.
+LANES = 64
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,6 +83,8 @@ class Sweep:
     tolerance: float = 0.01
     chunk: int = 4096
     figures: tuple[dict, ...] = ()
+    dtype: str = "float64"  # or "float32": ~2x the rows per second, metrics to ~1e-3 relative
+    lanes: int = LANES  # rows each device advances together (lax.map batch): cache-sized
 
     @property
     def names(self) -> list[str]:
@@ -88,7 +96,11 @@ class Sweep:
 
     @property
     def passes(self) -> int:
-        """Rollouts per row: a first one finds y_final when the band is around the last sample."""
+        """Rollouts per row: a first one finds y_final when the band is around the last sample.
+
+        (Keeping the channel's samples instead, to find the band afterwards, was measured slower:
+        any per-step output of the scan makes XLA's multi-output-fused loop ~200x slower on CPU.)
+        """
         return 2 if self.target == "final" else 1
 
     @property
@@ -103,7 +115,10 @@ class Sweep:
         counter-based keys fold_in(seed, row), so a row's values depend on neither the chunk size
         nor the device count.
         """
-        rows = np.arange(start, stop)
+        return self.parameters_of(np.arange(start, stop))
+
+    def parameters_of(self, rows: np.ndarray) -> np.ndarray:
+        """(len(rows), n_axes) parameter values of the given row numbers."""
         if self.samples is None:
             index = np.unravel_index(rows, [len(a) for a in self.axes])
             return np.stack([a.values[i] for a, i in zip(self.axes, index)], axis=1)
@@ -117,20 +132,23 @@ class Sweep:
     def row_metrics(self, values) -> dict:
         """Metrics of one row; pure and jittable. Unused metrics cost nothing: the scan drops them."""
         scn = self.scenario(values)
+        if self.dtype != "float64":
+            scn = scn.astype(jnp.dtype(self.dtype))
         channels = tuple(metrics.CHANNELS)
-        if self.target == "final":
-            targets = rollout(scn, combine(**{c: metrics.final_value(c) for c in channels}))
-        else:
+
+        def reducer(targets):
+            return combine(**{c: metrics.step_metrics(c, metrics.spec(targets[c], self.threshold, self.tolerance, scn.q0))
+                              for c in channels})
+
+        if self.target == "reference":
             end = scn.dt * scn.steps
-            targets = {"position": scn.reference.position(end), "force": scn.reference.force(end)}
-        reducers = {c: metrics.step_metrics(c, metrics.spec(targets[c], self.threshold, self.tolerance, scn.q0))
-                    for c in channels}
-        result = rollout(scn, combine(**reducers))
+            result = rollout(scn, reducer({"position": scn.reference.position(end), "force": scn.reference.force(end)}))
+        else:
+            result = rollout(scn, reducer(rollout(scn, combine(**{c: metrics.final_value(c) for c in channels}))))
         out = {f"{c}_{m}": result[c][m] for c in channels for m in self.metrics}
         out["stable"] = result["force"]["stable"]
         out["dt_ok"] = step_rate(scn) <= STABLE_STEP[scn.integrator]
         return out
-
 
 @partial(jax.jit, static_argnums=2)  # compiled once per chunk shape, not re-traced every chunk
 def _uniform_rows(seed, rows, n_axes):
@@ -159,7 +177,7 @@ def _axis(name: str, spec, random: bool) -> Axis:
 def sweep_from_config(cfg: dict) -> Sweep:
     """A Sweep from a parsed TOML config; ConfigError names a bad key."""
     cfglib.check_keys(cfg, ("sweep", "scenario", "duration", "dt", "control", "delay", "substeps", "set", "axes",
-                            "sample", "metrics", "chunk", "figure"), "config")
+                            "sample", "metrics", "chunk", "lanes", "dtype", "figure"), "config")
     base = cfglib.base_scenario(cfg)
     try:
         check(base)
@@ -199,12 +217,17 @@ def sweep_from_config(cfg: dict) -> Sweep:
     for key, value in (("threshold", threshold), ("tolerance", tolerance)):
         if not value > 0:
             raise ConfigError(f"[metrics]: key {key!r} = {value!r} must be > 0")
-    chunk = take(cfg, "chunk", int, 4096)
-    if chunk < 1:
-        raise ConfigError(f"config: key 'chunk' = {chunk!r} must be a positive number of rows")
+    chunk, lanes = take(cfg, "chunk", int, 4096), take(cfg, "lanes", int, LANES)
+    for key, value in (("chunk", chunk), ("lanes", lanes)):
+        if value < 1:
+            raise ConfigError(f"config: key {key!r} = {value!r} must be a positive number of rows")
+    dtype = take(cfg, "dtype", str, "float64")
+    if dtype not in DTYPES:
+        raise ConfigError(f"config: key 'dtype' = {dtype!r} is not one of {', '.join(DTYPES)}")
 
     sweep = Sweep(base, axes, pinned, samples, seed, names, target, threshold, tolerance, chunk,
-                  tuple(_figure_spec(f, i, axes, names) for i, f in enumerate(take(cfg, "figure", list, []))))
+                  tuple(_figure_spec(f, i, axes, names) for i, f in enumerate(take(cfg, "figure", list, []))),
+                  dtype=dtype, lanes=lanes)
     _validate_axes(sweep)
     return sweep
 
@@ -261,14 +284,17 @@ def mesh() -> jax.sharding.Mesh:
     return jax.make_mesh((jax.device_count(),), (MESH_AXIS,))
 
 
-def evaluator(sweep: Sweep, device_mesh: jax.sharding.Mesh):
+def evaluator(sweep: Sweep, device_mesh: jax.sharding.Mesh, rows_per_device: int):
     """jit(values (B, n_axes) -> {column: (B,)}) with the rows split over the mesh's devices.
 
-    check_vma=False: the controller's Jᵀ comes from jax.vjp of h, whose cotangent type check does
-    not yet see through the per-device (varying) batch; the computation has no collectives.
+    Each device maps its share in batches of `sweep.lanes_for(...)` rows (lax.map), so the state of
+    the rows advanced together stays in cache. check_vma=False: the controller's Jᵀ comes from
+    jax.vjp of h, whose cotangent type check does not yet see through the per-device (varying)
+    batch; the computation has no collectives.
     """
     rows = PartitionSpec(MESH_AXIS)
-    body = jax.shard_map(jax.vmap(sweep.row_metrics), mesh=device_mesh, in_specs=rows, out_specs=rows, check_vma=False)
+    share = lambda values: jax.lax.map(sweep.row_metrics, values, batch_size=min(sweep.lanes, rows_per_device))
+    body = jax.shard_map(share, mesh=device_mesh, in_specs=rows, out_specs=rows, check_vma=False)
     return jax.jit(body)
 
 
@@ -285,95 +311,137 @@ def _to_host(tree) -> dict[str, np.ndarray]:
 
 
 def run_chunks(sweep: Sweep, start: int = 0, on_chunk=None, progress: bool = True, device_mesh=None) -> dict:
-    """Evaluate rows start..n_rows-1 chunk by chunk; call on_chunk(columns) after each.
+    """Evaluate rows start..n_rows-1 chunk by chunk; call on_chunk(first_row, columns) after each.
 
-    Rows that diverged (stable = 0) keep their parameters and flags, with NaN metrics: they never
-    stop the sweep, and rows are independent lanes of the vmap, so they never touch other rows.
-    Returns the rows evaluated, the compile time and the run time [s] (compile excluded).
+    Chunk k+1 is dispatched before chunk k is fetched and handed on, so the devices never wait for
+    the host. Rows that diverged (stable = 0) keep their parameters and flags, with NaN metrics:
+    they never stop the sweep, and rows are independent lanes, so they never touch other rows.
+    Returns the rows evaluated, how many diverged, the compile time and the run time [s].
     """
     if start >= sweep.n_rows:
-        return {"rows": 0, "compile_s": 0.0, "run_s": 0.0, "chunk": 0}
+        return {"rows": 0, "unstable_rows": 0, "compile_s": 0.0, "run_s": 0.0, "chunk": 0}
     device_mesh = device_mesh or mesh()
     n_dev = device_mesh.size
     chunk = -(-min(sweep.chunk, sweep.n_rows - start) // n_dev) * n_dev  # whole rows per device
     sharding = NamedSharding(device_mesh, PartitionSpec(MESH_AXIS))
     t0 = time.perf_counter()
     shape = jax.ShapeDtypeStruct((chunk, len(sweep.axes)), jnp.result_type(float), sharding=sharding)
-    evaluate = evaluator(sweep, device_mesh).lower(shape).compile()  # one shape for every chunk: one compile
+    evaluate = evaluator(sweep, device_mesh, chunk // n_dev).lower(shape).compile()  # one shape, one compile
     compile_s = time.perf_counter() - t0
-    bar = tqdm(total=sweep.n_rows, initial=start, unit="rollout", unit_scale=True, dynamic_ncols=True,
+    bar = tqdm(total=sweep.n_rows, initial=start, unit="row", unit_scale=True, dynamic_ncols=True,
                disable=not progress or jax.process_index() != 0, desc=f"sweep {sweep.base.name}")
-    t0, done = time.perf_counter(), 0
-    for lo in range(start, sweep.n_rows, chunk):
-        hi = min(lo + chunk, sweep.n_rows)
-        values = sweep.parameters(lo, hi)
-        padded = np.concatenate([values, np.repeat(values[-1:], chunk - len(values), axis=0)])
-        out = {k: v[: hi - lo] for k, v in _to_host(evaluate(_on_mesh(padded, sharding))).items()}
+    t0, done, unstable = time.perf_counter(), 0, 0
+
+    def hand_on(lo, values, result):
+        nonlocal done, unstable
+        hi = lo + len(values)
+        out = {k: v[: hi - lo] for k, v in _to_host(result).items()}
         stable = out["stable"].astype(bool)
         columns = {"row": np.arange(lo, hi), **{n: values[:, i] for i, n in enumerate(sweep.names)}}
         for k in sweep.columns[1 + len(sweep.names):]:
             v = out[k]
-            columns[k] = v.astype(np.int64) if v.dtype == bool else np.where(stable, v, np.nan)
+            columns[k] = v.astype(np.int64) if v.dtype == bool else np.where(stable, v.astype(np.float64), np.nan)
         if on_chunk is not None:
-            on_chunk(columns)
-        done += hi - lo
-        rate = done * sweep.passes * sweep.base.steps / (time.perf_counter() - t0)
+            on_chunk(lo, columns)
+        done, unstable = done + hi - lo, unstable + int(np.sum(~stable))
+        rate = done * sweep.base.steps / (time.perf_counter() - t0)
         bar.set_postfix_str(f"{rate:.3g} rollout-steps/s", refresh=False)
         bar.update(hi - lo)
+
+    in_flight = None
+    for lo in range(start, sweep.n_rows, chunk):
+        values = sweep.parameters(lo, min(lo + chunk, sweep.n_rows))
+        padded = np.concatenate([values, np.repeat(values[-1:], chunk - len(values), axis=0)])
+        result = evaluate(_on_mesh(padded, sharding))  # asynchronous
+        if in_flight is not None:
+            hand_on(*in_flight)
+        in_flight = (lo, values, result)
+    hand_on(*in_flight)
     bar.close()
-    return {"rows": done, "compile_s": compile_s, "run_s": time.perf_counter() - t0, "chunk": chunk}
+    return {"rows": done, "unstable_rows": unstable, "compile_s": compile_s, "run_s": time.perf_counter() - t0,
+            "chunk": chunk}
+
+
+def float64_difference(sweep: Sweep, n: int = 64) -> dict:
+    """Largest and median relative difference of a float32 sweep's metrics to float64, over n rows
+    spread evenly through the sweep (rows whose float64 value is 0 or not finite are left out)."""
+    rows = np.unique(np.linspace(0, sweep.n_rows - 1, min(n, sweep.n_rows)).astype(np.int64))
+    values = sweep.parameters_of(rows)
+    both = [jax.jit(jax.vmap(dataclasses.replace(sweep, dtype=d).row_metrics))(values) for d in ("float32", "float64")]
+    report = {}
+    for k in both[1]:
+        if k in ("stable", "dt_ok"):
+            continue
+        lo, hi = (np.asarray(b[k], np.float64) for b in both)
+        ok = np.isfinite(hi) & np.isfinite(lo) & (hi != 0)
+        rel = np.abs(lo[ok] - hi[ok]) / np.abs(hi[ok])
+        report[k] = {"max": float(rel.max()) if rel.size else None, "median": float(np.median(rel)) if rel.size else None}
+    return {"rows": len(rows), "relative_difference": report}
 
 
 # ---------------------------------------------------------------------------------------------
 # The command
 
 def run(cfg: dict, out, resume: bool = False, chunk: int | None = None, progress: bool = True, figures=None) -> dict:
-    """Run (or resume) the sweep of a config into out/: sweep.csv, sweep.json and its figures
-    (into the folder `figures` when given)."""
+    """Run (or resume) the sweep of a config into out/: chunks/*.parquet, sweep.csv, sweep.json and
+    its figures (into the folder `figures` when given)."""
     sweep = sweep_from_config(cfg)
     if chunk is not None:
         if chunk < 1:
             raise ConfigError(f"--chunk={chunk!r} must be a positive number of rows")
         sweep = dataclasses.replace(sweep, chunk=chunk)
     out = Path(out)
-    csv_path, meta_path = out / "sweep.csv", out / "sweep.json"
+    meta_path = out / "sweep.json"
+    store = RowStore(out, sweep.columns)
     digest = config_digest(cfg)
     writer = jax.process_index() == 0
-    start = 0
-    if csv_path.exists() and csv_path.stat().st_size > 0:
+    start, unstable_before = 0, 0
+    if store.exists():
         if not resume:
-            raise ValueError(f"{csv_path} exists: pass --resume to continue that sweep, or choose another --out")
-        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
-        if meta.get("config_digest") != digest:
-            raise ValueError(f"{csv_path} was written by another config (digest {meta.get('config_digest')!r}, "
-                             f"this one {digest!r}): choose another --out")
-        start = _io.complete_rows(csv_path, sweep.columns)
+            raise ValueError(f"{store.csv} exists: pass --resume to continue that sweep, or choose another --out")
+        if not meta_path.exists():
+            raise ValueError(f"{out} has sweep rows but no sweep.json, so its config is unknown: choose another --out")
+        found = json.loads(meta_path.read_text()).get("config_digest")
+        if found != digest:
+            raise ValueError(f"{store.csv} was written by another config (digest {found!r}, this one {digest!r}): "
+                             "choose another --out")
+        start = store.complete_rows()
+        unstable_before = int(np.sum(store.read(["stable"])["stable"] == 0))
+        if writer:
+            store.rebuild_csv()
     elif writer:
-        _io.atomic_write_text(csv_path, ",".join(sweep.columns) + "\n")
+        store.create()
     if jax.process_count() > 1:
         from jax.experimental import multihost_utils
         start = int(multihost_utils.broadcast_one_to_all(np.int64(start)))
 
     meta = {"config": cfg, "config_digest": digest, "scenario": sweep.base.name, "rows": sweep.n_rows,
-            "columns": sweep.columns, "passes": sweep.passes, "steps": sweep.base.steps,
+            "columns": sweep.columns, "dtype": sweep.dtype, "passes": sweep.passes, "steps": sweep.base.steps,
             "devices": [str(d) for d in jax.devices()], "versions": {"jax": jax.__version__, "numpy": np.__version__}}
     if writer:
         _io.write_json(meta_path, {**meta, "complete": start >= sweep.n_rows})
-    append = (lambda cols: _io.append_text(csv_path, _io.csv_rows(cols))) if writer else None
-    timing = run_chunks(sweep, start, append, progress)
+    t0 = time.perf_counter()
+    try:
+        timing = run_chunks(sweep, start, store.put if writer else None, progress)
+    finally:
+        store.close()
+    wall = time.perf_counter() - t0  # compute and writing, compile included
 
     evaluated, seconds = timing["rows"], timing["run_s"]
     summary = {**meta, "complete": True, "resumed_at_row": start, "evaluated_rows": evaluated, "chunk": timing["chunk"],
-               "compile_s": timing["compile_s"], "wall_s": seconds,
-               "rollout_steps_per_s": evaluated * sweep.passes * sweep.base.steps / seconds if evaluated else None}
+               "compile_s": timing["compile_s"], "wall_s": seconds, "written_s": wall - timing["compile_s"],
+               "unstable_rows": unstable_before + timing["unstable_rows"],
+               "rows_per_s": evaluated / seconds if evaluated else None,
+               "rollout_steps_per_s": evaluated * sweep.base.steps / seconds if evaluated else None}
+    if sweep.dtype != "float64":
+        summary["float64_difference"] = float64_difference(sweep)
     if writer:
-        summary["unstable_rows"] = int(np.sum(_io.read_csv(csv_path, ["stable"])["stable"] == 0))
         fig_dir = Path(figures) if figures is not None else out
         summary["figures"] = [str(fig_dir / f["file"]) for f in sweep.figures]
         if sweep.figures:
             from . import plots
             fig_dir.mkdir(parents=True, exist_ok=True)
-            table = _io.read_csv(csv_path)
+            table = store.read()
             for fig in sweep.figures:
                 plots.plot_sweep(table, sweep, fig, fig_dir / fig["file"])
         _io.write_json(meta_path, summary)
