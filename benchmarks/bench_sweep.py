@@ -1,12 +1,18 @@
-"""Sweep throughput (SPEC §8, issue #5): rollout-steps/s of batches of 4096 stiffness_slanted
-rollouts (10⁴ RK4 steps, float64, metrics reduced in the scan), on every CPU core and on one,
-beside a hand-vectorised NumPy RK4 of the same batch; and the peak memory of a 10⁶-row sweep.
+"""Sweep throughput (SPEC §8): batches of 4096 stiffness_slanted rows (10⁴ RK4 steps, float64,
+metrics reduced in the scan), on every CPU core and on one, beside a hand-vectorised NumPy RK4 of the
+same batch; a 10⁶-row sweep end to end against its compute alone; the peak memory of sweeps.
+
+The user's work is counted: rows × steps, whatever number of rollouts a row costs the project.
+This process takes no gradients, so it configures XLA as `diffforce sweep` does.
 
 Run: python benchmarks/bench_sweep.py [--skip-memory]   (writes benchmarks/results/sweep.json)
 """
 import os
 
 os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={len(os.sched_getaffinity(0))}")
+from diffforce import _xla  # noqa: E402
+
+_xla.configure(_xla.NO_GRADIENT_OPTIONS)
 
 import argparse  # noqa: E402
 import json  # noqa: E402
@@ -34,7 +40,7 @@ def jax_rate(cfg: dict, devices, repeats=3) -> dict:
     device_mesh = Mesh(np.array(devices), (sweep.MESH_AXIS,))
     values = s.parameters(0, BATCH)
     sharding = NamedSharding(device_mesh, PartitionSpec(sweep.MESH_AXIS))
-    evaluate = sweep.evaluator(s, device_mesh)
+    evaluate = sweep.evaluator(s, device_mesh, BATCH // len(devices))
     x = jax.device_put(values, sharding)
     t0 = time.perf_counter()
     jax.block_until_ready(evaluate(x))
@@ -45,7 +51,7 @@ def jax_rate(cfg: dict, devices, repeats=3) -> dict:
         jax.block_until_ready(evaluate(x))
         times.append(time.perf_counter() - t0)
     best = min(times)
-    return {"rows_per_s": BATCH / best, "rollout_steps_per_s": BATCH * s.passes * s.base.steps / best,
+    return {"rows_per_s": BATCH / best, "rollout_steps_per_s": BATCH * s.base.steps / best,
             "passes": s.passes, "compile_s": compile_s, "run_s": best, "devices": len(devices)}
 
 
@@ -94,7 +100,7 @@ def numpy_rate(steps=2000) -> dict:
     t0 = time.perf_counter()
     numpy_rk4(values[:, 0], values[:, 1], steps=steps)
     seconds = time.perf_counter() - t0
-    return {"rows_per_s (at 10⁴ steps)": BATCH / seconds * steps / 10_000, "rollout_steps_per_s": BATCH * steps / seconds,
+    return {"rows_per_s": BATCH / seconds * steps / 10_000, "rollout_steps_per_s": BATCH * steps / seconds,
             "passes": 1, "run_s": seconds, "steps_timed": steps}
 
 
@@ -107,18 +113,34 @@ def agreement() -> float:
     return float(np.max(np.abs(f_np - f_jax) / np.abs(f_jax)))
 
 
+RANDOM = ('scenario = "stiffness_slanted"\nduration = {duration}\nchunk = {chunk}\n'
+          '[axes]\nkp = {{ loguniform = [2.0, 200.0] }}\nkv = {{ loguniform = [2.0, 100.0] }}\n'
+          'k_e = {{ loguniform = [300.0, 10000.0] }}\n[sample]\nn = {rows}\nseed = 0\n'
+          '[[figure]]\nx = "kp"\ny = "kv"\nmetric = "force_settling_time"\n')
+
+
+def end_to_end(rows: int = 1_000_000, duration: float = 0.5, chunk: int = 16384) -> dict:
+    """A sweep with writing and its figure, against the same rows computed and thrown away."""
+    import tomllib
+    cfg = tomllib.loads(RANDOM.format(duration=duration, chunk=chunk, rows=rows))
+    compute = sweep.run_chunks(sweep.sweep_from_config(cfg), progress=False)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        summary = sweep.run(cfg, tmp, progress=False)
+        whole = time.perf_counter() - t0 - summary["compile_s"]
+    return {"rows": rows, "steps": summary["steps"], "compute_s": compute["run_s"], "end_to_end_s": whole,
+            "ratio": whole / compute["run_s"], "rows_per_s": rows / whole}
+
+
 def peak_memory(rows: int, chunk: int, duration: float) -> dict:
     """Peak RSS of `diffforce sweep` over `rows` random rows, in a fresh process."""
-    cfg = (f'scenario = "stiffness_slanted"\nduration = {duration}\nchunk = {chunk}\n'
-           '[axes]\nkp = { loguniform = [2.0, 200.0] }\nkv = { loguniform = [2.0, 100.0] }\nk_e = { loguniform = [300.0, 10000.0] }\n'
-           f'[sample]\nn = {rows}\nseed = 0\n[metrics]\nnames = ["settling_time", "overshoot", "peak", "final"]\n')
     with tempfile.TemporaryDirectory() as tmp:
-        (Path(tmp) / "mem.toml").write_text(cfg)
+        (Path(tmp) / "mem.toml").write_text(RANDOM.format(duration=duration, chunk=chunk, rows=rows))
         script = ("import resource, sys; from diffforce.cli import main; rc = main(sys.argv[1:]); "
                   "print('PEAK_KIB', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); sys.exit(rc)")
         t0 = time.perf_counter()
         run = subprocess.run([sys.executable, "-c", script, "sweep", f"{tmp}/mem.toml", "--out", f"{tmp}/out"],
-                             capture_output=True, text=True, check=True)
+                             capture_output=True, text=True, check=True, env={**os.environ, "XLA_FLAGS": ""})
         wall = time.perf_counter() - t0
         summary = json.loads((Path(tmp) / "out" / "sweep.json").read_text())
     peak_kib = int(run.stdout.split("PEAK_KIB")[1].split()[0])
@@ -130,33 +152,43 @@ def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--skip-memory", action="store_true")
     args = parser.parse_args()
+    n = jax.device_count()
     results = {
-        f"JAX sweep, {jax.device_count()} CPU devices (one per core)": jax_rate(CONFIG, jax.devices()),
+        f"JAX sweep, {n} CPU devices (one per core)": jax_rate(CONFIG, jax.devices()),
         "JAX sweep, 1 CPU device": jax_rate(CONFIG, jax.devices()[:1]),
-        f"JAX sweep, band around the reference (one pass), {jax.device_count()} devices":
+        f"JAX sweep, band around the reference (one pass), {n} devices":
             jax_rate(CONFIG | {"metrics": {"target": "reference"}}, jax.devices()),
+        f"JAX sweep, float32, {n} devices": jax_rate(CONFIG | {"dtype": "float32"}, jax.devices()),
         "NumPy RK4 vectorised over the batch (one pass, lighter metrics)": numpy_rate(),
     }
-    base = results["NumPy RK4 vectorised over the batch (one pass, lighter metrics)"]["rollout_steps_per_s"]
-    print(f"| batch of {BATCH} stiffness_slanted rollouts, 10⁴ RK4 steps, float64 | rollout-steps/s | passes | rows/s | compile | vs NumPy |")
+    base = results["NumPy RK4 vectorised over the batch (one pass, lighter metrics)"]["rows_per_s"]
+    print(f"batch of {BATCH} stiffness_slanted rows, 10⁴ RK4 steps, {len(os.sched_getaffinity(0))} cores, JAX {jax.__version__}")
+    print("| sweep | rows × steps / s | rollouts per row | rows/s | compile | rows/s vs NumPy |")
     print("|---|---|---|---|---|---|")
     for name, r in results.items():
-        rows = r.get("rows_per_s", r.get("rows_per_s (at 10⁴ steps)"))
-        print(f"| {name} | {r['rollout_steps_per_s']:.3g} | {r['passes']} | {rows:.0f} | {r.get('compile_s', 0):.1f} s | "
-              f"{r['rollout_steps_per_s'] / base:.0f}× |")
+        print(f"| {name} | {r['rollout_steps_per_s']:.3g} | {r['passes']} | {r['rows_per_s']:.0f} | {r.get('compile_s', 0):.1f} s | "
+              f"{r['rows_per_s'] / base:.1f}× |")
     err = agreement()
     print(f"\nNumPy and JAX agree on f_n(10 s) to {err:.1e} (relative).")
+    s32 = sweep.sweep_from_config(CONFIG | {"dtype": "float32"})
+    f32 = sweep.float64_difference(s32, 256)["relative_difference"]
+    print("float32 against float64 over 256 rows, median / max relative difference: "
+          + ", ".join(f"{k} {v['median']:.1e} / {v['max']:.1e}" for k, v in f32.items() if k.startswith("force")))
+    e2e = end_to_end()
+    print(f"\n10⁶-row sweep ({e2e['steps']} steps a row) end to end, with writing and a figure: {e2e['end_to_end_s']:.1f} s "
+          f"against {e2e['compute_s']:.1f} s compute alone ({e2e['ratio']:.2f}×)")
     memory = []
     if not args.skip_memory:
         for rows, chunk in ((100_000, 4096), (1_000_000, 4096), (1_000_000, 16384)):
             memory.append(peak_memory(rows, chunk, duration=1.0))
-        print("\n| sweep rows | chunk | steps | peak RSS | wall | rollout-steps/s |\n|---|---|---|---|---|---|")
+        print("\n| sweep rows | chunk | steps | peak RSS | wall | rows × steps / s |\n|---|---|---|---|---|---|")
         for m in memory:
             print(f"| {m['rows']:,} | {m['chunk']} | {m['steps']} | {m['peak_rss_mib']:.0f} MiB | {m['wall_s']:.0f} s | "
                   f"{m['rollout_steps_per_s']:.3g} |")
     out = Path(__file__).parent / "results" / "sweep.json"
     out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps({"throughput": results, "numpy_agreement": err, "memory": memory, "jax": jax.__version__,
+    out.write_text(json.dumps({"throughput": results, "numpy_agreement": err, "float32_vs_float64": f32,
+                               "end_to_end": e2e, "memory": memory, "jax": jax.__version__,
                                "numpy": np.__version__, "python": platform.python_version(),
                                "cpus": len(os.sched_getaffinity(0)), "xla_flags": os.environ.get("XLA_FLAGS")}, indent=2))
 

@@ -8,10 +8,11 @@ import pytest
 from jax.test_util import check_grads
 
 import diffforce as df
-from diffforce import config, losses, tuning
+from diffforce import config, losses, optimize, tuning
 import reference_ode as ref
 
-CANONICAL = "tuning/hybrid_slanted_robust.toml"
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+CANONICAL = ROOT / "tuning" / "hybrid_slanted_robust.toml"
 
 
 def short_loss(name, steps=100, spring="one_sided", **fixed):
@@ -112,37 +113,152 @@ terms = [{ kind = "ise", channel = "position", scale = 0.01 }, { kind = "ise", c
 [tune]
 gains = ["kTp", "kNp"]
 optimizer = "OPT"
-learning_rate = LR
-steps = 6
+steps = STEPS
 checkpoint_every = 2
 """
 
 
-def small_cfg(tmp_path, opt="adam", lr=0.2):
+def small_cfg(tmp_path, opt="adam", lr=0.2, steps=6):
     path = tmp_path / "small.toml"
-    path.write_text(SMALL.replace("OPT", opt).replace("LR", str(lr)))
+    text = SMALL.replace("OPT", opt).replace("STEPS", str(steps))
+    path.write_text(text + (f"learning_rate = {lr}\n" if opt != "lbfgs" else ""))
     return config.load(path)
 
 
-def test_resume_gives_the_same_result(tmp_path):
-    cfg = small_cfg(tmp_path)
+@pytest.mark.parametrize("opt,steps", [("adam", 6), ("lbfgs", 12)])
+def test_a_run_killed_at_any_evaluation_resumes_to_the_same_result(tmp_path, monkeypatch, opt, steps):
+    cfg = small_cfg(tmp_path, opt, steps=steps)
     whole = tuning.tune(cfg, tmp_path / "whole", progress=False)
-    tuning.tune(cfg, tmp_path / "parts", steps=3, progress=False)  # "killed" after 3 steps
-    resumed = tuning.tune(cfg, tmp_path / "parts", resume=True, progress=False)
-    assert resumed["final"] == whole["final"]
-    assert [h["loss"] for h in resumed["history"]] == [h["loss"] for h in whole["history"]]
     assert whole["final"]["loss"] < whole["initial"]["loss"]
+    trials = [h["evaluation"] for h in whole["history"] if not h["accepted"]]  # mid-line-search points
+    for kill_at in sorted({3, 4, *trials[:1]}):  # the process dies during evaluation kill_at, between checkpoints or on one
+        real_tell, calls = type(tuning._optimizer(tuning.task_from_config(cfg)[1], 0, 1)).tell, []
+
+        def dying_tell(self, state, value, grad):
+            calls.append(1)
+            if len(calls) == kill_at:
+                raise KeyboardInterrupt
+            return real_tell(self, state, value, grad)
+
+        monkeypatch.setattr(type(tuning._optimizer(tuning.task_from_config(cfg)[1], 0, 1)), "tell", dying_tell)
+        with pytest.raises(KeyboardInterrupt):
+            tuning.tune(cfg, tmp_path / f"killed{kill_at}", progress=False)
+        monkeypatch.undo()
+        resumed = tuning.tune(cfg, tmp_path / f"killed{kill_at}", resume=True, progress=False)
+        assert resumed["final"] == whole["final"], kill_at
+        assert [h["loss"] for h in resumed["history"]] == [h["loss"] for h in whole["history"]], kill_at
+        assert resumed["counts"] == whole["counts"], kill_at
     saved = json.loads((tmp_path / "whole" / "result.json").read_text())
-    assert {"task", "initial", "final", "history", "rollouts", "wall_s", "versions"} <= set(saved)
+    assert {"task", "initial", "final", "history", "rollouts", "wall_s", "versions", "counts", "compile_s"} <= set(saved)
+    assert sum(saved["counts"].values()) - saved["counts"]["rollouts"] == saved["evaluations"] == len(saved["history"])
+    assert saved["counts"]["rollouts"] == 2 * saved["evaluations"]  # two plants, one pass each
+
+
+def test_a_finished_run_is_not_overwritten_and_a_damaged_checkpoint_is_named(tmp_path):
+    cfg = small_cfg(tmp_path, "lbfgs", steps=3)
+    tuning.tune(cfg, tmp_path / "run", progress=False)
+    with pytest.raises(config.ConfigError, match="holds a tuning run already"):
+        tuning.tune(cfg, tmp_path / "run", progress=False)
+    (tmp_path / "run" / "checkpoint.json").write_text('{"config": ')
+    with pytest.raises(config.ConfigError, match="checkpoint.json is damaged"):
+        tuning.tune(cfg, tmp_path / "run", resume=True, progress=False)
+
+
+def test_the_default_tuner_compiles_once(tmp_path, caplog):
+    import logging
+    cfg = small_cfg(tmp_path, "lbfgs", steps=12)
+    with jax.log_compiles(), caplog.at_level(logging.WARNING):
+        result = tuning.tune(cfg, tmp_path / "run", progress=False)
+    compiles = [r for r in caplog.records if "tuning_value_and_grad" in r.getMessage() and "Compiling" in r.getMessage()]
+    assert result["evaluations"] >= 8 and len(compiles) == 1
 
 
 def test_non_finite_steps_are_rejected(tmp_path):
     cfg = small_cfg(tmp_path, opt="sgd", lr=5e4)  # a step of e^(huge) in the gains diverges
     result = tuning.tune(cfg, tmp_path / "bad", progress=False)
     rejected = [h for h in result["history"] if h.get("rejected")]
-    assert rejected and rejected[0]["lr_scale"] == 0.5
-    assert all(np.isfinite(h["loss"]) for h in result["history"])
+    assert rejected and not any(h["accepted"] for h in rejected)
+    assert np.isfinite(result["final"]["loss"])
     assert all(np.isfinite(result["final"]["gains"][g]) for g in ("kTp", "kNp"))
+
+
+@pytest.mark.parametrize("opt", [optimize.Lbfgs(np.zeros(2), np.ones(2)),
+                                 optimize.FirstOrder(__import__("optax").adam(0.1), np.zeros(2), np.ones(2))])
+def test_a_non_finite_initial_loss_is_an_error(opt):
+    state = opt.init(np.full(2, 0.5))
+    with pytest.raises(ValueError, match="not finite at the initial point"):
+        opt.tell(state, np.nan, np.zeros(2))
+
+
+@pytest.mark.parametrize("change,message", [
+    ({"learning_rate": 0.1}, "'learning_rate' applies to first-order optimizers"),
+    ({"optimizer_args": {"momentum": 0.9}}, r"\[tune.optimizer_args\]: unknown key 'momentum'"),
+    ({"gradient": "sideways"}, "key 'gradient' = 'sideways' is not one of"),
+    ({"patience": -1}, "key 'patience' = -1 must be >= 0"),
+])
+def test_tuner_settings_are_checked(tmp_path, change, message):
+    cfg = small_cfg(tmp_path, "lbfgs")
+    cfg["tune"].update(change)
+    with pytest.raises(config.ConfigError, match=message):
+        tuning.task_from_config(cfg)
+
+
+def test_the_canonical_task_reaches_its_target_in_few_counted_evaluations(tmp_path):
+    result = tuning.tune(config.load(CANONICAL), tmp_path, progress=False)
+    first_hit = next(h["evaluation"] for h in result["history"] if h["loss"] <= 0.03)
+    assert first_hit <= 20 and result["counts"]["value_and_grad_reverse"] == result["evaluations"] <= 60
+    assert result["final"]["loss"] < 0.0284 and result["stopped"] == "converged"  # SPEC §5: best known ≈ 0.0283
+
+
+# Known minima, every optimiser path (as optax tests its optimisers): the projected L-BFGS, and the
+# ask/tell state serialised and restored after every evaluation (checkpoints mid-line-search).
+def rosenbrock(x):
+    return float((1 - x[0]) ** 2 + 100 * (x[1] - x[0] ** 2) ** 2), np.array(
+        [-2 * (1 - x[0]) - 400 * x[0] * (x[1] - x[0] ** 2), 200 * (x[1] - x[0] ** 2)])
+
+
+def quadratic(x, c=np.array([3.0, -2.0, 0.5]), a=np.array([1.0, 10.0, 100.0])):
+    return float(np.sum(a * (x - c) ** 2)), 2 * a * (x - c)
+
+
+def minimise(opt, f, x0, evaluations, roundtrip=False):
+    state, best = opt.init(x0), None
+    for _ in range(evaluations):
+        if roundtrip:
+            state = optimize.from_json(json.loads(json.dumps(optimize.to_json(state))), opt.init(x0))
+        state, _ = opt.tell(state, *f(opt.ask(state)))
+        if opt.converged(state):
+            break
+    return opt.current(state)
+
+
+@pytest.mark.parametrize("roundtrip", [False, True])
+@pytest.mark.parametrize("f,x0,minimum,budget", [
+    (rosenbrock, [-1.2, 1.0], [1.0, 1.0], 120),
+    (quadratic, [0.0, 0.0, 0.0], [3.0, -2.0, 0.5], 40),
+])
+def test_lbfgs_finds_known_minima(f, x0, minimum, budget, roundtrip):
+    n = len(x0)
+    x, value, _ = minimise(optimize.Lbfgs(np.full(n, -10.0), np.full(n, 10.0)), f, np.array(x0), budget, roundtrip)
+    np.testing.assert_allclose(x, minimum, atol=1e-5)
+    assert value < 1e-9
+
+
+def test_lbfgs_stops_at_the_bound_the_minimum_lies_beyond():
+    lo, hi = np.array([-1.0, -1.0, -1.0]), np.array([1.0, 1.0, 1.0])
+    x, _, g = minimise(optimize.Lbfgs(lo, hi), quadratic, np.zeros(3), 60)
+    np.testing.assert_allclose(x, [1.0, -1.0, 0.5], atol=1e-7)  # the box projection of the minimum
+    assert g[0] < 0 and g[1] > 0 and abs(g[2]) < 1e-5  # KKT: the gradient pushes out at the active bounds
+    assert optimize.projected_gradient_norm(x, g, lo, hi) < 1e-5
+
+
+@pytest.mark.parametrize("name", ["adam", "sgd"])
+def test_first_order_optimisers_find_the_quadratic_minimum(name):
+    import optax
+    opt = optimize.FirstOrder(getattr(optax, name)(0.02), np.full(3, -10.0), np.full(3, 10.0))
+    f = lambda x: quadratic(x, a=np.array([1.0, 2.0, 4.0]))
+    x, _, _ = minimise(opt, f, np.zeros(3), 3000)
+    np.testing.assert_allclose(x, [3.0, -2.0, 0.5], atol=1e-3)
 
 
 @pytest.mark.parametrize("change,message", [
@@ -174,7 +290,7 @@ def test_malformed_nested_keys(tmp_path):
         config.load(tmp_path / "missing.toml")
 
 
-@pytest.mark.parametrize("path", sorted(__import__("pathlib").Path("tuning").glob("*.toml")), ids=str)
+@pytest.mark.parametrize("path", sorted((ROOT / "tuning").glob("*.toml")), ids=lambda p: p.name)
 def test_every_shipped_config_parses(path):
     task, settings = tuning.task_from_config(config.load(path))
     assert task.n_plants >= 1 and settings["steps"] >= 1

@@ -52,18 +52,26 @@ def plot_response(traj, title: str, path) -> None:
 
 
 def plot_loss_history(history, task: str, path) -> None:
-    """Loss against iteration (log scale); rejected steps marked."""
+    """Loss at every evaluation of value and gradient (log scale): accepted points joined, line-search
+    trials that were not accepted and rejected (non-finite) evaluations marked."""
     fig, ax = plt.subplots(figsize=(6.5, 4))
-    steps = [h["step"] for h in history]
-    ax.semilogy(steps, [h["loss"] for h in history], "C0-", lw=1.5, label="loss J")
+    accepted = [h for h in history if h.get("accepted", True) and not h.get("rejected")]
+    ax.semilogy([h["evaluation"] for h in accepted], [h["loss"] for h in accepted], "C0.-", lw=1.5, ms=4,
+                label="accepted point")
+    trials = [h for h in history if not h.get("accepted", True) and not h.get("rejected")]
+    if trials:
+        ax.semilogy([h["evaluation"] for h in trials], [h["loss"] for h in trials], "o", mfc="none", color="0.45", ms=4,
+                    label="line-search trial, not accepted")
     rejected = [h for h in history if h.get("rejected")]
     if rejected:
-        ax.semilogy([h["step"] for h in rejected], [h["loss"] for h in rejected], "rx", label="rejected step (non-finite)")
-    best = min(history, key=lambda h: h["loss"])
+        ymin = min(h["loss"] for h in accepted)
+        ax.semilogy([h["evaluation"] for h in rejected], [ymin] * len(rejected), "rx", label="rejected (non-finite)")
+    best = min(accepted, key=lambda h: h["loss"])
     ax.axhline(best["loss"], color="0.5", ls=":", lw=1, label=f"best J = {best['loss']:.4g}")
-    ax.set_xlabel("iteration")
+    ax.set_xlabel("evaluation of value and gradient")
     ax.set_ylabel("loss J [-]")
-    ax.set_title(f"Tuning {task}: loss against iteration")
+    ax.set_title(f"Tuning {task}: loss at every evaluation", fontsize=10)
+    ax.legend(fontsize=8)
     ax.grid(alpha=0.3, which="both")
     save(fig, path)
 

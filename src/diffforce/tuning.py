@@ -16,7 +16,7 @@ import numpy as np
 import optax
 from tqdm import tqdm
 
-from . import _io, config as cfglib, losses, metrics
+from . import _io, config as cfglib, losses, metrics, optimize
 from .config import ConfigError, take
 from .rollouts import rollout
 from .scenarios import Scenario, check, get_param, parameter_names, with_params
@@ -37,6 +37,14 @@ class Task:
     alpha: float
     gains: tuple[str, ...]
     initial: np.ndarray  # (n_gains,) initial gains
+
+    @property
+    def passes(self) -> int:
+        """Rollouts of each plant per loss evaluation: one for the integral terms, one for each
+        metric term, and one more for each metric whose band is around the last sample."""
+        integral = any(t["kind"] in ("ise", "iae", "itae", "effort", "torque_limit") for t in self.terms)
+        metric = sum(1 + (t.get("target") is None) for t in self.terms if t["kind"] in ("settling", "overshoot"))
+        return int(integral) + metric
 
     @property
     def n_plants(self) -> int:
@@ -122,7 +130,8 @@ def task_from_config(cfg: dict) -> tuple[Task, dict]:
 
     tune = take(cfg, "tune", dict)
     cfglib.check_keys(tune, ("gains", "initial", "optimizer", "learning_rate", "steps", "schedule", "bounds",
-                             "target", "patience", "checkpoint_every", "optimizer_args"), "[tune]")
+                             "target", "patience", "checkpoint_every", "optimizer_args", "gradient", "gtol", "rtol",
+                             "window"), "[tune]")
     gains = take(tune, "gains", list, where="[tune]")
     allowed = type(base.gains)._fields
     for g in gains:
@@ -133,8 +142,17 @@ def task_from_config(cfg: dict) -> tuple[Task, dict]:
     initial = np.array([take(initial_cfg, g, float, float(get_param(base, g)), "[tune.initial]") for g in gains])
     if np.any(initial <= 0):
         raise ConfigError(f"[tune.initial]: gains must be > 0 (they are tuned as log-gains), got {initial.tolist()}")
+    optimizer = take(tune, "optimizer", str, "lbfgs", "[tune]")
+    if optimizer not in OPTIMIZERS:
+        raise ConfigError(f"[tune]: key 'optimizer' = {optimizer!r} is not one of {', '.join(OPTIMIZERS)}")
+    first_order = optimizer != "lbfgs"
+    if not first_order:
+        for key in ("learning_rate", "schedule"):
+            if key in tune:
+                raise ConfigError(f"[tune]: key {key!r} applies to first-order optimizers; lbfgs chooses its steps "
+                                  "by line search (remove the key, or pick e.g. optimizer = \"adam\")")
     settings = {
-        "optimizer": take(tune, "optimizer", str, "adam", "[tune]"),
+        "optimizer": optimizer,
         "learning_rate": take(tune, "learning_rate", float, 0.05, "[tune]"),
         "steps": take(tune, "steps", int, 300, "[tune]"),
         "schedule": take(tune, "schedule", str, "constant", "[tune]"),
@@ -143,13 +161,22 @@ def task_from_config(cfg: dict) -> tuple[Task, dict]:
         "patience": take(tune, "patience", int, 0, "[tune]"),
         "checkpoint_every": take(tune, "checkpoint_every", int, 10, "[tune]"),
         "optimizer_args": take(tune, "optimizer_args", dict, {}, "[tune]"),
+        "gradient": take(tune, "gradient", str, "auto", "[tune]"),
+        "gtol": take(tune, "gtol", float, 1e-8, "[tune]"),
+        # relative decrease of the loss over `window` accepted steps below which a run has converged
+        "rtol": take(tune, "rtol", float, 0.0 if first_order else 1e-4, "[tune]"),
+        "window": take(tune, "window", int, 5, "[tune]"),
     }
-    if settings["optimizer"] not in OPTIMIZERS:
-        raise ConfigError(f"[tune]: key 'optimizer' = {settings['optimizer']!r} is not one of {', '.join(OPTIMIZERS)}")
+    if settings["gradient"] not in GRADIENT_MODES:
+        raise ConfigError(f"[tune]: key 'gradient' = {settings['gradient']!r} is not one of {', '.join(GRADIENT_MODES)}")
     if settings["schedule"] not in ("constant", "cosine", "exponential"):
         raise ConfigError(f"[tune]: key 'schedule' = {settings['schedule']!r} must be constant, cosine or exponential")
     if not settings["learning_rate"] > 0 or settings["steps"] < 1 or settings["checkpoint_every"] < 1:
         raise ConfigError("[tune]: 'learning_rate' must be > 0, 'steps' and 'checkpoint_every' >= 1")
+    for key, lowest in (("gtol", 0.0), ("rtol", 0.0), ("patience", 0), ("window", 1)):
+        if not settings[key] >= lowest:
+            raise ConfigError(f"[tune]: key {key!r} = {settings[key]!r} must be >= {lowest}")
+    _check_optimizer_args(optimizer, settings["optimizer_args"])
     cfglib.check_keys(settings["bounds"], gains, "[tune.bounds]")
     for g, b in settings["bounds"].items():
         if not (isinstance(b, list) and len(b) == 2 and 0 < b[0] < b[1]):
@@ -161,21 +188,35 @@ def task_from_config(cfg: dict) -> tuple[Task, dict]:
     return task, settings
 
 
+def _check_optimizer_args(optimizer: str, args: dict) -> None:
+    import inspect
+    if optimizer == "lbfgs":
+        allowed = {"memory": int, "c1": float, "max_backtracks": int}
+    else:
+        params = inspect.signature(getattr(optax, optimizer)).parameters
+        allowed = {k: (int, float, bool) for k in params if k != "learning_rate"}
+    cfglib.check_keys(args, list(allowed), "[tune.optimizer_args]")
+    for key, kind in allowed.items():
+        if key in args:
+            take(args, key, kind, where="[tune.optimizer_args]")
+
+
 def _unbatch(batch: Scenario):
     n = jax.tree.leaves(batch)[0].shape[0]
     return [jax.tree.map(lambda x: x[i], batch) for i in range(n)]
 
 
-def _optimizer(settings) -> optax.GradientTransformation:
-    lr, steps = settings["learning_rate"], settings["steps"]
-    schedule = {
-        "constant": lambda: lr,
-        "cosine": lambda: optax.cosine_decay_schedule(lr, steps, alpha=0.05),
-        "exponential": lambda: optax.exponential_decay(lr, steps, 0.05),
-    }[settings["schedule"]]()
-    if settings["optimizer"] == "lbfgs":
-        return optax.lbfgs(**settings["optimizer_args"])
-    return getattr(optax, settings["optimizer"])(learning_rate=schedule, **settings["optimizer_args"])
+GRADIENT_MODES = ("auto", "forward", "reverse")
+# Measured (benchmarks/bench_tuning.py, 2-core CPU, loop as one kernel): value and gradient cost
+# 3.1-3.6x the loss in forward mode and 3.3-3.7x in reverse mode for 2 parameters, 7.2x and 3.0x
+# for the canonical task's 4; reverse mode's cost does not grow with the number of parameters.
+FORWARD_MAX_PARAMETERS = 2
+
+
+def gradient_mode(mode: str, n_parameters: int) -> str:
+    if mode == "auto":
+        return "forward" if n_parameters <= FORWARD_MAX_PARAMETERS else "reverse"
+    return mode
 
 
 def value_and_grad_forward(f):
@@ -185,6 +226,28 @@ def value_and_grad_forward(f):
         return value, value
     jac = jax.jacfwd(both, has_aux=True)
     return lambda x: jac(x)[::-1]
+
+
+def value_and_grad(f, mode: str):
+    """jit of (f(x), ∇f(x)) in "forward" or "reverse" mode, named for the compile log."""
+    both = value_and_grad_forward(f) if mode == "forward" else jax.value_and_grad(f)
+
+    def tuning_value_and_grad(x):
+        return both(x)
+    return jax.jit(tuning_value_and_grad)
+
+
+def _optimizer(settings, lo, hi):
+    if settings["optimizer"] == "lbfgs":
+        return optimize.Lbfgs(lo, hi, **settings["optimizer_args"])
+    lr, steps = settings["learning_rate"], settings["steps"]
+    schedule = {
+        "constant": lambda: lr,
+        "cosine": lambda: optax.cosine_decay_schedule(lr, steps, alpha=0.05),
+        "exponential": lambda: optax.exponential_decay(lr, steps, 0.05),
+    }[settings["schedule"]]()
+    transformation = getattr(optax, settings["optimizer"])(learning_rate=schedule, **settings["optimizer_args"])
+    return optimize.FirstOrder(transformation, lo, hi)
 
 
 def _config_hash(cfg: dict) -> str:
@@ -197,122 +260,120 @@ def versions() -> dict:
 
 
 def tune(cfg: dict, out, steps: int | None = None, resume: bool = False, progress: bool = True) -> dict:
-    """Run the tuning task of a config; write DIR/result.json, checkpoints and figures; return the result."""
+    """Run the tuning task of a config; write DIR/result.json, checkpoints and figures; return the result.
+
+    `steps` caps the evaluations of value and gradient (each iteration of a first-order optimiser
+    is one; L-BFGS spends one per line-search trial).
+    """
     task, settings = task_from_config(cfg)
     if steps is not None:
         if steps < 1:
             raise ConfigError(f"--steps={steps!r} must be >= 1")
         settings["steps"] = steps
     out = Path(out)
+    ckpt, result_path = out / "checkpoint.json", out / "result.json"
+    if not resume and (ckpt.exists() or result_path.exists()):
+        raise ConfigError(f"{out} holds a tuning run already: pass --resume to continue it, or choose another --out")
     out.mkdir(parents=True, exist_ok=True)
-    opt = _optimizer(settings)
     lo = np.log([settings["bounds"].get(g, [1e-6, 1e9])[0] for g in task.gains])
     hi = np.log([settings["bounds"].get(g, [1e-6, 1e9])[1] for g in task.gains])
-    value_grad = jax.jit(value_and_grad_forward(task.loss))
-
-    @jax.jit
-    def propose(theta, state, grad, value, scale):
-        if settings["optimizer"] == "lbfgs":
-            updates, state = opt.update(grad, state, theta, value=value, grad=grad, value_fn=task.loss)
-        else:
-            updates, state = opt.update(grad, state, theta)
-        return jnp.clip(theta + scale * updates, lo, hi), state
-
-    theta = jnp.log(jnp.asarray(task.initial))
-    state = opt.init(theta)
-    history, step, scale, rollouts, wall = [], 0, 1.0, 0, 0.0
-    ckpt = out / "checkpoint.npz"
+    opt = _optimizer(settings, lo, hi)
+    mode = gradient_mode(settings["gradient"], len(task.gains))
     digest = _config_hash({**cfg, "_settings": {k: v for k, v in settings.items() if k != "steps"}})
+    state = opt.init(np.log(task.initial))
+    counts = {"loss": 0, "value_and_grad_forward": 0, "value_and_grad_reverse": 0, "jacobian": 0, "rollouts": 0}
+    history, wall = [], 0.0
     if resume and ckpt.exists():
-        theta, state, step, scale, rollouts, wall, history = _load_checkpoint(ckpt, state, digest)
+        state, counts, history, wall = _load_checkpoint(ckpt, state, digest)
     elif resume:
         print(f"no checkpoint in {out}: starting from the initial gains")
 
+    t0 = time.perf_counter()
+    evaluate = value_and_grad(task.loss, mode).lower(jnp.asarray(opt.ask(state))).compile()
+    compile_s = time.perf_counter() - t0
     t_start = time.perf_counter() - wall
-    value, grad = value_grad(theta)
-    rollouts += task.n_plants
-    initial_loss = history[0]["loss"] if history else float(value)
-    if not history:
-        history.append(_record(0, value, theta, scale, task))
-    best = min(history, key=lambda h: h["loss"])
-    bar = tqdm(total=settings["steps"], initial=step, desc=task.name, disable=not progress, unit="it")
-    stop_reason = "steps"
-    while step < settings["steps"]:
-        candidate, new_state = propose(theta, state, grad, value, scale)
-        c_value, c_grad = value_grad(candidate)
-        rollouts += task.n_plants
-        step += 1
-        if not (np.isfinite(float(c_value)) and np.all(np.isfinite(np.asarray(c_grad)))):
-            scale *= 0.5  # reject: keep the gains, halve the step
-            history.append({**_record(step, value, theta, scale, task), "rejected": True})
-            bar.write(f"step {step}: non-finite loss or gradient at gains {np.exp(np.asarray(candidate)).round(4).tolist()}; "
-                      f"step rejected, learning rate scaled to {scale:g}")
-        else:
-            theta, state, value, grad = candidate, new_state, c_value, c_grad
-            history.append(_record(step, value, theta, scale, task))
-            if history[-1]["loss"] < best["loss"]:
-                best = history[-1]
+    best = min(history, key=lambda h: h["loss"]) if history else None
+    bar = tqdm(total=settings["steps"], initial=len(history), desc=task.name, disable=not progress, unit="eval")
+    stop_reason = _should_stop(history, state, opt, settings) if history else None
+    while stop_reason is None and len(history) < settings["steps"]:
+        x = opt.ask(state)
+        value, grad = (np.asarray(v) for v in evaluate(jnp.asarray(x)))
+        counts[f"value_and_grad_{mode}"] += 1
+        counts["rollouts"] += task.n_plants * task.passes
+        state, accepted = opt.tell(state, value, grad)
+        history.append({"evaluation": len(history) + 1, "loss": float(value), "gains": np.exp(x).tolist(), "accepted": accepted})
+        if not np.isfinite(value) or not np.all(np.isfinite(grad)):
+            history[-1]["rejected"] = "non-finite loss or gradient"
+            bar.write(f"evaluation {len(history)}: non-finite loss or gradient at gains {np.exp(x).round(4).tolist()}; rejected")
+        elif best is None or value < best["loss"]:
+            best = history[-1]
+        stop_reason = _should_stop(history, state, opt, settings)
         bar.update(1)
         bar.set_postfix(loss=f"{float(value):.5g}", best=f"{best['loss']:.5g}")
-        done = _should_stop(history, best, settings)
-        if step % settings["checkpoint_every"] == 0 or done or step == settings["steps"]:
-            _save_checkpoint(ckpt, theta, state, step, scale, rollouts, time.perf_counter() - t_start, history, digest)
-        if done:
-            stop_reason = done
-            break
+        if len(history) % settings["checkpoint_every"] == 0 or stop_reason or len(history) == settings["steps"]:
+            _save_checkpoint(ckpt, state, counts, history, time.perf_counter() - t_start, digest)
     bar.close()
 
-    final_gains = dict(zip(task.gains, best["gains"]))
     result = {
         "task": task.name,
         "scenario": task.base.name,
-        "initial": {"gains": dict(zip(task.gains, task.initial.tolist())), "loss": initial_loss},
-        "final": {"gains": final_gains, "loss": best["loss"], "step": best["step"]},
-        "stopped": stop_reason,
-        "optimizer": {k: settings[k] for k in ("optimizer", "learning_rate", "schedule", "steps")},
-        "gradient": "forward mode (jax.jacfwd) of the loss in log-gains",
-        "history": history,
-        "rollouts": rollouts,
+        "initial": {"gains": dict(zip(task.gains, task.initial.tolist())), "loss": history[0]["loss"]},
+        "final": {"gains": dict(zip(task.gains, best["gains"])), "loss": best["loss"], "evaluation": best["evaluation"]},
+        "stopped": stop_reason or "steps",
+        "optimizer": {k: settings[k] for k in ("optimizer", "steps", "gtol", "rtol", "window")}
+                     | ({"learning_rate": settings["learning_rate"], "schedule": settings["schedule"]}
+                        if settings["optimizer"] != "lbfgs" else {}),
+        "gradient": f"{mode} mode of the loss in log-gains",
+        "counts": counts,
+        "rollouts": counts["rollouts"],
+        "rollouts_per_evaluation": {"plants": task.n_plants, "passes": task.passes},
         "evaluations": len(history),
+        "history": history,
+        "compile_s": compile_s,
         "wall_s": time.perf_counter() - t_start,
         "versions": versions(),
     }
-    _io.write_json(out / "result.json", result)
+    _io.write_json(result_path, result)
     from . import plots
     plots.plot_loss_history(history, task.name, out / f"tuning_{task.name}_loss.png")
     plots.plot_tuning_responses(task, jnp.asarray(task.initial), jnp.asarray(best["gains"]), out / f"tuning_{task.name}.png")
     return result
 
 
-def _record(step, value, theta, scale, task):
-    return {"step": step, "loss": float(value), "gains": np.exp(np.asarray(theta)).tolist(), "lr_scale": scale}
-
-
-def _should_stop(history, best, settings):
-    if settings["target"] is not None and best["loss"] <= settings["target"]:
+def _should_stop(history, state, opt, settings) -> str | None:
+    """Why to stop after the latest evaluation, or None."""
+    finite = [h for h in history if "rejected" not in h]
+    best = min((h["loss"] for h in finite), default=np.inf)
+    if settings["target"] is not None and best <= settings["target"]:
         return "target"
+    if opt.converged(state):
+        return "line search found no decrease (converged to rounding)"
+    x, f, g = opt.current(state)
+    if x is not None and optimize.projected_gradient_norm(x, g, opt.lo, opt.hi) <= settings["gtol"]:
+        return "gradient"
+    accepted = [h["loss"] for h in finite if h["accepted"]]
+    w = settings["window"]
+    if settings["rtol"] and len(accepted) > w and accepted[-w - 1] - accepted[-1] <= settings["rtol"] * abs(accepted[-1]):
+        return "converged"
     patience = settings["patience"]
-    if patience and history[-1]["step"] - best["step"] >= patience:
-        return "patience"
+    if patience and finite:
+        best_at = min(finite, key=lambda h: h["loss"])["evaluation"]
+        if history[-1]["evaluation"] - best_at >= patience:
+            return "patience"
     return None
 
 
-def _save_checkpoint(path, theta, state, step, scale, rollouts, wall, history, digest):
-    leaves = jax.tree.leaves(state)
-    arrays = {f"state_{i}": np.asarray(x) for i, x in enumerate(leaves)}
-    meta = json.dumps({"step": step, "scale": scale, "rollouts": rollouts, "wall": wall, "history": history, "config": digest})
-    import io
-    buf = io.BytesIO()
-    np.savez(buf, theta=np.asarray(theta), meta=np.array(meta), **arrays)
-    _io.atomic_write_bytes(path, buf.getvalue())
+def _save_checkpoint(path, state, counts, history, wall, digest):
+    _io.write_json(path, {"config": digest, "state": optimize.to_json(state), "counts": counts, "history": history, "wall": wall})
 
 
-def _load_checkpoint(path, state_template, digest):
-    with np.load(path) as data:
-        meta = json.loads(str(data["meta"]))
-        if meta["config"] != digest:
-            raise ConfigError(f"{path} was written for another config or settings; remove it or run without --resume")
-        leaves, treedef = jax.tree.flatten(state_template)
-        state = jax.tree.unflatten(treedef, [jnp.asarray(data[f"state_{i}"], dtype=l.dtype) for i, l in enumerate(leaves)])
-        theta = jnp.asarray(data["theta"])
-    return theta, state, meta["step"], meta["scale"], meta["rollouts"], meta["wall"], meta["history"]
+def _load_checkpoint(path, template, digest):
+    try:
+        data = json.loads(Path(path).read_text())
+        if data["config"] != digest:
+            raise ConfigError(f"{path} was written for another config or settings: run without --resume into another --out")
+        return optimize.from_json(data["state"], template), data["counts"], data["history"], data["wall"]
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError, UnicodeDecodeError) as err:
+        if isinstance(err, ConfigError):
+            raise
+        raise ConfigError(f"{path} is damaged ({type(err).__name__}: {err}); remove it to start again") from None
