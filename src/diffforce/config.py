@@ -5,7 +5,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from .scenarios import SCENARIOS, Scenario, parameter_names, scenario, steps_for, with_params
+from .scenarios import KNOT_PREFIX, SCENARIOS, Scenario, parameter_names, scenario, steps_for, with_knots, with_params
 
 
 class ConfigError(ValueError):
@@ -78,6 +78,17 @@ def base_scenario(cfg: dict) -> Scenario:
         scn = scn.replace(dt=jnp.asarray(dt, float), steps=steps_for(duration, dt))
     except ValueError as err:
         raise ConfigError(f"config: {err}") from None
+    knots = take(cfg, "knots", dict, {})
+    check_keys(knots, tuple(KNOT_PREFIX), "[knots]")
+    for part in knots:
+        where = f"[knots] {part}"
+        spec = take(knots, part, dict, where="[knots]")
+        check_keys(spec, ("n", "step"), where)
+        n, step = take(spec, "n", int, where=where), take(spec, "step", float, where=where)
+        try:
+            scn = with_knots(scn, part, n, step)
+        except ValueError as err:
+            raise ConfigError(f"{where}: {err}") from None
     fixed = take(cfg, "set", dict, {})
     check_keys(fixed, parameter_names(scn), "[set]")
     return with_params(scn, **{k: take(fixed, k, float, where="[set]") for k in fixed})

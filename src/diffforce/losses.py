@@ -62,6 +62,32 @@ def time_average(terms: list[Term], duration) -> Reducer:
     return Reducer(lambda s0: jnp.zeros_like(s0["t"]), update, lambda acc: acc / duration)
 
 
+def smooth_peak(channel: str, sharpness: float = 10.0) -> Reducer:
+    """Reducer of a smooth maximum of a channel's response over the samples [unit of the channel]:
+    (1/β)·log((1/T) Σ_k w_k exp(β y_k)), β = sharpness per unit of y. It lies within
+    log(T/width)/β of the true peak for a peak of that width, and its gradient spreads over the
+    samples near the peak instead of jumping between them (a plain max would). The running maximum
+    keeps the exponentials from overflowing.
+    """
+    if channel not in CHANNELS:
+        raise ValueError(f"channel={channel!r} is not one of {tuple(CHANNELS)}")
+    if not sharpness > 0:
+        raise ValueError(f"sharpness={sharpness!r} is invalid: must be > 0")
+    key = CHANNELS[channel][0]
+
+    def init(s0):
+        m = sharpness * s0[key]
+        return m, jnp.zeros_like(m), jnp.zeros_like(m)
+
+    def update(acc, s, w):
+        m, total, duration = acc
+        z = sharpness * s[key]
+        new = jnp.maximum(m, z)
+        return new, total * jnp.exp(m - new) + w * jnp.exp(z - new), duration + w
+
+    return Reducer(init, update, lambda acc: (acc[0] + jnp.log(acc[1] / acc[2])) / sharpness)
+
+
 def plant_gravity(scn: Scenario) -> tuple[Array, Array]:
     return tuple(robot.gravity(scn.plant.arm))
 

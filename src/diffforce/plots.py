@@ -77,28 +77,45 @@ def plot_loss_history(history, task: str, path) -> None:
 
 
 def plot_tuning_responses(task, initial_gains, final_gains, path) -> None:
-    """Responses before and after tuning, one column per plant of the batch."""
+    """Responses before and after tuning, one panel pair per plant of the batch (three per row)."""
     from .rollouts import rollout
     before, after = (jax.jit(jax.vmap(rollout))(task.plants(g)) for g in (initial_gains, final_gains))
     n = task.n_plants
-    fig, axes = plt.subplots(2, n, figsize=(4.2 * n, 5.5), sharex=True, squeeze=False)
-    fmt = lambda g: ", ".join(f"{k}={v:.3g}" for k, v in zip(task.gains, np.asarray(g)))
+    cols, rows = min(n, 3), -(-n // 3)
+    fig, axes = plt.subplots(2 * rows, cols, figsize=(4.2 * cols, 2.9 * 2 * rows), sharex=True, squeeze=False)
+    log = task.log_scaled
+
+    def fmt(g):
+        g = np.asarray(g)
+        text = ", ".join(f"{k}={v:.3g}" for k, v, is_gain in zip(task.gains, g, log) if is_gain)
+        return text + (f" and {int((~log).sum())} reference knots" if (~log).any() else "")
+
     fig.suptitle(f"Tuning {task.name}: before ({fmt(initial_gains)})\nafter ({fmt(final_gains)})", fontsize=10)
+    shaped = bool((~log).any())
     for i in range(n):
-        label = ", ".join(f"{k}={float(v[i]):g}" for k, v in task.batch.items()) or task.base.name
-        ax_v, ax_f = axes[0, i], axes[1, i]
+        label = ", ".join(f"{k}={float(v[i]):.4g}" for k, v in task.batch.items()) or task.base.name
+        ax_v, ax_f = axes[2 * (i // 3), i % 3], axes[2 * (i // 3) + 1, i % 3]
         t = np.asarray(before["t"][i])
         for traj, style, name in ((before, dict(color="C3", lw=1.2), "before"), (after, dict(color="C0", lw=1.6), "after")):
             ax_v.plot(t, np.asarray(traj["v"][i]), label=name, **style)
             ax_f.plot(t, np.asarray(traj["f_n"][i]), label=name, **style)
         ax_v.plot(t, np.asarray(before["v_d"][i]), "k--", lw=1, label="desired")
-        ax_f.plot(t, np.asarray(before["f_d"][i]), "k--", lw=1, label="desired")
+        ax_f.plot(t, np.asarray(before["f_d"][i]), "k--", lw=1, label="desired" + (" before" if shaped else ""))
+        if shaped:
+            ax_f.plot(t, np.asarray(after["f_d"][i]), ":", color="C2", lw=1.4, label="desired after (shaped)")
         ax_v.set_title(label, fontsize=9)
-        ax_f.set_xlabel("time t [s]")
         for ax in (ax_v, ax_f):
             ax.grid(alpha=0.3)
-    axes[0, 0].set_ylabel("tangent position v [m]")
-    axes[1, 0].set_ylabel("normal force $f_n$ [N]")
+    for ax in axes[-1]:
+        ax.set_xlabel("time t [s]")
+    for r in range(rows):
+        axes[2 * r, 0].set_ylabel("tangent position v [m]")
+        axes[2 * r + 1, 0].set_ylabel("normal force $f_n$ [N]")
+    for j in range(n, rows * cols):  # empty cells of the last row
+        axes[2 * (j // 3), j % 3].set_visible(False)
+        axes[2 * (j // 3) + 1, j % 3].set_visible(False)
+    axes[0, 0].legend(fontsize=8)
+    axes[1, 0].legend(fontsize=8)
     save(fig, path)
 
 

@@ -6,11 +6,13 @@ from jax import Array
 
 
 class Signal(NamedTuple):
-    """y(t) = offset + amplitude·sin(omega·t + phase) + rise·(1 - exp(-rate·t)).
+    """y(t) = offset + amplitude·sin(omega·t + phase) + rise·(1 - exp(-rate·t)) + Σ_i c_i B(t/h - i).
 
     Covers the seed's set points (offset), v_d = sin t (amplitude, omega) and f_d = 1 - e^{-t}
     (rise, rate), with closed-form derivatives, as a pytree of arrays that vmap and grad see.
-    A sine or rise part that is None is absent and costs nothing in the compiled step.
+    The last part is a uniform cubic B-spline with coefficients c_i = knots[i] centred at t = i·h
+    (h = knot_step): a shaped approach, twice continuously differentiable (the hybrid law needs ÿ),
+    that is zero from t = (n + 1)·h on. A part that is None is absent and costs nothing.
     """
 
     offset: Array
@@ -19,6 +21,8 @@ class Signal(NamedTuple):
     phase: Array  # [rad]
     rise: Array
     rate: Array  # [1/s]
+    knots: Array = None  # (n,) B-spline coefficients [unit of y]
+    knot_step: Array = None  # h [s]
 
     def derivatives(self, t: Array) -> tuple[Array, Array, Array]:
         """(y, ẏ, ÿ) at time t [s]."""
@@ -30,18 +34,35 @@ class Signal(NamedTuple):
         if self.rise is not None:
             e = jnp.exp(-self.rate * t)
             y, dy, ddy = y + self.rise * (1.0 - e), dy + self.rise * self.rate * e, ddy - self.rise * self.rate**2 * e
+        if self.knots is not None:
+            b, db, ddb = _bspline(t / self.knot_step - jnp.arange(self.knots.shape[-1], dtype=t.dtype))
+            inv_h = 1.0 / self.knot_step
+            y, dy, ddy = y + b @ self.knots, dy + (db @ self.knots) * inv_h, ddy + (ddb @ self.knots) * inv_h**2
         return y, dy, ddy
 
     def __call__(self, t: Array) -> Array:
         return self.derivatives(t)[0]
 
 
-def signal(offset=0.0, amplitude=None, omega=1.0, phase=0.0, rise=None, rate=1.0) -> Signal:
-    """A Signal; the sine part is present when amplitude is given, the rise part when rise is."""
+def _bspline(x):
+    """Uniform cubic B-spline B(x) (support |x| < 2, Σ_i B(x - i) = 1) and its first two derivatives."""
+    a = jnp.abs(x)
+    inner, outer = a < 1, (a >= 1) & (a < 2)
+    c = 2.0 - a
+    b = jnp.where(inner, 2 / 3 - a**2 + 0.5 * a**3, jnp.where(outer, c**3 / 6, 0.0))
+    db = jnp.sign(x) * jnp.where(inner, -2 * a + 1.5 * a**2, jnp.where(outer, -0.5 * c**2, 0.0))
+    ddb = jnp.where(inner, -2.0 + 3 * a, jnp.where(outer, c, 0.0))
+    return b, db, ddb
+
+
+def signal(offset=0.0, amplitude=None, omega=1.0, phase=0.0, rise=None, rate=1.0, knots=None, knot_step=0.1) -> Signal:
+    """A Signal; the sine part is present when amplitude is given, the rise part when rise is, the
+    B-spline when knots (its coefficients) are."""
     f = lambda v: jnp.asarray(v, dtype=float)
     sine = (f(amplitude), f(omega), f(phase)) if amplitude is not None else (None, None, None)
     rising = (f(rise), f(rate)) if rise is not None else (None, None)
-    return Signal(f(offset), *sine, *rising)
+    spline = (f(knots), f(knot_step)) if knots is not None else (None, None)
+    return Signal(f(offset), *sine, *rising, *spline)
 
 
 class Reference(NamedTuple):

@@ -170,12 +170,41 @@ _CONTACT_KEYS = {"k_e": ("contact", "k_e"), "b_e": ("contact", "damping"), "mu":
 _CONVERT = {"angle_deg": surfaces.tangent_at}
 
 
+# reference part -> prefix of its B-spline coefficients' names (f_d_knot_0, f_d_knot_1, ...)
+KNOT_PREFIX = {"position": "v_d_knot_", "force": "f_d_knot_"}
+
+
+def knot_names(scn: Scenario) -> list[str]:
+    """Names of the B-spline coefficients of the scenario's references, where they have them."""
+    return [f"{prefix}{i}" for part, prefix in KNOT_PREFIX.items()
+            if getattr(scn.reference, part).knots is not None
+            for i in range(getattr(scn.reference, part).knots.shape[-1])]
+
+
+def with_knots(scn: Scenario, part: str, n: int, step: float) -> Scenario:
+    """The scenario with n zero B-spline coefficients, h = step [s] apart, added to a reference."""
+    if part not in KNOT_PREFIX:
+        raise ValueError(f"reference part {part!r} is not one of {', '.join(KNOT_PREFIX)}")
+    if not (isinstance(n, int) and n >= 1) or not (np.isfinite(step) and step > 0):
+        raise ValueError(f"knots of {part}: n={n!r} must be a positive integer and step={step!r} a positive number of seconds")
+    sig = getattr(scn.reference, part)
+    sig = sig._replace(knots=jnp.zeros(n, sig.offset.dtype), knot_step=jnp.asarray(step, sig.offset.dtype))
+    return scn.replace(reference=scn.reference._replace(**{part: sig}))
+
+
 def parameter_names(scn: Scenario) -> list[str]:
     """Every name `with_params` accepts for this scenario."""
     gains = list(type(scn.gains)._fields)
     plant = [*_ARM_KEYS, *_SURFACE_KEYS[type(scn.plant.surface)], *_CONTACT_KEYS]
     model = [f"{k}_model" for k in (*_ARM_KEYS, *_SURFACE_KEYS[type(scn.model.surface)], "k_e")]
-    return gains + plant + model
+    return gains + plant + model + knot_names(scn)
+
+
+def _knot(key: str) -> tuple[str, int] | None:
+    for part, prefix in KNOT_PREFIX.items():
+        if key.startswith(prefix) and key[len(prefix):].isdigit():
+            return part, int(key[len(prefix):])
+    return None
 
 
 def _set(tree, part, field, value):
@@ -191,7 +220,8 @@ def with_params(scn: Scenario, **values) -> Scenario:
     Gains: kp, kv (stiffness) or kTp, kTv, kNp, kNv (hybrid). Plant: m1, m2, g, viscous, coulomb
     [kg, m/s², N s/m, N], k_e [N/m], b_e [N s/m], mu, and the surface's angle_deg [deg] and offset [m]
     (plane) or a, b [m] (ellipse). A plant parameter also sets the controller's model, unless the
-    same call gives `<name>_model` too (e.g. k_e=3000, k_e_model=1000).
+    same call gives `<name>_model` too (e.g. k_e=3000, k_e_model=1000). The references' B-spline
+    coefficients, where the scenario has them (`with_knots`), are f_d_knot_0, ... and v_d_knot_0, ...
     """
     allowed = parameter_names(scn)
     unknown = [k for k in values if k not in allowed]
@@ -200,8 +230,14 @@ def with_params(scn: Scenario, **values) -> Scenario:
     gains, plant, model = scn.gains, scn.plant, scn.model
     plant_keys = {**_ARM_KEYS, **_SURFACE_KEYS[type(plant.surface)], **_CONTACT_KEYS}
     model_keys = {**_ARM_KEYS, **_SURFACE_KEYS[type(model.surface)], "k_e": (None, "k_e")}
+    reference = scn.reference
     for key, value in values.items():
         value = _CONVERT.get(key.removesuffix("_model"), lambda x: x)(value)
+        if _knot(key):
+            part, i = _knot(key)
+            sig = getattr(reference, part)
+            reference = reference._replace(**{part: sig._replace(knots=sig.knots.at[i].set(jnp.asarray(value, sig.knots.dtype)))})
+            continue
         if key in type(gains)._fields:
             gains = gains._replace(**{key: jnp.asarray(value, dtype=getattr(gains, key).dtype)})
             continue
@@ -214,13 +250,16 @@ def with_params(scn: Scenario, **values) -> Scenario:
                 model = model._replace(k_e=jnp.asarray(value, dtype=model.k_e.dtype))
             else:
                 model = _set(model, part, field, value)
-    return scn.replace(gains=gains, plant=plant, model=model)
+    return scn.replace(gains=gains, plant=plant, model=model, reference=reference)
 
 
 def get_param(scn: Scenario, key: str) -> Array:
     """Current value of a named parameter, in the unit `with_params` takes."""
     if key in type(scn.gains)._fields:
         return getattr(scn.gains, key)
+    if _knot(key) and key in knot_names(scn):
+        part, i = _knot(key)
+        return getattr(scn.reference, part).knots[i]
     base, tree = (key.removesuffix("_model"), scn.model) if key.endswith("_model") else (key, scn.plant)
     keys = {**_ARM_KEYS, **_SURFACE_KEYS[type(tree.surface)], **_CONTACT_KEYS}
     if key not in parameter_names(scn):

@@ -18,10 +18,11 @@ from tqdm import tqdm
 
 from . import _io, config as cfglib, losses, metrics, optimize
 from .config import ConfigError, take
-from .rollouts import rollout
-from .scenarios import Scenario, check, get_param, parameter_names, with_params
+from .rollouts import combine, rollout
+from .scenarios import Scenario, check, get_param, knot_names, parameter_names, with_params
 
-TERM_KINDS = ("ise", "iae", "itae", "effort", "torque_limit", "settling", "overshoot")
+TERM_KINDS = ("ise", "iae", "itae", "effort", "torque_limit", "peak", "settling", "overshoot")
+IN_ONE_ROLLOUT = ("ise", "iae", "itae", "effort", "torque_limit", "peak")  # reduced side by side in one rollout
 OPTIMIZERS = ("adam", "adamw", "sgd", "rmsprop", "adabelief", "lbfgs")
 
 
@@ -35,14 +36,28 @@ class Task:
     terms: tuple[dict, ...]
     aggregate: str
     alpha: float
-    gains: tuple[str, ...]
-    initial: np.ndarray  # (n_gains,) initial gains
+    gains: tuple[str, ...]  # the tuned parameters: gains, and B-spline coefficients of references
+    initial: np.ndarray  # (n_gains,) initial values
+
+    @property
+    def log_scaled(self) -> np.ndarray:
+        """Which parameters are tuned as logarithms (gains: positive) rather than as themselves
+        (B-spline coefficients, which take either sign)."""
+        knots = set(knot_names(self.base))
+        return np.array([g not in knots for g in self.gains])
+
+    def decode(self, theta):
+        """Parameter values from the decision variables (log-gains, coefficients as they are)."""
+        return jnp.where(self.log_scaled, jnp.exp(theta), theta)
+
+    def encode(self, values) -> np.ndarray:
+        return np.where(self.log_scaled, np.log(np.where(self.log_scaled, values, 1.0)), values)
 
     @property
     def passes(self) -> int:
         """Rollouts of each plant per loss evaluation: one for the integral terms, one for each
         metric term, and one more for each metric whose band is around the last sample."""
-        integral = any(t["kind"] in ("ise", "iae", "itae", "effort", "torque_limit") for t in self.terms)
+        integral = any(t["kind"] in IN_ONE_ROLLOUT for t in self.terms)
         metric = sum(1 + (t.get("target") is None) for t in self.terms if t["kind"] in ("settling", "overshoot"))
         return int(integral) + metric
 
@@ -65,10 +80,16 @@ class Task:
         return jax.vmap(make)(values) if values else jax.tree.map(lambda x: x[None], make({}))
 
     def plant_loss(self, scn: Scenario):
-        """Loss of one scenario: time-averaged integral terms plus metric terms."""
-        integral = [t for t in self.terms if t["kind"] in ("ise", "iae", "itae", "effort", "torque_limit")]
-        pieces = [_integrand(t, scn) for t in integral]
-        total = rollout(scn, losses.time_average(pieces, scn.dt * scn.steps)) if pieces else 0.0
+        """Loss of one scenario: time-averaged integral terms and smooth peaks (one rollout) plus metric terms."""
+        integral = [_integrand(t, scn) for t in self.terms if t["kind"] in IN_ONE_ROLLOUT and t["kind"] != "peak"]
+        peaks = [t for t in self.terms if t["kind"] == "peak"]
+        reducers = {f"peak{i}": losses.smooth_peak(t["channel"], t.get("sharpness", 10.0)) for i, t in enumerate(peaks)}
+        if integral:
+            reducers["integral"] = losses.time_average(integral, scn.dt * scn.steps)
+        reduced = rollout(scn, combine(**reducers)) if reducers else {}
+        total = reduced.get("integral", 0.0)
+        for i, t in enumerate(peaks):
+            total = total + t.get("weight", 1.0) * reduced[f"peak{i}"]
         for t in self.terms:
             threshold = t.get("threshold", 0.02)
             if t["kind"] == "settling":
@@ -79,8 +100,8 @@ class Task:
                 total = total + t.get("weight", 1.0) * jax.nn.softplus(m["overshoot"] - t["limit"]) ** 2
         return total
 
-    def loss(self, log_gains):
-        per_plant = jax.vmap(self.plant_loss)(self.plants(jnp.exp(log_gains)))
+    def loss(self, theta):
+        per_plant = jax.vmap(self.plant_loss)(self.plants(self.decode(theta)))
         return losses.aggregate(per_plant, self.aggregate, self.alpha)
 
 
@@ -94,7 +115,8 @@ def _integrand(t: dict, scn: Scenario):
 
 def task_from_config(cfg: dict) -> tuple[Task, dict]:
     """(Task, tuner settings) from a parsed TOML config; ConfigError names a bad key."""
-    cfglib.check_keys(cfg, ("task", "scenario", "duration", "dt", "control", "delay", "substeps", "set", "batch", "loss", "tune"), "config")
+    cfglib.check_keys(cfg, ("task", "scenario", "duration", "dt", "control", "delay", "substeps", "knots", "set", "batch",
+                            "loss", "tune"), "config")
     base = cfglib.base_scenario(cfg)
     batch_cfg = take(cfg, "batch", dict, {})
     cfglib.check_keys(batch_cfg, parameter_names(base), "[batch]")
@@ -112,7 +134,7 @@ def task_from_config(cfg: dict) -> tuple[Task, dict]:
         kind = take(term, "kind", str, where=where)
         if kind not in TERM_KINDS:
             raise ConfigError(f"{where}: key 'kind' = {kind!r} is not one of {', '.join(TERM_KINDS)}")
-        if kind in ("ise", "iae", "itae", "settling", "overshoot"):
+        if kind in ("ise", "iae", "itae", "peak", "settling", "overshoot"):
             channel = take(term, "channel", str, where=where)
             if channel not in metrics.CHANNELS:
                 raise ConfigError(f"{where}: key 'channel' = {channel!r} is not one of {', '.join(metrics.CHANNELS)}")
@@ -132,15 +154,12 @@ def task_from_config(cfg: dict) -> tuple[Task, dict]:
     cfglib.check_keys(tune, ("gains", "initial", "optimizer", "learning_rate", "steps", "schedule", "bounds",
                              "target", "patience", "checkpoint_every", "optimizer_args", "gradient", "gtol", "rtol",
                              "window"), "[tune]")
-    gains = take(tune, "gains", list, where="[tune]")
-    allowed = type(base.gains)._fields
-    for g in gains:
-        if g not in allowed:
-            raise ConfigError(f"[tune]: gain {g!r} in key 'gains' is not one of {', '.join(allowed)}")
+    gains = _expand(take(tune, "gains", list, where="[tune]"), base)
     initial_cfg = take(tune, "initial", dict, {}, where="[tune]")
     cfglib.check_keys(initial_cfg, gains, "[tune.initial]")
     initial = np.array([take(initial_cfg, g, float, float(get_param(base, g)), "[tune.initial]") for g in gains])
-    if np.any(initial <= 0):
+    knots = set(knot_names(base))
+    if any(v <= 0 for g, v in zip(gains, initial) if g not in knots):
         raise ConfigError(f"[tune.initial]: gains must be > 0 (they are tuned as log-gains), got {initial.tolist()}")
     optimizer = take(tune, "optimizer", str, "lbfgs", "[tune]")
     if optimizer not in OPTIMIZERS:
@@ -179,13 +198,34 @@ def task_from_config(cfg: dict) -> tuple[Task, dict]:
     _check_optimizer_args(optimizer, settings["optimizer_args"])
     cfglib.check_keys(settings["bounds"], gains, "[tune.bounds]")
     for g, b in settings["bounds"].items():
-        if not (isinstance(b, list) and len(b) == 2 and 0 < b[0] < b[1]):
-            raise ConfigError(f"[tune.bounds]: key {g!r} = {b!r} must be [lo, hi] with 0 < lo < hi")
+        numbers = isinstance(b, list) and len(b) == 2 and all(isinstance(v, int | float) and not isinstance(v, bool) for v in b)
+        if not (numbers and (g in knots or 0 < b[0]) and b[0] < b[1] and all(np.isfinite(b))):
+            rule = "lo < hi" if g in knots else "0 < lo < hi (gains are positive)"
+            raise ConfigError(f"[tune.bounds]: key {g!r} = {b!r} must be [lo, hi] of finite numbers with {rule}")
     task = Task(take(cfg, "task", str, "task"), base, batch, tuple(terms), aggregate,
                 take(loss_cfg, "alpha", float, 0.5, "[loss]"), tuple(gains), initial)
     for plant in _unbatch(task.plants(jnp.asarray(initial))):
         check(plant)
     return task, settings
+
+
+def _expand(names: list, base: Scenario) -> list[str]:
+    """The tuned parameters: gain names and knot names, where "f_d_knot_*" stands for all of them."""
+    allowed = [*type(base.gains)._fields, *knot_names(base)]
+    out = []
+    for g in names:
+        if not isinstance(g, str):
+            raise ConfigError(f"[tune]: {g!r} in key 'gains' must be a name (string)")
+        matches = [a for a in allowed if a.startswith(g[:-1])] if g.endswith("*") else [g] if g in allowed else []
+        if not matches:
+            raise ConfigError(f"[tune]: gain {g!r} in key 'gains' is not one of {', '.join(allowed)}")
+        out += matches
+    if not out:
+        raise ConfigError("[tune]: key 'gains' must name at least one parameter to tune")
+    if len(set(out)) != len(out):
+        dup = next(g for g in out if out.count(g) > 1)
+        raise ConfigError(f"[tune]: {dup!r} appears more than once in key 'gains'")
+    return out
 
 
 def _check_optimizer_args(optimizer: str, args: dict) -> None:
@@ -207,6 +247,7 @@ def _unbatch(batch: Scenario):
 
 
 GRADIENT_MODES = ("auto", "forward", "reverse")
+DEFAULT_BOUNDS = {True: [1e-6, 1e9], False: [-1e6, 1e6]}  # log-scaled gains, coefficients
 # Measured (benchmarks/bench_tuning.py, 2-core CPU, loop as one kernel): value and gradient cost
 # 3.1-3.6x the loss in forward mode and 3.3-3.7x in reverse mode for 2 parameters, 7.2x and 3.0x
 # for the canonical task's 4; reverse mode's cost does not grow with the number of parameters.
@@ -275,12 +316,12 @@ def tune(cfg: dict, out, steps: int | None = None, resume: bool = False, progres
     if not resume and (ckpt.exists() or result_path.exists()):
         raise ConfigError(f"{out} holds a tuning run already: pass --resume to continue it, or choose another --out")
     out.mkdir(parents=True, exist_ok=True)
-    lo = np.log([settings["bounds"].get(g, [1e-6, 1e9])[0] for g in task.gains])
-    hi = np.log([settings["bounds"].get(g, [1e-6, 1e9])[1] for g in task.gains])
+    box = np.array([settings["bounds"].get(g, DEFAULT_BOUNDS[bool(log)]) for g, log in zip(task.gains, task.log_scaled)])
+    lo, hi = task.encode(box[:, 0]), task.encode(box[:, 1])
     opt = _optimizer(settings, lo, hi)
     mode = gradient_mode(settings["gradient"], len(task.gains))
     digest = _config_hash({**cfg, "_settings": {k: v for k, v in settings.items() if k != "steps"}})
-    state = opt.init(np.log(task.initial))
+    state = opt.init(task.encode(task.initial))
     counts = {"loss": 0, "value_and_grad_forward": 0, "value_and_grad_reverse": 0, "jacobian": 0, "rollouts": 0}
     history, wall = [], 0.0
     if resume and ckpt.exists():
@@ -301,10 +342,11 @@ def tune(cfg: dict, out, steps: int | None = None, resume: bool = False, progres
         counts[f"value_and_grad_{mode}"] += 1
         counts["rollouts"] += task.n_plants * task.passes
         state, accepted = opt.tell(state, value, grad)
-        history.append({"evaluation": len(history) + 1, "loss": float(value), "gains": np.exp(x).tolist(), "accepted": accepted})
+        history.append({"evaluation": len(history) + 1, "loss": float(value), "gains": np.asarray(task.decode(x)).tolist(),
+                        "accepted": accepted})
         if not np.isfinite(value) or not np.all(np.isfinite(grad)):
             history[-1]["rejected"] = "non-finite loss or gradient"
-            bar.write(f"evaluation {len(history)}: non-finite loss or gradient at gains {np.exp(x).round(4).tolist()}; rejected")
+            bar.write(f"evaluation {len(history)}: non-finite loss or gradient at {np.asarray(task.decode(x)).round(4).tolist()}; rejected")
         elif best is None or value < best["loss"]:
             best = history[-1]
         stop_reason = _should_stop(history, state, opt, settings)
