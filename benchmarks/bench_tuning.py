@@ -1,15 +1,20 @@
-"""Gradient cost and tuning efficiency on the canonical task (SPEC §5, §8).
+"""Tuning efficiency (SPEC §5, §8): every evaluation counted, all methods on the same loss in one run.
+
+For the canonical task (4 gains) and the 16-parameter impact task, each method starts from the
+config's initial values on the same decision variables (log-gains, B-spline coefficients as they
+are). Loss-equivalents = loss calls + value-and-gradient calls × (cost of one / cost of the loss),
+both costs timed here. Also: the cost of value and gradient in forward and reverse mode against the
+loss, and the peak memory of a gradient through a 10⁵-step rollout.
 
 Run: python benchmarks/bench_tuning.py   (writes benchmarks/results/tuning.json)
-Measures value+gradient against the loss alone (forward and reverse mode), the peak memory of a
-forward-mode gradient of a 10⁵-step rollout, and evaluations / wall time to reach J <= 0.03 for the
-optax tuner (the config's defaults), SciPy Nelder-Mead and CMA-ES, all on log-gains from the book gains.
 """
 import json
 import resource
+import tempfile
 import time
 from pathlib import Path
 
+import diffforce as df  # first: it configures XLA before JAX starts its backend
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -18,11 +23,11 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.optimize import minimize  # noqa: E402
 
-import diffforce as df  # noqa: E402
 from diffforce import config, losses, tuning  # noqa: E402
 
-TARGET = 0.03
 ROOT = Path(__file__).resolve().parents[1]
+TASKS = {"hybrid_slanted_robust": 0.03, "stiffness_impact": 6.70}  # config -> target J
+SEEDS = (1, 2, 3)
 
 
 def median_time(fn, x, repeats=10):
@@ -36,68 +41,147 @@ def median_time(fn, x, repeats=10):
 
 
 class Counted:
-    """The loss as a black box that records evaluations until J <= TARGET."""
+    """A loss (or value and gradient) as a black box that records calls until J <= target."""
 
-    def __init__(self, f):
-        self.f, self.n, self.best, self.hit, self.t0 = f, 0, np.inf, None, time.perf_counter()
+    def __init__(self, f, target, budget, with_grad=False):
+        self.f, self.target, self.budget, self.with_grad = f, target, budget, with_grad
+        self.n, self.best, self.hit, self.t0 = 0, np.inf, None, time.perf_counter()
 
     def __call__(self, x):
-        value = float(self.f(jnp.asarray(x)))
+        if self.n >= self.budget:
+            raise StopIteration
+        out = self.f(jnp.asarray(x))
+        value = float(out[0] if self.with_grad else out)
         self.n += 1
         self.best = min(self.best, value)
-        if self.hit is None and value <= TARGET:
+        if self.hit is None and value <= self.target:
             self.hit = (self.n, time.perf_counter() - self.t0)
-        return value if np.isfinite(value) else 1e6
+        bad = not np.isfinite(value)
+        value = 1e6 if bad else value
+        return (value, np.zeros_like(x) if bad else np.asarray(out[1])) if self.with_grad else value
+
+
+def run_black_box(method, f, x0, lo, hi):
+    try:
+        method(f, x0, lo, hi)
+    except StopIteration:
+        pass
+    return f
+
+
+def bench_task(name: str, target: float) -> dict:
+    cfg = config.load(ROOT / "tuning" / f"{name}.toml")
+    task, settings = tuning.task_from_config(cfg)
+    x0 = task.encode(task.initial)
+    box = np.array([settings["bounds"].get(g, tuning.DEFAULT_BOUNDS[bool(log)]) for g, log in zip(task.gains, task.log_scaled)])
+    lo, hi = task.encode(box[:, 0]), task.encode(box[:, 1])
+    mode = tuning.gradient_mode(settings["gradient"], len(task.gains))
+    loss = jax.jit(task.loss)
+    vg = tuning.value_and_grad(task.loss, mode)
+    t_loss = median_time(loss, jnp.asarray(x0))
+    t_fwd = median_time(tuning.value_and_grad(task.loss, "forward"), jnp.asarray(x0), 5)
+    t_rev = median_time(tuning.value_and_grad(task.loss, "reverse"), jnp.asarray(x0), 5)
+    ratio = (t_fwd if mode == "forward" else t_rev) / t_loss
+    budget = 4000 if len(x0) > 8 else 2000
+    rows = {}
+
+    def row(label, loss_calls, vg_calls, hit, best, wall):
+        """hit: (loss calls, value-and-gradient calls, wall) at the first J <= target, or None."""
+        rows[label] = {"loss_calls": loss_calls, "value_and_grad_calls": vg_calls,
+                       "loss_equivalents": loss_calls + ratio * vg_calls, "best": best, "wall_s": wall,
+                       "to_target": None if hit is None else {"loss_calls": hit[0], "value_and_grad_calls": hit[1],
+                                                              "loss_equivalents": hit[0] + ratio * hit[1], "wall_s": hit[2]}}
+
+    for label, overrides in ((f"diffforce tune (default: L-BFGS, {mode} mode)", {}),
+                             ("diffforce tune, Adam (lr 0.1)", {"optimizer": "adam", "learning_rate": 0.1, "rtol": 0.0,
+                                                               "patience": 100, "steps": 1500})):
+        c = json.loads(json.dumps(cfg))
+        c["tune"] = {k: v for k, v in c["tune"].items() if k not in ("rtol",)} | overrides
+        with tempfile.TemporaryDirectory() as tmp:
+            result = tuning.tune(c, tmp, progress=False)
+        hist = result["history"]
+        hit = next((h for h in hist if h["loss"] <= target), None)
+        per_eval = result["wall_s"] / len(hist)
+        row(label, 0, len(hist), None if hit is None else (0, hit["evaluation"], per_eval * hit["evaluation"]),
+            result["final"]["loss"], result["wall_s"])
+        rows[label]["compile_s"] = result["compile_s"]
+
+    f = Counted(vg, target, budget, with_grad=True)
+    t0 = time.perf_counter()
+    run_black_box(lambda f, x0, lo, hi: minimize(f, x0, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)),
+                                                 options={"maxfun": budget}), f, x0, lo, hi)
+    row(f"SciPy L-BFGS-B on the {mode}-mode gradient", 0, f.n, None if f.hit is None else (0, *f.hit), f.best,
+        time.perf_counter() - t0)
+
+    cma_runs = []
+    for seed in SEEDS:
+        f = Counted(loss, target, budget)
+        t0 = time.perf_counter()
+        run_black_box(lambda f, x0, lo, hi: cma.fmin(f, x0, 1.0 if len(x0) < 8 else 0.5,
+                                                     options={"maxfevals": budget, "verbose": -9, "seed": seed,
+                                                              "bounds": [list(lo), list(hi)]}), f, x0, lo, hi)
+        cma_runs.append((f, time.perf_counter() - t0))
+    hits = [f.hit[0] if f.hit else np.inf for f, _ in cma_runs]
+    median = float(np.median(hits))
+    mid = sorted(range(len(SEEDS)), key=lambda i: hits[i])[len(SEEDS) // 2]
+    f, wall = cma_runs[mid]
+    row(f"CMA-ES (cma), median of seeds {SEEDS}", f.n, 0, None if not np.isfinite(median) else (median, 0, f.hit[1]),
+        float(np.median([g.best for g, _ in cma_runs])), wall)
+    rows[f"CMA-ES (cma), median of seeds {SEEDS}"]["per_seed_to_target"] = [None if not np.isfinite(h) else h for h in hits]
+
+    f = Counted(loss, target, budget)
+    t0 = time.perf_counter()
+    run_black_box(lambda f, x0, lo, hi: minimize(f, x0, method="Nelder-Mead", options={"maxfev": budget, "xatol": 1e-8,
+                                                                                       "fatol": 1e-10}), f, x0, lo, hi)
+    row("SciPy Nelder-Mead", f.n, 0, None if f.hit is None else (f.hit[0], 0, f.hit[1]), f.best, time.perf_counter() - t0)
+
+    # the same budget for CMA-ES as the default tuner spent in all: the lower final loss wins
+    spent = rows[f"diffforce tune (default: L-BFGS, {mode} mode)"]["loss_equivalents"]
+    same = []
+    for seed in SEEDS:
+        f = Counted(loss, -np.inf, max(int(spent), 1))
+        run_black_box(lambda f, x0, lo, hi: cma.fmin(f, x0, 1.0 if len(x0) < 8 else 0.5,
+                                                     options={"maxfevals": int(spent), "verbose": -9, "seed": seed,
+                                                              "bounds": [list(lo), list(hi)]}), f, x0, lo, hi)
+        same.append(f.best)
+    return {"parameters": len(x0), "target": target, "loss_s": t_loss, "value_and_grad_forward_x": t_fwd / t_loss,
+            "value_and_grad_reverse_x": t_rev / t_loss, "mode": mode, "methods": rows,
+            "cma_same_budget_best": {"budget_loss_equivalents": spent, "median_best": float(np.median(same)), "per_seed": same}}
+
+
+def gradient_memory() -> dict:
+    """Peak RSS of a reverse-mode gradient of one 10⁵-step rollout (the carry is stored per step)."""
+    long = df.scenario("hybrid_slanted").replace(steps=100_000)
+    ise = losses.time_average([losses.tracking("force", 0.1)], 100.0)
+    grad_long = jax.jit(jax.grad(lambda g: df.rollout(df.with_params(long, kNp=g[0], kNv=g[1]), ise)))
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    jax.block_until_ready(grad_long(jnp.array([10.0, 10.0])))
+    return {"before_mib": rss0, "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
 
 def main():
-    cfg = config.load(ROOT / "tuning" / "hybrid_slanted_robust.toml")
-    task, _ = tuning.task_from_config(cfg)
-    x0 = jnp.log(jnp.asarray(task.initial))
-    loss = jax.jit(task.loss)
-    t_loss = median_time(loss, x0)
-    t_fwd = median_time(jax.jit(tuning.value_and_grad_forward(task.loss)), x0)
-    t_rev = median_time(jax.jit(jax.value_and_grad(task.loss)), x0)
-
-    # forward-mode gradient of one 10⁵-step rollout: memory independent of the horizon
-    long = df.scenario("hybrid_slanted").replace(steps=100_000)
-    ise = losses.time_average([losses.tracking("force", 0.1)], 100.0)
-    grad_long = jax.jit(jax.jacfwd(lambda g: df.rollout(df.with_params(long, kNp=g[0], kNv=g[1]), ise)))
-    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    jax.block_until_ready(grad_long(jnp.array([10.0, 10.0])))
-    rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-
-    rows = {}
-    t0 = time.perf_counter()
-    result = tuning.tune(cfg, "/tmp/diffforce_bench_tune", progress=False)
-    hit = next((h for h in result["history"] if h["loss"] <= TARGET), None)
-    rows["optax Adam (forward-mode gradients)"] = {
-        "evaluations_to_target": None if hit is None else hit["step"] + 1,
-        "wall_s_to_target": None if hit is None else result["wall_s"] * (hit["step"] + 1) / result["evaluations"],
-        "best": result["final"]["loss"], "evaluations": result["evaluations"], "wall_s": time.perf_counter() - t0}
-    for name, run in (
-        ("SciPy Nelder-Mead", lambda f: minimize(f, np.asarray(x0), method="Nelder-Mead", options={"maxfev": 3000, "xatol": 1e-6, "fatol": 1e-8})),
-        ("CMA-ES (cma, sigma0 = 1)", lambda f: cma.fmin(f, np.asarray(x0), 1.0, options={"maxfevals": 3000, "verbose": -9, "seed": 1})),
-    ):
-        f = Counted(loss)
-        t0 = time.perf_counter()
-        run(f)
-        rows[name] = {"evaluations_to_target": None if f.hit is None else f.hit[0],
-                      "wall_s_to_target": None if f.hit is None else f.hit[1], "best": f.best, "evaluations": f.n,
-                      "wall_s": time.perf_counter() - t0}
-
-    print(f"loss alone {t_loss * 1e3:.2f} ms; value+grad forward {t_fwd / t_loss:.1f}x, reverse {t_rev / t_loss:.1f}x; "
-          f"peak RSS with a 10^5-step forward-mode gradient: {rss_mib:.0f} MiB (before: {rss0 / 1024:.0f} MiB)\n")
-    print("| method | evaluations to J <= 0.03 | wall to J <= 0.03 | best J | evaluations | wall |")
-    print("|---|---|---|---|---|---|")
-    for name, r in rows.items():
-        e = r["evaluations_to_target"]
-        w = r["wall_s_to_target"]
-        print(f"| {name} | {e if e else 'not reached'} | {f'{w:.1f} s' if w else '-'} | {r['best']:.4f} | {r['evaluations']} | {r['wall_s']:.1f} s |")
+    results = {name: bench_task(name, target) for name, target in TASKS.items()}
+    memory = gradient_memory()
+    for name, r in results.items():
+        print(f"\n{name}: {r['parameters']} parameters, target J <= {r['target']}; loss {r['loss_s'] * 1e3:.2f} ms, "
+              f"value and gradient {r['value_and_grad_forward_x']:.1f}x the loss in forward mode, "
+              f"{r['value_and_grad_reverse_x']:.1f}x in reverse mode (default: {r['mode']})")
+        print("| method | loss calls to target | value-and-grad calls to target | loss-equivalents to target | "
+              "wall to target | best J | loss-equivalents in all | wall in all |")
+        print("|---|---|---|---|---|---|---|---|")
+        for label, m in r["methods"].items():
+            t = m["to_target"]
+            hit = ("not reached", "-", "-", "-") if t is None else (
+                f"{t['loss_calls']:.0f}", f"{t['value_and_grad_calls']}", f"{t['loss_equivalents']:.0f}", f"{t['wall_s']:.2f} s")
+            print(f"| {label} | {' | '.join(hit)} | {m['best']:.4f} | {m['loss_equivalents']:.0f} | {m['wall_s']:.2f} s |")
+        c = r["cma_same_budget_best"]
+        print(f"CMA-ES with the default tuner's whole budget ({c['budget_loss_equivalents']:.0f} loss-equivalents): "
+              f"median best J = {c['median_best']:.4f} (seeds: {', '.join(f'{v:.4f}' for v in c['per_seed'])})")
+    print(f"\nreverse-mode gradient of one 10⁵-step rollout: peak RSS {memory['peak_mib']:.0f} MiB "
+          f"(before: {memory['before_mib']:.0f} MiB)")
     out = ROOT / "benchmarks" / "results" / "tuning.json"
     out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps({"loss_s": t_loss, "value_grad_forward_s": t_fwd, "value_grad_reverse_s": t_rev,
-                               "peak_rss_mib": rss_mib, "methods": rows, "versions": tuning.versions()}, indent=2))
+    out.write_text(json.dumps({"tasks": results, "gradient_memory": memory, "versions": tuning.versions()}, indent=2))
 
 
 if __name__ == "__main__":

@@ -216,6 +216,9 @@ def smooth_settling_time(scn: Scenario, channel: str, target=None, threshold=0.0
         y0, total = acc
         band = threshold * jnp.abs(target - y0)
         g = jnp.abs(s[key] - target) - band
-        return y0, total + w * jax.nn.sigmoid(sharpness * g / band)
+        # No step (y_final = y_0, e.g. the arm never reached the surface): no band to settle into,
+        # so nothing is counted; the guarded denominator keeps the gradient finite.
+        inside = jax.nn.sigmoid(sharpness * g / jnp.where(band > 0, band, 1.0))
+        return y0, total + w * jnp.where(band > 0, inside, 0.0)
 
     return rollout(scn, Reducer(init, update, lambda acc: acc[1]))

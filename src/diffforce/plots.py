@@ -177,6 +177,9 @@ def _edges(v: np.ndarray, log: bool) -> np.ndarray:
     return np.exp(e) if log else e
 
 
+SCATTER_POINTS = 50_000  # points drawn per panel of a random sweep
+
+
 def plot_sweep(table: dict, sweep, spec: dict, path) -> None:
     """One figure of a sweep: heatmaps (grid) or scatter plots (random samples) of spec['metric']
     over spec['x'] × spec['y'], one panel per value of spec['facet']; cells that diverged are
@@ -186,6 +189,7 @@ def plot_sweep(table: dict, sweep, spec: dict, path) -> None:
     from matplotlib.patches import Patch
 
     x, y, metric, facet = spec["x"], spec["y"], spec["metric"], spec.get("facet")
+    sampled = ""
     keep = np.ones(len(table["row"]), bool)
     axes = {a.name: a for a in sweep.axes}
     for name, value in spec["at"].items():  # the nearest value the sweep has
@@ -241,6 +245,11 @@ def plot_sweep(table: dict, sweep, spec: dict, path) -> None:
             ax.set_xscale("log" if xlog else "linear")
             ax.set_yscale("log" if ylog else "linear")
         else:
+            if len(xv) > SCATTER_POINTS:  # a readable sample; every diverged row stays
+                pick = np.random.default_rng(0).random(len(xv)) < SCATTER_POINTS / len(xv)
+                pick |= ~stable
+                sampled = f" ({int(pick.sum()):,} of {len(xv):,} rows drawn)"
+                xv, yv, zv, stable, risky = (a[pick] for a in (xv, yv, zv, stable, risky))
             ok = stable & np.isfinite(zv)
             mappable = ax.scatter(xv[ok], yv[ok], c=zv[ok], norm=norm, cmap="viridis", s=6)
             ax.scatter(xv[stable & np.isinf(zv)], yv[stable & np.isinf(zv)], c="0.6", s=6)
@@ -259,7 +268,7 @@ def plot_sweep(table: dict, sweep, spec: dict, path) -> None:
         ax.set_visible(False)
     fixed = ", ".join(f"{k} = {v:g}" for k, v in spec["at"].items())
     title = spec.get("title") or f"{sweep.base.name}: {metric_label(metric)}"
-    fig.suptitle(title + (f" ({fixed})" if fixed else ""), fontsize=11)
+    fig.suptitle(title + (f" ({fixed})" if fixed else "") + sampled, fontsize=11)
     fig.tight_layout(rect=(0, 0.06, 1 - 1.6 / width, 1))  # room for the colour bar and its label
     cax = fig.add_axes((1 - 1.45 / width, 0.15, 0.12 / width, 0.7))
     fig.colorbar(mappable, cax=cax, label=metric_label(metric))
