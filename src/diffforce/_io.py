@@ -1,5 +1,6 @@
 """Files written atomically (write to a temporary file, then rename): a killed run never leaves a
 half-written result behind."""
+import contextlib
 import io
 import json
 import os
@@ -7,6 +8,26 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+
+
+@contextlib.contextmanager
+def owned(folder):
+    """Hold an advisory lock on an output folder for one run: a second run on the same folder, in
+    this process or another, is refused instead of interleaving its writes. The operating system
+    releases the lock when the process ends, however it ends."""
+    from filelock import FileLock, Timeout
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    lock = FileLock(folder / ".lock", thread_local=False)
+    try:
+        lock.acquire(timeout=0)
+    except Timeout:
+        raise ValueError(f"{folder} is in use by another diffforce run (it holds {folder / '.lock'}): "
+                         "wait for it to end, or choose another --out") from None
+    try:
+        yield folder
+    finally:
+        lock.release()
 
 
 def _umask() -> int:

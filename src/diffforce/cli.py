@@ -46,10 +46,27 @@ def parse_assignments(text: str | None, option: str) -> dict[str, float]:
         try:
             if not sep:
                 raise ValueError
-            values[name.strip()] = float(value)
+            number = float(value)
         except ValueError:
             raise UsageError(f"{option}: {item!r} is not NAME=NUMBER (e.g. {option} kp=25,kv=7)") from None
+        if name.strip() in values:
+            raise UsageError(f"{option}: {name.strip()!r} is given twice")
+        values[name.strip()] = number
     return values
+
+
+def writable_file(path: str, option: str = "--out") -> Path:
+    """Check, before any work, that a result file can be written at path."""
+    p = Path(path)
+    if p.is_dir():
+        raise UsageError(f"{option}={path!r} is a directory: name the file to write")
+    parent = p.parent if str(p.parent) else Path(".")
+    if parent.exists() and not parent.is_dir():
+        raise UsageError(f"{option}={path!r}: {str(parent)!r} is a file, not a folder")
+    existing = next((a for a in [parent, *parent.parents] if a.exists()), Path("."))
+    if not os.access(existing, os.W_OK):
+        raise UsageError(f"{option}={path!r}: {str(existing)!r} is not writable")
+    return p
 
 
 def configured(name: str, gains=None, overrides=None, duration=None, dt=None, control="continuous") -> Scenario:
@@ -79,6 +96,7 @@ def cmd_scenarios(args) -> None:
 def cmd_simulate(args) -> None:
     scn = configured(args.name, parse_assignments(args.gains, "--gains"), parse_assignments(args.set, "--set"),
                      args.duration, args.dt, args.control)
+    writable_file(args.out)
     traj = simulate(scn)
     _io.write_csv(args.out, trajectory_columns(traj))
     print(f"wrote {args.out}: {scn.steps + 1} samples of {args.name}, f_n(T) = {float(traj['f_n'][-1]):.6f} N, "

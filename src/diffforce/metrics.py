@@ -197,8 +197,8 @@ def response_metrics(scn: Scenario, channel: str, target=None, threshold=0.02, t
     return rollout(scn, step_metrics(channel, spec(target, threshold, tolerance, scn.q0)))
 
 
-def smooth_settling_time(scn: Scenario, channel: str, target=None, threshold=0.02, sharpness=20.0):
-    """Smooth surrogate of the settling time for optimisation: ∫ σ(sharpness·g(t)/band) dt.
+def smooth_settling(channel: str, target, threshold=0.02, sharpness=20.0) -> Reducer:
+    """Reducer of the smooth surrogate of the settling time for optimisation: ∫ σ(sharpness·g(t)/band) dt.
 
     g = |y - y_final| - band. The integral is the (smoothed) total time spent outside the band: it
     equals the settling time for a response that leaves the band once, and is a lower bound
@@ -206,8 +206,6 @@ def smooth_settling_time(scn: Scenario, channel: str, target=None, threshold=0.0
     jumps, unlike that of the exact metric, which it approaches as sharpness grows.
     """
     key = CHANNELS[channel][0]
-    if target is None:
-        target = rollout(scn, final_value(channel))
 
     def init(s0):
         return s0[key], jnp.zeros_like(s0[key])
@@ -221,4 +219,12 @@ def smooth_settling_time(scn: Scenario, channel: str, target=None, threshold=0.0
         inside = jax.nn.sigmoid(sharpness * g / jnp.where(band > 0, band, 1.0))
         return y0, total + w * jnp.where(band > 0, inside, 0.0)
 
-    return rollout(scn, Reducer(init, update, lambda acc: acc[1]))
+    return Reducer(init, update, lambda acc: acc[1])
+
+
+def smooth_settling_time(scn: Scenario, channel: str, target=None, threshold=0.02, sharpness=20.0):
+    """The smooth settling surrogate (`smooth_settling`) of a scenario; y_final from a first
+    rollout when target is None."""
+    if target is None:
+        target = rollout(scn, final_value(channel))
+    return rollout(scn, smooth_settling(channel, target, threshold, sharpness))

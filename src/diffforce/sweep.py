@@ -384,8 +384,15 @@ def float64_difference(sweep: Sweep, n: int = 64) -> dict:
 
 def run(cfg: dict, out, resume: bool = False, chunk: int | None = None, progress: bool = True, figures=None) -> dict:
     """Run (or resume) the sweep of a config into out/: chunks/*.parquet, sweep.csv, sweep.json and
-    its figures (into the folder `figures` when given)."""
+    its figures (into the folder `figures` when given). One run at a time owns out/ (a lock)."""
     sweep = sweep_from_config(cfg)
+    if jax.process_index() != 0:  # several processes: only process 0 writes
+        return _run(sweep, cfg, out, resume, chunk, progress, figures)
+    with _io.owned(out):
+        return _run(sweep, cfg, out, resume, chunk, progress, figures)
+
+
+def _run(sweep: Sweep, cfg: dict, out, resume, chunk, progress, figures) -> dict:
     if chunk is not None:
         if chunk < 1:
             raise ConfigError(f"--chunk={chunk!r} must be a positive number of rows")

@@ -22,7 +22,8 @@ from .rollouts import combine, rollout
 from .scenarios import Scenario, check, get_param, knot_names, parameter_names, with_params
 
 TERM_KINDS = ("ise", "iae", "itae", "effort", "torque_limit", "peak", "settling", "overshoot")
-IN_ONE_ROLLOUT = ("ise", "iae", "itae", "effort", "torque_limit", "peak")  # reduced side by side in one rollout
+INTEGRAL_KINDS = ("ise", "iae", "itae", "effort", "torque_limit")  # time averages, summed in one reducer
+METRIC_KINDS = ("settling", "overshoot")  # measured against y_final: the last sample unless a target is given
 OPTIMIZERS = ("adam", "adamw", "sgd", "rmsprop", "adabelief", "lbfgs")
 
 
@@ -55,11 +56,8 @@ class Task:
 
     @property
     def passes(self) -> int:
-        """Rollouts of each plant per loss evaluation: one for the integral terms, one for each
-        metric term, and one more for each metric whose band is around the last sample."""
-        integral = any(t["kind"] in IN_ONE_ROLLOUT for t in self.terms)
-        metric = sum(1 + (t.get("target") is None) for t in self.terms if t["kind"] in ("settling", "overshoot"))
-        return int(integral) + metric
+        """Rollouts of each plant per loss evaluation (see plant_loss)."""
+        return 1 + any(t["kind"] in METRIC_KINDS and t.get("target") is None for t in self.terms)
 
     @property
     def n_plants(self) -> int:
@@ -80,24 +78,30 @@ class Task:
         return jax.vmap(make)(values) if values else jax.tree.map(lambda x: x[None], make({}))
 
     def plant_loss(self, scn: Scenario):
-        """Loss of one scenario: time-averaged integral terms and smooth peaks (one rollout) plus metric terms."""
-        integral = [_integrand(t, scn) for t in self.terms if t["kind"] in IN_ONE_ROLLOUT and t["kind"] != "peak"]
-        peaks = [t for t in self.terms if t["kind"] == "peak"]
-        reducers = {f"peak{i}": losses.smooth_peak(t["channel"], t.get("sharpness", 10.0)) for i, t in enumerate(peaks)}
-        if integral:
-            reducers["integral"] = losses.time_average(integral, scn.dt * scn.steps)
-        reduced = rollout(scn, combine(**reducers)) if reducers else {}
-        total = reduced.get("integral", 0.0)
-        for i, t in enumerate(peaks):
-            total = total + t.get("weight", 1.0) * reduced[f"peak{i}"]
-        for t in self.terms:
+        """Loss of one scenario, in at most two rollouts: a first one for the final values that
+        metric terms without a target need (their band is around the last sample), then one that
+        reduces every term side by side."""
+        untargeted = {t["channel"] for t in self.terms if t["kind"] in METRIC_KINDS and t.get("target") is None}
+        finals = rollout(scn, combine(**{c: metrics.final_value(c) for c in untargeted})) if untargeted else {}
+        integral = [_integrand(t, scn) for t in self.terms if t["kind"] in INTEGRAL_KINDS]
+        reducers = {"integral": losses.time_average(integral, scn.dt * scn.steps)} if integral else {}
+        for i, t in enumerate(self.terms):
+            target = t.get("target", finals.get(t.get("channel")))
             threshold = t.get("threshold", 0.02)
-            if t["kind"] == "settling":
-                value = metrics.smooth_settling_time(scn, t["channel"], t.get("target"), threshold, t.get("sharpness", 20.0))
-                total = total + t.get("weight", 1.0) * value
+            if t["kind"] == "peak":
+                reducers[f"term{i}"] = losses.smooth_peak(t["channel"], t.get("sharpness", 10.0))
+            elif t["kind"] == "settling":
+                reducers[f"term{i}"] = metrics.smooth_settling(t["channel"], target, threshold, t.get("sharpness", 20.0))
+            elif t["kind"] == "overshoot":
+                reducers[f"term{i}"] = metrics.step_metrics(t["channel"], metrics.spec(target, threshold, like=scn.q0))
+        reduced = rollout(scn, combine(**reducers))
+        total = reduced.get("integral", 0.0)
+        for i, t in enumerate(self.terms):
+            weight = t.get("weight", 1.0)
+            if t["kind"] in ("peak", "settling"):
+                total = total + weight * reduced[f"term{i}"]
             elif t["kind"] == "overshoot":  # smooth hinge on the overshoot above its limit [%]
-                m = metrics.response_metrics(scn, t["channel"], target=t.get("target"), threshold=threshold)
-                total = total + t.get("weight", 1.0) * jax.nn.softplus(m["overshoot"] - t["limit"]) ** 2
+                total = total + weight * jax.nn.softplus(reduced[f"term{i}"]["overshoot"] - t["limit"]) ** 2
         return total
 
     def loss(self, theta):
@@ -311,11 +315,14 @@ def tune(cfg: dict, out, steps: int | None = None, resume: bool = False, progres
         if steps < 1:
             raise ConfigError(f"--steps={steps!r} must be >= 1")
         settings["steps"] = steps
-    out = Path(out)
+    with _io.owned(out):
+        return _tune(task, settings, cfg, Path(out), resume, progress)
+
+
+def _tune(task: Task, settings: dict, cfg: dict, out: Path, resume: bool, progress: bool) -> dict:
     ckpt, result_path = out / "checkpoint.json", out / "result.json"
     if not resume and (ckpt.exists() or result_path.exists()):
         raise ConfigError(f"{out} holds a tuning run already: pass --resume to continue it, or choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
     box = np.array([settings["bounds"].get(g, DEFAULT_BOUNDS[bool(log)]) for g, log in zip(task.gains, task.log_scaled)])
     lo, hi = task.encode(box[:, 0]), task.encode(box[:, 1])
     opt = _optimizer(settings, lo, hi)
