@@ -14,6 +14,7 @@ from jax import Array
 
 from . import contact as contact_lib
 from . import controllers, robot, surfaces
+from .reference import knot_windows
 from .scenarios import Scenario, check
 from .vec import Vec2
 
@@ -122,19 +123,24 @@ def rollout(scn: Scenario, reducer: Reducer | None = None):
     dtype = scn.q0.dtype
     inv_mass = inverse_mass(scn)
 
-    def observe(k, q, dq, pending):
-        t = k.astype(dtype) * scn.dt  # from the counter: no drift from summing dt
-        tau, f, desired = controlled(scn, t, q, dq)
-        if sampled and scn.delay:
+    def observe(s: Scenario, k, q, dq, pending):
+        t = k.astype(dtype) * s.dt  # from the counter: no drift from summing dt
+        tau, f, desired = controlled(s, t, q, dq)
+        if sampled and s.delay:
             applied, pending = pending[0], (*pending[1:], tau)
         else:
             applied = tau
-        return t, applied, pending, _sample(scn, t, q, dq, applied, f, desired)
+        return t, applied, pending, _sample(s, t, q, dq, applied, f, desired)
 
-    def step(carry, _):
+    # B-spline references: each step gets the window of coefficients it can reach (reference.py).
+    windows = {part: w for part in ("position", "force")
+               if (w := knot_windows(getattr(scn.reference, part), scn.dt, scn.steps)) is not None}
+
+    def step(carry, window):
         k, q, dq, pending, acc = carry
-        t, applied, pending, sample = observe(k, q, dq, pending)
-        q, dq = _advance(scn, t, q, dq, applied if sampled else None, inv_mass)
+        here = _windowed(scn, window)
+        t, applied, pending, sample = observe(here, k, q, dq, pending)
+        q, dq = _advance(here, t, q, dq, applied if sampled else None, inv_mass)
         if reducer is not None:
             acc = reducer.update(acc, sample, scn.dt)
         return (k + 1, q, dq, pending, acc), (sample if reducer is None else None)
@@ -143,12 +149,23 @@ def rollout(scn: Scenario, reducer: Reducer | None = None):
     # The delay line starts full of the torque the controller asks for at the initial state.
     q0, dq0 = Vec2.of(scn.q0), Vec2.of(scn.dq0)
     pending = (controlled(scn, jnp.zeros((), dtype), q0, dq0)[0],) * scn.delay
-    acc = None if reducer is None else reducer.init(observe(k0, q0, dq0, pending)[3])
-    (k, q, dq, pending, acc), stacked = jax.lax.scan(step, (k0, q0, dq0, pending, acc), length=scn.steps)
-    last = observe(k, q, dq, pending)[3]
+    acc = None if reducer is None else reducer.init(observe(scn, k0, q0, dq0, pending)[3])
+    (k, q, dq, pending, acc), stacked = jax.lax.scan(step, (k0, q0, dq0, pending, acc), windows or None,
+                                                     length=scn.steps)
+    last = observe(scn, k, q, dq, pending)[3]
     if reducer is None:
         return jax.tree.map(lambda xs, x: jnp.concatenate([xs, x[None]]), stacked, last)
     return reducer.finalize(reducer.update(acc, last, jnp.zeros((), dtype)))
+
+
+def _windowed(scn: Scenario, window) -> Scenario:
+    """The scenario with each B-spline reference cut to this step's window of coefficients."""
+    if not window:
+        return scn
+    ref = scn.reference
+    for part, (first, knots) in window.items():
+        ref = ref._replace(**{part: getattr(ref, part)._replace(knots=knots, knot_first=first)})
+    return scn.replace(reference=ref)
 
 
 _trajectory = jax.jit(rollout)

@@ -335,6 +335,13 @@ def check(scn: Scenario, step_size: bool = True) -> Scenario:
         rule, allowed = (positive, "> 0 (u_d = u_e + f_d/kp)") if name == "kp" else (nonneg, ">= 0")
         _require(name, getattr(scn.gains, name), rule, allowed)
 
+    for part in ("position", "force"):
+        sig = getattr(scn.reference, part)
+        if sig.knots is not None:
+            step = _require(f"{part} knot_step", sig.knot_step, positive, "> 0 s")
+            if step is not None and dt is not None and np.any(step < dt * (1 - 1e-9)):
+                raise ValueError(f"{part} knot_step={float(np.min(step))!r} s is shorter than dt={float(np.max(dt))!r} s: "
+                                 "a reference's B-spline coefficients must be at least one control period apart")
     if step_size:
         _check_step_size(scn, dt)
     q0 = _concrete(scn.q0)

@@ -1,0 +1,62 @@
+"""Data integrity: one run per output folder, permissions from the umask, input checked before work."""
+import os
+import stat
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from diffforce import _io, cli, sweep
+import tomllib
+
+SWEEP = textwrap.dedent("""
+    scenario = "stiffness_slanted"
+    duration = 0.3
+    chunk = 4
+    [axes]
+    kp = [5.0, 10.0, 20.0]
+    kv = [5.0, 10.0]
+""")
+
+
+def test_a_second_run_on_the_same_folder_is_refused_while_the_first_holds_it(tmp_path):
+    holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
+        import sys, time
+        from diffforce import _io
+        with _io.owned({str(tmp_path)!r}):
+            print("held", flush=True)
+            time.sleep(30)
+    """)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(ValueError, match="in use by another diffforce run"):
+            sweep.run(tomllib.loads(SWEEP), tmp_path, progress=False)
+        assert not (tmp_path / "sweep.csv").exists()  # refused before touching anything
+    finally:
+        holder.kill()
+        holder.wait()
+    summary = sweep.run(tomllib.loads(SWEEP), tmp_path, progress=False)  # the lock died with its process
+    assert summary["complete"] and summary["rows"] == 6
+
+
+def test_results_get_the_permissions_the_umask_gives(tmp_path):
+    _io.atomic_write_text(tmp_path / "a.txt", "x")
+    mode = stat.S_IMODE(os.stat(tmp_path / "a.txt").st_mode)
+    assert mode == 0o666 & ~_io._umask()
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["simulate", "stiffness_slanted", "--gains", "kp=1,kp=2", "--out", "x.csv"], "'kp' is given twice"),
+    (["simulate", "stiffness_slanted", "--duration", "0.01", "--out", "."], "is a directory"),
+    (["simulate", "stiffness_slanted", "--duration", "0.01", "--out", "pyproject.toml/x.csv"], "is a file, not a folder"),
+    (["settling", "stiffness_slanted", "--channel", "force", "--ke", "100,1000", "--set", "m1=-1", "--out", "s"], "m1=-1.0 is invalid"),
+    (["settling", "stiffness_slanted", "--channel", "force", "--ke", "100,1e9", "--out", "s"], "--ke 1e+09: dt=0.001 s is too large"),
+])
+def test_bad_command_lines_are_one_line_errors_before_any_work(tmp_path, monkeypatch, capsys, argv, message):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "pyproject.toml").write_text("")
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "s").exists() and not (tmp_path / "x.csv").exists()
