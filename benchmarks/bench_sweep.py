@@ -174,9 +174,11 @@ def main():
     f32 = sweep.float64_difference(s32, 256)["relative_difference"]
     print("float32 against float64 over 256 rows, median / max relative difference: "
           + ", ".join(f"{k} {v['median']:.1e} / {v['max']:.1e}" for k, v in f32.items() if k.startswith("force")))
-    e2e = end_to_end()
-    print(f"\n10⁶-row sweep ({e2e['steps']} steps a row) end to end, with writing and a figure: {e2e['end_to_end_s']:.1f} s "
-          f"against {e2e['compute_s']:.1f} s compute alone ({e2e['ratio']:.2f}×)")
+    e2e = [end_to_end(duration=d) for d in (0.5, 2.0)]
+    print()
+    for e in e2e:
+        print(f"10⁶-row sweep ({e['steps']} steps a row) end to end, with writing and a figure: {e['end_to_end_s']:.1f} s "
+              f"against {e['compute_s']:.1f} s compute alone ({e['ratio']:.2f}×)")
     memory = []
     if not args.skip_memory:
         for rows, chunk in ((100_000, 4096), (1_000_000, 4096), (1_000_000, 16384)):

@@ -9,7 +9,6 @@ loss, and the peak memory of a gradient through a 10⁵-step rollout.
 Run: python benchmarks/bench_tuning.py   (writes benchmarks/results/tuning.json)
 """
 import json
-import resource
 import tempfile
 import time
 from pathlib import Path
@@ -26,7 +25,7 @@ from scipy.optimize import minimize  # noqa: E402
 from diffforce import config, losses, tuning  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-TASKS = {"hybrid_slanted_robust": 0.03, "stiffness_impact": 6.70}  # config -> target J
+TASKS = {"hybrid_slanted_robust": 0.03, "stiffness_impact": 6.40}  # config -> target J
 SEEDS = (1, 2, 3)
 
 
@@ -149,14 +148,28 @@ def bench_task(name: str, target: float) -> dict:
             "cma_same_budget_best": {"budget_loss_equivalents": spent, "median_best": float(np.median(same)), "per_seed": same}}
 
 
+MEMORY = """
+import resource, diffforce as df, jax
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp
+from diffforce import losses
+long = df.scenario("hybrid_slanted").replace(steps=100_000)
+ise = losses.time_average([losses.tracking("force", 0.1)], 100.0)
+grad = jax.jit(jax.grad(lambda g: df.rollout(df.with_params(long, kNp=g[0], kNv=g[1]), ise)))
+compiled = grad.lower(jnp.array([10.0, 10.0])).compile()
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+jax.block_until_ready(compiled(jnp.array([10.0, 10.0])))
+print(before / 1024, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+"""
+
+
 def gradient_memory() -> dict:
-    """Peak RSS of a reverse-mode gradient of one 10⁵-step rollout (the carry is stored per step)."""
-    long = df.scenario("hybrid_slanted").replace(steps=100_000)
-    ise = losses.time_average([losses.tracking("force", 0.1)], 100.0)
-    grad_long = jax.jit(jax.grad(lambda g: df.rollout(df.with_params(long, kNp=g[0], kNv=g[1]), ise)))
-    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    jax.block_until_ready(grad_long(jnp.array([10.0, 10.0])))
-    return {"before_mib": rss0, "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+    """Peak RSS of a reverse-mode gradient of one 10⁵-step rollout (the carry is stored per step),
+    in a fresh process: before (compiled) and after running it."""
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-c", MEMORY], capture_output=True, text=True, check=True).stdout.split()
+    return {"before_mib": float(out[-2]), "peak_mib": float(out[-1])}
 
 
 def main():

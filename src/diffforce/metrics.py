@@ -12,6 +12,7 @@ It jumps where an oscillation peak touches the band edge: `jump_margin` is the d
 fraction of the band, of the nearest such peak (the excursion before the last entry, or the largest
 peak after it); the derivative holds only while it stays away from 0.
 """
+import functools
 from typing import NamedTuple
 
 import jax
@@ -120,13 +121,16 @@ def step_metrics(channel: str, spec: StepSpec) -> Reducer:
             return jnp.where(hit, acc.t_prev + (t - acc.t_prev) * frac, current)
 
         higher = p > acc.peak_progress
-        state = jnp.stack([jnp.abs(s[k]) for k in ("q1", "q2", "dq1", "dq2")])
+        # on scalars: a stacked (4,) array inside the time step would split XLA's fused loop body
+        state = [jnp.abs(s[k]) for k in ("q1", "q2", "dq1", "dq2")]
+        finite = functools.reduce(jnp.logical_and, [jnp.isfinite(x) for x in state])
+        bounded = functools.reduce(jnp.logical_and, [x < DIVERGED for x in state])
         return _Acc(
             acc.y0, _crossing_update(acc.band_crossing, t, g_band), _crossing_update(acc.error_crossing, t, g_err),
             first_crossing(0.1, acc.rise10), first_crossing(0.9, acc.rise90), p, t,
             jnp.where(higher, y, acc.peak), jnp.where(higher, t, acc.peak_time), jnp.maximum(p, acc.peak_progress),
             acc.ise + w * e**2, acc.iae + w * jnp.abs(e), acc.itae + w * t * jnp.abs(e),
-            y, e, acc.finite & jnp.all(jnp.isfinite(state)) & jnp.isfinite(y), acc.bounded & jnp.all(state < DIVERGED),
+            y, e, acc.finite & finite & jnp.isfinite(y), acc.bounded & bounded,
         )
 
     def finalize(acc: _Acc) -> dict[str, Array]:

@@ -448,7 +448,8 @@ def _run(sweep: Sweep, cfg: dict, out, resume, chunk, progress, figures) -> dict
         if sweep.figures:
             from . import plots
             fig_dir.mkdir(parents=True, exist_ok=True)
-            table = store.read()
+            needed = {"row", "stable", "dt_ok"} | {f[k] for f in sweep.figures for k in ("x", "y", "metric", "facet") if k in f}
+            table = store.read([c for c in sweep.columns if c in needed | {a for f in sweep.figures for a in f["at"]}])
             for fig in sweep.figures:
                 plots.plot_sweep(table, sweep, fig, fig_dir / fig["file"])
         _io.write_json(meta_path, summary)

@@ -97,7 +97,7 @@ class RowStore:
 
     def _write(self, first_row: int, table: pa.Table) -> None:
         buf = pa.BufferOutputStream()
-        pq.write_table(table, buf)
+        pq.write_table(table, buf, compression="none")  # floats barely compress; snappy tripled the cost
         name = f"rows_{first_row:012d}_{first_row + table.num_rows:012d}.parquet"
         _io.atomic_write_bytes(self.chunks / name, buf.getvalue().to_pybytes())
         _io.append_bytes(self.csv, _io.csv_bytes(table, header=False))
