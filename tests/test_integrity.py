@@ -60,3 +60,38 @@ def test_bad_command_lines_are_one_line_errors_before_any_work(tmp_path, monkeyp
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
     assert not (tmp_path / "s").exists() and not (tmp_path / "x.csv").exists()
+
+
+# Traced values: what `check` cannot see comes out NaN and flagged, never as a plausible number.
+def test_an_invalid_traced_parameter_gives_nan_not_a_number():
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    import diffforce as df
+    base = df.scenario("stiffness_slanted").replace(steps=200)
+    final_force = jax.jit(lambda m1: df.rollout(df.with_params(base, m1=m1))["f_n"][-1])
+    assert np.isnan(final_force(-1.0)) and np.isfinite(final_force(1.0))
+    ise = df.Reducer(lambda s0: jnp.zeros(()), lambda acc, s, w: acc + w * (s["f_d"] - s["f_n"]) ** 2, lambda acc: acc)
+    batch = jax.vmap(lambda k: df.rollout(df.with_params(base, k_e=k), ise))(jnp.array([1000.0, -5.0, jnp.nan, 2000.0]))
+    batch = np.asarray(batch)
+    assert np.isnan(batch[1]) and np.isnan(batch[2]) and np.all(np.isfinite(batch[[0, 3]]))
+    single = df.rollout(df.with_params(base, k_e=2000.0), ise)
+    np.testing.assert_allclose(batch[3], single, rtol=1e-12)  # valid members are untouched
+
+
+def test_sweep_rows_are_validated_one_by_one(tmp_path):
+    import numpy as np
+    cfg = tomllib.loads(textwrap.dedent("""
+        scenario = "stiffness_ellipse"
+        duration = 0.2
+        [axes]
+        a = [1.5, 2.0, 2.5]
+        b = [1.0, 2.0]
+        k_e = [1000.0, 1e9]
+    """))
+    summary = sweep.run(cfg, tmp_path, progress=False)
+    table = _io.read_csv(tmp_path / "sweep.csv")
+    bad = (table["a"] == table["b"]) | (table["k_e"] == 1e9)  # a circle (interior combination); dt 31x the rule
+    np.testing.assert_array_equal(table["valid"] == 0, bad)
+    assert np.all(np.isnan(table["force_final"][bad])) and np.all(np.isfinite(table["force_final"][~bad]))
+    assert summary["invalid_rows"] == int(bad.sum())

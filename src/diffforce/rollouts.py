@@ -15,7 +15,7 @@ from jax import Array
 from . import contact as contact_lib
 from . import controllers, robot, surfaces
 from .reference import knot_windows
-from .scenarios import Scenario, check
+from .scenarios import Scenario, check, valid
 from .vec import Vec2
 
 Sample = dict[str, Array]
@@ -154,8 +154,21 @@ def rollout(scn: Scenario, reducer: Reducer | None = None):
                                                      length=scn.steps)
     last = observe(scn, k, q, dq, pending)[3]
     if reducer is None:
-        return jax.tree.map(lambda xs, x: jnp.concatenate([xs, x[None]]), stacked, last)
-    return reducer.finalize(reducer.update(acc, last, jnp.zeros((), dtype)))
+        out = jax.tree.map(lambda xs, x: jnp.concatenate([xs, x[None]]), stacked, last)
+    else:
+        out = reducer.finalize(reducer.update(acc, last, jnp.zeros((), dtype)))
+    return poisoned(out, valid(scn))
+
+
+def poisoned(tree, ok):
+    """tree where ok, else NaN (floats) and False (flags): a traced invalid parameter (under jit or
+    vmap, where `check` cannot see it) never comes out as a plausible number."""
+    def poison(x):
+        x = jnp.asarray(x)
+        if jnp.issubdtype(x.dtype, jnp.floating):
+            return jnp.where(ok, x, jnp.nan)
+        return jnp.where(ok, x, False) if x.dtype == bool else x
+    return jax.tree.map(poison, tree)
 
 
 def _windowed(scn: Scenario, window) -> Scenario:

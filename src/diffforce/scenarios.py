@@ -24,6 +24,9 @@ CONTROL_TIMINGS = ("continuous", "sampled")
 # Largest sqrt(stiffness/mass)·h each integrator accepts: RK4 is stable to 2.83 on the imaginary
 # axis, semi-implicit Euler to 2; accuracy wants a good margin below both.
 STABLE_STEP = {"rk4": 1.0, "semi_implicit_euler": 0.5}
+# Beyond these the integrator itself is unstable for the stiffest mode: what it computes is not a
+# solution of the equations of motion, even where one-sided contact keeps it bounded.
+UNSTABLE_STEP = {"rk4": 2.8, "semi_implicit_euler": 2.0}
 
 
 class Plant(NamedTuple):
@@ -291,6 +294,45 @@ def _require(name, value, ok, allowed):
     return v
 
 
+_POSITIVE, _NONNEG = (lambda v: v > 0), (lambda v: v >= 0)
+
+
+def _rules(scn: Scenario) -> list:
+    """(name, value, ok, allowed) of every parameter rule of SPEC §9; ok works on NumPy and JAX
+    arrays alike, so `check` (eager, with messages) and `valid` (traced) apply the same rules."""
+    rules = []
+    for who, arm in (("", scn.plant.arm), ("_model", scn.model.arm)):
+        rules += [(f"m1{who}", arm.m1, _POSITIVE, "> 0 kg"), (f"m2{who}", arm.m2, _POSITIVE, "> 0 kg"),
+                  (f"viscous{who}", arm.viscous, _NONNEG, ">= 0 N s/m"), (f"coulomb{who}", arm.coulomb, _NONNEG, ">= 0 N"),
+                  (f"slip_speed{who}", arm.slip_speed, _POSITIVE, "> 0 m/s")]
+    contact = scn.plant.contact
+    rules += [("k_e", contact.k_e, _POSITIVE, "> 0 N/m"), ("k_e_model", scn.model.k_e, _POSITIVE, "> 0 N/m"),
+              ("b_e", contact.damping, _NONNEG, ">= 0 N s/m"), ("mu", contact.friction, _NONNEG, ">= 0"),
+              ("slip_speed", contact.slip_speed, _POSITIVE, "> 0 m/s"), ("dt", scn.dt, _POSITIVE, "> 0 s")]
+    for who, surface in (("", scn.plant.surface), ("_model", scn.model.surface)):
+        if isinstance(surface, surfaces.Ellipse):
+            rules += [(f"a{who}", surface.a, _POSITIVE, "> 0 m"), (f"b{who}", surface.b, _POSITIVE, "> 0 m")]
+    for name in type(scn.gains)._fields:
+        rule, allowed = (_POSITIVE, "> 0 (u_d = u_e + f_d/kp)") if name == "kp" else (_NONNEG, ">= 0")
+        rules.append((name, getattr(scn.gains, name), rule, allowed))
+    return rules
+
+
+def valid(scn: Scenario) -> Array:
+    """True where every parameter obeys `check`'s rules (the step size and the start excepted);
+    jittable, for traced values (vmap over plants, sweep rows), where `check` cannot see them."""
+    ok = jnp.ones((), bool)
+    for leaf in jax.tree.leaves(scn):
+        ok = ok & jnp.all(jnp.isfinite(leaf))
+    for _, value, rule, _ in _rules(scn):
+        if value is not None:
+            ok = ok & jnp.all(rule(value))
+    for surface in (scn.plant.surface, scn.model.surface):
+        if isinstance(surface, surfaces.Ellipse):
+            ok = ok & (jnp.abs(surface.a - surface.b) > 1e-6 * jnp.maximum(jnp.abs(surface.a), jnp.abs(surface.b)))
+    return ok
+
+
 def check(scn: Scenario, step_size: bool = True) -> Scenario:
     """Raise ValueError naming the parameter, its value and what is allowed; return scn.
 
@@ -312,33 +354,19 @@ def check(scn: Scenario, step_size: bool = True) -> Scenario:
 
     for path, leaf in jax.tree_util.tree_flatten_with_path(scn)[0]:
         _require(jax.tree_util.keystr(path).lstrip("."), leaf, np.isfinite, "finite")
-    positive, nonneg = (lambda v: v > 0), (lambda v: v >= 0)
-    for who, arm in (("", scn.plant.arm), ("_model", scn.model.arm)):
-        _require(f"m1{who}", arm.m1, positive, "> 0 kg")
-        _require(f"m2{who}", arm.m2, positive, "> 0 kg")
-        _require(f"viscous{who}", arm.viscous, nonneg, ">= 0 N s/m")
-        _require(f"coulomb{who}", arm.coulomb, nonneg, ">= 0 N")
-        _require(f"slip_speed{who}", arm.slip_speed, positive, "> 0 m/s")
-    _require("k_e", scn.plant.contact.k_e, positive, "> 0 N/m")
-    _require("k_e_model", scn.model.k_e, positive, "> 0 N/m")
-    _require("b_e", scn.plant.contact.damping, nonneg, ">= 0 N s/m")
-    _require("mu", scn.plant.contact.friction, nonneg, ">= 0")
-    _require("slip_speed", scn.plant.contact.slip_speed, positive, "> 0 m/s")
-    dt = _require("dt", scn.dt, positive, "> 0 s")
+    values = {}
+    for name, value, ok, allowed in _rules(scn):
+        values[name] = _require(name, value, ok, allowed)
+    dt = values["dt"]
     for who, surface in (("", scn.plant.surface), ("_model", scn.model.surface)):
-        if isinstance(surface, surfaces.Ellipse):
-            a = _require(f"a{who}", surface.a, positive, "> 0 m")
-            b = _require(f"b{who}", surface.b, positive, "> 0 m")
-            if a is not None and b is not None and np.any(np.isclose(a, b, rtol=1e-6)):
-                raise ValueError(f"a{who}={a.item()!r}, b{who}={b.item()!r}: the semi-axes must differ (on a circle v vanishes)")
-    for name in type(scn.gains)._fields:
-        rule, allowed = (positive, "> 0 (u_d = u_e + f_d/kp)") if name == "kp" else (nonneg, ">= 0")
-        _require(name, getattr(scn.gains, name), rule, allowed)
+        a, b = values.get(f"a{who}"), values.get(f"b{who}")
+        if a is not None and b is not None and np.any(np.isclose(a, b, rtol=1e-6)):
+            raise ValueError(f"a{who}={a.item()!r}, b{who}={b.item()!r}: the semi-axes must differ (on a circle v vanishes)")
 
     for part in ("position", "force"):
         sig = getattr(scn.reference, part)
         if sig.knots is not None:
-            step = _require(f"{part} knot_step", sig.knot_step, positive, "> 0 s")
+            step = _require(f"{part} knot_step", sig.knot_step, _POSITIVE, "> 0 s")
             if step is not None and dt is not None and np.any(step < dt * (1 - 1e-9)):
                 raise ValueError(f"{part} knot_step={float(np.min(step))!r} s is shorter than dt={float(np.max(dt))!r} s: "
                                  "a reference's B-spline coefficients must be at least one control period apart")

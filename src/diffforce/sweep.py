@@ -27,7 +27,7 @@ from . import _io, config as cfglib, metrics
 from .config import ConfigError, take
 from .rollouts import combine, rollout
 from .table import RowStore
-from .scenarios import STABLE_STEP, Scenario, check, parameter_names, step_rate, with_params
+from .scenarios import STABLE_STEP, UNSTABLE_STEP, Scenario, check, parameter_names, step_rate, valid, with_params
 
 # Metrics of each channel written by default, and those that may be asked for as well.
 DEFAULT_METRICS = ("settling_time", "error_settling_time", "overshoot", "peak", "final", "steady_state_error", "ise")
@@ -106,7 +106,7 @@ class Sweep:
     @property
     def columns(self) -> list[str]:
         metric_columns = [f"{c}_{m}" for c in metrics.CHANNELS for m in self.metrics]
-        return ["row", *self.names, *metric_columns, "stable", "dt_ok"]
+        return ["row", *self.names, *metric_columns, "stable", "dt_ok", "valid"]
 
     def parameters(self, start: int, stop: int) -> np.ndarray:
         """(stop - start, n_axes) parameter values of rows start..stop-1.
@@ -145,9 +145,14 @@ class Sweep:
             result = rollout(scn, reducer({"position": scn.reference.position(end), "force": scn.reference.force(end)}))
         else:
             result = rollout(scn, reducer(rollout(scn, combine(**{c: metrics.final_value(c) for c in channels}))))
-        out = {f"{c}_{m}": result[c][m] for c in channels for m in self.metrics}
+        # Rows are checked one by one (the axes' combinations included): an invalid row, or one
+        # whose step the integrator cannot take stably, gets NaN metrics and valid = 0.
+        rate = step_rate(scn)
+        ok = valid(scn) & (rate <= UNSTABLE_STEP[scn.integrator])
+        out = {f"{c}_{m}": jnp.where(ok, result[c][m], jnp.nan) for c in channels for m in self.metrics}
         out["stable"] = result["force"]["stable"]
-        out["dt_ok"] = step_rate(scn) <= STABLE_STEP[scn.integrator]
+        out["dt_ok"] = rate <= STABLE_STEP[scn.integrator]
+        out["valid"] = ok
         return out
 
 @partial(jax.jit, static_argnums=2)  # compiled once per chunk shape, not re-traced every chunk
@@ -319,7 +324,7 @@ def run_chunks(sweep: Sweep, start: int = 0, on_chunk=None, progress: bool = Tru
     Returns the rows evaluated, how many diverged, the compile time and the run time [s].
     """
     if start >= sweep.n_rows:
-        return {"rows": 0, "unstable_rows": 0, "compile_s": 0.0, "run_s": 0.0, "chunk": 0}
+        return {"rows": 0, "unstable_rows": 0, "invalid_rows": 0, "compile_s": 0.0, "run_s": 0.0, "chunk": 0}
     device_mesh = device_mesh or mesh()
     n_dev = device_mesh.size
     chunk = -(-min(sweep.chunk, sweep.n_rows - start) // n_dev) * n_dev  # whole rows per device
@@ -330,7 +335,7 @@ def run_chunks(sweep: Sweep, start: int = 0, on_chunk=None, progress: bool = Tru
     compile_s = time.perf_counter() - t0
     bar = tqdm(total=sweep.n_rows, initial=start, unit="row", unit_scale=True, dynamic_ncols=True,
                disable=not progress or jax.process_index() != 0, desc=f"sweep {sweep.base.name}")
-    t0, done, unstable = time.perf_counter(), 0, 0
+    t0, done, unstable, invalid = time.perf_counter(), 0, 0, [0]
 
     def hand_on(lo, values, result):
         nonlocal done, unstable
@@ -344,6 +349,7 @@ def run_chunks(sweep: Sweep, start: int = 0, on_chunk=None, progress: bool = Tru
         if on_chunk is not None:
             on_chunk(lo, columns)
         done, unstable = done + hi - lo, unstable + int(np.sum(~stable))
+        invalid[0] += int(np.sum(~out["valid"].astype(bool)))
         rate = done * sweep.base.steps / (time.perf_counter() - t0)
         bar.set_postfix_str(f"{rate:.3g} rollout-steps/s", refresh=False)
         bar.update(hi - lo)
@@ -358,7 +364,8 @@ def run_chunks(sweep: Sweep, start: int = 0, on_chunk=None, progress: bool = Tru
         in_flight = (lo, values, result)
     hand_on(*in_flight)
     bar.close()
-    return {"rows": done, "unstable_rows": unstable, "compile_s": compile_s, "run_s": time.perf_counter() - t0,
+    return {"rows": done, "unstable_rows": unstable, "invalid_rows": invalid[0], "compile_s": compile_s,
+            "run_s": time.perf_counter() - t0,
             "chunk": chunk}
 
 
@@ -402,7 +409,7 @@ def _run(sweep: Sweep, cfg: dict, out, resume, chunk, progress, figures) -> dict
     store = RowStore(out, sweep.columns)
     digest = config_digest(cfg)
     writer = jax.process_index() == 0
-    start, unstable_before = 0, 0
+    start, unstable_before, invalid_before = 0, 0, 0
     if store.exists():
         if not resume:
             raise ValueError(f"{store.csv} exists: pass --resume to continue that sweep, or choose another --out")
@@ -413,7 +420,8 @@ def _run(sweep: Sweep, cfg: dict, out, resume, chunk, progress, figures) -> dict
             raise ValueError(f"{store.csv} was written by another config (digest {found!r}, this one {digest!r}): "
                              "choose another --out")
         start = store.complete_rows()
-        unstable_before = int(np.sum(store.read(["stable"])["stable"] == 0))
+        flags = store.read(["stable", "valid"])
+        unstable_before, invalid_before = int(np.sum(flags["stable"] == 0)), int(np.sum(flags["valid"] == 0))
         if writer:
             store.rebuild_csv()
     elif writer:
@@ -438,6 +446,7 @@ def _run(sweep: Sweep, cfg: dict, out, resume, chunk, progress, figures) -> dict
     summary = {**meta, "complete": True, "resumed_at_row": start, "evaluated_rows": evaluated, "chunk": timing["chunk"],
                "compile_s": timing["compile_s"], "wall_s": seconds, "written_s": wall - timing["compile_s"],
                "unstable_rows": unstable_before + timing["unstable_rows"],
+               "invalid_rows": invalid_before + timing["invalid_rows"],
                "rows_per_s": evaluated / seconds if evaluated else None,
                "rollout_steps_per_s": evaluated * sweep.base.steps / seconds if evaluated else None}
     if sweep.dtype != "float64":
