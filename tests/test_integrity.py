@@ -52,10 +52,16 @@ def test_results_get_the_permissions_the_umask_gives(tmp_path):
     (["simulate", "stiffness_slanted", "--duration", "0.01", "--out", "pyproject.toml/x.csv"], "is a file, not a folder"),
     (["settling", "stiffness_slanted", "--channel", "force", "--ke", "100,1000", "--set", "m1=-1", "--out", "s"], "m1=-1.0 is invalid"),
     (["settling", "stiffness_slanted", "--channel", "force", "--ke", "100,1e9", "--out", "s"], "--ke 1e+09: dt=0.001 s is too large"),
+    (["simulate", "stiffness_slanted", "--duration", "1e9", "--out", "x.csv"], "GiB to store, beyond 50% of this machine's memory"),
+    (["sweep", "axis.toml", "--out", "s"], "asks for 1,000,000,000,000 points; at most 10,000,000 per axis"),
+    (["sweep", "rows.toml", "--out", "s"], "the sweep needs 1,000,000,000 rows"),
 ])
 def test_bad_command_lines_are_one_line_errors_before_any_work(tmp_path, monkeypatch, capsys, argv, message):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "pyproject.toml").write_text("")
+    (tmp_path / "axis.toml").write_text('scenario = "stiffness_slanted"\n[axes]\nkp = { log = [1.0, 100.0, 1000000000000] }\n')
+    (tmp_path / "rows.toml").write_text('scenario = "stiffness_slanted"\n[axes]\nkp = { loguniform = [1.0, 100.0] }\n'
+                                        '[sample]\nn = 1000000000\n')
     assert cli.main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1

@@ -83,6 +83,13 @@ def configured(name: str, gains=None, overrides=None, duration=None, dt=None, co
     return with_params(scn, **gains, **(overrides or {}))
 
 
+MEMORY_SHARE = 0.5
+
+
+def _physical_memory() -> int:
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
 def trajectory_columns(traj) -> dict[str, np.ndarray]:
     return {k: np.asarray(traj[k]) for k in TRAJECTORY_COLUMNS if k in traj}
 
@@ -97,6 +104,11 @@ def cmd_simulate(args) -> None:
     scn = configured(args.name, parse_assignments(args.gains, "--gains"), parse_assignments(args.set, "--set"),
                      args.duration, args.dt, args.control)
     writable_file(args.out)
+    need = (scn.steps + 1) * len(TRAJECTORY_COLUMNS) * 8 * 4  # the stored samples, with XLA's and the CSV's copies
+    if need > MEMORY_SHARE * _physical_memory():
+        raise UsageError(f"--duration {scn.duration:g} s at dt {float(scn.dt):g} s is {float(scn.steps):.3g} samples, about "
+                         f"{need / 2**30:.3g} GiB to store, beyond {MEMORY_SHARE:.0%} of this machine's memory: "
+                         "shorten the horizon or lengthen dt")
     traj = simulate(scn)
     _io.write_csv(args.out, trajectory_columns(traj))
     print(f"wrote {args.out}: {scn.steps + 1} samples of {args.name}, f_n(T) = {float(traj['f_n'][-1]):.6f} N, "
@@ -172,7 +184,8 @@ def cmd_settling(args) -> None:
 
 def cmd_sweep(args) -> None:
     from . import config, sweep
-    summary = sweep.run(config.load(args.config), args.out, resume=args.resume, chunk=args.chunk, figures=args.figures)
+    summary = sweep.run(config.load(args.config), args.out, resume=args.resume, chunk=args.chunk, figures=args.figures,
+                        allow_large=args.allow_large)
     if jax.process_index() != 0:  # several hosts: process 0 reports and writes
         return
     rate = summary["rollout_steps_per_s"]
@@ -228,6 +241,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue the sweep in --out after its last complete row")
     p.add_argument("--chunk", type=int, help="rows per chunk (default: the config's, else 4096); memory grows with it")
     p.add_argument("--figures", help="folder for the figures (default: --out)")
+    p.add_argument("--allow-large", action="store_true", help=f"run sweeps beyond 10^9 rows or 24 h of expected run time")
     p.set_defaults(run=cmd_sweep)
     return parser
 
@@ -269,6 +283,15 @@ def main(argv=None) -> int:
     except (UsageError, ValueError) as err:
         print(f"diffforce {args.command}: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"diffforce {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as err:  # not the user's mistake: say so, with the traceback for a report
+        import traceback
+        traceback.print_exc()
+        print(f"diffforce {args.command}: internal error ({type(err).__name__}: {err}); this is a bug in "
+              "diffforce, please report it with the traceback above", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -8,6 +8,9 @@ import numpy as np
 from .scenarios import KNOT_PREFIX, SCENARIOS, Scenario, parameter_names, scenario, steps_for, with_knots, with_params
 
 
+MAX_AXIS_POINTS = 10**7
+
+
 class ConfigError(ValueError):
     """A malformed config: the message names the key."""
 
@@ -55,6 +58,8 @@ def values_of(spec, where: str) -> np.ndarray:
         if not (isinstance(args, list) and len(args) == 3 and isinstance(args[2], int) and args[2] >= 1):
             raise ConfigError(f"{where}: {how} = {args!r} must be [lo, hi, n] with a positive integer n")
         lo, hi, n = float(args[0]), float(args[1]), args[2]
+        if n > MAX_AXIS_POINTS:
+            raise ConfigError(f"{where}: {how} = {args!r} asks for {n:,} points; at most {MAX_AXIS_POINTS:,} per axis")
         if how == "log":
             if not (lo > 0 and hi > 0):
                 raise ConfigError(f"{where}: log = {args!r} needs lo > 0 and hi > 0")

@@ -56,8 +56,8 @@ class Axis:
 
     @property
     def extremes(self) -> np.ndarray:
-        """The values that bound this axis (for eager validation)."""
-        return self.values if self.values is not None else np.array([self.low, self.high])
+        """The values that bound this axis (eager validation; every row is checked when it runs)."""
+        return np.array([self.values.min(), self.values.max()]) if self.values is not None else np.array([self.low, self.high])
 
     def draw(self, u: np.ndarray) -> np.ndarray:
         """Map uniform samples u in [0, 1) to this axis."""
@@ -237,6 +237,36 @@ def sweep_from_config(cfg: dict) -> Sweep:
     return sweep
 
 
+# Sizes refused unless the user raises the limit (--allow-large): work that would not fit.
+LIMITS = {"rows": 10**9, "hours": 24.0}
+CSV_BYTES_PER_CELL = 20  # shortest round-trip floats, measured on sweep.csv files
+PLANNING_RATE = 1e8  # rows × steps per second on one 2-core CPU (benchmarks/bench_sweep.py)
+
+
+def estimate(sweep: Sweep) -> dict:
+    """Rows, bytes on disk (Parquet chunks plus sweep.csv) and expected run time on a 2-core CPU."""
+    rows, cells = sweep.n_rows, sweep.n_rows * len(sweep.columns)
+    return {"rows": rows, "bytes": cells * (8 + CSV_BYTES_PER_CELL),
+            "hours": rows * sweep.base.steps * sweep.passes / 2 / PLANNING_RATE / 3600}
+
+
+def check_size(sweep: Sweep, out, allow_large: bool = False) -> dict:
+    """Refuse a sweep that would not fit on the disk, or beyond LIMITS unless allow_large."""
+    import shutil
+    est = estimate(sweep)
+    where = Path(out).resolve()
+    while not where.exists():
+        where = where.parent
+    free = shutil.disk_usage(where).free
+    said = f"{est['rows']:,} rows, about {est['bytes'] / 1e9:.3g} GB on disk and {est['hours']:.3g} h on a 2-core CPU"
+    if est["bytes"] > free:
+        raise ConfigError(f"the sweep needs {said}, but {where} has {free / 1e9:.3g} GB free")
+    if not allow_large and (est["rows"] > LIMITS["rows"] or est["hours"] > LIMITS["hours"]):
+        raise ConfigError(f"the sweep needs {said}: beyond {LIMITS['rows']:,} rows or {LIMITS['hours']:g} h; "
+                          "sample fewer rows, or pass --allow-large")
+    return est
+
+
 def _validate_axes(sweep: Sweep) -> None:
     """Check every axis value on the base scenario (SPEC §9), so a bad value fails before the run.
 
@@ -389,10 +419,12 @@ def float64_difference(sweep: Sweep, n: int = 64) -> dict:
 # ---------------------------------------------------------------------------------------------
 # The command
 
-def run(cfg: dict, out, resume: bool = False, chunk: int | None = None, progress: bool = True, figures=None) -> dict:
+def run(cfg: dict, out, resume: bool = False, chunk: int | None = None, progress: bool = True, figures=None,
+        allow_large: bool = False) -> dict:
     """Run (or resume) the sweep of a config into out/: chunks/*.parquet, sweep.csv, sweep.json and
     its figures (into the folder `figures` when given). One run at a time owns out/ (a lock)."""
     sweep = sweep_from_config(cfg)
+    check_size(sweep, out, allow_large)
     if jax.process_index() != 0:  # several processes: only process 0 writes
         return _run(sweep, cfg, out, resume, chunk, progress, figures)
     with _io.owned(out):
