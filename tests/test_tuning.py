@@ -193,8 +193,12 @@ def test_a_non_finite_initial_loss_is_an_error(opt):
 @pytest.mark.parametrize("change,message", [
     ({"learning_rate": 0.1}, "'learning_rate' applies to first-order optimizers"),
     ({"optimizer_args": {"momentum": 0.9}}, r"\[tune.optimizer_args\]: unknown key 'momentum'"),
-    ({"gradient": "sideways"}, "key 'gradient' = 'sideways' is not one of"),
-    ({"patience": -1}, "key 'patience' = -1 must be >= 0"),
+    ({"gradient": "sideways"}, "key tune.gradient = 'sideways': Invalid enum value 'sideways'"),
+    ({"patience": -1}, "key tune.patience = -1: Expected `int` >= 0"),
+    ({"gains": ["kTp", "kTp"]}, "'kTp' appears more than once"),
+    ({"gains": []}, r"key tune.gains = \[\]: Expected `array` of length >= 1"),
+    ({"bounds": {"kTp": ["a", 2.0]}}, r"key tune.bounds.kTp\[0\] = 'a': Expected `float`, got `str`"),
+    ({"optimizer_args": {"memory": 0}}, "key 'memory' = 0 must be a positive integer"),
 ])
 def test_tuner_settings_are_checked(tmp_path, change, message):
     cfg = small_cfg(tmp_path, "lbfgs")
@@ -262,9 +266,9 @@ def test_first_order_optimisers_find_the_quadratic_minimum(name):
 
 
 @pytest.mark.parametrize("change,message", [
-    (("scenario", "nope"), "key 'scenario' = 'nope' is not one of"),
-    (("duration", "long"), "key 'duration' = 'long' must be float"),
-    (("colour", 3), "config: unknown key 'colour'"),
+    (("scenario", "nope"), "key scenario = 'nope': Invalid enum value 'nope'"),
+    (("duration", "long"), "key duration = 'long': Expected `float | null`, got `str`"),
+    (("colour", 3), "config: Object contains unknown field `colour`"),
 ])
 def test_malformed_config_names_the_key(tmp_path, change, message):
     cfg = small_cfg(tmp_path)
@@ -280,11 +284,11 @@ def test_malformed_nested_keys(tmp_path):
         tuning.task_from_config(cfg)
     cfg = small_cfg(tmp_path)
     cfg["loss"]["terms"][0]["kind"] = "ise2"
-    with pytest.raises(config.ConfigError, match=r"#1: key 'kind' = 'ise2'"):
+    with pytest.raises(config.ConfigError, match=r"key loss.terms\[0\].kind = 'ise2': Invalid value 'ise2'; allowed: ise, iae"):
         tuning.task_from_config(cfg)
     cfg = small_cfg(tmp_path)
     cfg["batch"]["k_e"] = [1.0, "x"]
-    with pytest.raises(config.ConfigError, match=r"\[batch\] k_e"):
+    with pytest.raises(config.ConfigError, match=r"key batch.k_e\[1\] = 'x': Expected `float`, got `str`"):
         tuning.task_from_config(cfg)
     with pytest.raises(config.ConfigError, match="does not exist"):
         config.load(tmp_path / "missing.toml")

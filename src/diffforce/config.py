@@ -1,11 +1,15 @@
-"""TOML task configs shared by `tune` and `sweep`: scenario, fixed changes, batches and ranges."""
+"""TOML task configs shared by `tune` and `sweep`: loading, the scenario they set up, value ranges.
+
+Their schema (types, ranges, enums, unknown keys) is declared once in schema.py; what depends on the
+scenario (parameter and gain names) is checked here and by the code that reads each kind of config.
+"""
 import tomllib
 from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
 
-from .scenarios import KNOT_PREFIX, SCENARIOS, Scenario, parameter_names, scenario, steps_for, with_knots, with_params
+from .scenarios import KNOT_PREFIX, Scenario, parameter_names, scenario, steps_for, with_knots, with_params
 
 
 MAX_AXIS_POINTS = 10**7
@@ -23,22 +27,6 @@ def load(path) -> dict:
         return tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: not valid TOML: {err}") from None
-
-
-def take(table: dict, key: str, kind, default=..., where="config"):
-    """table[key] checked against kind; default when absent (required when no default)."""
-    if key not in table:
-        if default is ...:
-            raise ConfigError(f"{where}: missing key {key!r}")
-        return default
-    value = table[key]
-    kinds = kind if isinstance(kind, tuple) else (kind,)
-    if float in kinds and isinstance(value, int) and not isinstance(value, bool):
-        value = float(value)
-    if not isinstance(value, kinds) or isinstance(value, bool) and bool not in kinds:
-        names = " or ".join(k.__name__ for k in kinds)
-        raise ConfigError(f"{where}: key {key!r} = {value!r} must be {names}")
-    return value
 
 
 def check_keys(table: dict, allowed, where: str) -> None:
@@ -68,32 +56,19 @@ def values_of(spec, where: str) -> np.ndarray:
     raise ConfigError(f"{where}: {spec!r} must be a list, {{linear = [lo, hi, n]}} or {{log = [lo, hi, n]}}")
 
 
-def base_scenario(cfg: dict) -> Scenario:
-    """The config's scenario with its horizon, timing and fixed changes ([set])."""
-    name = take(cfg, "scenario", str)
-    if name not in SCENARIOS:
-        raise ConfigError(f"config: key 'scenario' = {name!r} is not one of {', '.join(SCENARIOS)}")
-    control = take(cfg, "control", str, "continuous")
-    if control not in ("continuous", "sampled"):
-        raise ConfigError(f"config: key 'control' = {control!r} must be 'continuous' or 'sampled'")
-    scn = scenario(name, control=control, delay=take(cfg, "delay", int, 0), substeps=take(cfg, "substeps", int, 1))
-    dt = take(cfg, "dt", float, float(scn.dt))
-    duration = take(cfg, "duration", float, scn.duration)
+def base_scenario(cfg) -> Scenario:
+    """The scenario of a decoded config (schema.Base): horizon, timing, knots and fixed changes ([set])."""
+    scn = scenario(cfg.scenario, control=cfg.control, delay=cfg.delay, substeps=cfg.substeps,
+                   integrator=cfg.integrator, spring=cfg.spring)
+    dt = float(scn.dt) if cfg.dt is None else cfg.dt
+    duration = scn.duration if cfg.duration is None else cfg.duration
     try:
         scn = scn.replace(dt=jnp.asarray(dt, float), steps=steps_for(duration, dt))
+        for part in KNOT_PREFIX:
+            knots = getattr(cfg.knots, part)
+            if knots is not None:
+                scn = with_knots(scn, part, knots.n, knots.step)
     except ValueError as err:
         raise ConfigError(f"config: {err}") from None
-    knots = take(cfg, "knots", dict, {})
-    check_keys(knots, tuple(KNOT_PREFIX), "[knots]")
-    for part in knots:
-        where = f"[knots] {part}"
-        spec = take(knots, part, dict, where="[knots]")
-        check_keys(spec, ("n", "step"), where)
-        n, step = take(spec, "n", int, where=where), take(spec, "step", float, where=where)
-        try:
-            scn = with_knots(scn, part, n, step)
-        except ValueError as err:
-            raise ConfigError(f"{where}: {err}") from None
-    fixed = take(cfg, "set", dict, {})
-    check_keys(fixed, parameter_names(scn), "[set]")
-    return with_params(scn, **{k: take(fixed, k, float, where="[set]") for k in fixed})
+    check_keys(cfg.set, parameter_names(scn), "[set]")
+    return with_params(scn, **cfg.set)

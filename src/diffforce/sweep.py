@@ -23,8 +23,8 @@ import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 from tqdm import tqdm
 
-from . import _io, config as cfglib, metrics
-from .config import ConfigError, take
+from . import _io, config as cfglib, metrics, schema
+from .config import ConfigError
 from .rollouts import combine, rollout
 from .table import RowStore
 from .scenarios import STABLE_STEP, UNSTABLE_STEP, Scenario, check, parameter_names, step_rate, valid, with_params
@@ -32,8 +32,6 @@ from .scenarios import STABLE_STEP, UNSTABLE_STEP, Scenario, check, parameter_na
 # Metrics of each channel written by default, and those that may be asked for as well.
 DEFAULT_METRICS = ("settling_time", "error_settling_time", "overshoot", "peak", "final", "steady_state_error", "ise")
 METRICS = (*DEFAULT_METRICS, "rise_time", "peak_time", "iae", "itae", "jump_margin", "band_crossings")
-TARGETS = ("final", "reference")
-DTYPES = ("float64", "float32")
 MESH_AXIS = "rows"
 # Rows each device advances together. On the 2-core CPU with multi-output fusion, 4096 rows of
 # stiffness_slanted ran fastest in batches of 64 (1.05e8 counted steps/s, against 0.8e8 at 32 and
@@ -180,59 +178,29 @@ def _axis(name: str, spec, random: bool) -> Axis:
 
 
 def sweep_from_config(cfg: dict) -> Sweep:
-    """A Sweep from a parsed TOML config; ConfigError names a bad key."""
-    cfglib.check_keys(cfg, ("sweep", "scenario", "duration", "dt", "control", "delay", "substeps", "set", "axes",
-                            "sample", "metrics", "chunk", "lanes", "dtype", "figure"), "config")
-    base = cfglib.base_scenario(cfg)
+    """A Sweep from a parsed TOML config; ConfigError names a bad key, its value and the rule."""
+    c = schema.decode(cfg, schema.SweepConfig)
+    base = cfglib.base_scenario(c)
     try:
         check(base)
     except ValueError as err:
         raise ConfigError(f"config: the base scenario is invalid: {err}") from None
-    fixed = take(cfg, "set", dict, {})
-    pinned = {k: float(v) for k, v in fixed.items() if k.endswith("_model")}
+    pinned = {k: v for k, v in c.set.items() if k.endswith("_model")}
+    samples, seed = (c.sample.n, c.sample.seed) if c.sample is not None else (None, 0)
 
-    sample = take(cfg, "sample", dict, None)
-    samples, seed = None, 0
-    if sample is not None:
-        cfglib.check_keys(sample, ("n", "seed"), "[sample]")
-        samples, seed = take(sample, "n", int, where="[sample]"), take(sample, "seed", int, 0, "[sample]")
-        if samples < 1:
-            raise ConfigError(f"[sample]: key 'n' = {samples!r} must be a positive number of rows")
-
-    axes_cfg = take(cfg, "axes", dict)
-    if not axes_cfg:
-        raise ConfigError("[axes]: name at least one parameter to sweep")
-    cfglib.check_keys(axes_cfg, parameter_names(base), "[axes]")
-    axes = tuple(_axis(name, spec, samples is not None) for name, spec in axes_cfg.items())
-    overlap = [a.name for a in axes if a.name in fixed]
+    cfglib.check_keys(c.axes, parameter_names(base), "[axes]")
+    axes = tuple(_axis(name, spec, samples is not None) for name, spec in c.axes.items())
+    overlap = [a.name for a in axes if a.name in c.set]
     if overlap:
         raise ConfigError(f"[axes]: {overlap[0]!r} is also fixed in [set]")
 
-    m_cfg = take(cfg, "metrics", dict, {})
-    cfglib.check_keys(m_cfg, ("names", "target", "threshold", "tolerance"), "[metrics]")
-    names = tuple(take(m_cfg, "names", list, list(DEFAULT_METRICS), "[metrics]"))
+    names = tuple(c.metrics.names if c.metrics.names is not None else DEFAULT_METRICS)
     for n in names:
         if n not in METRICS:
             raise ConfigError(f"[metrics]: {n!r} in key 'names' is not one of {', '.join(METRICS)}")
-    target = take(m_cfg, "target", str, "final", "[metrics]")
-    if target not in TARGETS:
-        raise ConfigError(f"[metrics]: key 'target' = {target!r} is not one of {', '.join(TARGETS)}")
-    threshold = take(m_cfg, "threshold", float, 0.02, "[metrics]")
-    tolerance = take(m_cfg, "tolerance", float, 0.01, "[metrics]")
-    for key, value in (("threshold", threshold), ("tolerance", tolerance)):
-        if not value > 0:
-            raise ConfigError(f"[metrics]: key {key!r} = {value!r} must be > 0")
-    chunk, lanes = take(cfg, "chunk", int, 4096), take(cfg, "lanes", int, LANES)
-    for key, value in (("chunk", chunk), ("lanes", lanes)):
-        if value < 1:
-            raise ConfigError(f"config: key {key!r} = {value!r} must be a positive number of rows")
-    dtype = take(cfg, "dtype", str, "float64")
-    if dtype not in DTYPES:
-        raise ConfigError(f"config: key 'dtype' = {dtype!r} is not one of {', '.join(DTYPES)}")
-
-    sweep = Sweep(base, axes, pinned, samples, seed, names, target, threshold, tolerance, chunk,
-                  tuple(_figure_spec(f, i, axes, names) for i, f in enumerate(take(cfg, "figure", list, []))),
-                  dtype=dtype, lanes=lanes)
+    figures = tuple(_figure_spec(schema.as_dict(f), i, axes, names) for i, f in enumerate(c.figure))
+    sweep = Sweep(base, axes, pinned, samples, seed, names, c.metrics.target, c.metrics.threshold, c.metrics.tolerance,
+                  c.chunk, figures, dtype=c.dtype, lanes=c.lanes)
     _validate_axes(sweep)
     return sweep
 
@@ -282,29 +250,21 @@ def _validate_axes(sweep: Sweep) -> None:
                 raise ConfigError(f"[axes] {axis.name} = {float(v)!r}: {err}") from None
 
 
-FIGURE_KEYS = ("x", "y", "metric", "facet", "at", "log_color", "title", "file")
-
-
 def _figure_spec(spec: dict, i: int, axes, names) -> dict:
     where = f"[[figure]] #{i + 1}"
-    cfglib.check_keys(spec, FIGURE_KEYS, where)
     axis_names = [a.name for a in axes]
     for key in ("x", "y", "facet"):
-        if key in spec and take(spec, key, str, where=where) not in axis_names:
+        if key in spec and spec[key] not in axis_names:
             raise ConfigError(f"{where}: key {key!r} = {spec[key]!r} is not one of the axes {', '.join(axis_names)}")
-    take(spec, "x", str, where=where), take(spec, "y", str, where=where)
-    metric = take(spec, "metric", str, where=where)
     allowed = [f"{c}_{m}" for c in metrics.CHANNELS for m in names]
-    if metric not in allowed:
-        raise ConfigError(f"{where}: key 'metric' = {metric!r} is not a column of this sweep; allowed: {', '.join(allowed)}")
-    at = take(spec, "at", dict, {}, where)
-    cfglib.check_keys(at, axis_names, f"{where} at")
-    used = {spec["x"], spec["y"], spec.get("facet"), *at}
+    if spec["metric"] not in allowed:
+        raise ConfigError(f"{where}: key 'metric' = {spec['metric']!r} is not a column of this sweep; allowed: {', '.join(allowed)}")
+    cfglib.check_keys(spec["at"], axis_names, f"{where} at")
+    used = {spec["x"], spec["y"], spec.get("facet"), *spec["at"]}
     free = [a.name for a in axes if a.name not in used and a.values is not None and len(a.values) > 1]
     if free:
         raise ConfigError(f"{where}: axis {free[0]!r} is neither x, y nor facet: fix it with at = {{{free[0]} = VALUE}}")
-    return {**spec, "at": {k: take(at, k, float, where=f"{where} at") for k in at},
-            "file": take(spec, "file", str, f"sweep_{i + 1}_{metric}.png", where)}
+    return {"file": f"sweep_{i + 1}_{spec['metric']}.png", **spec}
 
 
 def config_digest(cfg: dict) -> str:

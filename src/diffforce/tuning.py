@@ -16,15 +16,13 @@ import numpy as np
 import optax
 from tqdm import tqdm
 
-from . import _io, config as cfglib, losses, metrics, optimize
-from .config import ConfigError, take
+from . import _io, config as cfglib, losses, metrics, optimize, schema
+from .config import ConfigError
 from .rollouts import combine, rollout
 from .scenarios import Scenario, check, get_param, knot_names, parameter_names, with_params
 
-TERM_KINDS = ("ise", "iae", "itae", "effort", "torque_limit", "peak", "settling", "overshoot")
 INTEGRAL_KINDS = ("ise", "iae", "itae", "effort", "torque_limit")  # time averages, summed in one reducer
 METRIC_KINDS = ("settling", "overshoot")  # measured against y_final: the last sample unless a target is given
-OPTIMIZERS = ("adam", "adamw", "sgd", "rmsprop", "adabelief", "lbfgs")
 
 
 @dataclass(frozen=True)
@@ -111,103 +109,59 @@ class Task:
 
 def _integrand(t: dict, scn: Scenario):
     if t["kind"] in losses.ERRORS:
-        return losses.tracking(t["channel"], t.get("scale", 1.0), t["kind"])
+        term, weight = losses.tracking(t["channel"], t.get("scale", 1.0), t["kind"]), t.get("weight", 1.0)
+        return term if weight == 1.0 else (lambda s: weight * term(s))
     if t["kind"] == "effort":
         return losses.effort(t["weight"], losses.plant_gravity(scn))
     return losses.torque_limit(t["limit"], t.get("weight", 1.0), t.get("softness", 0.1))
 
 
 def task_from_config(cfg: dict) -> tuple[Task, dict]:
-    """(Task, tuner settings) from a parsed TOML config; ConfigError names a bad key."""
-    cfglib.check_keys(cfg, ("task", "scenario", "duration", "dt", "control", "delay", "substeps", "knots", "set", "batch",
-                            "loss", "tune"), "config")
-    base = cfglib.base_scenario(cfg)
-    batch_cfg = take(cfg, "batch", dict, {})
-    cfglib.check_keys(batch_cfg, parameter_names(base), "[batch]")
-    batch = {k: cfglib.values_of(v, f"[batch] {k}") for k, v in batch_cfg.items()}
+    """(Task, tuner settings) from a parsed TOML config; ConfigError names a bad key, its value and the rule."""
+    c = schema.decode(cfg, schema.TuneConfig)
+    base = cfglib.base_scenario(c)
+    cfglib.check_keys(c.batch, parameter_names(base), "[batch]")
+    batch = {k: cfglib.values_of(v, f"[batch] {k}") for k, v in c.batch.items()}
     if len({len(v) for v in batch.values()}) > 1:
         raise ConfigError("[batch]: all lists must have the same length (plants are zipped, not crossed)")
 
-    loss_cfg = take(cfg, "loss", dict)
-    cfglib.check_keys(loss_cfg, ("terms", "aggregate", "alpha"), "[loss]")
-    terms = take(loss_cfg, "terms", list, where="[loss]")
-    if not terms:
-        raise ConfigError("[loss]: key 'terms' must list at least one term")
-    for i, term in enumerate(terms):
-        where = f"[[loss.terms]] #{i + 1}"
-        kind = take(term, "kind", str, where=where)
-        if kind not in TERM_KINDS:
-            raise ConfigError(f"{where}: key 'kind' = {kind!r} is not one of {', '.join(TERM_KINDS)}")
-        if kind in ("ise", "iae", "itae", "peak", "settling", "overshoot"):
-            channel = take(term, "channel", str, where=where)
-            if channel not in metrics.CHANNELS:
-                raise ConfigError(f"{where}: key 'channel' = {channel!r} is not one of {', '.join(metrics.CHANNELS)}")
-        for key in ("scale", "weight", "limit", "softness", "threshold", "sharpness", "target"):
-            if key in term:
-                value = take(term, key, float, where=where)
-                if not value > 0 and key != "target":
-                    raise ConfigError(f"{where}: key {key!r} = {value!r} must be > 0")
-        required = {"effort": ("weight",), "torque_limit": ("limit",), "overshoot": ("limit",)}.get(kind, ())
-        for key in required:
-            take(term, key, float, where=where)
-    aggregate = take(loss_cfg, "aggregate", str, "mean", where="[loss]")
-    if aggregate not in losses.AGGREGATES:
-        raise ConfigError(f"[loss]: key 'aggregate' = {aggregate!r} is not one of {', '.join(losses.AGGREGATES)}")
-
-    tune = take(cfg, "tune", dict)
-    cfglib.check_keys(tune, ("gains", "initial", "optimizer", "learning_rate", "steps", "schedule", "bounds",
-                             "target", "patience", "checkpoint_every", "optimizer_args", "gradient", "gtol", "rtol",
-                             "window"), "[tune]")
-    gains = _expand(take(tune, "gains", list, where="[tune]"), base)
-    initial_cfg = take(tune, "initial", dict, {}, where="[tune]")
-    cfglib.check_keys(initial_cfg, gains, "[tune.initial]")
-    initial = np.array([take(initial_cfg, g, float, float(get_param(base, g)), "[tune.initial]") for g in gains])
+    tune = c.tune
+    gains = _expand(tune.gains, base)
+    cfglib.check_keys(tune.initial, gains, "[tune.initial]")
+    initial = np.array([tune.initial.get(g, float(get_param(base, g))) for g in gains])
     knots = set(knot_names(base))
     if any(v <= 0 for g, v in zip(gains, initial) if g not in knots):
         raise ConfigError(f"[tune.initial]: gains must be > 0 (they are tuned as log-gains), got {initial.tolist()}")
-    optimizer = take(tune, "optimizer", str, "lbfgs", "[tune]")
-    if optimizer not in OPTIMIZERS:
-        raise ConfigError(f"[tune]: key 'optimizer' = {optimizer!r} is not one of {', '.join(OPTIMIZERS)}")
-    first_order = optimizer != "lbfgs"
+    first_order = tune.optimizer != "lbfgs"
     if not first_order:
         for key in ("learning_rate", "schedule"):
-            if key in tune:
+            if getattr(tune, key) is not None:
                 raise ConfigError(f"[tune]: key {key!r} applies to first-order optimizers; lbfgs chooses its steps "
                                   "by line search (remove the key, or pick e.g. optimizer = \"adam\")")
     settings = {
-        "optimizer": optimizer,
-        "learning_rate": take(tune, "learning_rate", float, 0.05, "[tune]"),
-        "steps": take(tune, "steps", int, 300, "[tune]"),
-        "schedule": take(tune, "schedule", str, "constant", "[tune]"),
-        "bounds": take(tune, "bounds", dict, {}, "[tune]"),
-        "target": take(tune, "target", float, None, "[tune]") if "target" in tune else None,
-        "patience": take(tune, "patience", int, 0, "[tune]"),
-        "checkpoint_every": take(tune, "checkpoint_every", int, 10, "[tune]"),
-        "optimizer_args": take(tune, "optimizer_args", dict, {}, "[tune]"),
-        "gradient": take(tune, "gradient", str, "auto", "[tune]"),
-        "gtol": take(tune, "gtol", float, 1e-8, "[tune]"),
+        "optimizer": tune.optimizer,
+        "learning_rate": 0.05 if tune.learning_rate is None else tune.learning_rate,
+        "steps": tune.steps,
+        "schedule": tune.schedule or "constant",
+        "bounds": {k: list(v) for k, v in tune.bounds.items()},
+        "target": tune.target,
+        "patience": tune.patience,
+        "checkpoint_every": tune.checkpoint_every,
+        "optimizer_args": tune.optimizer_args,
+        "gradient": tune.gradient,
+        "gtol": tune.gtol,
         # relative decrease of the loss over `window` accepted steps below which a run has converged
-        "rtol": take(tune, "rtol", float, 0.0 if first_order else 1e-4, "[tune]"),
-        "window": take(tune, "window", int, 5, "[tune]"),
+        "rtol": (0.0 if first_order else 1e-4) if tune.rtol is None else tune.rtol,
+        "window": tune.window,
     }
-    if settings["gradient"] not in GRADIENT_MODES:
-        raise ConfigError(f"[tune]: key 'gradient' = {settings['gradient']!r} is not one of {', '.join(GRADIENT_MODES)}")
-    if settings["schedule"] not in ("constant", "cosine", "exponential"):
-        raise ConfigError(f"[tune]: key 'schedule' = {settings['schedule']!r} must be constant, cosine or exponential")
-    if not settings["learning_rate"] > 0 or settings["steps"] < 1 or settings["checkpoint_every"] < 1:
-        raise ConfigError("[tune]: 'learning_rate' must be > 0, 'steps' and 'checkpoint_every' >= 1")
-    for key, lowest in (("gtol", 0.0), ("rtol", 0.0), ("patience", 0), ("window", 1)):
-        if not settings[key] >= lowest:
-            raise ConfigError(f"[tune]: key {key!r} = {settings[key]!r} must be >= {lowest}")
-    _check_optimizer_args(optimizer, settings["optimizer_args"])
+    _check_optimizer_args(tune.optimizer, settings["optimizer_args"])
     cfglib.check_keys(settings["bounds"], gains, "[tune.bounds]")
     for g, b in settings["bounds"].items():
-        numbers = isinstance(b, list) and len(b) == 2 and all(isinstance(v, int | float) and not isinstance(v, bool) for v in b)
-        if not (numbers and (g in knots or 0 < b[0]) and b[0] < b[1] and all(np.isfinite(b))):
+        if not ((g in knots or 0 < b[0]) and b[0] < b[1] and all(np.isfinite(b))):
             rule = "lo < hi" if g in knots else "0 < lo < hi (gains are positive)"
             raise ConfigError(f"[tune.bounds]: key {g!r} = {b!r} must be [lo, hi] of finite numbers with {rule}")
-    task = Task(take(cfg, "task", str, "task"), base, batch, tuple(terms), aggregate,
-                take(loss_cfg, "alpha", float, 0.5, "[loss]"), tuple(gains), initial)
+    task = Task(c.task, base, batch, tuple(schema.as_dict(t) for t in c.loss.terms), c.loss.aggregate, c.loss.alpha,
+                tuple(gains), initial)
     for plant in _unbatch(task.plants(jnp.asarray(initial))):
         check(plant)
     return task, settings
@@ -238,11 +192,13 @@ def _check_optimizer_args(optimizer: str, args: dict) -> None:
         allowed = {"memory": int, "c1": float, "max_backtracks": int}
     else:
         params = inspect.signature(getattr(optax, optimizer)).parameters
-        allowed = {k: (int, float, bool) for k in params if k != "learning_rate"}
+        allowed = {k: object for k in params if k != "learning_rate"}
     cfglib.check_keys(args, list(allowed), "[tune.optimizer_args]")
-    for key, kind in allowed.items():
-        if key in args:
-            take(args, key, kind, where="[tune.optimizer_args]")
+    for key, value in args.items():
+        if allowed[key] is int and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+            raise ConfigError(f"[tune.optimizer_args]: key {key!r} = {value!r} must be a positive integer")
+        if allowed[key] is float and not (isinstance(value, int | float) and 0 < value < 1):
+            raise ConfigError(f"[tune.optimizer_args]: key {key!r} = {value!r} must be a number in (0, 1)")
 
 
 def _unbatch(batch: Scenario):
@@ -250,7 +206,6 @@ def _unbatch(batch: Scenario):
     return [jax.tree.map(lambda x: x[i], batch) for i in range(n)]
 
 
-GRADIENT_MODES = ("auto", "forward", "reverse")
 DEFAULT_BOUNDS = {True: [1e-6, 1e9], False: [-1e6, 1e6]}  # log-scaled gains, coefficients
 # Measured (benchmarks/bench_tuning.py, 2-core CPU, loop as one kernel): value and gradient cost
 # 3.1-3.6x the loss in forward mode and 3.3-3.7x in reverse mode for 2 parameters, 7.2x and 3.0x

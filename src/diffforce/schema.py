@@ -1,0 +1,229 @@
+"""The config schema of `tune` and `sweep`, declared once as typed msgspec structs.
+
+msgspec checks types, ranges, enums, unknown keys, nested tables and lists while it converts the
+parsed TOML, and names the key path of what it rejects (`decode` adds the value found there). What
+depends on the scenario (parameter names in [set], [batch], [axes]; gain names) is checked after
+decoding, by the code that knows the scenario (config.py, tuning.py, sweep.py).
+"""
+import re
+from typing import Annotated, Literal, Union
+
+import msgspec
+from msgspec import Meta, Struct
+
+from .scenarios import CONTROL_TIMINGS, INTEGRATORS, SCENARIOS
+
+Positive = Annotated[float, Meta(gt=0)]
+NonNegative = Annotated[float, Meta(ge=0)]
+PositiveInt = Annotated[int, Meta(ge=1)]
+NonNegativeInt = Annotated[int, Meta(ge=0)]
+Channel = Literal["position", "force"]
+ScenarioName = Literal[tuple(SCENARIOS)]  # type: ignore[valid-type]
+# A list of values, or one of {linear = [lo, hi, n]}, {log = [lo, hi, n]} (grids and batches) and
+# {uniform = [lo, hi]}, {loguniform = [lo, hi]} (random samples): the table's key is checked by
+# the code that builds the values (config.values_of, sweep._axis), which knows which are allowed.
+Values = Union[Annotated[list[float], Meta(min_length=1)], dict[str, list[Union[int, float]]]]
+
+
+class Table(Struct, forbid_unknown_fields=True, kw_only=True):
+    """A TOML table: unknown keys are errors."""
+
+
+class Knots(Table, kw_only=True):
+    n: PositiveInt
+    step: Positive  # [s]
+
+
+class KnotsTable(Table, kw_only=True):
+    position: Knots | None = None
+    force: Knots | None = None
+
+
+class Base(Table, kw_only=True):
+    """What every config sets up: the scenario, its horizon and timing, fixed parameter values."""
+
+    scenario: ScenarioName
+    duration: Positive | None = None  # [s]; the scenario's own by default
+    dt: Positive | None = None  # [s]
+    control: Literal[CONTROL_TIMINGS] = "continuous"  # type: ignore[valid-type]
+    delay: NonNegativeInt = 0
+    substeps: PositiveInt = 1
+    integrator: Literal[INTEGRATORS] = "rk4"  # type: ignore[valid-type]
+    spring: Literal["one_sided", "two_sided"] = "one_sided"
+    knots: KnotsTable = msgspec.field(default_factory=KnotsTable)
+    set: dict[str, float] = {}
+
+
+# ---------------------------------------------------------------------------------------------
+# Tuning
+
+class Term(Table, tag_field="kind", kw_only=True):
+    weight: Positive = 1.0
+
+
+class Tracking(Term, kw_only=True):
+    channel: Channel
+    scale: Positive = 1.0
+
+
+class Ise(Tracking, tag="ise", kw_only=True):
+    pass
+
+
+class Iae(Tracking, tag="iae", kw_only=True):
+    pass
+
+
+class Itae(Tracking, tag="itae", kw_only=True):
+    pass
+
+
+class Effort(Term, tag="effort", kw_only=True):
+    weight: Positive  # required: the effort's scale against the tracking terms
+
+
+class TorqueLimit(Term, tag="torque_limit", kw_only=True):
+    limit: Positive  # [N]
+    softness: Positive = 0.1  # [N]
+
+
+class Peak(Term, tag="peak", kw_only=True):
+    channel: Channel
+    sharpness: Positive = 10.0  # [1/unit of the channel]
+
+
+class Settling(Term, tag="settling", kw_only=True):
+    channel: Channel
+    threshold: Positive = 0.02
+    sharpness: Positive = 20.0
+    target: float | None = None
+
+
+class Overshoot(Term, tag="overshoot", kw_only=True):
+    channel: Channel
+    limit: NonNegative  # [%]
+    threshold: Positive = 0.02
+    target: float | None = None
+
+
+TermSpec = Union[Ise, Iae, Itae, Effort, TorqueLimit, Peak, Settling, Overshoot]
+
+
+class Loss(Table, kw_only=True):
+    terms: Annotated[list[TermSpec], Meta(min_length=1)]
+    aggregate: Literal["mean", "max", "cvar"] = "mean"
+    alpha: Annotated[float, Meta(gt=0, le=1)] = 0.5
+
+
+class Tune(Table, kw_only=True):
+    gains: Annotated[list[str], Meta(min_length=1)]
+    initial: dict[str, float] = {}
+    optimizer: Literal["lbfgs", "adam", "adamw", "sgd", "rmsprop", "adabelief"] = "lbfgs"
+    learning_rate: Positive | None = None  # first-order optimisers only; 0.05 by default
+    schedule: Literal["constant", "cosine", "exponential"] | None = None  # first-order only
+    steps: PositiveInt = 300  # evaluations of value and gradient
+    bounds: dict[str, tuple[float, float]] = {}
+    target: float | None = None
+    patience: NonNegativeInt = 0
+    checkpoint_every: PositiveInt = 10
+    optimizer_args: dict[str, Union[bool, int, float]] = {}
+    gradient: Literal["auto", "forward", "reverse"] = "auto"
+    gtol: NonNegative = 1e-8
+    rtol: NonNegative | None = None  # 1e-4 for lbfgs, off for first-order optimisers
+    window: PositiveInt = 5
+
+
+class TuneConfig(Base, kw_only=True):
+    task: str = "task"
+    batch: dict[str, Values] = {}
+    loss: Loss
+    tune: Tune
+
+
+# ---------------------------------------------------------------------------------------------
+# Sweeps
+
+class Sample(Table, kw_only=True):
+    n: PositiveInt
+    seed: int = 0
+
+
+class Metrics(Table, kw_only=True):
+    names: list[str] | None = None  # checked against sweep.METRICS
+    target: Literal["final", "reference"] = "final"
+    threshold: Positive = 0.02
+    tolerance: Positive = 0.01
+
+
+class Figure(Table, kw_only=True):
+    x: str
+    y: str
+    metric: str
+    facet: str | None = None
+    at: dict[str, float] = {}
+    log_color: bool | None = None
+    title: str | None = None
+    file: str | None = None
+
+
+class SweepConfig(Base, kw_only=True):
+    sweep: str = "sweep"
+    axes: Annotated[dict[str, Values], Meta(min_length=1)]
+    sample: Sample | None = None
+    metrics: Metrics = msgspec.field(default_factory=Metrics)
+    chunk: PositiveInt = 4096
+    lanes: PositiveInt = 64
+    dtype: Literal["float64", "float32"] = "float64"
+    figure: list[Figure] = []
+
+
+def decode(cfg: dict, kind: type):
+    """The config as `kind`; ConfigError naming the key path, the value found there and the rule."""
+    from .config import ConfigError
+    try:
+        return msgspec.convert(cfg, kind)
+    except msgspec.ValidationError as err:
+        message = str(err)
+        rule, _, path = message.partition(" - at `")
+        if not path:
+            raise ConfigError(f"config: {message}") from None
+        got = re.search(r"got `(\w+)`", rule)
+        found = _find(cfg, path.rstrip("`").removeprefix("$"), got[1] if got else None)
+        if found is None:
+            raise ConfigError(f"config: {rule} at `{path}") from None
+        where, value = found[0].lstrip("."), found[1]
+        if rule.startswith(("Object contains unknown field", "Object missing required field")):
+            raise ConfigError(f"config: [{where}]: {rule}") from None
+        if where.endswith(".kind"):
+            rule += f"; allowed: {', '.join(t.__struct_config__.tag for t in TermSpec.__args__)}"
+        raise ConfigError(f"config: key {where} = {value!r}: {rule}") from None
+
+
+def _find(node, path: str, type_name: str | None, where: str = ""):
+    """(key path, value) at a msgspec error path such as `.loss.terms[0].kind`; msgspec writes a
+    table's keys as `[...]`: those are found as the first key whose value fits the error (the type
+    it names), so the message can name it."""
+    if not path:
+        return (where, node) if type_name is None or type(node).__name__ == type_name else None
+    if path.startswith("[...]") and isinstance(node, dict):
+        for key, value in node.items():
+            hit = _find(value, path[5:], type_name, f"{where}.{key}")
+            if hit:
+                return hit
+        return None
+    m = re.match(r"\.([^.\[]+)|\[(\d+)\]", path)
+    if not m:
+        return None
+    try:
+        child = node[m[1]] if m[1] else node[int(m[2])]
+    except (KeyError, IndexError, TypeError):
+        return None
+    step = f".{m[1]}" if m[1] else f"[{m[2]}]"
+    return _find(child, path[m.end():], type_name, where + step)
+
+
+def as_dict(struct) -> dict:
+    """A decoded table as a plain dict (absent options left out), for code that reads dicts."""
+    out = {k: v for k, v in msgspec.structs.asdict(struct).items() if v is not None}
+    tag = type(struct).__struct_config__.tag
+    return {"kind": tag, **out} if isinstance(tag, str) else out
