@@ -104,10 +104,8 @@ def test_sweep_rows_are_validated_one_by_one(tmp_path):
 
 
 def test_integrator_and_spring_are_settable_in_configs():
-    from diffforce import tuning
     from diffforce.config import ConfigError
-    cfg = tomllib.loads(SWEEP + 'integrator = "semi_implicit_euler"\nspring = "two_sided"\n'.join(["", ""]))
-    cfg.update(integrator="semi_implicit_euler", spring="two_sided")
+    cfg = tomllib.loads(SWEEP) | {"integrator": "semi_implicit_euler", "spring": "two_sided"}
     s = sweep.sweep_from_config(cfg)
     assert s.base.integrator == "semi_implicit_euler" and s.base.spring == "two_sided"
     cfg["integrator"] = "euler"
