@@ -55,11 +55,15 @@ def test_results_get_the_permissions_the_umask_gives(tmp_path):
     (["simulate", "stiffness_slanted", "--duration", "1e9", "--out", "x.csv"], "GiB to store, beyond 50% of this machine's memory"),
     (["sweep", "axis.toml", "--out", "s"], "asks for 1,000,000,000,000 points; at most 10,000,000 per axis"),
     (["sweep", "rows.toml", "--out", "s"], "the sweep needs 1,000,000,000 rows"),
+    (["sweep", "ok.toml", "--out", "pyproject.toml/s"], "'pyproject.toml' is a file, not a folder"),
+    (["settling", "stiffness_slanted", "--channel", "force", "--ke", "100", "--out", "pyproject.toml/s"], "is a file, not a folder"),
+    (["simulate", "stiffness_slanted", "--gains", "kp=1e308", "--out", "x.csv"], "or substeps >= 1e+151"),
 ])
 def test_bad_command_lines_are_one_line_errors_before_any_work(tmp_path, monkeypatch, capsys, argv, message):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "pyproject.toml").write_text("")
     (tmp_path / "axis.toml").write_text('scenario = "stiffness_slanted"\n[axes]\nkp = { log = [1.0, 100.0, 1000000000000] }\n')
+    (tmp_path / "ok.toml").write_text(SWEEP)
     (tmp_path / "rows.toml").write_text('scenario = "stiffness_slanted"\n[axes]\nkp = { loguniform = [1.0, 100.0] }\n'
                                         '[sample]\nn = 1000000000\n')
     assert cli.main(argv) == 2

@@ -10,14 +10,27 @@ from pathlib import Path
 import numpy as np
 
 
+def output_folder(folder, option: str = "--out") -> Path:
+    """The folder, created if need be; a ValueError naming it when it cannot hold results."""
+    folder = Path(folder)
+    for part in (folder, *folder.parents):
+        if part.exists():
+            if not part.is_dir():
+                raise ValueError(f"{option}={str(folder)!r}: {str(part)!r} is a file, not a folder")
+            if not os.access(part, os.W_OK | os.X_OK):
+                raise ValueError(f"{option}={str(folder)!r}: {str(part)!r} is not writable")
+            break
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
 @contextlib.contextmanager
 def owned(folder):
     """Hold an advisory lock on an output folder for one run: a second run on the same folder, in
     this process or another, is refused instead of interleaving its writes. The operating system
     releases the lock when the process ends, however it ends."""
     from filelock import FileLock, Timeout
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = output_folder(folder)
     lock = FileLock(folder / ".lock", thread_local=False)
     try:
         lock.acquire(timeout=0)

@@ -412,7 +412,7 @@ def _check_step_size(scn: Scenario, dt):
     limit = STABLE_STEP[scn.integrator]
     if rate is not None and np.any(rate > limit):
         worst = float(np.max(rate))
-        need = int(np.ceil(scn.substeps * worst / limit))
+        need = scn.substeps * worst / limit
         raise ValueError(f"dt={float(np.max(dt))!r} s is too large for the stiffest mode: sqrt((k_e + k_p)/m)·dt/substeps = "
                          f"{worst:.3g} exceeds {limit} allowed for {scn.integrator}; use dt <= {float(np.max(dt)) * limit / worst:.3g} s "
-                         f"or substeps >= {need}")
+                         f"or substeps >= {int(np.ceil(need)) if need < 1e6 else f'{need:.3g}'}")

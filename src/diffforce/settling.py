@@ -81,8 +81,7 @@ def run(scn: Scenario, channel: str, k_e: np.ndarray, out, metric="step", check_
             check(with_params(scn, k_e=float(ke), k_e_model=model_k_e))
         except ValueError as err:
             raise ValueError(f"--ke {float(ke):g}: {err}") from None
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = _io.output_folder(out)
     curve = settling_curve(scn, channel, k_e, metric, threshold, tolerance)
     jump_after = np.concatenate([jumps(curve), [False]])
     columns = {"k_e": curve["k_e"], "t_s": np.where(curve["settled"], curve["t_s"], np.nan),
