@@ -39,13 +39,19 @@ class System:
     """Plant + controller as in SPEC §1-2; kind is 'plane' (angle, offset) or 'ellipse' (seed axes)."""
 
     def __init__(self, kind, controller, gains, v_d, f_d, k_e=1000.0, k_e_model=None, angle=np.pi / 4,
-                 offset=3 / np.sqrt(2), m1=1.0, m2=1.0, two_sided=False):
+                 offset=3 / np.sqrt(2), m1=1.0, m2=1.0, two_sided=False, viscous=0.0, coulomb=0.0,
+                 viscous_model=None, coulomb_model=None, b_e=0.0, mu=0.0, slip_speed=1e-3):
         self.kind, self.controller, self.gains = kind, controller, gains
         self.v_d, self.f_d = v_d, f_d  # callables t -> (y, dy, ddy)
         self.k_e, self.k_e_model = k_e, (k_e if k_e_model is None else k_e_model)
         self.angle, self.offset, self.two_sided = angle, offset, two_sided
         self.M = np.array([m1, m1 + m2])
         self.G = np.array([0.0, (m1 + m2) * G_ACC])
+        # joint friction F(q̇) = viscous·q̇ + coulomb·tanh(q̇/slip) of the plant and of the controller's model
+        self.friction = (viscous, coulomb)
+        self.friction_model = (viscous if viscous_model is None else viscous_model,
+                               coulomb if coulomb_model is None else coulomb_model)
+        self.b_e, self.mu, self.slip = b_e, mu, slip_speed
 
     def h(self, q):
         return plane_J(self.angle) @ q if self.kind == "plane" else ellipse_h(q)
@@ -59,9 +65,19 @@ class System:
         phi = q[0] ** 2 / 4 + q[1] ** 2 - 1
         return phi / (2 * np.hypot(q[0] / 4, q[1]))
 
-    def force(self, q):
+    def joint_friction(self, dq, model=False):
+        viscous, coulomb = self.friction_model if model else self.friction
+        return viscous * dq + coulomb * np.tanh(dq / self.slip)
+
+    def force(self, q, dq=None):
+        """(f_n, f_t): spring k_e·d plus damping b_e·ḋ, pushing only unless two-sided; f_t = μ f_n
+        tanh(v̇/slip) along the tangent velocity (planes only)."""
         d = self.depth(q)
-        return np.array([self.k_e * (d if self.two_sided else max(d, 0.0)), 0.0])
+        d_dot = 0.0 if dq is None or self.kind != "plane" else (self.J(q) @ dq)[0]
+        push = self.k_e * d + self.b_e * d_dot
+        f_n = push if self.two_sided else (max(push, 0.0) if d > 0 else 0.0)
+        v_dot = 0.0 if dq is None else (self.J(q) @ dq)[1]
+        return np.array([f_n, self.mu * f_n * np.tanh(v_dot / self.slip)])
 
     def u_e_at(self, v):
         """Normal coordinate of the surface point whose tangent coordinate is v."""
@@ -79,18 +95,19 @@ class System:
         if self.controller == "stiffness":
             kp, kv = self.gains
             x_d = np.array([self.u_e_at(v_d) + f_d / kp, v_d])
-            return J.T @ (kp * (x_d - x) - kv * dx) + self.G
+            return J.T @ (kp * (x_d - x) - kv * dx) + self.G + self.joint_friction(dq, model=True)
         kTp, kTv, kNp, kNv = self.gains
         a_T = ddv_d + kTv * (dv_d - dx[1]) + kTp * (v_d - x[1])
         a_N = (ddf_d + kNv * (df_d - self.k_e_model * dx[0]) + kNp * (f_d - f[0])) / self.k_e_model
         Jdot = np.zeros((2, 2)) if self.kind == "plane" else ellipse_Jdot(q, dq)
-        return self.M * np.linalg.solve(J, np.array([a_N, a_T]) - Jdot @ dq) + self.G + J.T @ f
+        return (self.M * np.linalg.solve(J, np.array([a_N, a_T]) - Jdot @ dq) + self.G + J.T @ f
+                + self.joint_friction(dq, model=True))
 
     def rhs(self, t, y):
         q, dq = y[:2], y[2:]
-        f = self.force(q)
+        f = self.force(q, dq)
         tau = self.torque(t, q, dq, f)
-        return np.concatenate([dq, (tau - self.G - self.J(q).T @ f) / self.M])
+        return np.concatenate([dq, (tau - self.G - self.joint_friction(dq) - self.J(q).T @ f) / self.M])
 
 
 def constant(c):

@@ -6,49 +6,81 @@ from scipy.integrate import solve_ivp
 import diffforce as df
 import reference_ode as ref
 
-# RK4 at 1 ms against DOP853 at rtol 1e-11; RK4 drops order at the kinks of contact (SPEC §4), and
-# its error grows as (sqrt(k_e/m)·dt)^4 in the stiffer variants.
-POSITION_TOL = 1e-6  # [m]
-STIFF_POSITION_TOL = 1e-5  # [m], k_e up to 3000 N/m
-# f_n = k_e·d turns a position error into k_e times that force error
+# RK4 at 1 ms against DOP853 at rtol 1e-11. Each case has its own tolerances, about ten times the
+# error measured here, so that a 1 % error in any parameter the case exercises fails it: RK4 drops
+# order at the kinks of contact (SPEC §4) and its error grows as (sqrt(k_e/m)·dt)^4, while the
+# hybrid cases with an exact model (linear error dynamics, no contact loss) agree to ~1e-11.
 
 
-
-def reference_system(name, gains, k_e=1000.0, k_e_model=None):
+def reference_system(name, gains, k_e=1000.0, k_e_model=None, **options):
     kind = "ellipse" if "ellipse" in name else "plane"
     angle = np.pi / 2 if name == "hybrid_wall" else np.pi / 4
     offset = 3.0 if name == "hybrid_wall" else 3 / np.sqrt(2)
     if name.startswith("stiffness"):
         v_d = ref.constant(float(df.scenario(name).reference.position.offset)) if kind == "ellipse" else ref.constant(3.0)
-        return ref.System(kind, "stiffness", gains, v_d, ref.constant(2.0), k_e, k_e_model, angle, offset)
-    return ref.System(kind, "hybrid", gains, ref.sine(0.5 if kind == "ellipse" else 1.0), ref.rise, k_e, k_e_model, angle, offset)
+        return ref.System(kind, "stiffness", gains, v_d, ref.constant(2.0), k_e, k_e_model, angle, offset, **options)
+    return ref.System(kind, "hybrid", gains, ref.sine(0.5 if kind == "ellipse" else 1.0), ref.rise, k_e, k_e_model, angle,
+                      offset, **options)
 
 
+# name, gains, parameters (diffforce names), options of the reference model, spring, tolerances of u
+# and v [m] and of f_n [N]
 CASES = [
-    ("stiffness_slanted", {}, {}),
-    ("hybrid_slanted", {}, {}),
-    ("hybrid_wall", {}, {}),
-    ("stiffness_ellipse", {}, {}),
-    ("hybrid_ellipse", {}, {}),
-    ("stiffness_slanted", {"kp": 25.0, "kv": 7.0}, {"k_e": 3000.0}),
-    ("hybrid_slanted", {"kTp": 20.0, "kTv": 6.0, "kNp": 15.0, "kNv": 9.0}, {"k_e": 2000.0, "k_e_model": 1000.0}),
+    ("stiffness_slanted", {}, {}, {}, "one_sided", 5e-7, 5e-4),
+    ("hybrid_slanted", {}, {}, {}, "one_sided", 2e-10, 1e-10),
+    ("hybrid_wall", {}, {}, {}, "one_sided", 3e-10, 2e-10),
+    ("stiffness_ellipse", {}, {}, {}, "one_sided", 2e-7, 2e-4),
+    ("hybrid_ellipse", {}, {}, {}, "one_sided", 1e-8, 1e-5),
+    ("stiffness_slanted", {"kp": 25.0, "kv": 7.0}, {"k_e": 3000.0}, {}, "one_sided", 1.5e-5, 4e-2),
+    ("hybrid_slanted", {"kTp": 20.0, "kTv": 6.0, "kNp": 15.0, "kNv": 9.0}, {"k_e": 2000.0, "k_e_model": 1000.0}, {},
+     "one_sided", 5e-9, 1e-8),
+    # the seed's eq. (1) literally: the surface pulls too
+    ("stiffness_slanted", {}, {}, {"two_sided": True}, "two_sided", 1e-9, 1e-6),
+    # joint friction the controller does not compensate, then friction it compensates exactly
+    ("stiffness_slanted", {}, {"viscous": 2.0, "viscous_model": 0.0}, {"viscous": 2.0, "viscous_model": 0.0}, "one_sided",
+     4e-7, 4e-4),
+    ("hybrid_slanted", {}, {"coulomb": 0.5, "coulomb_model": 0.0}, {"coulomb": 0.5, "coulomb_model": 0.0}, "one_sided",
+     3e-5, 1.2e-2),
+    ("stiffness_slanted", {}, {"viscous": 2.0, "coulomb": 0.5}, {"viscous": 2.0, "coulomb": 0.5}, "one_sided", 5e-7, 5e-4),
+    # contact damping (in contact only, never pulling) and contact friction mu f_n
+    ("stiffness_slanted", {}, {"b_e": 5.0}, {"b_e": 5.0}, "one_sided", 3e-7, 3e-4),
+    ("stiffness_slanted", {}, {"mu": 0.3}, {"mu": 0.3}, "one_sided", 5e-7, 5e-4),
 ]
 
 
-@pytest.mark.parametrize("name,gains,params", CASES, ids=[f"{c[0]}-{i}" for i, c in enumerate(CASES)])
-def test_matches_solve_ivp(name, gains, params):
-    scn = df.with_params(df.scenario(name), **gains, **params)
+def solve_both(name, gains, params, options, spring):
+    scn = df.with_params(df.scenario(name, spring=spring), **gains, **params)
     traj = df.simulate(scn)
     g = df.get_param
     gain_values = [float(g(scn, k)) for k in type(scn.gains)._fields]
-    system = reference_system(name, gain_values, float(g(scn, "k_e")), float(g(scn, "k_e_model")))
+    system = reference_system(name, gain_values, float(g(scn, "k_e")), float(g(scn, "k_e_model")), **options)
     t = np.asarray(traj["t"])
     y0 = np.concatenate([np.asarray(scn.q0), np.asarray(scn.dq0)])
     sol = solve_ivp(system.rhs, (0, t[-1]), y0, method="DOP853", rtol=1e-11, atol=1e-12, t_eval=t)
     assert sol.success, sol.message
     u_v = np.array([system.h(q) for q in sol.y[:2].T])
-    f_n = np.array([system.force(q)[0] for q in sol.y[:2].T])
-    tol = POSITION_TOL if not params else STIFF_POSITION_TOL
-    assert np.max(np.abs(np.asarray(traj["u"]) - u_v[:, 0])) < tol
-    assert np.max(np.abs(np.asarray(traj["v"]) - u_v[:, 1])) < tol
-    assert np.max(np.abs(np.asarray(traj["f_n"]) - f_n)) < float(g(scn, "k_e")) * tol
+    f_n = np.array([system.force(q, dq)[0] for q, dq in zip(sol.y[:2].T, sol.y[2:].T)])
+    return traj, u_v, f_n
+
+
+@pytest.mark.parametrize("name,gains,params,options,spring,pos_tol,force_tol", CASES,
+                         ids=[f"{c[0]}-{i}" for i, c in enumerate(CASES)])
+def test_matches_solve_ivp(name, gains, params, options, spring, pos_tol, force_tol):
+    traj, u_v, f_n = solve_both(name, gains, params, options, spring)
+    assert np.max(np.abs(np.asarray(traj["u"]) - u_v[:, 0])) < pos_tol
+    assert np.max(np.abs(np.asarray(traj["v"]) - u_v[:, 1])) < pos_tol
+    assert np.max(np.abs(np.asarray(traj["f_n"]) - f_n)) < force_tol
+
+
+@pytest.mark.parametrize("case,wrong", [
+    (6, {"k_e_model": 1010.0}),  # the controller's k_e off by 1 %
+    (6, {"kNv": 9.09}),  # a gain off by 1 %
+    (11, {"b_e": 5.05}),  # contact damping off by 1 %
+    (12, {"mu": 0.303}),  # contact friction off by 1 %
+])
+def test_a_parameter_off_by_one_percent_fails_the_comparison(case, wrong):
+    name, gains, params, options, spring, pos_tol, force_tol = CASES[case]
+    traj, u_v, f_n = solve_both(name, gains, params, options, spring)
+    wrong_traj = df.simulate(df.with_params(df.scenario(name, spring=spring), **{**gains, **params, **wrong}))
+    errors = (np.max(np.abs(np.asarray(wrong_traj[k]) - ref)) for k, ref in (("u", u_v[:, 0]), ("v", u_v[:, 1])))
+    assert max(errors) > pos_tol or np.max(np.abs(np.asarray(wrong_traj["f_n"]) - f_n)) > force_tol
