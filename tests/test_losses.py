@@ -141,3 +141,15 @@ def test_the_sweep_one_pass_path_equals_single_rollouts():
         m = metrics.response_metrics(scn, "force", target=float(scn.reference.force(end)))
         for name in ("settling_time", "peak", "ise", "final"):
             np.testing.assert_allclose(rows[f"force_{name}"][i], m[name], rtol=1e-10, err_msg=name)
+
+
+def test_metric_terms_equal_their_definitions():
+    # settling: the smooth surrogate; overshoot: weight·softplus(overshoot - limit)², the overshoot
+    # from the exact step metrics (tested against python-control in test_metrics)
+    settle = {"kind": "settling", "channel": "force", "sharpness": 20.0}
+    over = {"kind": "overshoot", "channel": "force", "limit": 100.0, "weight": 0.001}
+    scn = single_plant_task([settle]).base
+    for term, expected in ((settle, float(metrics.smooth_settling_time(scn, "force", sharpness=20.0))),
+                           (over, 0.001 * np.logaddexp(0.0, float(metrics.response_metrics(scn, "force")["overshoot"]) - 100.0) ** 2)):
+        task = single_plant_task([term])
+        np.testing.assert_allclose(float(task.loss(jnp.log(jnp.asarray(task.initial)))), expected, rtol=1e-10)

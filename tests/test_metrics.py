@@ -88,3 +88,26 @@ def test_parse_ke():
     np.testing.assert_allclose(settling.parse_ke("500,1000"), [500, 1000])
     with pytest.raises(ValueError, match="--ke='1:0:3'"):
         settling.parse_ke("1:0:3")
+
+
+def test_settling_jumps_are_flagged_only_where_t_s_is_discontinuous():
+    # t_s = 1 + 0.001 k with its exact slope, a jump of 0.3 s between points 4 and 5 where a peak
+    # leaves the band (crossings 3 -> 1), a change of crossings at 8 -> 9 without a jump (a peak
+    # touching the band edge tangentially), and settling lost at the last point.
+    k = np.arange(12.0) * 10
+    t = 1 + 0.001 * k + np.where(np.arange(12) >= 5, -0.3, 0.0)
+    crossings = np.array([3, 3, 3, 3, 3, 1, 1, 1, 1, 3, 3, 3])
+    settled = np.arange(12) < 11
+    curve = {"k_e": k, "t_s": np.where(settled, t, np.inf), "dts_dke": np.full(12, 0.001), "crossings": crossings,
+             "settled": settled}
+    np.testing.assert_array_equal(np.flatnonzero(settling.jumps(curve)), [4, 10])
+
+
+def test_the_settling_command_writes_its_curve_and_figure(tmp_path):
+    from diffforce import cli, _io
+    assert cli.main(["settling", "stiffness_slanted", "--channel", "force", "--ke", "500,1000,2000", "--duration", "6",
+                     "--check-fd", "--out", str(tmp_path)]) == 0
+    table = _io.read_csv(tmp_path / "settling.csv")
+    assert {"k_e", "t_s", "dts_dke", "dts_dke_fd", "settled", "jump_to_next"} <= set(table)
+    np.testing.assert_allclose(table["dts_dke"], table["dts_dke_fd"], rtol=1e-3, atol=1e-9)
+    assert (tmp_path / "settling.png").stat().st_size > 10_000
