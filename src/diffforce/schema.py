@@ -204,7 +204,8 @@ def _find(node, path: str, type_name: str | None, where: str = ""):
     table's keys as `[...]`: those are found as the first key whose value fits the error (the type
     it names), so the message can name it."""
     if not path:
-        return (where, node) if type_name is None or type(node).__name__ == type_name else None
+        python_name = {"array": "list", "object": "dict", "null": "NoneType"}.get(type_name, type_name)
+        return (where, node) if type_name is None or type(node).__name__ == python_name else None
     if path.startswith("[...]") and isinstance(node, dict):
         for key, value in node.items():
             hit = _find(value, path[5:], type_name, f"{where}.{key}")
