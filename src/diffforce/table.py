@@ -58,16 +58,17 @@ class RowStore:
         return found
 
     def complete_rows(self) -> int:
-        """Rows 0..n-1 recorded in complete chunks, each checked for its schema and row count."""
+        """Rows 0..n-1 recorded in complete chunks; every chunk is read whole and checked for its
+        columns and row count, so a damaged one is named before any work."""
         n = 0
         for lo, hi, path in self.files():
             try:
-                meta = pq.read_metadata(path)
+                table = pq.read_table(path)
             except (OSError, pa.ArrowException) as err:
                 raise ValueError(f"{path}: unreadable chunk ({err}); remove it to recompute its rows") from None
-            if meta.schema.to_arrow_schema().names != self.columns or meta.num_rows != hi - lo:
+            if table.column_names != self.columns or table.num_rows != hi - lo:
                 raise ValueError(f"{path}: its columns or row count do not match this sweep "
-                                 f"({meta.num_rows} rows of {meta.schema.to_arrow_schema().names}); choose another --out")
+                                 f"({table.num_rows} rows of {table.column_names}); choose another --out")
             n = hi
         return n
 
