@@ -68,7 +68,7 @@ def controlled(scn: Scenario, t: Array, q: Vec2, dq: Vec2):
     return tau, f, desired
 
 
-def _vector_field(scn: Scenario, held_tau, inv_mass):
+def vector_field(scn: Scenario, held_tau, inv_mass):
     """(t, q, dq) -> (dq, q̈): continuous control when held_tau is None, else zero-order hold."""
     def field(t, q, dq):
         if held_tau is None:
@@ -97,9 +97,9 @@ def _semi_implicit_euler(field, t, q, dq, h):
 INTEGRATOR_STEPS = {"rk4": _rk4, "semi_implicit_euler": _semi_implicit_euler}
 
 
-def _advance(scn: Scenario, t, q, dq, held_tau, inv_mass):
+def advance(scn: Scenario, t, q, dq, held_tau, inv_mass):
     """Integrate over one period dt in `substeps` steps."""
-    field = _vector_field(scn, held_tau, inv_mass)
+    field = vector_field(scn, held_tau, inv_mass)
     step = INTEGRATOR_STEPS[scn.integrator]
     h = scn.dt * (1 / scn.substeps)
     for i in range(scn.substeps):  # static and small: unrolled
@@ -140,7 +140,7 @@ def rollout(scn: Scenario, reducer: Reducer | None = None):
         k, q, dq, pending, acc = carry
         here = _windowed(scn, window)
         t, applied, pending, sample = observe(here, k, q, dq, pending)
-        q, dq = _advance(here, t, q, dq, applied if sampled else None, inv_mass)
+        q, dq = advance(here, t, q, dq, applied if sampled else None, inv_mass)
         if reducer is not None:
             acc = reducer.update(acc, sample, scn.dt)
         return (k + 1, q, dq, pending, acc), (sample if reducer is None else None)

@@ -1,0 +1,124 @@
+"""Stability of the closed loop (SPEC §11): equilibria, linearisations, poles and their derivatives.
+
+The references are held at constant values (their values at the end of the horizon by default),
+so a tracking scenario has an equilibrium; outputs say so. One-sided contact is piecewise smooth:
+the linearisation is taken on the branch of the equilibrium, in contact.
+
+- continuous control: x = (q, q̇), ẋ = F(x); A = ∂F/∂x at the equilibrium, stable when every
+  eigenvalue has a negative real part (spectral abscissa < 0);
+- sampled control (zero-order hold, `delay` periods): the one-period map of (q, q̇, the torques in
+  the delay line); stable when every eigenvalue lies inside the unit circle (spectral radius < 1).
+
+Equilibria come from a Newton solve of q̈(q, 0) = 0 (not from simulating to steady state), with
+`jax.lax.custom_root`, so derivatives of the poles with respect to any parameter see the moving
+equilibrium through the implicit function theorem.
+"""
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from . import controllers, surfaces
+from .reference import Reference, signal
+from .rollouts import advance, controlled, inverse_mass, vector_field
+from .scenarios import Scenario
+from .vec import Vec2
+
+NEWTON_STEPS = 30
+
+
+def held(scn: Scenario, at=None) -> Scenario:
+    """The scenario with both references held constant at their values at time `at` (default: the
+    end of the horizon)."""
+    t = scn.dt * scn.steps if at is None else jnp.asarray(at, scn.dt.dtype)
+    ref = scn.reference
+    return scn.replace(reference=Reference(signal(offset=ref.position(t)), signal(offset=ref.force(t))))
+
+
+def _guess(scn: Scenario) -> Vec2:
+    """A start in contact: the model surface's point at v_d, pressed in by f_d/k_e along u."""
+    v_d, f_d = scn.reference.position.offset, scn.reference.force.offset
+    target = Vec2(scn.model.surface.normal_coordinate_at(v_d) + f_d / scn.plant.contact.k_e, v_d)
+    q = Vec2.of(scn.q0)
+    for _ in range(10):  # Newton on h(q) = target from the start (h is exactly linear on planes)
+        q = q + controllers.solve2(surfaces.jacobian(scn.model.surface, q), target - scn.model.surface.h(q))
+    return q
+
+
+def _acceleration(scn: Scenario):
+    field = vector_field(scn, None, inverse_mass(scn))
+    t = scn.dt * scn.steps
+    zero = Vec2(jnp.zeros((), scn.dt.dtype), jnp.zeros((), scn.dt.dtype))
+    return lambda q: field(t, Vec2.of(q), zero)[1].array()
+
+
+def equilibrium(scn: Scenario) -> Array:
+    """(2,) joint positions q* [m] where the held closed loop rests (q̈ = 0 at q̇ = 0)."""
+    accel = _acceleration(scn)
+
+    def solve(f, q):
+        def step(q, _):
+            return q - jnp.linalg.solve(jax.jacfwd(f)(q), f(q)), None
+        return jax.lax.scan(step, q, length=NEWTON_STEPS)[0]
+
+    tangent_solve = lambda g, y: jnp.linalg.solve(jax.jacfwd(g)(y), y)
+    return jax.lax.custom_root(accel, _guess(scn).array(), solve, tangent_solve)
+
+
+def continuous_matrix(scn: Scenario) -> Array:
+    """(4, 4) A = ∂F/∂x of the held, continuously controlled loop at its equilibrium, x = (q, q̇)."""
+    q_star = equilibrium(scn)
+    field = vector_field(scn, None, inverse_mass(scn))
+    t = scn.dt * scn.steps
+
+    def F(x):
+        dq, ddq = field(t, Vec2(x[0], x[1]), Vec2(x[2], x[3]))
+        return jnp.stack([dq[0], dq[1], ddq[0], ddq[1]])
+    return jax.jacfwd(F)(jnp.concatenate([q_star, jnp.zeros(2, q_star.dtype)]))
+
+
+def sampled_matrix(scn: Scenario) -> Array:
+    """(4 + 2d, 4 + 2d) Jacobian of the one-period map of (q, q̇, delay line) at its fixed point."""
+    q_star = equilibrium(scn)
+    t = scn.dt * scn.steps
+    inv_mass = inverse_mass(scn)
+    d = scn.delay
+
+    def period(z):
+        q, dq = Vec2(z[0], z[1]), Vec2(z[2], z[3])
+        tau = controlled(scn, t, q, dq)[0]
+        line = [Vec2(z[4 + 2 * i], z[5 + 2 * i]) for i in range(d)]
+        applied = line[0] if d else tau
+        q, dq = advance(scn, t, q, dq, applied, inv_mass)
+        line = [*line[1:], tau] if d else []
+        return jnp.stack([q[0], q[1], dq[0], dq[1], *[c for v in line for c in v]])
+
+    zero = jnp.zeros(2, q_star.dtype)
+    tau_star = controlled(scn, t, Vec2.of(q_star), Vec2.of(zero))[0].array()
+    return jax.jacfwd(period)(jnp.concatenate([q_star, zero, *([tau_star] * d)]))
+
+
+def poles(scn: Scenario) -> Array:
+    """Eigenvalues of the held loop's linearisation: of A (continuous) or of the one-period map (sampled)."""
+    scn = held(scn)
+    matrix = sampled_matrix(scn) if scn.control == "sampled" else continuous_matrix(scn)
+    return jnp.linalg.eigvals(matrix)
+
+
+def margin(scn: Scenario, eigenvalues: Array | None = None) -> dict[str, Array]:
+    """The dominant pole and the stability margin (SPEC §11).
+
+    continuous: spectral_abscissa = max Re λ (< 0 is stable); sampled: spectral_radius = max |λ|
+    (< 1 is stable). Natural frequency and damping ratio of the dominant pole, for sampled control
+    from its continuous equivalent s = ln(λ)/dt.
+    """
+    lam = poles(scn) if eigenvalues is None else eigenvalues
+    if scn.control == "sampled":
+        i = jnp.argmax(jnp.abs(lam))
+        s = jnp.log(lam[i]) / scn.dt
+        value = {"spectral_radius": jnp.abs(lam[i])}
+    else:
+        i = jnp.argmax(jnp.real(lam))
+        s = lam[i]
+        value = {"spectral_abscissa": jnp.real(lam[i])}
+    wn = jnp.abs(s)
+    return {**value, "natural_frequency": wn, "damping_ratio": -jnp.real(s) / jnp.where(wn > 0, wn, 1.0)}

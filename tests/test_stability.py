@@ -1,0 +1,77 @@
+"""Closed-loop stability against the characteristic polynomials of SPEC §11, simulation and finite differences."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import diffforce as df
+from diffforce import stability
+
+
+def characteristic_roots(kp, kv, k_e, m1=1.0, m2=1.0):
+    """Roots of det(s² M + s Jᵀ K_v J + Jᵀ (K_p + K_e) J) on the 45° plane, K_e = diag(k_e, 0)."""
+    J = np.array([[1.0, -1.0], [1.0, 1.0]]) / np.sqrt(2)
+    M = np.diag([m1, m1 + m2])
+    C = J.T @ (kv * np.eye(2)) @ J
+    K = J.T @ (kp * np.eye(2) + np.diag([k_e, 0.0])) @ J
+    entry = lambda i, j: np.array([M[i, j], C[i, j], K[i, j]])  # polynomial coefficients in s
+    det = np.polysub(np.polymul(entry(0, 0), entry(1, 1)), np.polymul(entry(0, 1), entry(1, 0)))
+    return np.roots(det)
+
+
+@pytest.mark.parametrize("kp,kv,k_e", [(10.0, 10.0, 1000.0), (50.0, 4.0, 3000.0), (3.0, 30.0, 300.0)])
+def test_stiffness_poles_are_the_roots_of_the_characteristic_polynomial(kp, kv, k_e):
+    scn = df.with_params(df.scenario("stiffness_slanted"), kp=kp, kv=kv, k_e=k_e)
+    got = np.sort_complex(np.asarray(stability.poles(scn)))
+    np.testing.assert_allclose(got, np.sort_complex(characteristic_roots(kp, kv, k_e)), rtol=1e-10, atol=1e-10)
+
+
+def test_hybrid_poles_with_an_exact_model_are_those_of_the_two_error_loops():
+    gains = dict(kTp=20.0, kTv=7.0, kNp=40.0, kNv=15.0)
+    scn = df.with_params(df.scenario("hybrid_slanted"), **gains)
+    expected = np.concatenate([np.roots([1, gains["kTv"], gains["kTp"]]), np.roots([1, gains["kNv"], gains["kNp"]])])
+    np.testing.assert_allclose(np.sort_complex(np.asarray(stability.poles(scn))), np.sort_complex(expected), rtol=1e-10)
+
+
+def deviation_growth(scn, q_star, seconds=3.0):
+    """max |q - q*| over the last tenth of a rollout started 1e-6 m away, over the start's."""
+    steps = int(round(seconds / float(scn.dt)))
+    start = scn.replace(q0=jnp.asarray(q_star) + 1e-6, dq0=jnp.zeros(2), steps=steps)
+    traj = df.simulate(start)
+    dev = np.hypot(np.asarray(traj["q1"]) - q_star[0], np.asarray(traj["q2"]) - q_star[1])
+    return dev[-steps // 10:].max() / dev[0]
+
+
+def test_the_sampled_delay_boundary_agrees_with_simulation():
+    # sweeps/stiffness_slanted_delay.toml: 1 kHz with a 4 ms delay diverges beyond k_v ≈ 330 N s/m
+    base = stability.held(df.scenario("stiffness_slanted", control="sampled", delay=4))
+    radius = lambda kv: float(stability.margin(df.with_params(base, kv=kv))["spectral_radius"])
+    lo, hi = 200.0, 500.0
+    assert radius(lo) < 1 < radius(hi)
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if radius(mid) < 1 else (lo, mid)
+    boundary = 0.5 * (lo + hi)
+    assert 300 < boundary < 360
+    for kv, decays in ((0.95 * boundary, True), (1.05 * boundary, False)):
+        scn = df.with_params(base, kv=kv)
+        growth = deviation_growth(scn, np.asarray(stability.equilibrium(scn)))
+        assert (growth < 1) == decays, (kv, growth)
+
+
+@pytest.mark.parametrize("name", ["kv", "k_e", "m1"])
+def test_the_derivative_of_the_spectral_abscissa_matches_central_differences(name):
+    base = df.scenario("stiffness_slanted")
+    abscissa = lambda x: stability.margin(df.with_params(base, **{name: x}))["spectral_abscissa"]
+    x0 = float(df.get_param(base, name))
+    h = 1e-5 * x0
+    fd = (abscissa(x0 + h) - abscissa(x0 - h)) / (2 * h)
+    np.testing.assert_allclose(float(jax.grad(abscissa)(x0)), float(fd), rtol=1e-5, atol=1e-12)
+
+
+def test_the_equilibrium_derivative_is_the_implicit_one():
+    # dq*/dk_e by the implicit function theorem against central differences of the Newton solve
+    base = stability.held(df.scenario("stiffness_slanted"))
+    q = lambda k_e: stability.equilibrium(df.with_params(base, k_e=k_e, k_e_model=1000.0))
+    fd = (q(1000.0 + 1e-2) - q(1000.0 - 1e-2)) / 2e-2
+    np.testing.assert_allclose(np.asarray(jax.jacfwd(q)(1000.0)), np.asarray(fd), rtol=1e-6, atol=1e-12)
