@@ -75,3 +75,23 @@ def test_the_equilibrium_derivative_is_the_implicit_one():
     q = lambda k_e: stability.equilibrium(df.with_params(base, k_e=k_e, k_e_model=1000.0))
     fd = (q(1000.0 + 1e-2) - q(1000.0 - 1e-2)) / 2e-2
     np.testing.assert_allclose(np.asarray(jax.jacfwd(q)(1000.0)), np.asarray(fd), rtol=1e-6, atol=1e-12)
+
+
+def test_the_stability_command_writes_poles_margins_and_figures(tmp_path):
+    from diffforce import _io, cli
+    assert cli.main(["stability", "stiffness_slanted", "--gains", "kv=330", "--control", "sampled", "--delay", "4",
+                     "--ke", "3000:30000:7", "--out", str(tmp_path)]) == 0
+    poles, table = _io.read_csv(tmp_path / "poles.csv"), _io.read_csv(tmp_path / "stability.csv")
+    assert list(table)[:4] == ["k_e", "spectral_radius", "damping_ratio", "natural_frequency"]
+    assert len(poles["k_e"]) == 7 * (4 + 2 * 4)  # (q, q̇) and four torques of the delay line per plant
+    for k, r in zip(table["k_e"], table["spectral_radius"]):
+        mine = poles["k_e"] == k
+        np.testing.assert_allclose(r, np.max(np.hypot(poles["re"][mine], poles["im"][mine])), rtol=1e-12)
+    # the radius crosses 1 between neighbours (stability lost near 1.1e4 N/m); beyond it the dominant
+    # pole moves with k_e, and the exact derivative matches the curve's trapezoid differences
+    r, d, k = table["spectral_radius"], table["d_spectral_radius_dke"], table["k_e"]
+    assert r[0] < 1 < r[-1]
+    beyond = np.flatnonzero(r[:-1] > 1)
+    np.testing.assert_allclose(np.diff(r)[beyond], 0.5 * (d[1:] + d[:-1])[beyond] * np.diff(k)[beyond], rtol=0.05)
+    for name in ("stability_poles.png", "stability_margin.png"):
+        assert (tmp_path / name).stat().st_size > 10_000

@@ -69,9 +69,9 @@ def writable_file(path: str, option: str = "--out") -> Path:
     return p
 
 
-def configured(name: str, gains=None, overrides=None, duration=None, dt=None, control="continuous") -> Scenario:
+def configured(name: str, gains=None, overrides=None, duration=None, dt=None, control="continuous", delay=0) -> Scenario:
     """A named scenario with the command line's changes applied."""
-    scn = scenario(name, control=control)
+    scn = scenario(name, control=control, delay=delay)
     if dt is not None or duration is not None:
         dt = float(scn.dt) if dt is None else dt
         duration = scn.duration if duration is None else duration
@@ -182,6 +182,22 @@ def cmd_settling(args) -> None:
     print(f"wrote {Path(args.out) / 'settling.csv'} and {Path(args.out) / 'settling.png'}")
 
 
+def cmd_stability(args) -> None:
+    from . import settling, stability
+    from .scenarios import check, get_param
+    scn = configured(args.name, parse_assignments(args.gains, "--gains"), parse_assignments(args.set, "--set"),
+                     control=args.control, delay=args.delay)
+    check(scn)
+    k_e = settling.parse_ke(args.ke) if args.ke else np.array([float(get_param(scn, "k_e"))])
+    curve = stability.run(scn, k_e, args.out)
+    key = "spectral_radius" if args.control == "sampled" else "spectral_abscissa"
+    held = "" if args.name.startswith("stiffness") else " (references held at their final values)"
+    print(f"{args.name}, {args.control} control{held}: {key} from {curve[key].min():.4g} to {curve[key].max():.4g} over "
+          f"k_e = {k_e[0]:g}..{k_e[-1]:g} N/m; " + (f"stability lost or regained at k_e = "
+          + ", ".join(f"{b:.4g}" for b in curve["boundaries"]) + " N/m" if curve["boundaries"] else "no change of stability"))
+    print(f"wrote {Path(args.out) / 'poles.csv'}, {Path(args.out) / 'stability.csv'}, stability_poles.png, stability_margin.png")
+
+
 def cmd_sweep(args) -> None:
     from . import config, sweep
     summary = sweep.run(config.load(args.config), args.out, resume=args.resume, chunk=args.chunk, figures=args.figures,
@@ -234,6 +250,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--check-fd", action="store_true", help="add a central finite-difference column dts_dke_fd")
     p.add_argument("--out", required=True)
     p.set_defaults(run=cmd_settling)
+
+    p = sub.add_parser("stability", help="poles and stability margins of the closed loop over the plant's k_e")
+    p.add_argument("name", choices=list(SCENARIOS), metavar="NAME")
+    p.add_argument("--gains")
+    p.add_argument("--set", help="e.g. k_e_model=1000 (the controller keeps it while the plant's k_e varies)")
+    p.add_argument("--control", choices=("continuous", "sampled"), default="continuous")
+    p.add_argument("--delay", type=int, default=0, help="periods of delay of the sampled controller")
+    p.add_argument("--ke", help="plant stiffness values: lo:hi:n (log-spaced) or a comma list [N/m] (default: the scenario's)")
+    p.add_argument("--out", required=True)
+    p.set_defaults(run=cmd_stability)
 
     p = sub.add_parser("sweep", help="metrics over a grid or random sample of parameters, sharded over all devices")
     p.add_argument("config", metavar="CONFIG.toml")

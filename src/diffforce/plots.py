@@ -284,3 +284,54 @@ def plot_sweep(table: dict, sweep, spec: dict, path) -> None:
     stamp(fig)
     fig.savefig(path, dpi=130)
     plt.close(fig)
+
+
+def _held_note(scn) -> str:
+    what = "continuous control" if scn.control == "continuous" else f"sampled at {1 / float(scn.dt):g} Hz, delay {scn.delay}"
+    return f"{scn.name}, {what}; references held at their final values, linearised in contact"
+
+
+def plot_poles(curve, scn, path) -> None:
+    """Poles in the complex plane (the z-plane for sampled control), coloured by plant k_e."""
+    from matplotlib.colors import LogNorm
+    lam, k = curve["poles"], curve["k_e"]
+    fig, ax = plt.subplots(figsize=(6.8, 5.2))
+    sc = ax.scatter(lam.real.ravel(), lam.imag.ravel(), c=np.repeat(k, lam.shape[1]), cmap="viridis", s=10,
+                    norm=LogNorm(k.min(), max(k.max(), k.min() * 1.0001)))
+    if scn.control == "sampled":
+        ax.add_patch(plt.Circle((0, 0), 1.0, fill=False, color="C3", lw=1, ls="--", label="|z| = 1 (stability boundary)"))
+        ax.set_xlabel("Re z [-]")
+        ax.set_ylabel("Im z [-]")
+        ax.set_aspect("equal")
+    else:
+        ax.axvline(0.0, color="C3", lw=1, ls="--", label="Re s = 0 (stability boundary)")
+        ax.set_xlabel("Re s [1/s]")
+        ax.set_ylabel("Im s [1/s]")
+    fig.colorbar(sc, ax=ax, label="plant stiffness $k_e$ [N/m]")
+    ax.set_title(f"Closed-loop poles against plant stiffness\n{_held_note(scn)}", fontsize=9)
+    ax.legend(fontsize=8, loc="upper left")
+    ax.grid(alpha=0.3)
+    save(fig, path)
+
+
+def plot_margin(curve, scn, path) -> None:
+    """Stability margin (spectral abscissa or radius) and dominant damping ratio against plant k_e."""
+    k = curve["k_e"]
+    sampled = "spectral_radius" in curve
+    key, level = ("spectral_radius", 1.0) if sampled else ("spectral_abscissa", 0.0)
+    fig, (ax, ax_z) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    ax.semilogx(k, curve[key], "C0.-", ms=3, lw=1, label=key.replace("_", " ") + " of the dominant pole")
+    ax.axhline(level, color="C3", lw=1, ls="--", label="stability boundary")
+    for i, b in enumerate(curve.get("boundaries", [])):
+        for a in (ax, ax_z):
+            a.axvline(b, color="C3", lw=0.8, ls=":", label=f"stability lost/regained at k_e = {b:.4g} N/m" if a is ax else None)
+    ax.set_ylabel("max |z| [-]" if sampled else "max Re s [1/s]")
+    ax.legend(fontsize=8)
+    ax_z.semilogx(k, curve["damping_ratio"], "C1.-", ms=3, lw=1, label="damping ratio ζ of the dominant pole")
+    ax_z.set_ylabel("ζ [-]")
+    ax_z.set_xlabel("plant stiffness $k_e$ [N/m]")
+    ax_z.legend(fontsize=8)
+    for a in (ax, ax_z):
+        a.grid(alpha=0.3, which="both")
+    fig.suptitle(f"Stability margin against plant stiffness\n{_held_note(scn)}", fontsize=9)
+    save(fig, path)

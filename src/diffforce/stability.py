@@ -122,3 +122,65 @@ def margin(scn: Scenario, eigenvalues: Array | None = None) -> dict[str, Array]:
         value = {"spectral_abscissa": jnp.real(lam[i])}
     wn = jnp.abs(s)
     return {**value, "natural_frequency": wn, "damping_ratio": -jnp.real(s) / jnp.where(wn > 0, wn, 1.0)}
+
+
+# ---------------------------------------------------------------------------------------------
+# The command: poles and margins over a range of plant stiffness
+
+def stability_curve(scn: Scenario, k_e) -> dict:
+    """Poles, margin, dominant pole and the margin's derivatives d/dk_e for each plant k_e, the
+    controller keeping its own k_e."""
+    from .scenarios import get_param, with_params
+    model_k_e = get_param(scn, "k_e_model")
+
+    def at(ke):
+        s = with_params(scn, k_e=ke, k_e_model=model_k_e)
+        m = margin(s)
+        return m, poles(s)
+
+    def with_derivative(ke):
+        (m, lam), (dm, _) = jax.jvp(at, (ke,), (jnp.ones_like(ke),))
+        return m, {f"d_{k}_dke": v for k, v in dm.items()}, lam
+
+    m, dm, lam = jax.jit(jax.vmap(with_derivative))(jnp.asarray(k_e, float))
+    import numpy as np
+    return {"k_e": np.asarray(k_e, float), **{k: np.asarray(v) for k, v in m.items()},
+            **{k: np.asarray(v) for k, v in dm.items()}, "poles": np.asarray(lam)}
+
+
+def boundaries(curve: dict) -> list[float]:
+    """k_e at which stability is lost or regained: where the margin crosses 0 (abscissa) or 1
+    (radius), interpolated linearly in log k_e between grid points."""
+    import numpy as np
+    key, level = ("spectral_radius", 1.0) if "spectral_radius" in curve else ("spectral_abscissa", 0.0)
+    g, k = curve[key] - level, np.log(curve["k_e"])
+    out = []
+    for i in np.flatnonzero(np.sign(g[1:]) != np.sign(g[:-1])):
+        out.append(float(np.exp(k[i] - g[i] * (k[i + 1] - k[i]) / (g[i + 1] - g[i]))))
+    return out
+
+
+def run(scn: Scenario, k_e, out) -> dict:
+    """diffforce stability: poles.csv, stability.csv and the two figures in out; returns the curve."""
+    import numpy as np
+    from . import _io, plots
+    from .scenarios import check, get_param, with_params
+    model_k_e = get_param(scn, "k_e_model")
+    for ke in np.unique(k_e):  # every plant through the same checks as `simulate`, before any work
+        try:
+            check(with_params(scn, k_e=float(ke), k_e_model=model_k_e))
+        except ValueError as err:
+            raise ValueError(f"--ke {float(ke):g}: {err}") from None
+    out = _io.output_folder(out)
+    curve = stability_curve(scn, k_e)
+    lam = curve["poles"]
+    _io.write_csv(out / "poles.csv", {"k_e": np.repeat(curve["k_e"], lam.shape[1]), "re": lam.real.ravel(),
+                                      "im": lam.imag.ravel()})
+    key = "spectral_radius" if "spectral_radius" in curve else "spectral_abscissa"
+    names = [key, "damping_ratio", "natural_frequency"]
+    _io.write_csv(out / "stability.csv", {"k_e": curve["k_e"], **{n: curve[n] for n in names},
+                                          **{f"d_{n}_dke": curve[f"d_{n}_dke"] for n in names}})
+    curve["boundaries"] = boundaries(curve)
+    plots.plot_poles(curve, scn, out / "stability_poles.png")
+    plots.plot_margin(curve, scn, out / "stability_margin.png")
+    return curve
