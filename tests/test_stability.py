@@ -95,3 +95,22 @@ def test_the_stability_command_writes_poles_margins_and_figures(tmp_path):
     np.testing.assert_allclose(np.diff(r)[beyond], 0.5 * (d[1:] + d[:-1])[beyond] * np.diff(k)[beyond], rtol=0.05)
     for name in ("stability_poles.png", "stability_margin.png"):
         assert (tmp_path / name).stat().st_size > 10_000
+
+
+def test_a_pole_limit_term_makes_a_robust_design_stable_by_construction(tmp_path):
+    from diffforce import tuning
+    # Sampled stiffness control with a 4 ms delay: kv = 400 N s/m diverges on every plant. The
+    # pole-limit term alone, with the dominant pole kept inside |z| <= 0.99999, pulls kv back.
+    cfg = {"scenario": "stiffness_slanted", "control": "sampled", "delay": 4, "duration": 1.0,
+           "batch": {"k_e": [500.0, 2000.0]},
+           "loss": {"terms": [{"kind": "pole_limit", "limit": 0.99999, "softness": 1e-4, "weight": 1e6}]},
+           "tune": {"gains": ["kv"], "initial": {"kv": 400.0}, "steps": 40}}
+    task, _ = tuning.task_from_config(cfg)
+    before = [float(stability.margin(df.with_params(task.base, kv=400.0, k_e=k, k_e_model=1000.0))["spectral_radius"])
+              for k in (500.0, 2000.0)]
+    assert min(before) > 1
+    result = tuning.tune(cfg, tmp_path, progress=False)
+    kv = result["final"]["gains"]["kv"]
+    after = [float(stability.margin(df.with_params(task.base, kv=kv, k_e=k, k_e_model=1000.0))["spectral_radius"])
+             for k in (500.0, 2000.0)]
+    assert max(after) < 1 and result["counts"]["rollouts"] == 0  # no rollout needed

@@ -106,7 +106,14 @@ class Overshoot(Term, tag="overshoot", kw_only=True):
     target: float | None = None
 
 
-TermSpec = Union[Ise, Iae, Itae, Effort, TorqueLimit, Peak, Settling, Overshoot]
+class PoleLimit(Term, tag="pole_limit", kw_only=True):
+    """Keep every plant's dominant pole left of `limit` (continuous: max Re s [1/s]) or inside it
+    (sampled: max |z|): weight·(softness·softplus((margin - limit)/softness))²."""
+    limit: float
+    softness: Positive = 0.05
+
+
+TermSpec = Union[Ise, Iae, Itae, Effort, TorqueLimit, Peak, Settling, Overshoot, PoleLimit]
 
 
 class Loss(Table, kw_only=True):

@@ -16,7 +16,7 @@ import numpy as np
 import optax
 from tqdm import tqdm
 
-from . import _io, config as cfglib, losses, metrics, optimize, schema
+from . import _io, config as cfglib, losses, metrics, optimize, schema, stability
 from .config import ConfigError
 from .rollouts import combine, rollout
 from .scenarios import Scenario, check, get_param, knot_names, parameter_names, with_params
@@ -55,7 +55,8 @@ class Task:
     @property
     def passes(self) -> int:
         """Rollouts of each plant per loss evaluation (see plant_loss)."""
-        return 1 + any(t["kind"] in METRIC_KINDS and t.get("target") is None for t in self.terms)
+        rolled = any(t["kind"] != "pole_limit" for t in self.terms)
+        return int(rolled) + any(t["kind"] in METRIC_KINDS and t.get("target") is None for t in self.terms)
 
     @property
     def n_plants(self) -> int:
@@ -92,7 +93,7 @@ class Task:
                 reducers[f"term{i}"] = metrics.smooth_settling(t["channel"], target, threshold, t.get("sharpness", 20.0))
             elif t["kind"] == "overshoot":
                 reducers[f"term{i}"] = metrics.step_metrics(t["channel"], metrics.spec(target, threshold, like=scn.q0))
-        reduced = rollout(scn, combine(**reducers))
+        reduced = rollout(scn, combine(**reducers)) if reducers else {}
         total = reduced.get("integral", 0.0)
         for i, t in enumerate(self.terms):
             weight = t.get("weight", 1.0)
@@ -100,6 +101,11 @@ class Task:
                 total = total + weight * reduced[f"term{i}"]
             elif t["kind"] == "overshoot":  # smooth hinge on the overshoot above its limit [%]
                 total = total + weight * jax.nn.softplus(reduced[f"term{i}"]["overshoot"] - t["limit"]) ** 2
+            elif t["kind"] == "pole_limit":  # stable by construction: the linearisation, not a rollout
+                m = stability.margin(scn)
+                value = m.get("spectral_abscissa", m.get("spectral_radius"))
+                soft = t.get("softness", 0.05)
+                total = total + weight * (soft * jax.nn.softplus((value - t["limit"]) / soft)) ** 2
         return total
 
     def loss(self, theta):
