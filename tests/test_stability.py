@@ -114,3 +114,16 @@ def test_a_pole_limit_term_makes_a_robust_design_stable_by_construction(tmp_path
     after = [float(stability.margin(df.with_params(task.base, kv=kv, k_e=k, k_e_model=1000.0))["spectral_radius"])
              for k in (500.0, 2000.0)]
     assert max(after) < 1 and result["counts"]["rollouts"] == 0  # no rollout needed
+
+
+def test_a_sweep_reports_the_exact_margin_beside_the_simulations_verdict(tmp_path):
+    from diffforce import _io, sweep
+    cfg = {"scenario": "stiffness_slanted", "control": "sampled", "delay": 4, "duration": 2.0,
+           "axes": {"kv": [100.0, 250.0, 400.0, 600.0]}, "metrics": {"stability": True}}
+    sweep.run(cfg, tmp_path, progress=False)
+    table = _io.read_csv(tmp_path / "sweep.csv")
+    base = sweep.sweep_from_config(cfg).base
+    for kv, r in zip(table["kv"], table["spectral_radius"]):
+        np.testing.assert_allclose(r, float(stability.margin(df.with_params(base, kv=kv))["spectral_radius"]), rtol=1e-12)
+    # beyond the boundary both say unstable; the diverged rows keep their margin (it says why)
+    np.testing.assert_array_equal(table["stable"] == 0, table["spectral_radius"] > 1)

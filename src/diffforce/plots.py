@@ -189,7 +189,7 @@ def plot_sweep(table: dict, sweep, spec: dict, path) -> None:
     from matplotlib.patches import Patch
 
     x, y, metric, facet = spec["x"], spec["y"], spec["metric"], spec.get("facet")
-    sampled = ""
+    sampled, boundary_drawn = "", False
     keep = np.ones(len(table["row"]), bool)
     axes = {a.name: a for a in sweep.axes}
     for name, value in spec["at"].items():  # the nearest value the sweep has
@@ -239,6 +239,14 @@ def plot_sweep(table: dict, sweep, spec: dict, path) -> None:
             ax.pcolormesh(xe, ye, np.ma.masked_where(~never, never.astype(float)), cmap="Greys", vmin=0, vmax=2.5, shading="flat")
             ax.pcolor(xe, ye, np.ma.masked_where(~bad, bad.astype(float)), cmap="Reds", vmin=0, vmax=1.2,
                       hatch="xx", edgecolor="darkred", lw=0, shading="flat")
+            margin = next((c for c in ("spectral_abscissa", "spectral_radius") if c in table), None)
+            if margin is not None:  # the linearisation's stability boundary
+                level = 1.0 if margin == "spectral_radius" else 0.0
+                grid_m = np.full(shape, np.nan)
+                grid_m[index] = table[margin][sel]
+                if np.nanmin(grid_m) < level < np.nanmax(grid_m):
+                    ax.contour(xs, ys, grid_m, levels=[level], colors="magenta", linewidths=1.4)
+                    boundary_drawn = True
             if over.any():
                 ax.contourf(xs, ys, over, levels=[0.5, 1.5], colors="none", hatches=[".."])
                 ax.contour(xs, ys, over, levels=[0.5], colors="k", linewidths=0.8, linestyles="--")
@@ -280,6 +288,9 @@ def plot_sweep(table: dict, sweep, spec: dict, path) -> None:
                          label=f"diverged ({n_bad} rows)" if n_bad else "diverged (no row here)"))
     if np.any(table["dt_ok"][keep] == 0):
         handles.append(Patch(facecolor="white", edgecolor="k", ls="--", hatch="..", label="dt beyond the step-size rule (dt_ok = 0)"))
+    if boundary_drawn:
+        from matplotlib.lines import Line2D
+        handles.append(Line2D([], [], color="magenta", lw=1.4, label="linear stability boundary (in contact)"))
     fig.legend(handles=handles, loc="lower left", ncol=3, fontsize=7.5, frameon=False, bbox_to_anchor=(0.0, 0.015))
     stamp(fig)
     fig.savefig(path, dpi=130)

@@ -160,6 +160,7 @@ class Metrics(Table, kw_only=True):
     target: Literal["final", "reference"] = "final"
     threshold: Positive = 0.02
     tolerance: Positive = 0.01
+    stability: bool = False  # add the exact spectral abscissa (continuous) or radius (sampled) per row
 
 
 class Figure(Table, kw_only=True):

@@ -23,7 +23,7 @@ import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 from tqdm import tqdm
 
-from . import _io, config as cfglib, metrics, schema
+from . import _io, config as cfglib, metrics, schema, stability as stability_lib
 from .config import ConfigError
 from .rollouts import combine, rollout
 from .table import RowStore
@@ -83,6 +83,7 @@ class Sweep:
     figures: tuple[dict, ...] = ()
     dtype: str = "float64"  # or "float32": ~2x the rows per second, metrics to ~1e-3 relative
     lanes: int = LANES  # rows each device advances together (lax.map batch): cache-sized
+    stability: bool = False  # an exact stability margin per row (stability.py), beside `stable`
 
     @property
     def names(self) -> list[str]:
@@ -104,7 +105,20 @@ class Sweep:
     @property
     def columns(self) -> list[str]:
         metric_columns = [f"{c}_{m}" for c in metrics.CHANNELS for m in self.metrics]
-        return ["row", *self.names, *metric_columns, "stable", "dt_ok", "valid"]
+        return ["row", *self.names, *metric_columns, "stable", *self.margin_columns, "dt_ok", "valid"]
+
+    def row_margin(self, values) -> dict:
+        """The linearisation's verdict on one row (stability.margin), next to the simulation's;
+        NaN for an invalid row."""
+        scn = self.scenario(values)
+        (name,) = self.margin_columns
+        return {name: jnp.where(valid(scn), stability_lib.margin(scn)[name], jnp.nan)}
+
+    @property
+    def margin_columns(self) -> list[str]:
+        if not self.stability:
+            return []
+        return ["spectral_radius" if self.base.control == "sampled" else "spectral_abscissa"]
 
     def parameters(self, start: int, stop: int) -> np.ndarray:
         """(stop - start, n_axes) parameter values of rows start..stop-1.
@@ -200,7 +214,7 @@ def sweep_from_config(cfg: dict) -> Sweep:
             raise ConfigError(f"[metrics]: {n!r} in key 'names' is not one of {', '.join(METRICS)}")
     figures = tuple(_figure_spec(schema.as_dict(f), i, axes, names) for i, f in enumerate(c.figure))
     sweep = Sweep(base, axes, pinned, samples, seed, names, c.metrics.target, c.metrics.threshold, c.metrics.tolerance,
-                  c.chunk, figures, dtype=c.dtype, lanes=c.lanes)
+                  c.chunk, figures, dtype=c.dtype, lanes=c.lanes, stability=c.metrics.stability)
     _validate_axes(sweep)
     return sweep
 
@@ -322,6 +336,9 @@ def run_chunks(sweep: Sweep, start: int = 0, on_chunk=None, progress: bool = Tru
     t0 = time.perf_counter()
     shape = jax.ShapeDtypeStruct((chunk, len(sweep.axes)), jnp.result_type(float), sharding=sharding)
     evaluate = evaluator(sweep, device_mesh, chunk // n_dev).lower(shape).compile()  # one shape, one compile
+    # Stability margins are computed apart, on one device: LAPACK's eigensolver inside shard_map
+    # over several CPU devices deadlocked (JAX 0.10.2).
+    margins = jax.jit(jax.vmap(sweep.row_margin)) if sweep.stability else None
     compile_s = time.perf_counter() - t0
     bar = tqdm(total=sweep.n_rows, initial=start, unit="row", unit_scale=True, dynamic_ncols=True,
                disable=not progress or jax.process_index() != 0, desc=f"sweep {sweep.base.name}")
@@ -331,11 +348,16 @@ def run_chunks(sweep: Sweep, start: int = 0, on_chunk=None, progress: bool = Tru
         nonlocal done, unstable
         hi = lo + len(values)
         out = {k: v[: hi - lo] for k, v in _to_host(result).items()}
+        if margins is not None:
+            out.update({k: np.asarray(v) for k, v in margins(values).items()})
         stable = out["stable"].astype(bool)
         columns = {"row": np.arange(lo, hi), **{n: values[:, i] for i, n in enumerate(sweep.names)}}
         for k in sweep.columns[1 + len(sweep.names):]:
             v = out[k]
-            columns[k] = v.astype(np.int64) if v.dtype == bool else np.where(stable, v.astype(np.float64), np.nan)
+            if v.dtype == bool:
+                columns[k] = v.astype(np.int64)
+            else:  # a diverged row's metrics are NaN; its linear margin still says why it diverged
+                columns[k] = v.astype(np.float64) if k in sweep.margin_columns else np.where(stable, v.astype(np.float64), np.nan)
         if on_chunk is not None:
             on_chunk(lo, columns)
         done, unstable = done + hi - lo, unstable + int(np.sum(~stable))
@@ -449,7 +471,7 @@ def _run(sweep: Sweep, cfg: dict, out, resume, chunk, progress, figures) -> dict
         if sweep.figures:
             from . import plots
             fig_dir.mkdir(parents=True, exist_ok=True)
-            needed = {"row", "stable", "dt_ok"} | {f[k] for f in sweep.figures for k in ("x", "y", "metric", "facet") if k in f}
+            needed = {"row", "stable", "dt_ok", *sweep.margin_columns} | {f[k] for f in sweep.figures for k in ("x", "y", "metric", "facet") if k in f}
             table = store.read([c for c in sweep.columns if c in needed | {a for f in sweep.figures for a in f["at"]}])
             for fig in sweep.figures:
                 plots.plot_sweep(table, sweep, fig, fig_dir / fig["file"])
