@@ -385,6 +385,17 @@ def check(scn: Scenario, step_size: bool = True) -> Scenario:
     return scn
 
 
+def check_plants(scn: Scenario, k_e) -> None:
+    """check() for each plant stiffness k_e the controller does not know (its model keeps its own),
+    naming the k_e of the first plant that fails: for commands that vary the plant's k_e."""
+    model_k_e = get_param(scn, "k_e_model")
+    for ke in np.unique(np.asarray(k_e, float)):
+        try:
+            check(with_params(scn, k_e=float(ke), k_e_model=model_k_e))
+        except ValueError as err:
+            raise ValueError(f"--ke {float(ke):g}: {err}") from None
+
+
 def step_rate(scn: Scenario) -> Array:
     """The stiffest closed-loop rate times the integrator step, max(sqrt(k/m), b/m)·dt/substeps; jittable.
 

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _io, metrics
-from .scenarios import Scenario, check, get_param, with_params
+from .scenarios import Scenario, check_plants, get_param, with_params
 
 METRICS = ("step", "tracking")
 
@@ -75,12 +75,7 @@ def finite_differences(curve, rel_step=1e-4) -> np.ndarray:
 
 
 def run(scn: Scenario, channel: str, k_e: np.ndarray, out, metric="step", check_fd=False, threshold=0.02, tolerance=0.01):
-    model_k_e = get_param(scn, "k_e_model")
-    for ke in np.unique(k_e):  # every plant through the same checks as `simulate`, before any work
-        try:
-            check(with_params(scn, k_e=float(ke), k_e_model=model_k_e))
-        except ValueError as err:
-            raise ValueError(f"--ke {float(ke):g}: {err}") from None
+    check_plants(scn, k_e)  # every plant through the same checks as `simulate`, before any work
     out = _io.output_folder(out)
     curve = settling_curve(scn, channel, k_e, metric, threshold, tolerance)
     jump_after = np.concatenate([jumps(curve), [False]])

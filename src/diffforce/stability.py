@@ -15,12 +15,13 @@ equilibrium through the implicit function theorem.
 """
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
-from . import controllers, surfaces
+from . import _io, controllers, surfaces
 from .reference import Reference, signal
 from .rollouts import advance, controlled, inverse_mass, vector_field
-from .scenarios import Scenario
+from .scenarios import Scenario, check_plants, get_param, with_params
 from .vec import Vec2
 
 NEWTON_STEPS = 30
@@ -130,7 +131,6 @@ def margin(scn: Scenario, eigenvalues: Array | None = None) -> dict[str, Array]:
 def stability_curve(scn: Scenario, k_e) -> dict:
     """Poles, margin, dominant pole and the margin's derivatives d/dk_e for each plant k_e, the
     controller keeping its own k_e."""
-    from .scenarios import get_param, with_params
     model_k_e = get_param(scn, "k_e_model")
 
     def at(ke):
@@ -143,7 +143,6 @@ def stability_curve(scn: Scenario, k_e) -> dict:
         return m, {f"d_{k}_dke": v for k, v in dm.items()}, lam
 
     m, dm, lam = jax.jit(jax.vmap(with_derivative))(jnp.asarray(k_e, float))
-    import numpy as np
     return {"k_e": np.asarray(k_e, float), **{k: np.asarray(v) for k, v in m.items()},
             **{k: np.asarray(v) for k, v in dm.items()}, "poles": np.asarray(lam)}
 
@@ -151,7 +150,6 @@ def stability_curve(scn: Scenario, k_e) -> dict:
 def boundaries(curve: dict) -> list[float]:
     """k_e at which stability is lost or regained: where the margin crosses 0 (abscissa) or 1
     (radius), interpolated linearly in log k_e between grid points."""
-    import numpy as np
     key, level = ("spectral_radius", 1.0) if "spectral_radius" in curve else ("spectral_abscissa", 0.0)
     g, k = curve[key] - level, np.log(curve["k_e"])
     out = []
@@ -162,15 +160,8 @@ def boundaries(curve: dict) -> list[float]:
 
 def run(scn: Scenario, k_e, out) -> dict:
     """diffforce stability: poles.csv, stability.csv and the two figures in out; returns the curve."""
-    import numpy as np
-    from . import _io, plots
-    from .scenarios import check, get_param, with_params
-    model_k_e = get_param(scn, "k_e_model")
-    for ke in np.unique(k_e):  # every plant through the same checks as `simulate`, before any work
-        try:
-            check(with_params(scn, k_e=float(ke), k_e_model=model_k_e))
-        except ValueError as err:
-            raise ValueError(f"--ke {float(ke):g}: {err}") from None
+    from . import plots  # matplotlib only when figures are drawn
+    check_plants(scn, k_e)  # every plant through the same checks as `simulate`, before any work
     out = _io.output_folder(out)
     curve = stability_curve(scn, k_e)
     lam = curve["poles"]
