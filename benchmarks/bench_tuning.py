@@ -13,7 +13,7 @@ import tempfile
 import time
 from pathlib import Path
 
-import diffforce as df  # first: it configures XLA before JAX starts its backend
+import diffforce  # noqa: F401  (first: it configures XLA before JAX starts its backend)
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -22,7 +22,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.optimize import minimize  # noqa: E402
 
-from diffforce import config, losses, tuning  # noqa: E402
+from diffforce import config, tuning  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TASKS = {"hybrid_slanted_robust": 0.03, "stiffness_impact": 6.40}  # config -> target J

@@ -3,11 +3,10 @@ schedules and stopping rules of the tuner; the smooth settling surrogate against
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 import pytest
 
 import diffforce as df
-from diffforce import metrics, optimize, tuning
+from diffforce import metrics, tuning
 
 STEPS, DT = 800, 1e-3
 

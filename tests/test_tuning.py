@@ -226,7 +226,7 @@ def quadratic(x, c=np.array([3.0, -2.0, 0.5]), a=np.array([1.0, 10.0, 100.0])):
 
 
 def minimise(opt, f, x0, evaluations, roundtrip=False):
-    state, best = opt.init(x0), None
+    state = opt.init(x0)
     for _ in range(evaluations):
         if roundtrip:
             state = optimize.from_json(json.loads(json.dumps(optimize.to_json(state))), opt.init(x0))

@@ -3,9 +3,6 @@ import json
 import os
 import subprocess
 import sys
-import warnings
-
-import pytest
 
 from diffforce import _xla
 

@@ -193,7 +193,7 @@ def cmd_stability(args) -> None:
     key = "spectral_radius" if args.control == "sampled" else "spectral_abscissa"
     held = "" if args.name.startswith("stiffness") else " (references held at their final values)"
     print(f"{args.name}, {args.control} control{held}: {key} from {curve[key].min():.4g} to {curve[key].max():.4g} over "
-          f"k_e = {k_e[0]:g}..{k_e[-1]:g} N/m; " + (f"stability lost or regained at k_e = "
+          f"k_e = {k_e[0]:g}..{k_e[-1]:g} N/m; " + ("stability lost or regained at k_e = "
           + ", ".join(f"{b:.4g}" for b in curve["boundaries"]) + " N/m" if curve["boundaries"] else "no change of stability"))
     print(f"wrote {Path(args.out) / 'poles.csv'}, {Path(args.out) / 'stability.csv'}, stability_poles.png, stability_margin.png")
 
@@ -267,7 +267,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue the sweep in --out after its last complete row")
     p.add_argument("--chunk", type=int, help="rows per chunk (default: the config's, else 4096); memory grows with it")
     p.add_argument("--figures", help="folder for the figures (default: --out)")
-    p.add_argument("--allow-large", action="store_true", help=f"run sweeps beyond 10^9 rows or 24 h of expected run time")
+    p.add_argument("--allow-large", action="store_true", help="run sweeps beyond 10^9 rows or 24 h of expected run time")
     p.set_defaults(run=cmd_sweep)
     return parser
 

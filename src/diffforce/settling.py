@@ -5,7 +5,6 @@ dt_s/dk_e is forward-mode autodiff of the interpolated last band entry, i.e. the
 derivative at the last exit; where an oscillation peak enters or leaves the band t_s jumps, and the
 output marks the jump instead of trusting the derivative across it.
 """
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
