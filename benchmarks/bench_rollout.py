@@ -1,4 +1,4 @@
-"""Rollout speed (SPEC §8): one stiffness_slanted rollout, 10⁴ RK4 steps, float64.
+"""Rollout speed (docs/spec.md §8): one stiffness_slanted rollout, 10⁴ RK4 steps, float64.
 
 Anchors timed in the same process:
 - a hand-written scalar-carry JAX rollout of the same system (the fastest this machine allows for
@@ -23,7 +23,7 @@ import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 
-from diffforce import metrics  # noqa: E402
+from diffforce.analysis import metrics  # noqa: E402
 
 S2 = math.sqrt(2.0)
 U_E, K_E, KP, KV, V_D, F_D, M1, M12 = 3 / S2, 1000.0, 10.0, 10.0, 3.0, 2.0, 1.0, 2.0

@@ -1,4 +1,4 @@
-"""Sweep throughput (SPEC §8): batches of 4096 stiffness_slanted rows (10⁴ RK4 steps, float64,
+"""Sweep throughput (docs/spec.md §8): batches of 4096 stiffness_slanted rows (10⁴ RK4 steps, float64,
 metrics reduced in the scan), on every CPU core and on one, beside a hand-vectorised NumPy RK4 of the
 same batch; a 10⁶-row sweep end to end against its compute alone; the peak memory of sweeps.
 
@@ -29,7 +29,7 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: E402
 
-from diffforce import sweep  # noqa: E402
+from diffforce.studies import evaluation, sweep, sweep_run  # noqa: E402
 
 BATCH = 4096
 CONFIG = {"scenario": "stiffness_slanted", "axes": {"kp": {"log": [2.0, 200.0, 64]}, "kv": {"log": [2.0, 100.0, 64]}}}
@@ -37,10 +37,10 @@ CONFIG = {"scenario": "stiffness_slanted", "axes": {"kp": {"log": [2.0, 200.0, 6
 
 def jax_rate(cfg: dict, devices, repeats=3) -> dict:
     s = sweep.sweep_from_config(cfg)
-    device_mesh = Mesh(np.array(devices), (sweep.MESH_AXIS,))
+    device_mesh = Mesh(np.array(devices), (evaluation.MESH_AXIS,))
     values = s.parameters(0, BATCH)
-    sharding = NamedSharding(device_mesh, PartitionSpec(sweep.MESH_AXIS))
-    evaluate = sweep.evaluator(s, device_mesh, BATCH // len(devices))
+    sharding = NamedSharding(device_mesh, PartitionSpec(evaluation.MESH_AXIS))
+    evaluate = evaluation.evaluator(s, device_mesh, BATCH // len(devices))
     x = jax.device_put(values, sharding)
     t0 = time.perf_counter()
     jax.block_until_ready(evaluate(x))
@@ -123,10 +123,10 @@ def end_to_end(rows: int = 1_000_000, duration: float = 0.5, chunk: int = 16384)
     """A sweep with writing and its figure, against the same rows computed and thrown away."""
     import tomllib
     cfg = tomllib.loads(RANDOM.format(duration=duration, chunk=chunk, rows=rows))
-    compute = sweep.run_chunks(sweep.sweep_from_config(cfg), progress=False)
+    compute = evaluation.run_chunks(sweep.sweep_from_config(cfg), progress=False)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        summary = sweep.run(cfg, tmp, progress=False)
+        summary = sweep_run.run(cfg, tmp, progress=False)
         whole = time.perf_counter() - t0 - summary["compile_s"]
     return {"rows": rows, "steps": summary["steps"], "compute_s": compute["run_s"], "end_to_end_s": whole,
             "ratio": whole / compute["run_s"], "rows_per_s": rows / whole}
@@ -171,7 +171,7 @@ def main():
     err = agreement()
     print(f"\nNumPy and JAX agree on f_n(10 s) to {err:.1e} (relative).")
     s32 = sweep.sweep_from_config(CONFIG | {"dtype": "float32"})
-    f32 = sweep.float64_difference(s32, 256)["relative_difference"]
+    f32 = evaluation.float64_difference(s32, 256)["relative_difference"]
     print("float32 against float64 over 256 rows, median / max relative difference: "
           + ", ".join(f"{k} {v['median']:.1e} / {v['max']:.1e}" for k, v in f32.items() if k.startswith("force")))
     e2e = [end_to_end(duration=d) for d in (0.5, 2.0)]

@@ -1,4 +1,4 @@
-"""Tuning efficiency (SPEC §5, §8): every evaluation counted, all methods on the same loss in one run.
+"""Tuning efficiency (docs/spec.md §5, §8): every evaluation counted, all methods on the same loss in one run.
 
 For the canonical task (4 gains) and the 16-parameter impact task, each method starts from the
 config's initial values on the same decision variables (log-gains, B-spline coefficients as they
@@ -22,7 +22,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.optimize import minimize  # noqa: E402
 
-from diffforce import config, tuning  # noqa: E402
+from diffforce.studies import config, tuning  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TASKS = {"hybrid_slanted_robust": 0.03, "stiffness_impact": 6.40}  # config -> target J
@@ -70,7 +70,7 @@ def run_black_box(method, f, x0, lo, hi):
 
 def bench_task(name: str, target: float) -> dict:
     cfg = config.load(ROOT / "tuning" / f"{name}.toml")
-    task, settings = tuning.task_from_config(cfg)
+    task, settings = tuning.task_and_settings(cfg)
     x0 = task.encode(task.initial)
     box = np.array([settings["bounds"].get(g, tuning.DEFAULT_BOUNDS[bool(log)]) for g, log in zip(task.gains, task.log_scaled)])
     lo, hi = task.encode(box[:, 0]), task.encode(box[:, 1])
@@ -152,7 +152,7 @@ MEMORY = """
 import resource, diffforce as df, jax
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp
-from diffforce import losses
+from diffforce.analysis import losses
 long = df.scenario("hybrid_slanted").replace(steps=100_000)
 ise = losses.time_average([losses.tracking("force", 0.1)], 100.0)
 grad = jax.jit(jax.grad(lambda g: df.rollout(df.with_params(long, kNp=g[0], kNv=g[1]), ise)))
@@ -194,7 +194,7 @@ def main():
           f"(before: {memory['before_mib']:.0f} MiB)")
     out = ROOT / "benchmarks" / "results" / "tuning.json"
     out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps({"tasks": results, "gradient_memory": memory, "versions": tuning.versions()}, indent=2))
+    out.write_text(json.dumps({"tasks": results, "gradient_memory": memory, "versions": config.versions()}, indent=2))
 
 
 if __name__ == "__main__":

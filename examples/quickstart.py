@@ -10,7 +10,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)  # float64, as the seed's reference values are
 
-from diffforce import config, tuning  # noqa: E402
+from diffforce.studies import config, tuning  # noqa: E402
 
 # 1. One rollout of Ex. 9.3-1 (v_d = sin t, f_d = 1 - e^-t), then with a model mismatch.
 scn = df.scenario("hybrid_slanted")

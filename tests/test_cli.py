@@ -1,4 +1,4 @@
-"""The command line's contracts (SPEC §7)."""
+"""The command line's contracts (docs/spec.md §7)."""
 import csv
 
 import numpy as np

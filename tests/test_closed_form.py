@@ -1,4 +1,4 @@
-"""Hybrid control with an exact model against the closed-form error solution of SPEC §4."""
+"""Hybrid control with an exact model against the closed-form error solution of docs/spec.md §4."""
 import jax
 import jax.numpy as jnp
 import numpy as np

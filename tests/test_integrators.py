@@ -4,15 +4,15 @@ import numpy as np
 import pytest
 
 import diffforce as df
-from diffforce.rollouts import controlled
-from diffforce.vec import Vec2
-import reference_ode as ref
+from diffforce.simulation.rollout import controlled
+from diffforce.physics.vec import Vec2
+import oracle as ref
 
 R1, R2 = -5 + np.sqrt(15), -5 - np.sqrt(15)
 
 
 def exact_v(t):
-    """SPEC §4: hybrid control with gains 10 and an exact model, v(t) = sin t - e(t)."""
+    """docs/spec.md §4: hybrid control with gains 10 and an exact model, v(t) = sin t - e(t)."""
     return np.sin(t) - (np.exp(R1 * t) - np.exp(R2 * t)) / (R1 - R2)
 
 

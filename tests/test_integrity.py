@@ -7,7 +7,8 @@ import textwrap
 
 import pytest
 
-from diffforce import _io, cli, sweep
+from diffforce import _io, cli
+from diffforce.studies import sweep, sweep_run
 import tomllib
 
 SWEEP = textwrap.dedent("""
@@ -31,12 +32,12 @@ def test_a_second_run_on_the_same_folder_is_refused_while_the_first_holds_it(tmp
     try:
         assert holder.stdout.readline().strip() == "held"
         with pytest.raises(ValueError, match="in use by another diffforce run"):
-            sweep.run(tomllib.loads(SWEEP), tmp_path, progress=False)
+            sweep_run.run(tomllib.loads(SWEEP), tmp_path, progress=False)
         assert not (tmp_path / "sweep.csv").exists()  # refused before touching anything
     finally:
         holder.kill()
         holder.wait()
-    summary = sweep.run(tomllib.loads(SWEEP), tmp_path, progress=False)  # the lock died with its process
+    summary = sweep_run.run(tomllib.loads(SWEEP), tmp_path, progress=False)  # the lock died with its process
     assert summary["complete"] and summary["rows"] == 6
 
 
@@ -51,7 +52,7 @@ def test_results_get_the_permissions_the_umask_gives(tmp_path):
     (["simulate", "stiffness_slanted", "--duration", "0.01", "--out", "."], "is a directory"),
     (["simulate", "stiffness_slanted", "--duration", "0.01", "--out", "pyproject.toml/x.csv"], "is a file, not a folder"),
     (["settling", "stiffness_slanted", "--channel", "force", "--ke", "100,1000", "--set", "m1=-1", "--out", "s"], "m1=-1.0 is invalid"),
-    (["settling", "stiffness_slanted", "--channel", "force", "--ke", "100,1e9", "--out", "s"], "--ke 1e+09: dt=0.001 s is too large"),
+    (["settling", "stiffness_slanted", "--channel", "force", "--ke", "100,1e9", "--out", "s"], "--ke k_e=1e+09: dt=0.001 s is too large"),
     (["simulate", "stiffness_slanted", "--duration", "1e9", "--out", "x.csv"], "GiB to store, beyond 50% of this machine's memory"),
     (["sweep", "axis.toml", "--out", "s"], "asks for 1,000,000,000,000 points; at most 10,000,000 per axis"),
     (["sweep", "rows.toml", "--out", "s"], "the sweep needs 1,000,000,000 rows"),
@@ -99,7 +100,7 @@ def test_sweep_rows_are_validated_one_by_one(tmp_path):
         b = [1.0, 2.0]
         k_e = [1000.0, 1e9]
     """))
-    summary = sweep.run(cfg, tmp_path, progress=False)
+    summary = sweep_run.run(cfg, tmp_path, progress=False)
     table = _io.read_csv(tmp_path / "sweep.csv")
     bad = (table["a"] == table["b"]) | (table["k_e"] == 1e9)  # a circle (interior combination); dt 31x the rule
     np.testing.assert_array_equal(table["valid"] == 0, bad)
@@ -108,7 +109,7 @@ def test_sweep_rows_are_validated_one_by_one(tmp_path):
 
 
 def test_integrator_and_spring_are_settable_in_configs():
-    from diffforce.config import ConfigError
+    from diffforce.studies.config import ConfigError
     cfg = tomllib.loads(SWEEP) | {"integrator": "semi_implicit_euler", "spring": "two_sided"}
     s = sweep.sweep_from_config(cfg)
     assert s.base.integrator == "semi_implicit_euler" and s.base.spring == "two_sided"

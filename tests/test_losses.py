@@ -6,18 +6,19 @@ import numpy as np
 import pytest
 
 import diffforce as df
-from diffforce import metrics, tuning
+from diffforce.analysis import metrics
+from diffforce.studies import tuning
 
 STEPS, DT = 800, 1e-3
 
 
 def single_plant_task(terms, scenario="stiffness_slanted"):
     cfg = {"scenario": scenario, "duration": STEPS * DT, "loss": {"terms": terms}, "tune": {"gains": ["kv"]}}
-    return tuning.task_from_config(cfg)[0]
+    return tuning.task_and_settings(cfg)[0]
 
 
 def numpy_loss(term, tr):
-    """SPEC §5's left Riemann sums written out over the stored samples (the last has weight 0)."""
+    """docs/spec.md §5's left Riemann sums written out over the stored samples (the last has weight 0)."""
     key, ref_key = {"position": ("v", "v_d"), "force": ("f_n", "f_d")}.get(term.get("channel"), (None, None))
     t = tr["t"][:-1]
     w = term.get("weight", 1.0)
@@ -56,7 +57,7 @@ def test_terms_add_and_the_batch_aggregates():
     terms = [{"kind": "ise", "channel": "force", "scale": 0.1}, {"kind": "peak", "channel": "force", "sharpness": 4.0}]
     cfg = {"scenario": "stiffness_slanted", "duration": STEPS * DT, "batch": {"k_e": [500.0, 2000.0]},
            "loss": {"terms": terms, "aggregate": "max"}, "tune": {"gains": ["kv"]}}
-    task = tuning.task_from_config(cfg)[0]
+    task = tuning.task_and_settings(cfg)[0]
     per_plant = []
     for k_e in (500.0, 2000.0):
         tr = {k: np.asarray(v) for k, v in df.simulate(df.with_params(task.base, k_e=k_e, k_e_model=1000.0)).items()}
@@ -76,7 +77,7 @@ def test_smooth_settling_approaches_the_exact_settling_time():
 
 
 def test_a_plant_parameter_sets_the_model_unless_the_model_is_named():
-    # Hybrid control decouples exactly when the model is the plant (SPEC §4), for any masses.
+    # Hybrid control decouples exactly when the model is the plant (docs/spec.md §4), for any masses.
     exact = lambda t: np.sin(t) - (np.exp((-5 + 15**0.5) * t) - np.exp((-5 - 15**0.5) * t)) / (2 * 15**0.5)
     both = df.simulate(df.with_params(df.scenario("hybrid_slanted").replace(steps=3000), m1=2.0, m2=0.5))
     np.testing.assert_allclose(np.asarray(both["v"]), exact(np.asarray(both["t"])), atol=1e-6)
@@ -128,7 +129,7 @@ def test_stopping_rules():
 
 
 def test_the_sweep_one_pass_path_equals_single_rollouts():
-    from diffforce import sweep
+    from diffforce.studies import sweep
     cfg = {"scenario": "hybrid_slanted", "duration": 1.0, "axes": {"kNp": [5.0, 40.0], "kNv": [3.0, 12.0]},
            "metrics": {"target": "reference"}}
     s = sweep.sweep_from_config(cfg)

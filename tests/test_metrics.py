@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 import diffforce as df
-from diffforce import metrics, settling
+from diffforce.analysis import metrics
+from diffforce.cli import commands
+from diffforce.studies import settling
 
 DT = 1e-3
 T = jnp.arange(0, 12, DT)
@@ -77,17 +79,17 @@ def test_settling_curve_of_stiffness_slanted():
     scn = df.scenario("stiffness_slanted")
     k_e = np.array([500.0, 1000.0, 2000.0])
     curve = settling.settling_curve(scn, "position", k_e)
-    np.testing.assert_allclose(curve["t_s"][1], 3.401, atol=1e-3)  # SPEC §4
+    np.testing.assert_allclose(curve["t_s"][1], 3.401, atol=1e-3)  # docs/spec.md §4
     fd = settling.finite_differences(curve)
     np.testing.assert_allclose(curve["dts_dke"], fd, rtol=1e-3, atol=1e-9)
     assert not settling.jumps(curve).any()
 
 
 def test_parse_ke():
-    np.testing.assert_allclose(settling.parse_ke("100:100000:4"), [100, 1000, 10000, 100000])
-    np.testing.assert_allclose(settling.parse_ke("500,1000"), [500, 1000])
+    np.testing.assert_allclose(commands.parse_ke("100:100000:4"), [100, 1000, 10000, 100000])
+    np.testing.assert_allclose(commands.parse_ke("500,1000"), [500, 1000])
     with pytest.raises(ValueError, match="--ke='1:0:3'"):
-        settling.parse_ke("1:0:3")
+        commands.parse_ke("1:0:3")
 
 
 def test_settling_jumps_are_flagged_only_where_t_s_is_discontinuous():

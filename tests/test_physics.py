@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import diffforce as df
-from diffforce import rollouts
+from diffforce.simulation import rollout as rollouts
 
 
 def test_stiffness_steady_state_force_and_position():
@@ -22,7 +22,7 @@ def test_flight_phase_and_impact_of_one_sided_contact():
     in_flight = (t > 0.002) & (t < 0.47)
     assert np.all(f[in_flight] == 0.0)  # the 20 N tangential pull lifts the end effector off
     k = np.argmax(f)
-    assert abs(t[k] - 0.540) < 2e-3 and abs(f[k] - 7.33) < 0.01  # SPEC §1.3
+    assert abs(t[k] - 0.540) < 2e-3 and abs(f[k] - 7.33) < 0.01  # docs/spec.md §1.3
 
 
 def test_two_sided_spring_pulls():

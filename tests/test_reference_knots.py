@@ -7,10 +7,10 @@ from scipy.integrate import solve_ivp
 from scipy.interpolate import BSpline
 
 import diffforce as df
-from diffforce import losses
-from diffforce.reference import signal
-from diffforce.scenarios import with_knots
-import reference_ode as ref
+from diffforce.analysis import losses
+from diffforce.control.signals import signal
+from diffforce.simulation.parameters import with_knots
+import oracle as ref
 
 COEFFS = np.array([0.5, -1.0, 2.0, 0.3, -0.7, 1.1])
 STEP = 0.15  # [s]

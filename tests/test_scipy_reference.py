@@ -4,11 +4,11 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import diffforce as df
-import reference_ode as ref
+import oracle as ref
 
 # RK4 at 1 ms against DOP853 at rtol 1e-11. Each case has its own tolerances, about ten times the
 # error measured here, so that a 1 % error in any parameter the case exercises fails it: RK4 drops
-# order at the kinks of contact (SPEC §4) and its error grows as (sqrt(k_e/m)·dt)^4, while the
+# order at the kinks of contact (docs/spec.md §4) and its error grows as (sqrt(k_e/m)·dt)^4, while the
 # hybrid cases with an exact model (linear error dynamics, no contact loss) agree to ~1e-11.
 
 

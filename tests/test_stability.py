@@ -1,11 +1,11 @@
-"""Closed-loop stability against the characteristic polynomials of SPEC §11, simulation and finite differences."""
+"""Closed-loop stability against the characteristic polynomials of docs/spec.md §11, simulation and finite differences."""
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import diffforce as df
-from diffforce import stability
+from diffforce.analysis import stability
 
 
 def characteristic_roots(kp, kv, k_e, m1=1.0, m2=1.0):
@@ -98,14 +98,14 @@ def test_the_stability_command_writes_poles_margins_and_figures(tmp_path):
 
 
 def test_a_pole_limit_term_makes_a_robust_design_stable_by_construction(tmp_path):
-    from diffforce import tuning
+    from diffforce.studies import tuning
     # Sampled stiffness control with a 4 ms delay: kv = 400 N s/m diverges on every plant. The
     # pole-limit term alone, with the dominant pole kept inside |z| <= 0.99999, pulls kv back.
     cfg = {"scenario": "stiffness_slanted", "control": "sampled", "delay": 4, "duration": 1.0,
            "batch": {"k_e": [500.0, 2000.0]},
            "loss": {"terms": [{"kind": "pole_limit", "limit": 0.99999, "softness": 1e-4, "weight": 1e6}]},
            "tune": {"gains": ["kv"], "initial": {"kv": 400.0}, "steps": 40}}
-    task, _ = tuning.task_from_config(cfg)
+    task, _ = tuning.task_and_settings(cfg)
     before = [float(stability.margin(df.with_params(task.base, kv=400.0, k_e=k, k_e_model=1000.0))["spectral_radius"])
               for k in (500.0, 2000.0)]
     assert min(before) > 1
@@ -117,10 +117,11 @@ def test_a_pole_limit_term_makes_a_robust_design_stable_by_construction(tmp_path
 
 
 def test_a_sweep_reports_the_exact_margin_beside_the_simulations_verdict(tmp_path):
-    from diffforce import _io, sweep
+    from diffforce import _io
+    from diffforce.studies import sweep, sweep_run
     cfg = {"scenario": "stiffness_slanted", "control": "sampled", "delay": 4, "duration": 2.0,
            "axes": {"kv": [100.0, 250.0, 400.0, 600.0]}, "metrics": {"stability": True}}
-    sweep.run(cfg, tmp_path, progress=False)
+    sweep_run.run(cfg, tmp_path, progress=False)
     table = _io.read_csv(tmp_path / "sweep.csv")
     base = sweep.sweep_from_config(cfg).base
     for kv, r in zip(table["kv"], table["spectral_radius"]):

@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 
 import diffforce as df
-from diffforce import surfaces
-from diffforce.vec import Vec2
-from reference_ode import ellipse_J, ellipse_Jdot, ellipse_h
+from diffforce.physics import surfaces
+from diffforce.physics.vec import Vec2
+from oracle import ellipse_J, ellipse_Jdot, ellipse_h
 
 TOL = 1e-12
 rng = np.random.default_rng(0)
@@ -63,7 +63,7 @@ def test_ellipse_inverse_tangent_coordinate():
 
 def test_ellipse_valid_region_matches_monotone_tangent_coordinate():
     e = df.ellipse(2.0, 1.0)
-    # v along p = (2 cos phi, sin phi) is monotone for |phi| < 35.26° (SPEC §1.2)
+    # v along p = (2 cos phi, sin phi) is monotone for |phi| < 35.26° (docs/spec.md §1.2)
     assert bool(e.valid(e.point(np.deg2rad(35.0))))
     assert not bool(e.valid(e.point(np.deg2rad(35.6))))
     assert not bool(e.valid(Vec2(-1.0, 0.0)))

@@ -10,8 +10,10 @@ import jax
 import numpy as np
 import pytest
 
-from diffforce import _io, config, metrics, sweep
-from diffforce.config import ConfigError
+from diffforce import _io, plots
+from diffforce.analysis import metrics
+from diffforce.studies import config, evaluation, sweep, sweep_run
+from diffforce.studies.config import ConfigError
 
 SHORT = """
 scenario = "stiffness_slanted"
@@ -36,7 +38,7 @@ def short_sweep(duration=1.0, chunk=5, **changes):
 def evaluate_all(s) -> dict[str, np.ndarray]:
     """All rows of a sweep, chunk by chunk, without files."""
     chunks = []
-    sweep.run_chunks(s, on_chunk=lambda lo, columns: chunks.append(columns), progress=False)
+    evaluation.run_chunks(s, on_chunk=lambda lo, columns: chunks.append(columns), progress=False)
     return {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
 
 
@@ -183,7 +185,7 @@ def test_two_processes_through_jax_distributed_give_the_same_rows(tmp_path):
 
 def test_a_killed_sweep_resumes_where_it_stopped(tmp_path, monkeypatch):
     cfg = short_sweep(chunk=4)
-    sweep.run(cfg, tmp_path / "whole", progress=False)
+    sweep_run.run(cfg, tmp_path / "whole", progress=False)
 
     real_write, chunks = _io.atomic_write_bytes, []
 
@@ -196,42 +198,42 @@ def test_a_killed_sweep_resumes_where_it_stopped(tmp_path, monkeypatch):
 
     monkeypatch.setattr(_io, "atomic_write_bytes", dying_write)
     with pytest.raises(KeyboardInterrupt):
-        sweep.run(cfg, tmp_path / "killed", progress=False)
+        sweep_run.run(cfg, tmp_path / "killed", progress=False)
     monkeypatch.setattr(_io, "atomic_write_bytes", real_write)
     killed_csv = tmp_path / "killed" / "sweep.csv"
     with open(killed_csv, "ab") as f:
         f.write(b"8,300,2.0,0.1")  # and sweep.csv ends in a torn line
     with pytest.raises(ValueError, match="--resume"):
-        sweep.run(cfg, tmp_path / "killed", progress=False)
-    summary = sweep.run(cfg, tmp_path / "killed", resume=True, progress=False)
+        sweep_run.run(cfg, tmp_path / "killed", progress=False)
+    summary = sweep_run.run(cfg, tmp_path / "killed", resume=True, progress=False)
     assert summary["resumed_at_row"] == 8 and summary["evaluated_rows"] == 4
     assert killed_csv.read_bytes() == (tmp_path / "whole" / "sweep.csv").read_bytes()
     assert summary["unstable_rows"] == 0 and summary["complete"]
 
     other = cfg | {"axes": {**cfg["axes"], "kv": [15.0, 41.0]}}
     with pytest.raises(ValueError, match="another config"):
-        sweep.run(other, tmp_path / "killed", resume=True, progress=False)
+        sweep_run.run(other, tmp_path / "killed", resume=True, progress=False)
 
 
 def test_a_resumed_sweep_refuses_a_damaged_folder(tmp_path):
     cfg = short_sweep(chunk=4)
-    sweep.run(cfg, tmp_path, progress=False)
+    sweep_run.run(cfg, tmp_path, progress=False)
     first = sorted((tmp_path / "chunks").iterdir())[0]
     first.write_bytes(b"not parquet")
     with pytest.raises(ValueError, match="unreadable chunk"):
-        sweep.run(cfg, tmp_path, resume=True, progress=False)
+        sweep_run.run(cfg, tmp_path, resume=True, progress=False)
     first.unlink()
     with pytest.raises(ValueError, match="starts at row 4"):
-        sweep.run(cfg, tmp_path, resume=True, progress=False)
+        sweep_run.run(cfg, tmp_path, resume=True, progress=False)
     (tmp_path / "sweep.json").unlink()
     with pytest.raises(ValueError, match="no sweep.json"):
-        sweep.run(cfg, tmp_path, resume=True, progress=False)
+        sweep_run.run(cfg, tmp_path, resume=True, progress=False)
 
 
 def test_float32_rows_are_close_to_float64_and_the_difference_is_reported(tmp_path):
     cfg = short_sweep(chunk=12)
-    summary = sweep.run(cfg | {"dtype": "float32"}, tmp_path / "f32", progress=False)
-    sweep.run(cfg, tmp_path / "f64", progress=False)
+    summary = sweep_run.run(cfg | {"dtype": "float32"}, tmp_path / "f32", progress=False)
+    sweep_run.run(cfg, tmp_path / "f64", progress=False)
     f32, f64 = (_io.read_csv(tmp_path / d / "sweep.csv") for d in ("f32", "f64"))
     for k in ("force_final", "force_peak", "position_final", "force_ise"):
         np.testing.assert_allclose(f32[k], f64[k], rtol=2e-2, err_msg=k)  # float32: ~1e-3, peaks ~1e-2
@@ -264,10 +266,13 @@ def test_a_random_sweep_runs_and_draws_its_scatter_figure(tmp_path):
         metric = "force_peak"
         file = "scatter.png"
     """)
-    summary = sweep.run(cfg, tmp_path, progress=False)
+    summary = sweep_run.run(cfg, tmp_path, progress=False)
     table = _io.read_csv(tmp_path / "sweep.csv")
     assert len(table["row"]) == 40 and summary["complete"]
     # kv = 8000 N s/m is far beyond RK4's stability at dt = 1 ms: those rows, and only those, diverge
     np.testing.assert_array_equal(table["stable"] == 0, table["kv"] == 8000.0)
     assert summary["unstable_rows"] == int(np.sum(table["kv"] == 8000.0)) > 0
+    assert not (tmp_path / "scatter.png").exists()  # computing draws nothing: the command or the user draws
+    s = sweep.sweep_from_config(cfg)
+    plots.plot_sweep(sweep_run.table(s, tmp_path, s.columns), s, s.figures[0], tmp_path / "scatter.png")
     assert (tmp_path / "scatter.png").stat().st_size > 10_000

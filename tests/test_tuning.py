@@ -8,8 +8,9 @@ import pytest
 from jax.test_util import check_grads
 
 import diffforce as df
-from diffforce import config, losses, optimize, tuning
-import reference_ode as ref
+from diffforce.analysis import losses
+from diffforce.studies import config, optimize, tuning
+import oracle as ref
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
 CANONICAL = ROOT / "tuning" / "hybrid_slanted_robust.toml"
@@ -45,7 +46,7 @@ def test_ellipse_axes_gradient_matches_central_differences():
 
 
 def canonical_loss_numpy(gains, k_e):
-    """SPEC §5 recomputed with the independent NumPy model: ZOH, one RK4 step per 1 ms period."""
+    """docs/spec.md §5 recomputed with the independent NumPy model: ZOH, one RK4 step per 1 ms period."""
     system = ref.System("plane", "hybrid", gains, ref.sine(1.0), ref.rise, k_e=k_e, k_e_model=1000.0)
     q = np.array([(3 / np.sqrt(2)) / np.sqrt(2), -(3 / np.sqrt(2)) / np.sqrt(2)])
     y, dt, total = np.concatenate([q, np.zeros(2)]), 1e-3, 0.0
@@ -62,15 +63,15 @@ def canonical_loss_numpy(gains, k_e):
 
 
 def test_canonical_loss_is_spec_value_and_independent_recomputation():
-    task, _ = tuning.task_from_config(config.load(CANONICAL))
+    task, _ = tuning.task_and_settings(config.load(CANONICAL))
     J = float(task.loss(jnp.log(jnp.full(4, 10.0))))
-    assert abs(J - 9.7752) < 5e-5  # SPEC §5: J = 9.7752 at the book gains
+    assert abs(J - 9.7752) < 5e-5  # docs/spec.md §5: J = 9.7752 at the book gains
     independent = np.mean([canonical_loss_numpy([10.0] * 4, k) for k in (500.0, 1000.0, 2000.0)])
     np.testing.assert_allclose(J, independent, rtol=1e-9)
 
 
 def test_canonical_gradient_matches_central_differences():
-    task, _ = tuning.task_from_config(config.load(CANONICAL))
+    task, _ = tuning.task_and_settings(config.load(CANONICAL))
     theta = jnp.log(jnp.array([30.0, 20.0, 50.0, 8.0]))
     value, grad = jax.jit(tuning.value_and_grad_forward(task.loss))(theta)
     f = jax.jit(task.loss)
@@ -132,7 +133,7 @@ def test_a_run_killed_at_any_evaluation_resumes_to_the_same_result(tmp_path, mon
     assert whole["final"]["loss"] < whole["initial"]["loss"]
     trials = [h["evaluation"] for h in whole["history"] if not h["accepted"]]  # mid-line-search points
     for kill_at in sorted({3, 4, *trials[:1]}):  # the process dies during evaluation kill_at, between checkpoints or on one
-        real_tell, calls = type(tuning._optimizer(tuning.task_from_config(cfg)[1], 0, 1)).tell, []
+        real_tell, calls = type(tuning._optimizer(tuning.task_and_settings(cfg)[1], 0, 1)).tell, []
 
         def dying_tell(self, state, value, grad):
             calls.append(1)
@@ -140,7 +141,7 @@ def test_a_run_killed_at_any_evaluation_resumes_to_the_same_result(tmp_path, mon
                 raise KeyboardInterrupt
             return real_tell(self, state, value, grad)
 
-        monkeypatch.setattr(type(tuning._optimizer(tuning.task_from_config(cfg)[1], 0, 1)), "tell", dying_tell)
+        monkeypatch.setattr(type(tuning._optimizer(tuning.task_and_settings(cfg)[1], 0, 1)), "tell", dying_tell)
         with pytest.raises(KeyboardInterrupt):
             tuning.tune(cfg, tmp_path / f"killed{kill_at}", progress=False)
         monkeypatch.undo()
@@ -204,14 +205,14 @@ def test_tuner_settings_are_checked(tmp_path, change, message):
     cfg = small_cfg(tmp_path, "lbfgs")
     cfg["tune"].update(change)
     with pytest.raises(config.ConfigError, match=message):
-        tuning.task_from_config(cfg)
+        tuning.task_and_settings(cfg)
 
 
 def test_the_canonical_task_reaches_its_target_in_few_counted_evaluations(tmp_path):
     result = tuning.tune(config.load(CANONICAL), tmp_path, progress=False)
     first_hit = next(h["evaluation"] for h in result["history"] if h["loss"] <= 0.03)
     assert first_hit <= 20 and result["counts"]["value_and_grad_reverse"] == result["evaluations"] <= 60
-    assert result["final"]["loss"] < 0.0284 and result["stopped"] == "converged"  # SPEC §5: best known ≈ 0.0283
+    assert result["final"]["loss"] < 0.0284 and result["stopped"] == "converged"  # docs/spec.md §5: best known ≈ 0.0283
 
 
 # Known minima, every optimiser path (as optax tests its optimisers): the projected L-BFGS, and the
@@ -274,27 +275,27 @@ def test_malformed_config_names_the_key(tmp_path, change, message):
     cfg = small_cfg(tmp_path)
     cfg[change[0]] = change[1]
     with pytest.raises(config.ConfigError, match=message):
-        tuning.task_from_config(cfg)
+        tuning.task_and_settings(cfg)
 
 
 def test_malformed_nested_keys(tmp_path):
     cfg = small_cfg(tmp_path)
     cfg["tune"]["gains"] = ["kp"]
     with pytest.raises(config.ConfigError, match=r"\[tune\]: gain 'kp' in key 'gains' is not one of kTp"):
-        tuning.task_from_config(cfg)
+        tuning.task_and_settings(cfg)
     cfg = small_cfg(tmp_path)
     cfg["loss"]["terms"][0]["kind"] = "ise2"
     with pytest.raises(config.ConfigError, match=r"key loss.terms\[0\].kind = 'ise2': Invalid value 'ise2'; allowed: ise, iae"):
-        tuning.task_from_config(cfg)
+        tuning.task_and_settings(cfg)
     cfg = small_cfg(tmp_path)
     cfg["batch"]["k_e"] = [1.0, "x"]
     with pytest.raises(config.ConfigError, match=r"key batch.k_e\[1\] = 'x': Expected `float`, got `str`"):
-        tuning.task_from_config(cfg)
+        tuning.task_and_settings(cfg)
     with pytest.raises(config.ConfigError, match="does not exist"):
         config.load(tmp_path / "missing.toml")
 
 
 @pytest.mark.parametrize("path", sorted((ROOT / "tuning").glob("*.toml")), ids=lambda p: p.name)
 def test_every_shipped_config_parses(path):
-    task, settings = tuning.task_from_config(config.load(path))
+    task, settings = tuning.task_and_settings(config.load(path))
     assert task.n_plants >= 1 and settings["steps"] >= 1

@@ -1,4 +1,4 @@
-"""Every bad input of SPEC §9 gets an error naming the parameter, its value and what is allowed."""
+"""Every bad input of docs/spec.md §9 gets an error naming the parameter, its value and what is allowed."""
 import math
 
 import jax.numpy as jnp
@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 import diffforce as df
+from diffforce.physics.vec import Vec2
+from diffforce.simulation.scenario import steps_for
 from diffforce import cli
 
 
@@ -45,7 +47,7 @@ def test_bad_dt(dt):
 @pytest.mark.parametrize("duration,dt", [(0.0, 1e-3), (-1.0, 1e-3), (1.0005, 1e-3)])
 def test_bad_horizon(duration, dt):
     with pytest.raises(ValueError, match="duration="):
-        df.scenarios.steps_for(duration, dt)
+        steps_for(duration, dt)
 
 
 def test_bad_steps():
@@ -90,7 +92,7 @@ def test_singular_jacobian_for_hybrid():
     # A model surface whose tangent coordinate is degenerate at q0: a plane with its tangent scaled
     # to zero makes J singular.
     scn = base("hybrid_slanted")
-    bad = scn.model.surface._replace(tangent=df.Vec2(jnp.asarray(0.0), jnp.asarray(0.0)))
+    bad = scn.model.surface._replace(tangent=Vec2(jnp.asarray(0.0), jnp.asarray(0.0)))
     with pytest.raises(ValueError, match="the task Jacobian is singular"):
         df.simulate(scn.replace(model=scn.model._replace(surface=bad)))
 

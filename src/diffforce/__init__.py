@@ -1,20 +1,50 @@
-"""diffforce: a differentiable simulator of robot force control (Lewis, Dawson & Abdallah, ch. 9)."""
-from . import _xla
+"""diffforce: a differentiable simulator of robot force control (Lewis, Dawson & Abdallah, ch. 9).
+
+The data flow, and where each step lives:
+
+    physics/     the arm, the surfaces and the spring environment (the plant)
+    control/     desired signals and the control laws of Tables 9.2.1 and 9.3.1
+    simulation/  the Scenario (plant + controller + reference), its parameters by name, its
+                 validation, and the lax.scan rollout
+    analysis/    what a rollout is scored by: metrics, losses, linear stability
+    studies/     many rollouts: tuning, sweeps, settling curves, their configs and storage
+    plots        figures, drawn from results
+    cli/         the `diffforce` command
+
+The public API below serves the three uses: auto-tuning (`tune`, `Task`, `losses`), vmapped
+studies (`vary`, `metrics`, `jax.vmap`, `sweep`) and sensitivities (`settling_curve`, `stability`).
+Importing diffforce does not switch on float64 or change devices: call `configure()` for that.
+"""
+from diffforce import _xla
 
 _xla.configure()  # before anything starts JAX's backend: every rollout loop becomes one kernel
 
-from .contact import Contact, contact_force, environment
-from .controllers import HybridGains, Model, StiffnessGains, torque
-from .reference import Reference, Signal, signal
-from .robot import Arm, arm
-from .rollouts import Reducer, accelerations, rollout, simulate
-from .scenarios import SCENARIOS, Plant, Scenario, check, get_param, parameter_names, scenario, with_params
-from .vec import Vec2
-from .surfaces import Ellipse, Plane, ellipse, jacobian, jdot_qdot, plane, wall
+from diffforce.analysis import losses, metrics, stability  # noqa: E402
+from diffforce.control.controllers import HybridGains, Model, StiffnessGains  # noqa: E402
+from diffforce.control.signals import Reference, Signal, signal  # noqa: E402
+from diffforce.physics.arms import Arm, arm  # noqa: E402
+from diffforce.physics.contact import Contact, environment  # noqa: E402
+from diffforce.physics.surfaces import Ellipse, Plane, ellipse, plane, wall  # noqa: E402
+from diffforce.runtime import configure  # noqa: E402
+from diffforce.simulation.library import SCENARIOS, scenario  # noqa: E402
+from diffforce.simulation.parameters import get_param, parameter_names, vary, with_knots, with_params  # noqa: E402
+from diffforce.simulation.rollout import Reducer, combine, rollout, simulate  # noqa: E402
+from diffforce.simulation.scenario import Plant, Scenario  # noqa: E402
+from diffforce.simulation.validation import check, valid  # noqa: E402
+from diffforce.studies.settling import settling_curve  # noqa: E402
+from diffforce.studies.sweep_run import run as sweep  # noqa: E402
+from diffforce.studies.task import Task  # noqa: E402
+from diffforce.studies.tuning import tune  # noqa: E402
 
 __all__ = [
-    "Arm", "Contact", "Ellipse", "HybridGains", "Model", "Plane", "Plant", "Reducer", "Reference",
-    "SCENARIOS", "Scenario", "Signal", "StiffnessGains", "Vec2", "accelerations", "arm", "check", "environment",
-    "contact_force", "ellipse", "get_param", "jacobian", "jdot_qdot", "parameter_names", "plane",
-    "rollout", "scenario", "signal", "simulate", "torque", "wall", "with_params",
+    # building blocks
+    "Arm", "Contact", "Ellipse", "HybridGains", "Model", "Plane", "Plant", "Reference", "Signal", "StiffnessGains",
+    "arm", "ellipse", "environment", "plane", "signal", "wall",
+    # scenarios and rollouts
+    "SCENARIOS", "Scenario", "Reducer", "check", "combine", "get_param", "parameter_names", "rollout", "scenario",
+    "simulate", "valid", "vary", "with_knots", "with_params",
+    # scoring and studies
+    "Task", "losses", "metrics", "settling_curve", "stability", "sweep", "tune",
+    # process settings
+    "configure",
 ]

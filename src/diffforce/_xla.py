@@ -63,7 +63,7 @@ def missing(options: dict[str, str | None], flags: str | None = None) -> dict[st
     return {k: v for k, v in options.items() if k not in present}
 
 
-def _backend_started() -> bool:
+def backend_started() -> bool:
     import sys
     if "jax" not in sys.modules:
         return False
@@ -83,7 +83,7 @@ def configure(options: dict[str, str | None] = LOOP_OPTIONS) -> bool:
     todo = missing(options)
     if not todo:
         return True
-    if _backend_started():
+    if backend_started():
         if not _warned:
             _warned = True
             warnings.warn(

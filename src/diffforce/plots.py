@@ -1,4 +1,5 @@
-"""Figures: responses against time in the layout of the seed's Figs. 9.2.7 and 9.3.2."""
+"""Figures, drawn from results (trajectories, tuning results, curves, sweep tables): nothing here
+simulates. Responses against time follow the layout of the seed's Figs. 9.2.7 and 9.3.2."""
 import jax
 import matplotlib
 
@@ -7,9 +8,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
-def stamp(fig) -> None:
-    """Record the software that made the figure (SPEC §8: the JAX version with every figure)."""
-    fig.text(0.995, 0.005, f"diffforce · JAX {jax.__version__} · float64", ha="right", va="bottom", fontsize=6, color="0.5")
+def stamp(fig, dtype: str = "float64") -> None:
+    """Record the software and precision that made the figure (docs/spec.md §8)."""
+    fig.text(0.995, 0.005, f"diffforce · JAX {jax.__version__} · {dtype}", ha="right", va="bottom", fontsize=6, color="0.5")
 
 
 def response_axes(title: str):
@@ -34,11 +35,11 @@ def plot_traces(axes, traj, label: str, style: dict | None = None, desired: bool
         ax_f.plot(t, np.asarray(traj["f_d"]), "k--", lw=1, label="desired $f_d$")
 
 
-def save(fig, path) -> None:
+def save(fig, path, dtype: str = "float64") -> None:
     for ax in fig.axes:
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=8, loc="best")
-    stamp(fig)
+    stamp(fig, dtype)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -76,10 +77,9 @@ def plot_loss_history(history, task: str, path) -> None:
     save(fig, path)
 
 
-def plot_tuning_responses(task, initial_gains, final_gains, path) -> None:
-    """Responses before and after tuning, one panel pair per plant of the batch (three per row)."""
-    from .rollouts import rollout
-    before, after = (jax.jit(jax.vmap(rollout))(task.plants(g)) for g in (initial_gains, final_gains))
+def plot_tuning_responses(task, initial_gains, final_gains, before, after, path) -> None:
+    """Responses before and after tuning (`Task.trajectories` of the initial and final values), one
+    panel pair per plant of the batch (three per row)."""
     n = task.n_plants
     cols, rows = min(n, 3), -(-n // 3)
     fig, axes = plt.subplots(2 * rows, cols, figsize=(4.2 * cols, 2.9 * 2 * rows), sharex=True, squeeze=False)
@@ -119,12 +119,14 @@ def plot_tuning_responses(task, initial_gains, final_gains, path) -> None:
     save(fig, path)
 
 
-def plot_settling(curve, jump_after, scenario: str, channel: str, metric: str, k_e_model: float, path) -> None:
-    """t_s against k_e (log axis) with its derivative as the sensitivity dt_s/d ln k_e; jumps marked."""
+def plot_settling(curve, jump_after, scenario: str, channel: str, metric: str, k_e_model: float | None, path) -> None:
+    """t_s against k_e (log axis) with its derivative as the sensitivity dt_s/d ln k_e; jumps marked.
+    k_e_model: what the controller assumes, or None where its model follows each plant."""
     k, ts, ok = curve["k_e"], curve["t_s"], curve["settled"]
     fig, (ax, ax_d) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
     what = "settling time (2 % band)" if metric == "step" else "tracking-error settling time"
-    fig.suptitle(f"{scenario}: {channel} {what} against plant stiffness\n(controller assumes k_e = {k_e_model:g} N/m)", fontsize=10)
+    model = "controller knows each plant's k_e" if k_e_model is None else f"controller assumes k_e = {k_e_model:g} N/m"
+    fig.suptitle(f"{scenario}: {channel} {what} against plant stiffness\n({model})", fontsize=10)
     ax.semilogx(k[ok], ts[ok], "C0.-", ms=3, lw=1, label="$t_s$")
     if (~ok).any():
         ax.semilogx(k[~ok], np.full((~ok).sum(), np.nanmax(np.where(ok, ts, np.nan)) if ok.any() else 0), "rx", label="never settles")
@@ -180,19 +182,19 @@ def _edges(v: np.ndarray, log: bool) -> np.ndarray:
 SCATTER_POINTS = 50_000  # points drawn per panel of a random sweep
 
 
-def plot_sweep(table: dict, sweep, spec: dict, path) -> None:
-    """One figure of a sweep: heatmaps (grid) or scatter plots (random samples) of spec['metric']
-    over spec['x'] × spec['y'], one panel per value of spec['facet']; cells that diverged are
+def plot_sweep(table: dict, sweep, figure: dict, path) -> None:
+    """One figure of a sweep: heatmaps (grid) or scatter plots (random samples) of figure['metric']
+    over figure['x'] × figure['y'], one panel per value of figure['facet']; cells that diverged are
     hatched red. For settling times, responses still outside the band after 95 % of the horizon
     are grey: with the band around the last sample they settle by definition at the very end."""
     from matplotlib.colors import LogNorm, Normalize
     from matplotlib.patches import Patch
 
-    x, y, metric, facet = spec["x"], spec["y"], spec["metric"], spec.get("facet")
+    x, y, metric, facet = figure["x"], figure["y"], figure["metric"], figure.get("facet")
     sampled, boundary_drawn = "", False
     keep = np.ones(len(table["row"]), bool)
     axes = {a.name: a for a in sweep.axes}
-    for name, value in spec["at"].items():  # the nearest value the sweep has
+    for name, value in figure["at"].items():  # the nearest value the sweep has
         have = np.unique(table[name])
         keep &= table[name] == have[np.argmin(np.abs(have - value))]
     facet_values = np.unique(table[facet][keep]) if facet else [None]
@@ -202,7 +204,7 @@ def plot_sweep(table: dict, sweep, spec: dict, path) -> None:
     if metric.endswith("_time"):  # times below one sample period show as "at once" (0: never left the band)
         shown = np.maximum(shown, float(sweep.base.dt))
     finite = shown[keep][np.isfinite(shown[keep])]
-    log_color = spec.get("log_color", bool(finite.size and finite.min() > 0 and finite.max() > 20 * finite.min()))
+    log_color = figure.get("log_color", bool(finite.size and finite.min() > 0 and finite.max() > 20 * finite.min()))
     if finite.size == 0:
         norm = Normalize(0, 1)
     elif log_color:
@@ -274,8 +276,8 @@ def plot_sweep(table: dict, sweep, spec: dict, path) -> None:
             ax.set_xlabel(PARAMETER_LABELS.get(x, x))
     for ax in grid.flat[n:]:
         ax.set_visible(False)
-    fixed = ", ".join(f"{k} = {v:g}" for k, v in spec["at"].items())
-    title = spec.get("title") or f"{sweep.base.name}: {metric_label(metric)}"
+    fixed = ", ".join(f"{k} = {v:g}" for k, v in figure["at"].items())
+    title = figure.get("title") or f"{sweep.base.name}: {metric_label(metric)}"
     fig.suptitle(title + (f" ({fixed})" if fixed else "") + sampled, fontsize=11)
     fig.tight_layout(rect=(0, 0.06, 1 - 1.6 / width, 1))  # room for the colour bar and its label
     cax = fig.add_axes((1 - 1.45 / width, 0.15, 0.12 / width, 0.7))
@@ -292,7 +294,7 @@ def plot_sweep(table: dict, sweep, spec: dict, path) -> None:
         from matplotlib.lines import Line2D
         handles.append(Line2D([], [], color="magenta", lw=1.4, label="linear stability boundary (in contact)"))
     fig.legend(handles=handles, loc="lower left", ncol=3, fontsize=7.5, frameon=False, bbox_to_anchor=(0.0, 0.015))
-    stamp(fig)
+    stamp(fig, sweep.dtype)
     fig.savefig(path, dpi=130)
     plt.close(fig)
 

@@ -11,7 +11,9 @@ from typing import Annotated, Literal, Union
 import msgspec
 from msgspec import Meta, Struct
 
-from .scenarios import CONTROL_TIMINGS, INTEGRATORS, SCENARIOS
+from diffforce.simulation.library import SCENARIOS
+from diffforce.simulation.parameters import MODEL_RULES
+from diffforce.simulation.scenario import CONTROL_TIMINGS, INTEGRATORS
 
 Positive = Annotated[float, Meta(gt=0)]
 NonNegative = Annotated[float, Meta(ge=0)]
@@ -52,6 +54,8 @@ class Base(Table, kw_only=True):
     spring: Literal["one_sided", "two_sided"] = "one_sided"
     knots: KnotsTable = msgspec.field(default_factory=KnotsTable)
     set: dict[str, float] = {}
+    # what the controller's model does while [batch] or [axes] vary the plant (parameters.vary)
+    model: Literal[MODEL_RULES] = "fixed"  # type: ignore[valid-type]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -187,7 +191,7 @@ class SweepConfig(Base, kw_only=True):
 
 def decode(cfg: dict, kind: type):
     """The config as `kind`; ConfigError naming the key path, the value found there and the rule."""
-    from .config import ConfigError
+    from diffforce.studies.config import ConfigError
     try:
         return msgspec.convert(cfg, kind)
     except msgspec.ValidationError as err:

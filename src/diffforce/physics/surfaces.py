@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from .vec import Vec2
+from diffforce.physics.vec import Vec2
 
 # Newton iterations that invert v along the ellipse; converges to machine precision from the
 # small-angle guess well inside the valid region (|phi| <= 30 deg).

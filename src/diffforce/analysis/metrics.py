@@ -1,4 +1,4 @@
-"""Step-response and tracking metrics (SPEC §6) as streaming reducers.
+"""Step-response and tracking metrics (docs/spec.md §6) as streaming reducers.
 
 The same reducer runs inside the rollout's scan (no per-step storage) or over a stored trajectory
 (`of_trajectory`), so there is one implementation of each definition.
@@ -7,7 +7,7 @@ Settling time is the last entry into the band |y - y_final| <= threshold·|y_fin
 interpolated between samples; it is inf (with settled = False) when the response ends outside the
 band, and 0 when it never leaves it. Because the interpolated crossing is an explicit function of
 the two samples around it, `jax.grad` / `jax.jacfwd` of it is the implicit-function derivative
-dt_s/dθ = -(∂g/∂θ)/(∂g/∂t) of SPEC §6 with g the linear interpolant of |y - y_final| - band.
+dt_s/dθ = -(∂g/∂θ)/(∂g/∂t) of docs/spec.md §6 with g the linear interpolant of |y - y_final| - band.
 It jumps where an oscillation peak touches the band edge: `jump_margin` is the distance, as a
 fraction of the band, of the nearest such peak (the excursion before the last entry, or the largest
 peak after it); the derivative holds only while it stays away from 0.
@@ -19,8 +19,8 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from .rollouts import Reducer, Sample, rollout
-from .scenarios import Scenario
+from diffforce.simulation.rollout import Reducer, Sample, combine, rollout
+from diffforce.simulation.scenario import Scenario
 
 # channel -> (sample key of the response, sample key of its reference)
 CHANNELS = {"position": ("v", "v_d"), "force": ("f_n", "f_d")}
@@ -62,7 +62,7 @@ def _crossing_update(c: Crossing, t, g) -> Crossing:
     )
 
 
-class StepSpec(NamedTuple):
+class Bands(NamedTuple):
     """What the step metrics are measured against (arrays, so they may be traced)."""
 
     target: Array  # y_final [unit of the channel]
@@ -90,7 +90,7 @@ class _Acc(NamedTuple):
     bounded: Array
 
 
-def step_metrics(channel: str, spec: StepSpec) -> Reducer:
+def step_metrics(channel: str, bands: "Bands") -> Reducer:
     """Reducer of the step and tracking metrics of one channel ("position" or "force")."""
     if channel not in CHANNELS:
         raise ValueError(f"channel={channel!r} is not one of {tuple(CHANNELS)}")
@@ -98,10 +98,10 @@ def step_metrics(channel: str, spec: StepSpec) -> Reducer:
 
     def parts(acc_y0, s: Sample):
         y, e = s[key], s[ref_key] - s[key]
-        step = spec.target - acc_y0
-        band = spec.threshold * jnp.abs(step)
+        step = bands.target - acc_y0
+        band = bands.threshold * jnp.abs(step)
         safe_step = jnp.where(step == 0, 1.0, step)
-        return y, e, jnp.abs(y - spec.target) - band, jnp.abs(e) - spec.tolerance, (y - acc_y0) / safe_step
+        return y, e, jnp.abs(y - bands.target) - band, jnp.abs(e) - bands.tolerance, (y - acc_y0) / safe_step
 
     def init(s0: Sample) -> _Acc:
         y0 = s0[key]
@@ -135,8 +135,8 @@ def step_metrics(channel: str, spec: StepSpec) -> Reducer:
 
     def finalize(acc: _Acc) -> dict[str, Array]:
         band = acc.band_crossing
-        step = jnp.abs(spec.target - acc.y0)
-        safe_band = jnp.where(step == 0, 1.0, spec.threshold * step)
+        step = jnp.abs(bands.target - acc.y0)
+        safe_band = jnp.where(step == 0, 1.0, bands.threshold * step)
         return {
             "settling_time": band.t_entry,
             "settled": jnp.isfinite(band.t_entry),
@@ -158,9 +158,11 @@ def step_metrics(channel: str, spec: StepSpec) -> Reducer:
     return Reducer(init, update, finalize)
 
 
-def spec(target, threshold=0.02, tolerance=0.01, like=None) -> StepSpec:
+def bands(target, threshold=0.02, tolerance=0.01, like=None) -> Bands:
+    """Bands around y_final = target: threshold·|y_final - y_0| (settling) and tolerance (tracking
+    error), as arrays of like's dtype."""
     dtype = None if like is None else jnp.result_type(like)
-    return StepSpec(*(jnp.asarray(v, dtype) for v in (target, threshold, tolerance)))
+    return Bands(*(jnp.asarray(v, dtype) for v in (target, threshold, tolerance)))
 
 
 def of_trajectory(traj: dict[str, Array], reducer: Reducer):
@@ -181,7 +183,7 @@ def trajectory_metrics(traj, channel: str, target=None, threshold=0.02, toleranc
     """Metrics of a stored trajectory; y_final is the last sample unless target is given."""
     key = CHANNELS[channel][0]
     target = traj[key][-1] if target is None else target
-    return of_trajectory(traj, step_metrics(channel, spec(target, threshold, tolerance, traj[key])))
+    return of_trajectory(traj, step_metrics(channel, bands(target, threshold, tolerance, traj[key])))
 
 
 def final_value(channel: str) -> Reducer:
@@ -190,15 +192,23 @@ def final_value(channel: str) -> Reducer:
     return Reducer(lambda s0: s0[key], lambda acc, s, w: s[key], lambda acc: acc)
 
 
+def final_values(scn: Scenario, channels) -> dict[str, Array]:
+    """{channel: y(T)}, the last sample of each channel, from one rollout: what a band "around the
+    last sample" (docs/spec.md §6) needs before the rollout that measures against it, so such
+    metrics cost two passes. Empty channels cost nothing."""
+    channels = tuple(dict.fromkeys(channels))
+    return rollout(scn, combine(**{c: final_value(c) for c in channels})) if channels else {}
+
+
 def response_metrics(scn: Scenario, channel: str, target=None, threshold=0.02, tolerance=0.01):
     """Metrics computed inside the scan; pure and jittable.
 
-    With target None, y_final is the last sample: a first rollout finds it (SPEC §6), and its
-    dependence on the parameters is kept, so derivatives account for the moving band.
+    With target None, y_final is the last sample (`final_values`), and its dependence on the
+    parameters is kept, so derivatives account for the moving band.
     """
     if target is None:
-        target = rollout(scn, final_value(channel))
-    return rollout(scn, step_metrics(channel, spec(target, threshold, tolerance, scn.q0)))
+        target = final_values(scn, (channel,))[channel]
+    return rollout(scn, step_metrics(channel, bands(target, threshold, tolerance, scn.q0)))
 
 
 def smooth_settling(channel: str, target, threshold=0.02, sharpness=20.0) -> Reducer:
@@ -230,5 +240,5 @@ def smooth_settling_time(scn: Scenario, channel: str, target=None, threshold=0.0
     """The smooth settling surrogate (`smooth_settling`) of a scenario; y_final from a first
     rollout when target is None."""
     if target is None:
-        target = rollout(scn, final_value(channel))
+        target = final_values(scn, (channel,))[channel]
     return rollout(scn, smooth_settling(channel, target, threshold, sharpness))

@@ -12,11 +12,12 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from . import contact as contact_lib
-from . import controllers, robot, surfaces
-from .reference import knot_windows
-from .scenarios import Scenario, check, valid
-from .vec import Vec2
+from diffforce.control import controllers
+from diffforce.control.signals import knot_windows
+from diffforce.physics import arms, contact as contact_lib, surfaces
+from diffforce.physics.vec import Vec2
+from diffforce.simulation.scenario import Scenario
+from diffforce.simulation.validation import check, valid
 
 Sample = dict[str, Array]
 
@@ -44,7 +45,7 @@ def combine(**reducers: Reducer) -> Reducer:
 def inverse_mass(scn: Scenario) -> Vec2:
     """Diagonal of M⁻¹ [1/kg]. Computed once per rollout: a division by a traced value inside the
     time step splits XLA's fused kernel (measured 7× slower than multiplying by the reciprocal)."""
-    m = robot.mass_diagonal(scn.plant.arm)
+    m = arms.mass_diagonal(scn.plant.arm)
     return Vec2(1.0 / m[0], 1.0 / m[1])
 
 
@@ -58,7 +59,7 @@ def accelerations(scn: Scenario, q: Vec2, dq: Vec2, tau: Vec2, inv_mass: Vec2) -
 def _passive(scn: Scenario, q, dq, f) -> Vec2:
     """G + F(q̇) + Jᵀ f of the plant [N]."""
     arm = scn.plant.arm
-    return robot.gravity(arm) + robot.friction(arm, dq) + surfaces.transpose_apply(scn.plant.surface, q, f)
+    return arms.gravity(arm) + arms.friction(arm, dq) + surfaces.transpose_apply(scn.plant.surface, q, f)
 
 
 def controlled(scn: Scenario, t: Array, q: Vec2, dq: Vec2):
@@ -185,5 +186,5 @@ _trajectory = jax.jit(rollout)
 
 
 def simulate(scn: Scenario) -> dict[str, Array]:
-    """Validate the scenario (SPEC §9) and return its trajectory; compiled once per static setup."""
+    """Validate the scenario (docs/spec.md §9) and return its trajectory; compiled once per static setup."""
     return _trajectory(check(scn))

@@ -1,4 +1,4 @@
-"""Stability of the closed loop (SPEC §11): equilibria, linearisations, poles and their derivatives.
+"""Stability of the closed loop (docs/spec.md §11): equilibria, linearisations, poles and their derivatives.
 
 The references are held at constant values (their values at the end of the horizon by default),
 so a tracking scenario has an equilibrium; outputs say so. One-sided contact is piecewise smooth:
@@ -18,11 +18,13 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from . import _io, controllers, surfaces
-from .reference import Reference, signal
-from .rollouts import advance, controlled, inverse_mass, vector_field
-from .scenarios import Scenario, check_plants, get_param, with_params
-from .vec import Vec2
+from diffforce.control import controllers
+from diffforce.control.signals import Reference, signal
+from diffforce.physics import surfaces
+from diffforce.physics.vec import Vec2
+from diffforce.simulation.parameters import vary
+from diffforce.simulation.rollout import advance, controlled, inverse_mass, vector_field
+from diffforce.simulation.scenario import Scenario
 
 NEWTON_STEPS = 30
 
@@ -106,7 +108,7 @@ def poles(scn: Scenario) -> Array:
 
 
 def margin(scn: Scenario, eigenvalues: Array | None = None) -> dict[str, Array]:
-    """The dominant pole and the stability margin (SPEC §11).
+    """The dominant pole and the stability margin (docs/spec.md §11).
 
     continuous: spectral_abscissa = max Re λ (< 0 is stable); sampled: spectral_radius = max |λ|
     (< 1 is stable). Natural frequency and damping ratio of the dominant pole, for sampled control
@@ -126,15 +128,18 @@ def margin(scn: Scenario, eigenvalues: Array | None = None) -> dict[str, Array]:
 
 
 # ---------------------------------------------------------------------------------------------
-# The command: poles and margins over a range of plant stiffness
+# Poles and margins over a range of plant stiffness
 
-def stability_curve(scn: Scenario, k_e) -> dict:
-    """Poles, margin, dominant pole and the margin's derivatives d/dk_e for each plant k_e, the
-    controller keeping its own k_e."""
-    model_k_e = get_param(scn, "k_e_model")
+def stability_curve(scn: Scenario, k_e, model: str = "fixed") -> dict:
+    """Poles, margin, dominant pole and the margin's derivatives d/dk_e for each plant k_e [N/m],
+    varied by the rule of `vary` (model "fixed": the controller keeps its own k_e).
 
+    Returns (n,) arrays "k_e", the margin ("spectral_abscissa" [1/s] for continuous control,
+    "spectral_radius" for sampled), "damping_ratio", "natural_frequency" [rad/s], each with its
+    derivative "d_<name>_dke", "poles" (n, n_states) complex, and "boundaries" (`boundaries`).
+    """
     def at(ke):
-        s = with_params(scn, k_e=ke, k_e_model=model_k_e)
+        s = vary(scn, {"k_e": ke}, model)
         m = margin(s)
         return m, poles(s)
 
@@ -143,8 +148,10 @@ def stability_curve(scn: Scenario, k_e) -> dict:
         return m, {f"d_{k}_dke": v for k, v in dm.items()}, lam
 
     m, dm, lam = jax.jit(jax.vmap(with_derivative))(jnp.asarray(k_e, float))
-    return {"k_e": np.asarray(k_e, float), **{k: np.asarray(v) for k, v in m.items()},
-            **{k: np.asarray(v) for k, v in dm.items()}, "poles": np.asarray(lam)}
+    curve = {"k_e": np.asarray(k_e, float), **{k: np.asarray(v) for k, v in m.items()},
+             **{k: np.asarray(v) for k, v in dm.items()}, "poles": np.asarray(lam)}
+    curve["boundaries"] = boundaries(curve)
+    return curve
 
 
 def boundaries(curve: dict) -> list[float]:
@@ -158,20 +165,10 @@ def boundaries(curve: dict) -> list[float]:
     return out
 
 
-def run(scn: Scenario, k_e, out) -> dict:
-    """diffforce stability: poles.csv, stability.csv and the two figures in out; returns the curve."""
-    from . import plots  # matplotlib only when figures are drawn
-    check_plants(scn, k_e)  # every plant through the same checks as `simulate`, before any work
-    out = _io.output_folder(out)
-    curve = stability_curve(scn, k_e)
+def tables(curve: dict) -> tuple[dict, dict]:
+    """(poles: one row per pole and k_e, margins: one row per k_e) of a stability curve, as columns."""
     lam = curve["poles"]
-    _io.write_csv(out / "poles.csv", {"k_e": np.repeat(curve["k_e"], lam.shape[1]), "re": lam.real.ravel(),
-                                      "im": lam.imag.ravel()})
+    poles_table = {"k_e": np.repeat(curve["k_e"], lam.shape[1]), "re": lam.real.ravel(), "im": lam.imag.ravel()}
     key = "spectral_radius" if "spectral_radius" in curve else "spectral_abscissa"
     names = [key, "damping_ratio", "natural_frequency"]
-    _io.write_csv(out / "stability.csv", {"k_e": curve["k_e"], **{n: curve[n] for n in names},
-                                          **{f"d_{n}_dke": curve[f"d_{n}_dke"] for n in names}})
-    curve["boundaries"] = boundaries(curve)
-    plots.plot_poles(curve, scn, out / "stability_poles.png")
-    plots.plot_margin(curve, scn, out / "stability_margin.png")
-    return curve
+    return poles_table, {"k_e": curve["k_e"], **{n: curve[n] for n in names}, **{f"d_{n}_dke": curve[f"d_{n}_dke"] for n in names}}

@@ -5,19 +5,18 @@ controller believes about the arm, the surface and k_e, set apart from the plant
 """
 from typing import NamedTuple
 
-import jax.numpy as jnp
 from jax import Array
 
-from . import robot, surfaces
-from .reference import Reference
-from .surfaces import Surface
-from .vec import Vec2
+from diffforce.control.signals import Reference
+from diffforce.physics import arms, surfaces
+from diffforce.physics.surfaces import Surface
+from diffforce.physics.vec import Vec2
 
 
 class Model(NamedTuple):
     """The controller's model of the world (defaults to the plant's true values)."""
 
-    arm: robot.Arm
+    arm: arms.Arm
     surface: Surface
     k_e: Array  # assumed environment stiffness [N/m]
 
@@ -61,7 +60,7 @@ def stiffness_torque(gains: StiffnessGains, model: Model, ref: Reference, t, q, 
     u_e = model.surface.normal_coordinate_at(v_d)
     # K_p (x_d - x) with u_d = u_e + f_d/kp, written without dividing by kp inside the time step.
     w = Vec2(gains.kp * (u_e - x[0]) + f_d, gains.kp * (v_d - x[1])) - gains.kv * dx
-    tau = surfaces.transpose_apply(model.surface, q, w) + robot.gravity(model.arm) + robot.friction(model.arm, dq)
+    tau = surfaces.transpose_apply(model.surface, q, w) + arms.gravity(model.arm) + arms.friction(model.arm, dq)
     return tau, {"v_d": v_d, "f_d": f_d, "u_d": u_e + f_d / gains.kp}
 
 
@@ -81,9 +80,9 @@ def hybrid_torque(gains: HybridGains, model: Model, ref: Reference, t, q, dq, f)
     J = surfaces.jacobian(model.surface, q)
     qdd = solve2(J, a - surfaces.jdot_qdot(model.surface, q, dq))
     tau = (
-        robot.mass_diagonal(model.arm) * qdd
-        + robot.gravity(model.arm)
-        + robot.friction(model.arm, dq)
+        arms.mass_diagonal(model.arm) * qdd
+        + arms.gravity(model.arm)
+        + arms.friction(model.arm, dq)
         + surfaces.transpose_apply(model.surface, q, f)
     )
     return tau, {"v_d": v_d, "f_d": f_d}

@@ -36,7 +36,7 @@ def ellipse_Jdot(q, dq, step=1e-20):
 
 
 class System:
-    """Plant + controller as in SPEC §1-2; kind is 'plane' (angle, offset) or 'ellipse' (seed axes)."""
+    """Plant + controller as in docs/spec.md §1-2; kind is 'plane' (angle, offset) or 'ellipse' (seed axes)."""
 
     def __init__(self, kind, controller, gains, v_d, f_d, k_e=1000.0, k_e_model=None, angle=np.pi / 4,
                  offset=3 / np.sqrt(2), m1=1.0, m2=1.0, two_sided=False, viscous=0.0, coulomb=0.0,

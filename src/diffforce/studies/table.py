@@ -15,7 +15,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from . import _io
+from diffforce import _io
 
 CHUNK_NAME = re.compile(r"rows_(\d{12})_(\d{12})\.parquet")
 

@@ -10,10 +10,10 @@ import jax.numpy as jnp
 from jax import Array
 from jax.nn import softplus
 
-from . import robot
-from .metrics import CHANNELS
-from .rollouts import Reducer, Sample
-from .scenarios import Scenario
+from diffforce.analysis.metrics import CHANNELS
+from diffforce.physics import arms
+from diffforce.simulation.rollout import Reducer, Sample
+from diffforce.simulation.scenario import Scenario
 
 Term = Callable[[Sample], Array]
 ERRORS = ("ise", "iae", "itae")
@@ -89,7 +89,7 @@ def smooth_peak(channel: str, sharpness: float = 10.0) -> Reducer:
 
 
 def plant_gravity(scn: Scenario) -> tuple[Array, Array]:
-    return tuple(robot.gravity(scn.plant.arm))
+    return tuple(arms.gravity(scn.plant.arm))
 
 
 AGGREGATES = ("mean", "max", "cvar")

@@ -3,13 +3,17 @@
 Their schema (types, ranges, enums, unknown keys) is declared once in schema.py; what depends on the
 scenario (parameter and gain names) is checked here and by the code that reads each kind of config.
 """
+import hashlib
+import json
 import tomllib
 from pathlib import Path
 
-import jax.numpy as jnp
 import numpy as np
 
-from .scenarios import KNOT_PREFIX, Scenario, parameter_names, scenario, steps_for, with_knots, with_params
+from diffforce.simulation.library import scenario
+from diffforce.simulation.parameters import KNOT_PREFIX, parameter_names, with_knots, with_params
+from diffforce.simulation.scenario import Scenario
+from diffforce.studies import schema
 
 
 MAX_AXIS_POINTS = 10**7
@@ -35,14 +39,14 @@ def check_keys(table: dict, allowed, where: str) -> None:
         raise ConfigError(f"{where}: unknown key {unknown[0]!r}; allowed: {', '.join(allowed)}")
 
 
-def values_of(spec, where: str) -> np.ndarray:
+def values_of(declared, where: str) -> np.ndarray:
     """A list, {linear = [lo, hi, n]} or {log = [lo, hi, n]} as an array of floats."""
-    if isinstance(spec, list):
-        if not spec or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in spec):
-            raise ConfigError(f"{where}: {spec!r} must be a non-empty list of numbers")
-        return np.asarray(spec, float)
-    if isinstance(spec, dict) and len(spec) == 1 and next(iter(spec)) in ("linear", "log"):
-        (how, args), = spec.items()
+    if isinstance(declared, list):
+        if not declared or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in declared):
+            raise ConfigError(f"{where}: {declared!r} must be a non-empty list of numbers")
+        return np.asarray(declared, float)
+    if isinstance(declared, dict) and len(declared) == 1 and next(iter(declared)) in ("linear", "log"):
+        (how, args), = declared.items()
         if not (isinstance(args, list) and len(args) == 3 and isinstance(args[2], int) and args[2] >= 1):
             raise ConfigError(f"{where}: {how} = {args!r} must be [lo, hi, n] with a positive integer n")
         lo, hi, n = float(args[0]), float(args[1]), args[2]
@@ -53,17 +57,14 @@ def values_of(spec, where: str) -> np.ndarray:
                 raise ConfigError(f"{where}: log = {args!r} needs lo > 0 and hi > 0")
             return np.geomspace(lo, hi, n)
         return np.linspace(lo, hi, n)
-    raise ConfigError(f"{where}: {spec!r} must be a list, {{linear = [lo, hi, n]}} or {{log = [lo, hi, n]}}")
+    raise ConfigError(f"{where}: {declared!r} must be a list, {{linear = [lo, hi, n]}} or {{log = [lo, hi, n]}}")
 
 
 def base_scenario(cfg) -> Scenario:
     """The scenario of a decoded config (schema.Base): horizon, timing, knots and fixed changes ([set])."""
-    scn = scenario(cfg.scenario, control=cfg.control, delay=cfg.delay, substeps=cfg.substeps,
-                   integrator=cfg.integrator, spring=cfg.spring)
-    dt = float(scn.dt) if cfg.dt is None else cfg.dt
-    duration = scn.duration if cfg.duration is None else cfg.duration
     try:
-        scn = scn.replace(dt=jnp.asarray(dt, float), steps=steps_for(duration, dt))
+        scn = scenario(cfg.scenario, cfg.duration, cfg.dt, control=cfg.control, delay=cfg.delay, substeps=cfg.substeps,
+                       integrator=cfg.integrator, spring=cfg.spring)
         for part in KNOT_PREFIX:
             knots = getattr(cfg.knots, part)
             if knots is not None:
@@ -72,3 +73,31 @@ def base_scenario(cfg) -> Scenario:
         raise ConfigError(f"config: {err}") from None
     check_keys(cfg.set, parameter_names(scn), "[set]")
     return with_params(scn, **cfg.set)
+
+
+def decode_study(cfg: dict, kind):
+    """(decoded config of schema type `kind`, its base scenario) for `tune` and `sweep`."""
+    decoded = schema.decode(cfg, kind)
+    return decoded, base_scenario(decoded)
+
+
+def digest(cfg: dict) -> str:
+    """A short hash of a config, recorded with a run's files so that a resume can tell its own."""
+    return hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def versions() -> dict:
+    """Versions of what computed a result, recorded with it."""
+    import platform
+    import jax
+    import optax
+    return {"diffforce": _version(), "jax": jax.__version__, "optax": optax.__version__, "numpy": np.__version__,
+            "python": platform.python_version()}
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("diffforce")
+    except PackageNotFoundError:
+        return "unknown"

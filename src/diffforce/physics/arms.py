@@ -4,7 +4,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import Array
 
-from .vec import Vec2
+from diffforce.physics.vec import Vec2
 
 
 class Arm(NamedTuple):

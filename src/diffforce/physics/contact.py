@@ -5,9 +5,9 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from .robot import optional
-from .surfaces import Surface
-from .vec import Vec2
+from diffforce.physics.arms import optional
+from diffforce.physics.surfaces import Surface
+from diffforce.physics.vec import Vec2
 
 SPRING_LAWS = ("one_sided", "two_sided")
 

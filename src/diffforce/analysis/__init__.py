@@ -1,0 +1,2 @@
+"""Scoring one scenario: step and tracking metrics (metrics), loss terms (losses), and the
+linearised closed loop (stability)."""

@@ -1,0 +1,133 @@
+"""The `diffforce` command line (docs/spec.md §7): the parser, JAX's set-up and error reporting.
+
+Each command lives in commands.py; nothing here runs at import but the definitions.
+"""
+import argparse
+import os
+import sys
+from pathlib import Path
+
+import jax
+
+from diffforce import _xla, runtime
+from diffforce.simulation.library import SCENARIOS
+from diffforce.simulation.parameters import MODEL_RULES
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from diffforce.cli import commands
+    parser = argparse.ArgumentParser(prog="diffforce", description="Differentiable simulator of robot force control (Lewis, Dawson & Abdallah, ch. 9).")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    sub.add_parser("scenarios", help="list the named scenarios and their source in the seed").set_defaults(run=commands.scenarios)
+
+    p = sub.add_parser("simulate", help="simulate a scenario and write its trajectory as CSV")
+    p.add_argument("name", choices=list(SCENARIOS), metavar="NAME", help=f"one of: {', '.join(SCENARIOS)}")
+    p.add_argument("--gains", help="gain changes, e.g. kp=25,kv=7 or kTp=20,kNv=8")
+    p.add_argument("--set", help="parameter changes, e.g. k_e=3000,k_e_model=1000,m1=2 (a plant parameter sets the model too, unless NAME_model is given)")
+    p.add_argument("--duration", type=float, help="horizon [s] (default 10)")
+    p.add_argument("--dt", type=float, help="sample and control period [s] (default 0.001)")
+    p.add_argument("--control", choices=("continuous", "sampled"), default="continuous")
+    p.add_argument("--out", required=True, help="CSV file to write")
+    p.set_defaults(run=commands.simulate_command)
+
+    p = sub.add_parser("reproduce", help="the seed's figures and a summary table")
+    p.add_argument("--out", default="figures", help="folder for the figures (default: figures)")
+    p.set_defaults(run=commands.reproduce_command)
+
+    p = sub.add_parser("tune", help="tune gains by gradient descent through the simulator")
+    p.add_argument("config", metavar="CONFIG.toml")
+    p.add_argument("--out", required=True, help="output folder (result.json, checkpoint, figures)")
+    p.add_argument("--steps", type=int, help="iterations (default: the config's)")
+    p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
+    p.set_defaults(run=commands.tune)
+
+    p = sub.add_parser("settling", help="settling time and its exact derivative against the plant's k_e")
+    p.add_argument("name", choices=list(SCENARIOS), metavar="NAME")
+    p.add_argument("--channel", choices=("position", "force"), required=True)
+    p.add_argument("--ke", required=True, help="plant stiffness values: lo:hi:n (log-spaced) or a comma list [N/m]")
+    p.add_argument("--metric", choices=("step", "tracking"), help="step settling (2 %% band; default for stiffness control) or "
+                   "tracking-error settling (|e| < 0.01; default for hybrid control)")
+    p.add_argument("--gains")
+    p.add_argument("--set", help="e.g. k_e_model=1000 (the controller keeps it while the plant's k_e varies)")
+    p.add_argument("--duration", type=float)
+    p.add_argument("--check-fd", action="store_true", help="add a central finite-difference column dts_dke_fd")
+    p.add_argument("--model", choices=MODEL_RULES, default="fixed", help="while the plant's k_e varies, the controller "
+                   "keeps its model's k_e (fixed, default) or knows each plant's (follows)")
+    p.add_argument("--out", required=True)
+    p.set_defaults(run=commands.settling_command)
+
+    p = sub.add_parser("stability", help="poles and stability margins of the closed loop over the plant's k_e")
+    p.add_argument("name", choices=list(SCENARIOS), metavar="NAME")
+    p.add_argument("--gains")
+    p.add_argument("--set", help="e.g. k_e_model=1000 (the controller keeps it while the plant's k_e varies)")
+    p.add_argument("--control", choices=("continuous", "sampled"), default="continuous")
+    p.add_argument("--delay", type=int, default=0, help="periods of delay of the sampled controller")
+    p.add_argument("--ke", help="plant stiffness values: lo:hi:n (log-spaced) or a comma list [N/m] (default: the scenario's)")
+    p.add_argument("--model", choices=MODEL_RULES, default="fixed", help="while the plant's k_e varies, the controller "
+                   "keeps its model's k_e (fixed, default) or knows each plant's (follows)")
+    p.add_argument("--out", required=True)
+    p.set_defaults(run=commands.stability_command)
+
+    p = sub.add_parser("sweep", help="metrics over a grid or random sample of parameters, sharded over all devices")
+    p.add_argument("config", metavar="CONFIG.toml")
+    p.add_argument("--out", required=True, help="output folder (sweep.csv, sweep.json, figures)")
+    p.add_argument("--resume", action="store_true", help="continue the sweep in --out after its last complete row")
+    p.add_argument("--chunk", type=int, help="rows per chunk (default: the config's, else 4096); memory grows with it")
+    p.add_argument("--figures", help="folder for the figures (default: --out)")
+    p.add_argument("--allow-large", action="store_true", help="run sweeps beyond 10^9 rows or 24 h of expected run time")
+    p.set_defaults(run=commands.sweep)
+    return parser
+
+
+CACHE_SWITCH, CACHE_DIR = "DIFFFORCE_COMPILATION_CACHE", "DIFFFORCE_CACHE_DIR"
+
+
+def compilation_cache_dir() -> Path | None:
+    """Where the commands keep JAX's persistent compilation cache; None when switched off.
+
+    $DIFFFORCE_CACHE_DIR, else $XDG_CACHE_HOME/diffforce/jax (~/.cache/diffforce/jax);
+    DIFFFORCE_COMPILATION_CACHE=0 switches it off.
+    """
+    if os.environ.get(CACHE_SWITCH, "1").strip().lower() in ("0", "false", "no", "off"):
+        return None
+    if os.environ.get(CACHE_DIR):
+        return Path(os.environ[CACHE_DIR])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "diffforce" / "jax"
+
+
+def _start_jax(command: str) -> None:
+    """Configure JAX for a command before its backend starts: float64, devices, XLA options, the
+    compilation cache."""
+    # float64, as the reference values are; a sweep shards its rows over one CPU device per core
+    runtime.configure(float64=True, cpu_devices="cores" if command == "sweep" else None)
+    if command == "sweep":  # takes no gradients: multi-output fusion computes each batched step once
+        _xla.configure(_xla.NO_GRADIENT_OPTIONS)
+    cache = compilation_cache_dir()
+    if cache is not None and jax.config.jax_compilation_cache_dir is None:
+        jax.config.update("jax_compilation_cache_dir", str(cache))
+        # every compile, however short: a command compiles a few programs of 0.1-1 s each
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+        jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+        jax.config.update("jax_compilation_cache_max_size", 2**30)  # evicts least recently used beyond 1 GiB
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    _start_jax(args.command)
+    try:
+        args.run(args)
+    except ValueError as err:  # the user's mistakes (UsageError, ConfigError, bad parameters)
+        print(f"diffforce {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"diffforce {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as err:  # not the user's mistake: say so, with the traceback for a report
+        import traceback
+        traceback.print_exc()
+        print(f"diffforce {args.command}: internal error ({type(err).__name__}: {err}); this is a bug in "
+              "diffforce, please report it with the traceback above", file=sys.stderr)
+        return 1
+    return 0
+

@@ -1,0 +1,5 @@
+import sys
+
+from diffforce.cli import main
+
+sys.exit(main())

@@ -1,0 +1,193 @@
+"""The commands: each reads its arguments, calls the computation, writes its files and draws its
+figures from the results (docs/spec.md §7)."""
+import os
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from diffforce import _io, plots
+from diffforce.analysis import stability
+from diffforce.cli import reproduce
+from diffforce.control.controllers import StiffnessGains
+from diffforce.simulation.library import SCENARIOS, scenario
+from diffforce.simulation.parameters import get_param, with_params
+from diffforce.simulation.rollout import simulate
+from diffforce.simulation.scenario import Scenario
+from diffforce.simulation.validation import check, check_plants
+from diffforce.studies import config, settling, sweep_run, task as task_lib, tuning
+from diffforce.studies.sweep import sweep_from_config
+
+TRAJECTORY_COLUMNS = ("t", "q1", "q2", "dq1", "dq2", "u", "v", "f_n", "f_t", "tau1", "tau2", "v_d", "f_d", "u_d")
+MEMORY_SHARE = 0.5  # a trajectory may take at most this share of the machine's memory
+
+
+class UsageError(ValueError):
+    """A command-line mistake: reported as one line, exit status 2."""
+
+
+def parse_assignments(text: str | None, option: str) -> dict[str, float]:
+    """'kp=25,kv=7' -> {'kp': 25.0, 'kv': 7.0}."""
+    values = {}
+    for item in filter(None, (text or "").split(",")):
+        name, sep, value = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            number = float(value)
+        except ValueError:
+            raise UsageError(f"{option}: {item!r} is not NAME=NUMBER (e.g. {option} kp=25,kv=7)") from None
+        if name.strip() in values:
+            raise UsageError(f"{option}: {name.strip()!r} is given twice")
+        values[name.strip()] = number
+    return values
+
+
+def parse_ke(text: str) -> np.ndarray:
+    """'lo:hi:n' (n log-spaced values) or a comma list of k_e values [N/m]."""
+    try:
+        if ":" in text:
+            lo, hi, n = text.split(":")
+            lo, hi, n = float(lo), float(hi), int(n)
+            if not (0 < lo < hi and n >= 2):
+                raise ValueError
+            return np.geomspace(lo, hi, n)
+        values = np.array([float(v) for v in text.split(",")])
+    except ValueError:
+        raise UsageError(f"--ke={text!r} must be lo:hi:n with 0 < lo < hi and n >= 2, or a comma list of positive numbers") from None
+    if values.size == 0 or np.any(values <= 0) or not np.all(np.isfinite(values)):
+        raise UsageError(f"--ke={text!r}: stiffness values must be positive and finite")
+    return values
+
+
+def writable_file(path: str, option: str = "--out") -> Path:
+    """Check, before any work, that a result file can be written at path."""
+    p = Path(path)
+    if p.is_dir():
+        raise UsageError(f"{option}={path!r} is a directory: name the file to write")
+    parent = p.parent if str(p.parent) else Path(".")
+    if parent.exists() and not parent.is_dir():
+        raise UsageError(f"{option}={path!r}: {str(parent)!r} is a file, not a folder")
+    existing = next((a for a in [parent, *parent.parents] if a.exists()), Path("."))
+    if not os.access(existing, os.W_OK):
+        raise UsageError(f"{option}={path!r}: {str(existing)!r} is not writable")
+    return p
+
+
+def configured(args, **static) -> Scenario:
+    """The named scenario with the command line's --duration, --dt, --gains and --set applied."""
+    scn = scenario(args.name, getattr(args, "duration", None), getattr(args, "dt", None), **static)
+    gains = parse_assignments(args.gains, "--gains")
+    for key in gains:
+        if key not in type(scn.gains)._fields:
+            raise UsageError(f"--gains: unknown gain {key!r} for {args.name}; allowed: {', '.join(type(scn.gains)._fields)}")
+    return with_params(scn, **gains, **parse_assignments(args.set, "--set"))
+
+
+def _physical_memory() -> int:
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def scenarios(args) -> None:
+    width = max(map(len, SCENARIOS))
+    for name, (_, source) in SCENARIOS.items():
+        print(f"{name:<{width}}  {source}")
+
+
+def simulate_command(args) -> None:
+    scn = configured(args, control=args.control)
+    writable_file(args.out)
+    need = (scn.steps + 1) * len(TRAJECTORY_COLUMNS) * 8 * 4  # the stored samples, with XLA's and the CSV's copies
+    if need > MEMORY_SHARE * _physical_memory():
+        raise UsageError(f"--duration {scn.duration:g} s at dt {float(scn.dt):g} s is {float(scn.steps):.3g} samples, about "
+                         f"{need / 2**30:.3g} GiB to store, beyond {MEMORY_SHARE:.0%} of this machine's memory: "
+                         "shorten the horizon or lengthen dt")
+    traj = simulate(scn)
+    _io.write_csv(args.out, {k: np.asarray(traj[k]) for k in TRAJECTORY_COLUMNS if k in traj})
+    print(f"wrote {args.out}: {scn.steps + 1} samples of {args.name}, f_n(T) = {float(traj['f_n'][-1]):.6f} N, "
+          f"v(T) = {float(traj['v'][-1]):.6f} m")
+
+
+def reproduce_command(args) -> None:
+    print(reproduce.run(args.out))
+
+
+def tune(args) -> None:
+    cfg = config.load(args.config)
+    result = tuning.tune(cfg, args.out, steps=args.steps, resume=args.resume)
+    task, _ = task_lib.task_from_config(cfg)
+    out = Path(args.out)
+    initial, final = task.initial, np.array(list(result["final"]["gains"].values()))
+    plots.plot_loss_history(result["history"], task.name, out / f"tuning_{task.name}_loss.png")
+    plots.plot_tuning_responses(task, initial, final, task.trajectories(initial), task.trajectories(final),
+                                out / f"tuning_{task.name}.png")
+    fmt = lambda g: ", ".join(f"{k}={v:.4g}" for k, v in g.items())
+    print(f"{result['task']}: J {result['initial']['loss']:.6g} -> {result['final']['loss']:.6g} "
+          f"in {result['evaluations']} evaluations ({result['rollouts']} rollouts, {result['wall_s']:.1f} s); "
+          f"gains {fmt(result['final']['gains'])}")
+    print(f"wrote {out / 'result.json'}, {out / f'tuning_{task.name}.png'}, {out / f'tuning_{task.name}_loss.png'}")
+
+
+def _model_k_e(scn: Scenario, model: str) -> float | None:
+    """What the controller assumes while the plant's k_e varies; None where it follows each plant."""
+    return float(get_param(scn, "k_e_model")) if model == "fixed" else None
+
+
+def settling_command(args) -> None:
+    scn = configured(args)
+    k_e = parse_ke(args.ke)
+    metric = args.metric or ("step" if isinstance(scn.gains, StiffnessGains) else "tracking")
+    check_plants(scn, {"k_e": k_e}, args.model, "--ke")  # every plant checked as `simulate` does, before any work
+    out = _io.output_folder(args.out)
+    curve = settling.settling_curve(scn, args.channel, k_e, metric, model=args.model)
+    columns = settling.columns(curve, args.check_fd)
+    _io.write_csv(out / "settling.csv", columns)
+    plots.plot_settling(curve, columns["jump_to_next"].astype(bool), scn.name, args.channel, metric,
+                        _model_k_e(scn, args.model), out / "settling.png")
+    n_jumps = int(columns["jump_to_next"].sum())
+    print(f"{args.name} {args.channel} ({metric}): t_s from {np.nanmin(columns['t_s']):.4g} to {np.nanmax(columns['t_s']):.4g} s "
+          f"over k_e = {columns['k_e'][0]:g}..{columns['k_e'][-1]:g} N/m, {n_jumps} jumps, "
+          f"{int((1 - columns['settled']).sum())} points never settle")
+    print(f"wrote {out / 'settling.csv'} and {out / 'settling.png'}")
+
+
+def stability_command(args) -> None:
+    scn = check(configured(args, control=args.control, delay=args.delay))
+    k_e = parse_ke(args.ke) if args.ke else np.array([float(get_param(scn, "k_e"))])
+    check_plants(scn, {"k_e": k_e}, args.model, "--ke")
+    out = _io.output_folder(args.out)
+    curve = stability.stability_curve(scn, k_e, args.model)
+    poles, margins = stability.tables(curve)
+    _io.write_csv(out / "poles.csv", poles)
+    _io.write_csv(out / "stability.csv", margins)
+    plots.plot_poles(curve, scn, out / "stability_poles.png")
+    plots.plot_margin(curve, scn, out / "stability_margin.png")
+    key = "spectral_radius" if args.control == "sampled" else "spectral_abscissa"
+    held = "" if args.name.startswith("stiffness") else " (references held at their final values)"
+    print(f"{args.name}, {args.control} control{held}: {key} from {curve[key].min():.4g} to {curve[key].max():.4g} over "
+          f"k_e = {k_e[0]:g}..{k_e[-1]:g} N/m; " + ("stability lost or regained at k_e = "
+          + ", ".join(f"{b:.4g}" for b in curve["boundaries"]) + " N/m" if curve["boundaries"] else "no change of stability"))
+    print(f"wrote {out / 'poles.csv'}, {out / 'stability.csv'}, stability_poles.png, stability_margin.png")
+
+
+def sweep(args) -> None:
+    cfg = config.load(args.config)
+    summary = sweep_run.run(cfg, args.out, resume=args.resume, chunk=args.chunk, allow_large=args.allow_large)
+    if jax.process_index() != 0:  # several hosts: process 0 reports and writes
+        return
+    definition = sweep_from_config(cfg)
+    fig_dir = Path(args.figures) if args.figures is not None else Path(args.out)
+    files = [fig_dir / f["file"] for f in definition.figures]
+    if files:
+        fig_dir.mkdir(parents=True, exist_ok=True)
+        needed = {"row", "stable", "dt_ok", *definition.margin_columns}
+        needed |= {f[k] for f in definition.figures for k in ("x", "y", "metric", "facet") if k in f}
+        needed |= {a for f in definition.figures for a in f["at"]}
+        table = sweep_run.table(definition, args.out, needed)
+        for fig, path in zip(definition.figures, files):
+            plots.plot_sweep(table, definition, fig, path)
+    rate = summary["rollout_steps_per_s"]
+    print(f"{summary['scenario']}: {summary['rows']} rows ({summary['evaluated_rows']} evaluated now, from row "
+          f"{summary['resumed_at_row']}) in {summary['wall_s']:.1f} s (+ {summary['compile_s']:.1f} s compile) on {len(summary['devices'])} device(s)"
+          + (f", {rate:.3g} rollout-steps/s" if rate else "") + f"; {summary['unstable_rows']} rows diverged")
+    print(f"wrote {Path(args.out) / 'sweep.csv'}" + "".join(f", {f}" for f in files))

@@ -1,0 +1,41 @@
+"""Process-wide JAX settings, applied only when asked for.
+
+Importing diffforce changes neither the precision nor the devices of the process: the command
+line calls `configure`, and so may a user who wants what it does. (The one import-time change is
+the XLA CPU loop option of `_xla`, added to XLA_FLAGS before JAX's backend starts, with an
+off-switch: it changes no result, only how fast loops run.)
+"""
+import os
+import warnings
+
+DEVICE_FLAG = "--xla_force_host_platform_device_count"
+
+
+def configure(float64: bool = True, cpu_devices: int | str | None = None) -> None:
+    """Switch on float64 and, optionally, split the CPU into several XLA devices.
+
+    Arguments:
+        float64: enable `jax_enable_x64` (the reference values of docs/spec.md §4 are float64).
+        cpu_devices: None (leave the devices alone), "cores" (one CPU device per core this process
+            may use, so that a sweep shards its rows over all of them) or a positive number. Takes
+            effect only before JAX's backend starts and where XLA_FLAGS does not choose already;
+            otherwise a warning says so and the devices stay as they are.
+    """
+    import jax
+
+    if cpu_devices is not None:
+        n = len(os.sched_getaffinity(0)) if cpu_devices == "cores" else cpu_devices
+        if not (isinstance(n, int) and n >= 1):
+            raise ValueError(f"cpu_devices={cpu_devices!r} must be None, 'cores' or a positive integer")
+        flags = os.environ.get("XLA_FLAGS", "")
+        if DEVICE_FLAG not in flags:
+            from diffforce import _xla
+            if _xla.backend_started():
+                if jax.local_device_count() != n:
+                    warnings.warn(f"diffforce.configure: JAX's backend is running with {jax.local_device_count()} "
+                                  f"device(s); cpu_devices={cpu_devices!r} takes effect only before it starts",
+                                  RuntimeWarning, stacklevel=2)
+            else:
+                os.environ["XLA_FLAGS"] = f"{flags} {DEVICE_FLAG}={n}".strip()
+    if float64:
+        jax.config.update("jax_enable_x64", True)

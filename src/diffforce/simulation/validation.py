@@ -1,0 +1,175 @@
+"""Validation of a scenario (docs/spec.md §9): eager with messages (`check`), traced (`valid`), and the
+integrator's step-size rule."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from diffforce.control.controllers import HybridGains, StiffnessGains
+from diffforce.physics import contact as contact_lib, surfaces
+from diffforce.physics.vec import Vec2
+from diffforce.simulation.parameters import vary
+from diffforce.simulation.scenario import CONTROL_TIMINGS, INTEGRATORS, Scenario
+
+# Largest sqrt(stiffness/mass)·h each integrator accepts: RK4 is stable to 2.83 on the imaginary
+# axis, semi-implicit Euler to 2; accuracy wants a good margin below both.
+STABLE_STEP = {"rk4": 1.0, "semi_implicit_euler": 0.5}
+# Beyond these the integrator itself is unstable for the stiffest mode: what it computes is not a
+# solution of the equations of motion, even where one-sided contact keeps it bounded.
+UNSTABLE_STEP = {"rk4": 2.8, "semi_implicit_euler": 2.0}
+
+
+def _concrete(x):
+    try:
+        return np.asarray(x)
+    except jax.errors.TracerArrayConversionError:
+        return None
+
+
+def _require(name, value, ok, allowed):
+    if value is None:  # an absent term
+        return None
+    v = _concrete(value)
+    if v is not None and not np.all(ok(v)):
+        shown = v.item() if v.size == 1 else v.tolist()
+        raise ValueError(f"{name}={shown!r} is invalid: must be {allowed}")
+    return v
+
+
+_POSITIVE, _NONNEG = (lambda v: v > 0), (lambda v: v >= 0)
+
+
+def _rules(scn: Scenario) -> list:
+    """(name, value, ok, allowed) of every parameter rule of docs/spec.md §9; ok works on NumPy and JAX
+    arrays alike, so `check` (eager, with messages) and `valid` (traced) apply the same rules."""
+    rules = []
+    for who, arm in (("", scn.plant.arm), ("_model", scn.model.arm)):
+        rules += [(f"m1{who}", arm.m1, _POSITIVE, "> 0 kg"), (f"m2{who}", arm.m2, _POSITIVE, "> 0 kg"),
+                  (f"viscous{who}", arm.viscous, _NONNEG, ">= 0 N s/m"), (f"coulomb{who}", arm.coulomb, _NONNEG, ">= 0 N"),
+                  (f"slip_speed{who}", arm.slip_speed, _POSITIVE, "> 0 m/s")]
+    contact = scn.plant.contact
+    rules += [("k_e", contact.k_e, _POSITIVE, "> 0 N/m"), ("k_e_model", scn.model.k_e, _POSITIVE, "> 0 N/m"),
+              ("b_e", contact.damping, _NONNEG, ">= 0 N s/m"), ("mu", contact.friction, _NONNEG, ">= 0"),
+              ("slip_speed", contact.slip_speed, _POSITIVE, "> 0 m/s"), ("dt", scn.dt, _POSITIVE, "> 0 s")]
+    for who, surface in (("", scn.plant.surface), ("_model", scn.model.surface)):
+        if isinstance(surface, surfaces.Ellipse):
+            rules += [(f"a{who}", surface.a, _POSITIVE, "> 0 m"), (f"b{who}", surface.b, _POSITIVE, "> 0 m")]
+    for name in type(scn.gains)._fields:
+        rule, allowed = (_POSITIVE, "> 0 (u_d = u_e + f_d/kp)") if name == "kp" else (_NONNEG, ">= 0")
+        rules.append((name, getattr(scn.gains, name), rule, allowed))
+    return rules
+
+
+def valid(scn: Scenario) -> Array:
+    """True where every parameter obeys `check`'s rules (the step size and the start excepted);
+    jittable, for traced values (vmap over plants, sweep rows), where `check` cannot see them."""
+    ok = jnp.ones((), bool)
+    for leaf in jax.tree.leaves(scn):
+        ok = ok & jnp.all(jnp.isfinite(leaf))
+    for _, value, rule, _ in _rules(scn):
+        if value is not None:
+            ok = ok & jnp.all(rule(value))
+    for surface in (scn.plant.surface, scn.model.surface):
+        if isinstance(surface, surfaces.Ellipse):
+            ok = ok & (jnp.abs(surface.a - surface.b) > 1e-6 * jnp.maximum(jnp.abs(surface.a), jnp.abs(surface.b)))
+    return ok
+
+
+def check(scn: Scenario, step_size: bool = True) -> Scenario:
+    """Raise ValueError naming the parameter, its value and what is allowed; return scn.
+
+    step_size=False skips the step-size rule (sweeps report it per row instead, as `dt_ok`).
+    """
+    if scn.integrator not in INTEGRATORS:
+        raise ValueError(f"integrator={scn.integrator!r} is not one of {INTEGRATORS}")
+    if scn.control not in CONTROL_TIMINGS:
+        raise ValueError(f"control={scn.control!r} is not one of {CONTROL_TIMINGS}")
+    if scn.spring not in contact_lib.SPRING_LAWS:
+        raise ValueError(f"spring={scn.spring!r} is not one of {contact_lib.SPRING_LAWS}")
+    for name, value in (("steps", scn.steps), ("substeps", scn.substeps)):
+        if not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name}={value!r} is invalid: must be a positive integer")
+    if not isinstance(scn.delay, int) or scn.delay < 0:
+        raise ValueError(f"delay={scn.delay!r} is invalid: must be a non-negative integer number of periods")
+    if scn.delay and scn.control != "sampled":
+        raise ValueError(f"delay={scn.delay!r} needs control='sampled', not {scn.control!r}")
+
+    for path, leaf in jax.tree_util.tree_flatten_with_path(scn)[0]:
+        _require(jax.tree_util.keystr(path).lstrip("."), leaf, np.isfinite, "finite")
+    values = {}
+    for name, value, ok, allowed in _rules(scn):
+        values[name] = _require(name, value, ok, allowed)
+    dt = values["dt"]
+    for who, surface in (("", scn.plant.surface), ("_model", scn.model.surface)):
+        a, b = values.get(f"a{who}"), values.get(f"b{who}")
+        if a is not None and b is not None and np.any(np.isclose(a, b, rtol=1e-6)):
+            raise ValueError(f"a{who}={a.item()!r}, b{who}={b.item()!r}: the semi-axes must differ (on a circle v vanishes)")
+
+    for part in ("position", "force"):
+        sig = getattr(scn.reference, part)
+        if sig.knots is not None:
+            step = _require(f"{part} knot_step", sig.knot_step, _POSITIVE, "> 0 s")
+            if step is not None and dt is not None and np.any(step < dt * (1 - 1e-9)):
+                raise ValueError(f"{part} knot_step={float(np.min(step))!r} s is shorter than dt={float(np.max(dt))!r} s: "
+                                 "a reference's B-spline coefficients must be at least one control period apart")
+    if step_size:
+        _check_step_size(scn, dt)
+    q0 = _concrete(scn.q0)
+    if q0 is not None:
+        for who, surface in (("plant", scn.plant.surface), ("model", scn.model.surface)):
+            if not bool(surface.valid(Vec2.of(q0))):
+                raise ValueError(f"q0={q0.tolist()!r} lies outside the valid region of the {who} surface "
+                                 f"{type(surface).__name__} (q1 > 0 and v monotone along the surface)")
+        if isinstance(scn.gains, HybridGains):
+            det = float(np.linalg.det(np.asarray(surfaces.jacobian(scn.model.surface, Vec2.of(q0)))))
+            if abs(det) < 1e-9:
+                raise ValueError(f"q0={q0.tolist()!r}: the task Jacobian is singular (det J = {det:.3g}); the hybrid controller needs J⁻¹")
+    return scn
+
+
+def check_plants(scn: Scenario, plants: dict, model: str = "fixed", where: str = "plant") -> None:
+    """check() for each plant of a study: plants = {parameter: (n,) values}, zipped, varied by the
+    rule of `vary`. The first plant that fails is named with its values."""
+    if not plants:
+        check(scn)
+        return
+    rows = np.unique(np.stack([np.asarray(v, float) for v in plants.values()], axis=1), axis=0)
+    for row in rows:
+        values = dict(zip(plants, map(float, row)))
+        try:
+            check(vary(scn, values, model))
+        except ValueError as err:
+            raise ValueError(f"{where} {', '.join(f'{k}={v:g}' for k, v in values.items())}: {err}") from None
+
+
+def step_rate(scn: Scenario) -> Array:
+    """The stiffest closed-loop rate times the integrator step, max(sqrt(k/m), b/m)·dt/substeps; jittable.
+
+    The step is stable and accurate while this stays below STABLE_STEP[scn.integrator]. Stiffness
+    control adds k_p to the spring k_e; Table 9.3.1 closes its loops at the gains times m1, the
+    force loop scaled by the model's k_e error.
+    """
+    k_e, b_e, arm = scn.plant.contact.k_e, scn.plant.contact.damping, scn.plant.arm
+    b_e = jnp.zeros_like(k_e) if b_e is None else b_e
+    g = scn.gains
+    if isinstance(g, StiffnessGains):
+        stiff, damp = k_e + g.kp, b_e + g.kv
+    else:
+        ratio = k_e / scn.model.k_e
+        stiff = arm.m1 * jnp.maximum(g.kTp, ratio * g.kNp) + k_e
+        damp = arm.m1 * jnp.maximum(g.kTv, ratio * g.kNv) + b_e
+    m = jnp.minimum(arm.m1, arm.m1 + arm.m2)
+    return jnp.maximum(jnp.sqrt(stiff / m), damp / m) * scn.dt / scn.substeps
+
+
+def _check_step_size(scn: Scenario, dt):
+    if dt is None:
+        return
+    rate = _concrete(step_rate(scn))
+    limit = STABLE_STEP[scn.integrator]
+    if rate is not None and np.any(rate > limit):
+        worst = float(np.max(rate))
+        need = scn.substeps * worst / limit
+        raise ValueError(f"dt={float(np.max(dt))!r} s is too large for the stiffest mode: sqrt((k_e + k_p)/m)·dt/substeps = "
+                         f"{worst:.3g} exceeds {limit} allowed for {scn.integrator}; use dt <= {float(np.max(dt)) * limit / worst:.3g} s "
+                         f"or substeps >= {int(np.ceil(need)) if need < 1e6 else f'{need:.3g}'}")

@@ -1,0 +1,250 @@
+"""The tuning loop: an optimiser (projected L-BFGS, or optax) around one compiled value-and-gradient
+function of a Task's loss, with stopping rules, counted evaluations and resumable checkpoints.
+
+`tune` returns the result (and, given a folder, writes result.json and checkpoints as it goes);
+drawing it is the command line's business (plots.py).
+"""
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from tqdm import tqdm
+
+from diffforce import _io
+from diffforce.simulation.parameters import knot_names
+from diffforce.studies import config as cfglib, optimize, schema
+from diffforce.studies.config import ConfigError
+from diffforce.studies.task import Task, task_from_config
+
+DEFAULT_BOUNDS = {True: [1e-6, 1e9], False: [-1e6, 1e6]}  # log-scaled gains, coefficients
+# Measured (benchmarks/bench_tuning.py, 2-core CPU, loop as one kernel): value and gradient cost
+# 3.1-3.6x the loss in forward and 3.3-3.7x in reverse mode for 2 parameters, about the same for the
+# canonical task's 4, and 28-32x against 4.0-4.2x for 16: reverse mode's cost does not grow with them.
+FORWARD_MAX_PARAMETERS = 2
+
+
+def task_and_settings(cfg: dict) -> tuple[Task, dict]:
+    """(Task, the tuner's settings) of a parsed TOML config; ConfigError names a bad key, its value and the rule."""
+    task, decoded = task_from_config(cfg)
+    return task, settings_from_config(decoded, task)
+
+
+def settings_from_config(c: schema.TuneConfig, task: Task) -> dict:
+    """The tuner's settings from a decoded config ([tune]): optimiser, stopping rules, bounds."""
+    tune, gains, knots = c.tune, task.gains, set(knot_names(task.base))
+    first_order = tune.optimizer != "lbfgs"
+    if not first_order:
+        for key in ("learning_rate", "schedule"):
+            if getattr(tune, key) is not None:
+                raise ConfigError(f"[tune]: key {key!r} applies to first-order optimizers; lbfgs chooses its steps "
+                                  "by line search (remove the key, or pick e.g. optimizer = \"adam\")")
+    settings = {
+        "optimizer": tune.optimizer,
+        "learning_rate": 0.05 if tune.learning_rate is None else tune.learning_rate,
+        "steps": tune.steps,
+        "schedule": tune.schedule or "constant",
+        "bounds": {k: list(v) for k, v in tune.bounds.items()},
+        "target": tune.target,
+        "patience": tune.patience,
+        "checkpoint_every": tune.checkpoint_every,
+        "optimizer_args": tune.optimizer_args,
+        "gradient": tune.gradient,
+        "gtol": tune.gtol,
+        # relative decrease of the loss over `window` accepted steps below which a run has converged
+        "rtol": (0.0 if first_order else 1e-4) if tune.rtol is None else tune.rtol,
+        "window": tune.window,
+    }
+    _check_optimizer_args(tune.optimizer, settings["optimizer_args"])
+    cfglib.check_keys(settings["bounds"], gains, "[tune.bounds]")
+    for g, b in settings["bounds"].items():
+        if not ((g in knots or 0 < b[0]) and b[0] < b[1] and all(np.isfinite(b))):
+            rule = "lo < hi" if g in knots else "0 < lo < hi (gains are positive)"
+            raise ConfigError(f"[tune.bounds]: key {g!r} = {b!r} must be [lo, hi] of finite numbers with {rule}")
+    return settings
+
+
+def _check_optimizer_args(optimizer: str, args: dict) -> None:
+    import inspect
+    if optimizer == "lbfgs":
+        allowed = {"memory": int, "c1": float, "max_backtracks": int}
+    else:
+        params = inspect.signature(getattr(optax, optimizer)).parameters
+        allowed = {k: object for k in params if k != "learning_rate"}
+    cfglib.check_keys(args, list(allowed), "[tune.optimizer_args]")
+    for key, value in args.items():
+        if allowed[key] is int and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+            raise ConfigError(f"[tune.optimizer_args]: key {key!r} = {value!r} must be a positive integer")
+        if allowed[key] is float and not (isinstance(value, int | float) and 0 < value < 1):
+            raise ConfigError(f"[tune.optimizer_args]: key {key!r} = {value!r} must be a number in (0, 1)")
+
+
+def gradient_mode(mode: str, n_parameters: int) -> str:
+    if mode == "auto":
+        return "forward" if n_parameters <= FORWARD_MAX_PARAMETERS else "reverse"
+    return mode
+
+
+def value_and_grad_forward(f):
+    """(f(x), ∇f(x)) in one forward-mode pass."""
+    def both(x):
+        value = f(x)
+        return value, value
+    jac = jax.jacfwd(both, has_aux=True)
+    return lambda x: jac(x)[::-1]
+
+
+def value_and_grad(f, mode: str):
+    """jit of (f(x), ∇f(x)) in "forward" or "reverse" mode, named for the compile log."""
+    both = value_and_grad_forward(f) if mode == "forward" else jax.value_and_grad(f)
+
+    def tuning_value_and_grad(x):
+        return both(x)
+    return jax.jit(tuning_value_and_grad)
+
+
+def _optimizer(settings, lo, hi):
+    if settings["optimizer"] == "lbfgs":
+        return optimize.Lbfgs(lo, hi, **settings["optimizer_args"])
+    lr, steps = settings["learning_rate"], settings["steps"]
+    schedule = {
+        "constant": lambda: lr,
+        "cosine": lambda: optax.cosine_decay_schedule(lr, steps, alpha=0.05),
+        "exponential": lambda: optax.exponential_decay(lr, steps, 0.05),
+    }[settings["schedule"]]()
+    transformation = getattr(optax, settings["optimizer"])(learning_rate=schedule, **settings["optimizer_args"])
+    return optimize.FirstOrder(transformation, lo, hi)
+
+
+
+def tune(cfg: dict | str | Path, out=None, steps: int | None = None, resume: bool = False, progress: bool = True) -> dict:
+    """Run the tuning task of a config (a parsed TOML dict, or the path of a .toml file).
+
+    Returns the result: initial and final (best) parameters and losses, why it stopped, counts of
+    evaluations and rollouts, and every evaluation in `history`. Given a folder `out`, it also writes
+    out/result.json and a checkpoint every `checkpoint_every` evaluations, from which `resume=True`
+    continues a killed run to the same result; one run at a time owns the folder. `steps` caps the
+    evaluations of value and gradient (each iteration of a first-order optimiser is one; L-BFGS
+    spends one per line-search trial).
+    """
+    cfg = cfglib.load(cfg) if isinstance(cfg, str | Path) else cfg
+    task, settings = task_and_settings(cfg)
+    if steps is not None:
+        if steps < 1:
+            raise ConfigError(f"--steps={steps!r} must be >= 1")
+        settings["steps"] = steps
+    if out is None:
+        return _tune(task, settings, cfg, None, False, progress)
+    with _io.owned(out):
+        return _tune(task, settings, cfg, Path(out), resume, progress)
+
+
+def _tune(task: Task, settings: dict, cfg: dict, out: Path | None, resume: bool, progress: bool) -> dict:
+    ckpt, result_path = (None, None) if out is None else (out / "checkpoint.json", out / "result.json")
+    if out is not None and not resume and (ckpt.exists() or result_path.exists()):
+        raise ConfigError(f"{out} holds a tuning run already: pass --resume to continue it, or choose another --out")
+    box = np.array([settings["bounds"].get(g, DEFAULT_BOUNDS[bool(log)]) for g, log in zip(task.gains, task.log_scaled)])
+    lo, hi = task.encode(box[:, 0]), task.encode(box[:, 1])
+    opt = _optimizer(settings, lo, hi)
+    mode = gradient_mode(settings["gradient"], len(task.gains))
+    digest = cfglib.digest({**cfg, "_settings": {k: v for k, v in settings.items() if k != "steps"}})
+    state = opt.init(task.encode(task.initial))
+    counts = {"loss": 0, "value_and_grad_forward": 0, "value_and_grad_reverse": 0, "jacobian": 0, "rollouts": 0}
+    history, wall = [], 0.0
+    if resume and ckpt is not None and ckpt.exists():
+        state, counts, history, wall = _load_checkpoint(ckpt, state, digest)
+    elif resume:
+        print(f"no checkpoint in {out}: starting from the initial gains")
+
+    t0 = time.perf_counter()
+    evaluate = value_and_grad(task.loss, mode).lower(jnp.asarray(opt.ask(state))).compile()
+    compile_s = time.perf_counter() - t0
+    t_start = time.perf_counter() - wall
+    best = min(history, key=lambda h: h["loss"]) if history else None
+    bar = tqdm(total=settings["steps"], initial=len(history), desc=task.name, disable=not progress, unit="eval")
+    stop_reason = _should_stop(history, state, opt, settings) if history else None
+    while stop_reason is None and len(history) < settings["steps"]:
+        x = opt.ask(state)
+        value, grad = (np.asarray(v) for v in evaluate(jnp.asarray(x)))
+        counts[f"value_and_grad_{mode}"] += 1
+        counts["rollouts"] += task.n_plants * task.passes
+        state, accepted = opt.tell(state, value, grad)
+        history.append({"evaluation": len(history) + 1, "loss": float(value), "gains": np.asarray(task.decode(x)).tolist(),
+                        "accepted": accepted})
+        if not np.isfinite(value) or not np.all(np.isfinite(grad)):
+            history[-1]["rejected"] = "non-finite loss or gradient"
+            bar.write(f"evaluation {len(history)}: non-finite loss or gradient at {np.asarray(task.decode(x)).round(4).tolist()}; rejected")
+        elif best is None or value < best["loss"]:
+            best = history[-1]
+        stop_reason = _should_stop(history, state, opt, settings)
+        bar.update(1)
+        bar.set_postfix(loss=f"{float(value):.5g}", best=f"{best['loss']:.5g}")
+        if ckpt is not None and (len(history) % settings["checkpoint_every"] == 0 or stop_reason
+                                 or len(history) == settings["steps"]):
+            _save_checkpoint(ckpt, state, counts, history, time.perf_counter() - t_start, digest)
+    bar.close()
+
+    result = {
+        "task": task.name,
+        "scenario": task.base.name,
+        "initial": {"gains": dict(zip(task.gains, task.initial.tolist())), "loss": history[0]["loss"]},
+        "final": {"gains": dict(zip(task.gains, best["gains"])), "loss": best["loss"], "evaluation": best["evaluation"]},
+        "stopped": stop_reason or "steps",
+        "optimizer": {k: settings[k] for k in ("optimizer", "steps", "gtol", "rtol", "window")}
+                     | ({"learning_rate": settings["learning_rate"], "schedule": settings["schedule"]}
+                        if settings["optimizer"] != "lbfgs" else {}),
+        "gradient": f"{mode} mode of the loss in log-gains",
+        "counts": counts,
+        "rollouts": counts["rollouts"],
+        "rollouts_per_evaluation": {"plants": task.n_plants, "passes": task.passes},
+        "evaluations": len(history),
+        "history": history,
+        "compile_s": compile_s,
+        "wall_s": time.perf_counter() - t_start,
+        "versions": cfglib.versions(),
+    }
+    if result_path is not None:
+        _io.write_json(result_path, result)
+    return result
+
+
+def _should_stop(history, state, opt, settings) -> str | None:
+    """Why to stop after the latest evaluation, or None."""
+    finite = [h for h in history if "rejected" not in h]
+    best = min((h["loss"] for h in finite), default=np.inf)
+    if settings["target"] is not None and best <= settings["target"]:
+        return "target"
+    if opt.converged(state):
+        return "line search found no decrease (converged to rounding)"
+    x, f, g = opt.current(state)
+    if x is not None and optimize.projected_gradient_norm(x, g, opt.lo, opt.hi) <= settings["gtol"]:
+        return "gradient"
+    accepted = [h["loss"] for h in finite if h["accepted"]]
+    w = settings["window"]
+    if settings["rtol"] and len(accepted) > w and accepted[-w - 1] - accepted[-1] <= settings["rtol"] * abs(accepted[-1]):
+        return "converged"
+    patience = settings["patience"]
+    if patience and finite:
+        best_at = min(finite, key=lambda h: h["loss"])["evaluation"]
+        if history[-1]["evaluation"] - best_at >= patience:
+            return "patience"
+    return None
+
+
+def _save_checkpoint(path, state, counts, history, wall, digest):
+    _io.write_json(path, {"config": digest, "state": optimize.to_json(state), "counts": counts, "history": history, "wall": wall})
+
+
+def _load_checkpoint(path, template, digest):
+    try:
+        data = json.loads(Path(path).read_text())
+        if data["config"] != digest:
+            raise ConfigError(f"{path} was written for another config or settings: run without --resume into another --out")
+        return optimize.from_json(data["state"], template), data["counts"], data["history"], data["wall"]
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError, UnicodeDecodeError) as err:
+        if isinstance(err, ConfigError):
+            raise
+        raise ConfigError(f"{path} is damaged ({type(err).__name__}: {err}); remove it to start again") from None
