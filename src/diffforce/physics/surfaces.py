@@ -11,8 +11,9 @@ from jax import Array
 
 from diffforce.physics.vec import Vec2
 
-# Newton iterations that invert v along the ellipse; converges to machine precision from the
-# small-angle guess well inside the valid region (|phi| <= 30 deg).
+# Newton iterations that invert v along the ellipse, from the small-angle guess. The valid region
+# ends where dv/dphi vanishes (|phi| = 35.26° for the seed's axes, Ellipse); measured there, 8
+# steps reach 2e-15 rad up to |phi| = 34° and 8e-6 rad at 35°, where the slope is nearly zero.
 _NEWTON_STEPS = 8
 
 

@@ -133,7 +133,7 @@ def rollout(scn: Scenario, reducer: Reducer | None = None):
             applied = tau
         return t, applied, pending, _sample(s, t, q, dq, applied, f, desired)
 
-    # B-spline references: each step gets the window of coefficients it can reach (reference.py).
+    # B-spline references: each step gets the window of coefficients it can reach (control/signals.py).
     windows = {part: w for part in ("position", "force")
                if (w := knot_windows(getattr(scn.reference, part), scn.dt, scn.steps)) is not None}
 

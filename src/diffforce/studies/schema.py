@@ -3,7 +3,7 @@
 msgspec checks types, ranges, enums, unknown keys, nested tables and lists while it converts the
 parsed TOML, and names the key path of what it rejects (`decode` adds the value found there). What
 depends on the scenario (parameter names in [set], [batch], [axes]; gain names) is checked after
-decoding, by the code that knows the scenario (config.py, tuning.py, sweep.py).
+decoding, by the code that knows the scenario (config.py, task.py, tuning.py, sweep.py).
 """
 import re
 from typing import Annotated, Literal, Union

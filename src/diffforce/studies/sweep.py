@@ -1,13 +1,10 @@
-"""Parameter studies: vmapped, chunked, resumable sweeps sharded over every JAX device.
+"""Parameter studies: what a sweep is, read from its config, and the metrics of one row.
 
 A sweep evaluates a grid (the Cartesian product of its axes) or a seeded random sample of
-parameter combinations. Each row is one scenario with its axis values; its metrics are reduced
-inside the rollout's scan (no per-step storage), so memory grows with the chunk size, not with the
-horizon or the number of rows. Chunks are laid out over a one-axis device mesh with `shard_map`:
-the same code runs on one CPU, on every GPU of a host, or, after `jax.distributed.initialize()`, on
-every device of several hosts. Each finished chunk is written as a Parquet file of its own and
-appended to sweep.csv (table.RowStore), in the background while the next chunk computes, so a killed
-sweep loses at most the chunks in flight and `--resume` continues after the last complete one.
+parameter combinations. Each row is one scenario with its axis values, varied on the base by the
+rule of `vary`; its metrics are reduced inside the rollout's scan (no per-step storage), so memory
+grows with the chunk size, not with the horizon or the number of rows. evaluation.py runs rows
+over a device mesh; sweep_run.py stores them chunk by chunk and resumes.
 """
 import dataclasses
 import math
@@ -79,7 +76,7 @@ class Sweep:
     figures: tuple[dict, ...] = ()
     dtype: str = "float64"  # or "float32": ~2x the rows per second, metrics to ~1e-3 relative
     lanes: int = LANES  # rows each device advances together (lax.map batch): cache-sized
-    stability: bool = False  # an exact stability margin per row (stability.py), beside `stable`
+    stability: bool = False  # an exact stability margin per row (analysis/stability.py), beside `stable`
 
     @property
     def names(self) -> list[str]:
