@@ -299,3 +299,11 @@ def test_malformed_nested_keys(tmp_path):
 def test_every_shipped_config_parses(path):
     task, settings = tuning.task_and_settings(config.load(path))
     assert task.n_plants >= 1 and settings["steps"] >= 1
+
+
+def test_tuned_gains_beyond_the_step_size_rule_are_reported_with_the_result():
+    task, _ = tuning.task_and_settings(config.load(CANONICAL))
+    values = np.array([3e6 if g == "kNp" else v for g, v in zip(task.gains, task.initial)])
+    warnings = tuning._final_checks(task, values)  # what tune() records under "warnings"
+    assert len(warnings) == 1 and "[batch] k_e=500: dt=0.001 s is too large" in warnings[0]
+    assert tuning.tune(config.load(CANONICAL), steps=1, progress=False)["warnings"] == []

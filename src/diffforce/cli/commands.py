@@ -125,6 +125,8 @@ def tune(args) -> None:
     print(f"{result['task']}: J {result['initial']['loss']:.6g} -> {result['final']['loss']:.6g} "
           f"in {result['evaluations']} evaluations ({result['rollouts']} rollouts, {result['wall_s']:.1f} s); "
           f"gains {fmt(result['final']['gains'])}")
+    for warning in result["warnings"]:
+        print(f"warning: {warning}")
     print(f"wrote {out / 'result.json'}, {out / f'tuning_{task.name}.png'}, {out / f'tuning_{task.name}_loss.png'}")
 
 

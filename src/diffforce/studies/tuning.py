@@ -16,6 +16,7 @@ from tqdm import tqdm
 
 from diffforce import _io
 from diffforce.simulation.parameters import knot_names
+from diffforce.simulation.validation import check_plants
 from diffforce.studies import config as cfglib, optimize, schema
 from diffforce.studies.config import ConfigError
 from diffforce.studies.task import Task, task_from_config
@@ -205,10 +206,21 @@ def _tune(task: Task, settings: dict, cfg: dict, out: Path | None, resume: bool,
         "compile_s": compile_s,
         "wall_s": time.perf_counter() - t_start,
         "versions": cfglib.versions(),
+        "warnings": _final_checks(task, np.asarray(best["gains"])),
     }
     if result_path is not None:
         _io.write_json(result_path, result)
     return result
+
+
+def _final_checks(task: Task, values: np.ndarray) -> list[str]:
+    """What `simulate` would refuse about the tuned gains on any plant (the loss does not check the
+    step-size rule while it searches): a result to use with care, said next to it."""
+    try:
+        check_plants(task.tuned(values), task.batch, task.model, "[batch]")
+    except ValueError as err:
+        return [f"the tuned parameters fail a check on some plant: {err}"]
+    return []
 
 
 def _should_stop(history, state, opt, settings) -> str | None:
