@@ -1,0 +1,32 @@
+"""The project explains itself: its documents' links resolve inside the repository, and the code
+cites its own specification, whose sections exist."""
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+SOURCES = [*ROOT.glob("src/**/*.py"), *ROOT.glob("tests/*.py"), *ROOT.glob("benchmarks/*.py"), *ROOT.glob("examples/*.py")]
+
+
+def test_every_relative_link_and_image_of_the_docs_exists():
+    for doc in DOCS:
+        for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", doc.read_text()):
+            if "://" in target:
+                continue
+            assert (doc.parent / target).resolve().exists(), f"{doc.relative_to(ROOT)} links to missing {target}"
+
+
+def test_cited_sections_of_the_specification_exist():
+    spec = (ROOT / "docs" / "spec.md").read_text()
+    sections = set(re.findall(r"^#{2,3} (\d+(?:\.\d+)?)\.? ", spec, flags=re.M))
+    for path in SOURCES + DOCS:
+        for cited in re.findall(r"spec\.md §(\d+(?:\.\d+)?)", path.read_text()):
+            assert cited in sections, f"{path.relative_to(ROOT)} cites docs/spec.md §{cited}, which does not exist"
+
+
+def test_nothing_points_outside_the_repository():
+    for path in SOURCES + DOCS + [*ROOT.glob("tuning/*.toml"), *ROOT.glob("sweeps/*.toml")]:
+        if path == Path(__file__).resolve():
+            continue
+        text = path.read_text()
+        assert "../shared" not in text and "SPEC §" not in text, path.relative_to(ROOT)
