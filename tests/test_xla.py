@@ -73,3 +73,34 @@ def test_a_second_command_in_a_fresh_process_compiles_nothing_new(tmp_path):
     assert first, "the first run wrote no cache entries"
     subprocess.run(cmd, env=env, check=True, capture_output=True, cwd=tmp_path)
     assert sorted(p.name for p in (tmp_path / "cache").iterdir()) == first  # every program came from the cache
+
+
+SETTINGS = """
+import json, os
+import diffforce as df, diffforce.cli, diffforce.studies.sweep_run  # every module, the command line's included
+import jax
+before = {"x64": bool(jax.config.jax_enable_x64), "devices": jax.device_count(),
+          "device_flag": "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", "")}
+df.configure()
+print(json.dumps({**before, "x64_after": bool(jax.config.jax_enable_x64)}))
+"""
+
+
+def test_importing_changes_neither_precision_nor_devices_until_configure_is_called():
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    out = subprocess.run([sys.executable, "-c", SETTINGS], env=env, capture_output=True, text=True, check=True)
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result == {"x64": False, "devices": 1, "device_flag": False, "x64_after": True}
+
+
+def test_configure_splits_the_cpu_before_the_backend_starts_and_says_when_too_late():
+    script = ("import json, diffforce as df, jax, warnings\n"
+              "df.configure(cpu_devices=3)\n"
+              "with warnings.catch_warnings(record=True) as w:\n"
+              "    warnings.simplefilter('always'); df.configure(cpu_devices=2)\n"
+              "print(json.dumps({'devices': jax.device_count(), 'warned': [str(x.message) for x in w]}))")
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result["devices"] == 3
+    assert len(result["warned"]) == 1 and "takes effect only before it starts" in result["warned"][0]

@@ -28,14 +28,14 @@ def configure(float64: bool = True, cpu_devices: int | str | None = None) -> Non
         if not (isinstance(n, int) and n >= 1):
             raise ValueError(f"cpu_devices={cpu_devices!r} must be None, 'cores' or a positive integer")
         flags = os.environ.get("XLA_FLAGS", "")
-        if DEVICE_FLAG not in flags:
-            from diffforce import _xla
-            if _xla.backend_started():
-                if jax.local_device_count() != n:
-                    warnings.warn(f"diffforce.configure: JAX's backend is running with {jax.local_device_count()} "
-                                  f"device(s); cpu_devices={cpu_devices!r} takes effect only before it starts",
-                                  RuntimeWarning, stacklevel=2)
-            else:
-                os.environ["XLA_FLAGS"] = f"{flags} {DEVICE_FLAG}={n}".strip()
+        from diffforce import _xla
+        if _xla.backend_started() or DEVICE_FLAG in flags:
+            have = jax.local_device_count() if _xla.backend_started() else int(flags.split(DEVICE_FLAG + "=")[1].split()[0])
+            if have != n:
+                warnings.warn(f"diffforce.configure: JAX has {have} device(s), set by XLA_FLAGS or a backend already "
+                              f"running; cpu_devices={cpu_devices!r} takes effect only before it starts and where "
+                              "XLA_FLAGS does not choose", RuntimeWarning, stacklevel=2)
+        else:
+            os.environ["XLA_FLAGS"] = f"{flags} {DEVICE_FLAG}={n}".strip()
     if float64:
         jax.config.update("jax_enable_x64", True)
