@@ -121,3 +121,91 @@ def sine(a):
 def rise(t):
     e = np.exp(-t)
     return 1 - e, e, -e
+
+
+# ---------------------------------------------------------------------------------------------
+# The planar revolute two-link arm of docs/spec.md §10 (point masses at the link ends, vertical
+# plane, gravity along -y), written from its closed forms.
+
+def revolute_tip(q, a1=1.0, a2=1.0):
+    q1, q12 = q[0], q[0] + q[1]
+    return np.array([a1 * np.cos(q1) + a2 * np.cos(q12), a1 * np.sin(q1) + a2 * np.sin(q12)])
+
+
+def revolute_Jp(q, a1=1.0, a2=1.0):
+    s1, c1, s12, c12 = np.sin(q[0]), np.cos(q[0]), np.sin(q[0] + q[1]), np.cos(q[0] + q[1])
+    return np.array([[-a1 * s1 - a2 * s12, -a2 * s12], [a1 * c1 + a2 * c12, a2 * c12]])
+
+
+def revolute_Jp_dot_qdot(q, dq, a1=1.0, a2=1.0):
+    w1, w12 = dq[0], dq[0] + dq[1]
+    return np.array([-a1 * np.cos(q[0]) * w1**2 - a2 * np.cos(q[0] + q[1]) * w12**2,
+                     -a1 * np.sin(q[0]) * w1**2 - a2 * np.sin(q[0] + q[1]) * w12**2])
+
+
+def revolute_M(q, m1=1.0, m2=1.0, a1=1.0, a2=1.0):
+    c2 = np.cos(q[1])
+    m12 = m2 * a2**2 + m2 * a1 * a2 * c2
+    return np.array([[(m1 + m2) * a1**2 + m2 * a2**2 + 2 * m2 * a1 * a2 * c2, m12], [m12, m2 * a2**2]])
+
+
+def revolute_Vm_qdot(q, dq, m2=1.0, a1=1.0, a2=1.0):
+    s2 = np.sin(q[1])
+    return np.array([-m2 * a1 * a2 * (2 * dq[0] * dq[1] + dq[1] ** 2) * s2, m2 * a1 * a2 * dq[0] ** 2 * s2])
+
+
+def revolute_G(q, m1=1.0, m2=1.0, a1=1.0, a2=1.0, g=G_ACC):
+    c1, c12 = np.cos(q[0]), np.cos(q[0] + q[1])
+    return np.array([(m1 + m2) * g * a1 * c1 + m2 * g * a2 * c12, m2 * g * a2 * c12])
+
+
+class RevoluteSystem:
+    """The revolute arm against a plane (angle from the x axis, offset u_e) under stiffness or
+    hybrid control; plant and model arms given apart as (m1, m2, a1, a2)."""
+
+    def __init__(self, controller, gains, v_d, f_d, angle, offset, k_e=1000.0, k_e_model=None,
+                 plant=(1.0, 1.0, 1.0, 1.0), model=None):
+        self.controller, self.gains, self.v_d, self.f_d = controller, gains, v_d, f_d
+        self.angle, self.offset = angle, offset
+        self.k_e, self.k_e_model = k_e, (k_e if k_e_model is None else k_e_model)
+        self.plant, self.model = plant, (plant if model is None else model)
+
+    def Jh(self):
+        return plane_J(self.angle)
+
+    def h(self, q, arm=None):
+        m1, m2, a1, a2 = arm or self.plant
+        return self.Jh() @ revolute_tip(q, a1, a2)
+
+    def J(self, q, arm):
+        return self.Jh() @ revolute_Jp(q, *arm[2:])
+
+    def force(self, q, dq=None):
+        d = self.h(q)[0] - self.offset
+        return np.array([self.k_e * d if d > 0 else 0.0, 0.0])
+
+    def torque(self, t, q, dq, f):
+        m1, m2, a1, a2 = arm = self.model
+        J = self.J(q, arm)
+        x, dx = self.h(q, arm), J @ dq
+        v_d, dv_d, ddv_d = self.v_d(t)
+        f_d, df_d, ddf_d = self.f_d(t)
+        G = revolute_G(q, m1, m2, a1, a2)
+        if self.controller == "stiffness":
+            kp, kv = self.gains
+            x_d = np.array([self.offset + f_d / kp, v_d])
+            return J.T @ (kp * (x_d - x) - kv * dx) + G
+        kTp, kTv, kNp, kNv = self.gains
+        a_T = ddv_d + kTv * (dv_d - dx[1]) + kTp * (v_d - x[1])
+        a_N = (ddf_d + kNv * (df_d - self.k_e_model * dx[0]) + kNp * (f_d - f[0])) / self.k_e_model
+        Jdot_qdot = self.Jh() @ revolute_Jp_dot_qdot(q, dq, a1, a2)
+        qdd = np.linalg.solve(J, np.array([a_N, a_T]) - Jdot_qdot)
+        return revolute_M(q, m1, m2, a1, a2) @ qdd + revolute_Vm_qdot(q, dq, m2, a1, a2) + G + J.T @ f
+
+    def rhs(self, t, y):
+        q, dq = y[:2], y[2:]
+        m1, m2, a1, a2 = arm = self.plant
+        f = self.force(q, dq)
+        tau = self.torque(t, q, dq, f)
+        rest = revolute_Vm_qdot(q, dq, m2, a1, a2) + revolute_G(q, m1, m2, a1, a2) + self.J(q, arm).T @ f
+        return np.concatenate([dq, np.linalg.solve(revolute_M(q, m1, m2, a1, a2), tau - rest)])
