@@ -22,7 +22,7 @@ GAINS = ("kTp", "kTv", "kNp", "kNv")
 # tracking errors scaled by 1 cm and 0.1 N, and an effort term that keeps the gains within what the
 # 1 kHz controller (and the integrator's step) can take
 terms = [df.losses.tracking("position", 0.01), df.losses.tracking("force", 0.1),
-         df.losses.effort(1e-3, df.losses.plant_gravity(base))]
+         df.losses.effort(1e-3, base.plant.arm)]
 
 
 def loss(log_gains):

@@ -76,10 +76,10 @@ def test_unknown_names():
 
 def test_start_outside_the_ellipse_valid_region():
     scn = df.scenario("stiffness_ellipse").replace(steps=10)
-    with pytest.raises(ValueError, match=r"q0=\[-1.0, 0.0\] lies outside the valid region of the plant surface Ellipse"):
+    with pytest.raises(ValueError, match=r"q0=\[-1.0, 0.0\] puts the end effector at \[-1.0, 0.0\], outside the valid region of the plant surface Ellipse"):
         df.simulate(scn.replace(q0=jnp.array([-1.0, 0.0])))
     phi = np.deg2rad(40.0)
-    with pytest.raises(ValueError, match="lies outside the valid region"):
+    with pytest.raises(ValueError, match="outside the valid region"):
         df.simulate(scn.replace(q0=jnp.array([2 * np.cos(phi), np.sin(phi)])))
 
 

@@ -12,6 +12,7 @@ from jax.nn import softplus
 
 from diffforce.analysis.metrics import CHANNELS
 from diffforce.physics import arms
+from diffforce.physics.vec import Vec2
 from diffforce.simulation.rollout import Reducer, Sample
 from diffforce.simulation.scenario import Scenario
 
@@ -39,10 +40,12 @@ def tracking(channel: str, scale: float = 1.0, kind: str = "ise") -> Term:
     return term
 
 
-def effort(weight: float, gravity: tuple[float, float]) -> Term:
-    """weight·‖τ - G‖², the control effort beyond gravity compensation (G of the plant)."""
-    g1, g2 = gravity
-    return lambda s: weight * ((s["tau1"] - g1) ** 2 + (s["tau2"] - g2) ** 2)
+def effort(weight: float, arm) -> Term:
+    """weight·‖τ - G(q)‖², the control effort beyond gravity compensation (G of `arm`, the plant's)."""
+    def term(s):
+        g1, g2 = arms.gravity(arm, Vec2(s["q1"], s["q2"]))
+        return weight * ((s["tau1"] - g1) ** 2 + (s["tau2"] - g2) ** 2)
+    return term
 
 
 def torque_limit(limit: float, weight: float = 1.0, softness: float = 0.1) -> Term:
@@ -86,10 +89,6 @@ def smooth_peak(channel: str, sharpness: float = 10.0) -> Reducer:
         return new, total * jnp.exp(m - new) + w * jnp.exp(z - new), duration + w
 
     return Reducer(init, update, lambda acc: (acc[0] + jnp.log(acc[1] / acc[2])) / sharpness)
-
-
-def plant_gravity(scn: Scenario) -> tuple[Array, Array]:
-    return tuple(arms.gravity(scn.plant.arm))
 
 
 AGGREGATES = ("mean", "max", "cvar")

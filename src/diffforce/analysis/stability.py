@@ -18,10 +18,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from diffforce.control import controllers
 from diffforce.control.signals import Reference, signal
 from diffforce.physics import surfaces
-from diffforce.physics.vec import Vec2
+from diffforce.physics.vec import Vec2, solve2
 from diffforce.simulation.parameters import vary
 from diffforce.simulation.rollout import advance, controlled, inverse_mass, vector_field
 from diffforce.simulation.scenario import Scenario
@@ -40,10 +39,11 @@ def held(scn: Scenario, at=None) -> Scenario:
 def _guess(scn: Scenario) -> Vec2:
     """A start in contact: the model surface's point at v_d, pressed in by f_d/k_e along u."""
     v_d, f_d = scn.reference.position.offset, scn.reference.force.offset
-    target = Vec2(scn.model.surface.normal_coordinate_at(v_d) + f_d / scn.plant.contact.k_e, v_d)
+    task = scn.model.task
+    target = Vec2(task.normal_coordinate_at(v_d) + f_d / scn.plant.contact.k_e, v_d)
     q = Vec2.of(scn.q0)
-    for _ in range(10):  # Newton on h(q) = target from the start (h is exactly linear on planes)
-        q = q + controllers.solve2(surfaces.jacobian(scn.model.surface, q), target - scn.model.surface.h(q))
+    for _ in range(10):  # Newton on h(p(q)) = target from the start (exactly linear for a Cartesian arm on a plane)
+        q = q + solve2(surfaces.jacobian(task, q), target - task.h(q))
     return q
 
 

@@ -10,7 +10,8 @@ from jax import Array
 from diffforce.control.signals import Reference
 from diffforce.physics import arms, surfaces
 from diffforce.physics.surfaces import Surface
-from diffforce.physics.vec import Vec2
+from diffforce.physics.task import Attached
+from diffforce.physics.vec import Vec2, matvec, solve2
 
 
 class Model(NamedTuple):
@@ -19,6 +20,11 @@ class Model(NamedTuple):
     arm: arms.Arm
     surface: Surface
     k_e: Array  # assumed environment stiffness [N/m]
+
+    @property
+    def task(self) -> Attached:
+        """The model's surface seen from its arm's joints."""
+        return Attached(self.surface, self.arm)
 
 
 class StiffnessGains(NamedTuple):
@@ -41,12 +47,6 @@ Gains = StiffnessGains | HybridGains
 GAIN_NAMES = {StiffnessGains: StiffnessGains._fields, HybridGains: HybridGains._fields}
 
 
-def solve2(A: Vec2, b: Vec2) -> Vec2:
-    """A⁻¹ b for a 2×2 A given as rows, by Cramer's rule."""
-    det = A[0][0] * A[1][1] - A[0][1] * A[1][0]
-    return Vec2(A[1][1] * b[0] - A[0][1] * b[1], A[0][0] * b[1] - A[1][0] * b[0]) / det
-
-
 def stiffness_torque(gains: StiffnessGains, model: Model, ref: Reference, t, q, dq, f):
     """Table 9.2.1: τ = Jᵀ(K_p x̃ - K_v ẋ) + G + F, with x̃ = x_d - x.
 
@@ -54,36 +54,38 @@ def stiffness_torque(gains: StiffnessGains, model: Model, ref: Reference, t, q, 
     is used. u_d = u_e + f_d/kp (Ex. 9.2-3, eq. (4)) with the model's own u_e at v_d.
     """
     del f  # stiffness control needs no force measurement
-    x, dx = surfaces.velocity(model.surface, q, dq)
+    x, dx = surfaces.velocity(model.task, q, dq)
     v_d = ref.position(t)
     f_d = ref.force(t)
     u_e = model.surface.normal_coordinate_at(v_d)
     # K_p (x_d - x) with u_d = u_e + f_d/kp, written without dividing by kp inside the time step.
     w = Vec2(gains.kp * (u_e - x[0]) + f_d, gains.kp * (v_d - x[1])) - gains.kv * dx
-    tau = surfaces.transpose_apply(model.surface, q, w) + arms.gravity(model.arm) + arms.friction(model.arm, dq)
+    tau = surfaces.transpose_apply(model.task, q, w) + arms.gravity(model.arm, q) + arms.friction(model.arm, dq)
     return tau, {"v_d": v_d, "f_d": f_d, "u_d": u_e + f_d / gains.kp}
 
 
 def hybrid_torque(gains: HybridGains, model: Model, ref: Reference, t, q, dq, f):
-    """Table 9.3.1: τ = M J⁻¹(a - J̇q̇) + V_m q̇ + G + F + Jᵀ f with a = (a_N, a_T); V_m = 0 here.
+    """Table 9.3.1: τ = M J⁻¹(a - J̇q̇) + V_m q̇ + G + F + Jᵀ f with a = (a_N, a_T), M, V_m q̇ and G
+    of the model's arm.
 
     f: measured contact force (f_n, f_t) [N]. The force derivative is manufactured as ḟ_n = k_e u̇
     (eq. (9.3.16)) with the model's k_e.
     """
-    x, dx = surfaces.velocity(model.surface, q, dq)
+    x, dx = surfaces.velocity(model.task, q, dq)
     v_d, dv_d, ddv_d = ref.position.derivatives(t)
     f_d, df_d, ddf_d = ref.force.derivatives(t)
     a_T = ddv_d + gains.kTv * (dv_d - dx[1]) + gains.kTp * (v_d - x[1])  # position loop
     df_n = model.k_e * dx[0]  # eq. (9.3.16)
     a_N = (ddf_d + gains.kNv * (df_d - df_n) + gains.kNp * (f_d - f[0])) / model.k_e  # force loop
     a = Vec2(a_N, a_T)
-    J = surfaces.jacobian(model.surface, q)
-    qdd = solve2(J, a - surfaces.jdot_qdot(model.surface, q, dq))
+    task = model.task
+    qdd = solve2(surfaces.jacobian(task, q), a - surfaces.jdot_qdot(task, q, dq))
     tau = (
-        arms.mass_diagonal(model.arm) * qdd
-        + arms.gravity(model.arm)
+        matvec(arms.mass_matrix(model.arm, q), qdd)
+        + arms.coriolis(model.arm, q, dq)
+        + arms.gravity(model.arm, q)
         + arms.friction(model.arm, dq)
-        + surfaces.transpose_apply(model.surface, q, f)
+        + surfaces.transpose_apply(task, q, f)
     )
     return tau, {"v_d": v_d, "f_d": f_d}
 

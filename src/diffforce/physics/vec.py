@@ -59,3 +59,22 @@ class Vec2(NamedTuple):
         """Vec2 from anything indexable with two entries (a (2,) array, a list)."""
         x = jnp.asarray(x)
         return cls(x[0], x[1])
+
+
+def matvec(A, x) -> Vec2:
+    """A x for a 2×2 A given as rows."""
+    return Vec2(A[0][0] * x[0] + A[0][1] * x[1], A[1][0] * x[0] + A[1][1] * x[1])
+
+
+def solve2(A, b) -> Vec2:
+    """A⁻¹ b for a 2×2 A given as rows, by Cramer's rule."""
+    det = A[0][0] * A[1][1] - A[0][1] * A[1][0]
+    return Vec2(A[1][1] * b[0] - A[0][1] * b[1], A[0][0] * b[1] - A[1][0] * b[0]) / det
+
+
+def inverse2(A):
+    """A⁻¹ as rows, for a 2×2 A given as rows with nonzero diagonal (a mass matrix). The diagonal is
+    written through Schur complements, 1/(a - b c/d), so that a diagonal A gives exactly 1/a, 1/d."""
+    (a, b), (c, d) = A
+    det = a * d - b * c
+    return (Vec2(1.0 / (a - b * c / d), -b / det), Vec2(-c / det, 1.0 / (d - b * c / a)))

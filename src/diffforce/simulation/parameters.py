@@ -7,8 +7,15 @@ from jax import Array
 from diffforce.physics import surfaces
 from diffforce.simulation.scenario import Scenario
 
-# name -> (part of Plant / Model, field, conversion from the user's unit)
-_ARM_KEYS = {k: ("arm", k) for k in ("m1", "m2", "g", "viscous", "coulomb")}
+# name -> (part of Plant / Model, field[, index into a tuple field]); _CONVERT: from the user's unit
+
+
+def _arm_keys(arm) -> dict:
+    """m1, m2, ... (masses), a1, a2, ... (link lengths of a revolute arm), g, viscous, coulomb."""
+    keys = {f"m{i + 1}": ("arm", "masses", i) for i in range(len(arm.masses))}
+    keys |= {f"a{i + 1}": ("arm", "lengths", i) for i in range(len(getattr(arm, "lengths", ())))}
+    return keys | {k: ("arm", k) for k in ("g", "viscous", "coulomb")}
+
 _SURFACE_KEYS = {
     surfaces.Plane: {"angle_deg": ("surface", "tangent"), "offset": ("surface", "offset")},
     surfaces.Ellipse: {"a": ("surface", "a"), "b": ("surface", "b")},
@@ -42,8 +49,8 @@ def with_knots(scn: Scenario, part: str, n: int, step: float) -> Scenario:
 def parameter_names(scn: Scenario) -> list[str]:
     """Every name `with_params` accepts for this scenario."""
     gains = list(type(scn.gains)._fields)
-    plant = [*_ARM_KEYS, *_SURFACE_KEYS[type(scn.plant.surface)], *_CONTACT_KEYS]
-    model = [f"{k}_model" for k in (*_ARM_KEYS, *_SURFACE_KEYS[type(scn.model.surface)], "k_e")]
+    plant = [*_arm_keys(scn.plant.arm), *_SURFACE_KEYS[type(scn.plant.surface)], *_CONTACT_KEYS]
+    model = [f"{k}_model" for k in (*_arm_keys(scn.model.arm), *_SURFACE_KEYS[type(scn.model.surface)], "k_e")]
     return gains + plant + model + knot_names(scn)
 
 
@@ -54,19 +61,23 @@ def _knot(key: str) -> tuple[str, int] | None:
     return None
 
 
-def _set(tree, part, field, value):
+def _set(tree, where: tuple, value):
+    """tree with the field at where = (part, field[, index]) set to value."""
+    part, field, *index = where
     sub = getattr(tree, part)
     dtype = jax.tree.leaves(sub)[-1].dtype  # absent terms take the dtype of their neighbours
     value = jax.tree.map(lambda x: jnp.asarray(x, dtype=dtype), value)
+    if index:  # one entry of a tuple field (an arm's masses, lengths)
+        value = tuple(value if i == index[0] else old for i, old in enumerate(getattr(sub, field)))
     return tree._replace(**{part: sub._replace(**{field: value})})
 
 
 def with_params(scn: Scenario, **values) -> Scenario:
     """The scenario with parameters changed by name; works on traced values (grad, vmap).
 
-    Gains: kp, kv (stiffness) or kTp, kTv, kNp, kNv (hybrid). Plant: m1, m2, g, viscous, coulomb
-    [kg, m/s², N s/m, N], k_e [N/m], b_e [N s/m], mu, and the surface's angle_deg [deg] and offset [m]
-    (plane) or a, b [m] (ellipse). A plant parameter also sets the controller's model, unless the
+    Gains: kp, kv (stiffness) or kTp, kTv, kNp, kNv (hybrid). Plant: the arm's masses m1, m2 [kg],
+    link lengths a1, a2 [m] (revolute arm), g [m/s²], joint friction viscous and coulomb; k_e [N/m],
+    b_e [N s/m], mu, and the surface's angle_deg [deg] and offset [m] (plane) or a, b [m] (ellipse). A plant parameter also sets the controller's model, unless the
     same call gives `<name>_model` too (e.g. k_e=3000, k_e_model=1000). The references' B-spline
     coefficients, where the scenario has them (`with_knots`), are f_d_knot_0, ... and v_d_knot_0, ...
     """
@@ -75,8 +86,8 @@ def with_params(scn: Scenario, **values) -> Scenario:
     if unknown:
         raise ValueError(f"unknown parameter {unknown[0]!r} for scenario {scn.name!r}; allowed: {', '.join(allowed)}")
     gains, plant, model = scn.gains, scn.plant, scn.model
-    plant_keys = {**_ARM_KEYS, **_SURFACE_KEYS[type(plant.surface)], **_CONTACT_KEYS}
-    model_keys = {**_ARM_KEYS, **_SURFACE_KEYS[type(model.surface)], "k_e": (None, "k_e")}
+    plant_keys = {**_arm_keys(plant.arm), **_SURFACE_KEYS[type(plant.surface)], **_CONTACT_KEYS}
+    model_keys = {**_arm_keys(model.arm), **_SURFACE_KEYS[type(model.surface)], "k_e": (None, "k_e")}
     reference = scn.reference
     for key, value in values.items():
         value = _CONVERT.get(key.removesuffix("_model"), lambda x: x)(value)
@@ -90,13 +101,12 @@ def with_params(scn: Scenario, **values) -> Scenario:
             continue
         base = key.removesuffix("_model")
         if key in plant_keys:
-            plant = _set(plant, *plant_keys[key], value)
+            plant = _set(plant, plant_keys[key], value)
         if base in model_keys and (key.endswith("_model") or f"{key}_model" not in values):
-            part, field = model_keys[base]
-            if part is None:
+            if model_keys[base][0] is None:
                 model = model._replace(k_e=jnp.asarray(value, dtype=model.k_e.dtype))
             else:
-                model = _set(model, part, field, value)
+                model = _set(model, model_keys[base], value)
     return scn.replace(gains=gains, plant=plant, model=model, reference=reference)
 
 
@@ -108,13 +118,15 @@ def get_param(scn: Scenario, key: str) -> Array:
         part, i = _knot(key)
         return getattr(scn.reference, part).knots[i]
     base, tree = (key.removesuffix("_model"), scn.model) if key.endswith("_model") else (key, scn.plant)
-    keys = {**_ARM_KEYS, **_SURFACE_KEYS[type(tree.surface)], **_CONTACT_KEYS}
+    keys = {**_arm_keys(tree.arm), **_SURFACE_KEYS[type(tree.surface)], **_CONTACT_KEYS}
     if key not in parameter_names(scn):
         raise ValueError(f"unknown parameter {key!r} for scenario {scn.name!r}; allowed: {', '.join(parameter_names(scn))}")
     if tree is scn.model and base == "k_e":
         return scn.model.k_e
-    part, field = keys[base]
+    part, field, *index = keys[base]
     value = getattr(getattr(tree, part), field)
+    if index:
+        return value[index[0]]
     return jnp.rad2deg(getattr(tree, part).angle) if base == "angle_deg" else value
 
 

@@ -2,7 +2,8 @@
 
 A rollout visits the samples t_k = k·dt, k = 0..N. Each sample is a flat dict of scalars named as
 the CSV columns of `diffforce simulate`: t, q1, q2, dq1, dq2, u, v, f_n, f_t, tau1, tau2, v_d, f_d
-(and u_d for stiffness control). It either stacks them into a
+(and u_d for stiffness control; manipulability for arms that can reach a singular J, such as the
+revolute arm: |det J_p| over its largest value). It either stacks them into a
 trajectory or feeds them to a `Reducer`, which keeps only what it accumulates (no per-step
 storage): metrics and losses are reducers.
 """
@@ -15,7 +16,7 @@ from jax import Array
 from diffforce.control import controllers
 from diffforce.control.signals import knot_windows
 from diffforce.physics import arms, contact as contact_lib, surfaces
-from diffforce.physics.vec import Vec2
+from diffforce.physics.vec import Vec2, inverse2, matvec, solve2
 from diffforce.simulation.scenario import Scenario
 from diffforce.simulation.validation import check, valid
 
@@ -42,29 +43,35 @@ def combine(**reducers: Reducer) -> Reducer:
                    lambda acc: {k: r.finalize(acc[k]) for k, r in reducers.items()})
 
 
-def inverse_mass(scn: Scenario) -> Vec2:
-    """Diagonal of M⁻¹ [1/kg]. Computed once per rollout: a division by a traced value inside the
-    time step splits XLA's fused kernel (measured 7× slower than multiplying by the reciprocal)."""
-    m = arms.mass_diagonal(scn.plant.arm)
-    return Vec2(1.0 / m[0], 1.0 / m[1])
+def inverse_mass(scn: Scenario):
+    """M⁻¹ of the plant's arm as rows where M is constant (the Cartesian arm), else None (M(q) is
+    solved in every stage). Computed once per rollout: a division by a traced value inside the time
+    step splits XLA's fused kernel (measured 7× slower than multiplying by the reciprocal)."""
+    arm = scn.plant.arm
+    return inverse2(arms.mass_matrix(arm, Vec2.of(scn.q0))) if arm.constant_mass else None
 
 
-def accelerations(scn: Scenario, q: Vec2, dq: Vec2, tau: Vec2, inv_mass: Vec2) -> tuple[Vec2, Vec2]:
-    """Joint accelerations q̈ [m/s²] from M q̈ + G + F(q̇) + Jᵀ f = τ, and the contact force f [N]."""
+def accelerations(scn: Scenario, q: Vec2, dq: Vec2, tau: Vec2, inv_mass) -> tuple[Vec2, Vec2]:
+    """Joint accelerations q̈ from M q̈ + V_m q̇ + G + F(q̇) + Jᵀ f = τ, and the contact force f [N]."""
     plant = scn.plant
-    f = contact_lib.contact_force(plant.contact, plant.surface, q, dq, scn.spring)
-    return (tau - _passive(scn, q, dq, f)) * inv_mass, f
+    f = contact_lib.contact_force(plant.contact, plant.task, q, dq, scn.spring)
+    return _solve_mass(scn, q, tau - _passive(scn, q, dq, f), inv_mass), f
+
+
+def _solve_mass(scn: Scenario, q, rhs, inv_mass) -> Vec2:
+    return solve2(arms.mass_matrix(scn.plant.arm, q), rhs) if inv_mass is None else matvec(inv_mass, rhs)
 
 
 def _passive(scn: Scenario, q, dq, f) -> Vec2:
-    """G + F(q̇) + Jᵀ f of the plant [N]."""
+    """V_m q̇ + G + F(q̇) + Jᵀ f of the plant."""
     arm = scn.plant.arm
-    return arms.gravity(arm) + arms.friction(arm, dq) + surfaces.transpose_apply(scn.plant.surface, q, f)
+    return (arms.coriolis(arm, q, dq) + arms.gravity(arm, q) + arms.friction(arm, dq)
+            + surfaces.transpose_apply(scn.plant.task, q, f))
 
 
 def controlled(scn: Scenario, t: Array, q: Vec2, dq: Vec2):
     """(τ, f, desired) of the controller at state (q, dq) and time t."""
-    f = contact_lib.contact_force(scn.plant.contact, scn.plant.surface, q, dq, scn.spring)
+    f = contact_lib.contact_force(scn.plant.contact, scn.plant.task, q, dq, scn.spring)
     tau, desired = controllers.torque(scn.gains, scn.model, scn.reference, t, q, dq, f)
     return tau, f, desired
 
@@ -74,7 +81,7 @@ def vector_field(scn: Scenario, held_tau, inv_mass):
     def field(t, q, dq):
         if held_tau is None:
             tau, f, _ = controlled(scn, t, q, dq)
-            return dq, (tau - _passive(scn, q, dq, f)) * inv_mass
+            return dq, _solve_mass(scn, q, tau - _passive(scn, q, dq, f), inv_mass)
         return dq, accelerations(scn, q, dq, held_tau, inv_mass)[0]
     return field
 
@@ -109,9 +116,12 @@ def advance(scn: Scenario, t, q, dq, held_tau, inv_mass):
 
 
 def _sample(scn: Scenario, t, q, dq, tau, f, desired) -> Sample:
-    u, v = scn.plant.surface.h(q)
-    return {"t": t, "q1": q[0], "q2": q[1], "dq1": dq[0], "dq2": dq[1], "u": u, "v": v,
-            "f_n": f[0], "f_t": f[1], "tau1": tau[0], "tau2": tau[1], **desired}
+    u, v = scn.plant.task.h(q)
+    sample = {"t": t, "q1": q[0], "q2": q[1], "dq1": dq[0], "dq2": dq[1], "u": u, "v": v,
+              "f_n": f[0], "f_t": f[1], "tau1": tau[0], "tau2": tau[1], **desired}
+    if scn.plant.arm.can_be_singular:  # how far from a singular J_p: the rollout's own flag
+        sample["manipulability"] = arms.manipulability(scn.plant.arm, q)
+    return sample
 
 
 def rollout(scn: Scenario, reducer: Reducer | None = None):

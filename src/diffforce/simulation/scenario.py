@@ -16,6 +16,7 @@ from diffforce.control import controllers
 from diffforce.control.controllers import Model
 from diffforce.control.signals import Reference
 from diffforce.physics import arms, contact as contact_lib, surfaces
+from diffforce.physics.task import Attached
 
 INTEGRATORS = ("rk4", "semi_implicit_euler")
 CONTROL_TIMINGS = ("continuous", "sampled")
@@ -26,6 +27,11 @@ class Plant(NamedTuple):
     arm: arms.Arm
     surface: surfaces.Surface
     contact: contact_lib.Contact
+
+    @property
+    def task(self) -> Attached:
+        """The surface seen from the arm's joints: x = h(p(q))."""
+        return Attached(self.surface, self.arm)
 
 
 @jax.tree_util.register_dataclass

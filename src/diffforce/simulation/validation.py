@@ -6,11 +6,14 @@ import numpy as np
 from jax import Array
 
 from diffforce.control.controllers import HybridGains, StiffnessGains
-from diffforce.physics import contact as contact_lib, surfaces
-from diffforce.physics.vec import Vec2
+from diffforce.physics import arms, contact as contact_lib, surfaces
+from diffforce.physics.vec import Vec2, inverse2, matvec
 from diffforce.simulation.parameters import vary
 from diffforce.simulation.scenario import CONTROL_TIMINGS, INTEGRATORS, Scenario
 
+# Smallest manipulability (arms.manipulability: |det J_p| over its largest value, |sin q2| for the
+# revolute pair) a start may have; a rollout that comes closer is flagged singular.
+SINGULAR = 0.05
 # Largest sqrt(stiffness/mass)·h each integrator accepts: RK4 is stable to 2.83 on the imaginary
 # axis, semi-implicit Euler to 2; accuracy wants a good margin below both.
 STABLE_STEP = {"rk4": 1.0, "semi_implicit_euler": 0.5}
@@ -44,9 +47,10 @@ def _rules(scn: Scenario) -> list:
     arrays alike, so `check` (eager, with messages) and `valid` (traced) apply the same rules."""
     rules = []
     for who, arm in (("", scn.plant.arm), ("_model", scn.model.arm)):
-        rules += [(f"m1{who}", arm.m1, _POSITIVE, "> 0 kg"), (f"m2{who}", arm.m2, _POSITIVE, "> 0 kg"),
-                  (f"viscous{who}", arm.viscous, _NONNEG, ">= 0 N s/m"), (f"coulomb{who}", arm.coulomb, _NONNEG, ">= 0 N"),
-                  (f"slip_speed{who}", arm.slip_speed, _POSITIVE, "> 0 m/s")]
+        rules += [(f"m{i + 1}{who}", m, _POSITIVE, "> 0 kg") for i, m in enumerate(arm.masses)]
+        rules += [(f"a{i + 1}{who}", a, _POSITIVE, "> 0 m") for i, a in enumerate(getattr(arm, "lengths", ()))]
+        rules += [(f"viscous{who}", arm.viscous, _NONNEG, ">= 0"), (f"coulomb{who}", arm.coulomb, _NONNEG, ">= 0"),
+                  (f"slip_speed{who}", arm.slip_speed, _POSITIVE, "> 0")]
     contact = scn.plant.contact
     rules += [("k_e", contact.k_e, _POSITIVE, "> 0 N/m"), ("k_e_model", scn.model.k_e, _POSITIVE, "> 0 N/m"),
               ("b_e", contact.damping, _NONNEG, ">= 0 N s/m"), ("mu", contact.friction, _NONNEG, ">= 0"),
@@ -89,15 +93,25 @@ def check(scn: Scenario, step_size: bool = True) -> Scenario:
     for name, value in (("steps", scn.steps), ("substeps", scn.substeps)):
         if not isinstance(value, int) or value < 1:
             raise ValueError(f"{name}={value!r} is invalid: must be a positive integer")
+    if type(scn.plant.arm) is not type(scn.model.arm):
+        raise ValueError(f"the controller's model arm is a {type(scn.model.arm).__name__}, the plant's a "
+                         f"{type(scn.plant.arm).__name__}: a model differs from the plant in its parameters, not its kind")
+    for who, arm in (("plant", scn.plant.arm), ("model", scn.model.arm)):
+        if len(arm.masses) != 2:
+            raise ValueError(f"the {who} arm has {len(arm.masses)} links: rollouts and controllers need two "
+                             "(a planar task has two coordinates; redundant arms are not implemented)")
     if not isinstance(scn.delay, int) or scn.delay < 0:
         raise ValueError(f"delay={scn.delay!r} is invalid: must be a non-negative integer number of periods")
     if scn.delay and scn.control != "sampled":
         raise ValueError(f"delay={scn.delay!r} needs control='sampled', not {scn.control!r}")
 
+    rules = _rules(scn)
+    for name, value, _, _ in rules:  # named by the parameter first, then every other leaf by its path
+        _require(name, value, np.isfinite, "finite")
     for path, leaf in jax.tree_util.tree_flatten_with_path(scn)[0]:
         _require(jax.tree_util.keystr(path).lstrip("."), leaf, np.isfinite, "finite")
     values = {}
-    for name, value, ok, allowed in _rules(scn):
+    for name, value, ok, allowed in rules:
         values[name] = _require(name, value, ok, allowed)
     dt = values["dt"]
     for who, surface in (("", scn.plant.surface), ("_model", scn.model.surface)):
@@ -116,12 +130,18 @@ def check(scn: Scenario, step_size: bool = True) -> Scenario:
         _check_step_size(scn, dt)
     q0 = _concrete(scn.q0)
     if q0 is not None:
-        for who, surface in (("plant", scn.plant.surface), ("model", scn.model.surface)):
-            if not bool(surface.valid(Vec2.of(q0))):
-                raise ValueError(f"q0={q0.tolist()!r} lies outside the valid region of the {who} surface "
-                                 f"{type(surface).__name__} (q1 > 0 and v monotone along the surface)")
+        for who, part in (("plant", scn.plant), ("model", scn.model)):
+            if not bool(part.task.valid(Vec2.of(q0))):
+                raise ValueError(f"q0={q0.tolist()!r} puts the end effector at {np.asarray(part.arm.tip(Vec2.of(q0))).round(6).tolist()}, "
+                                 f"outside the valid region of the {who} surface {type(part.surface).__name__} "
+                                 "(x > 0 and v monotone along the surface)")
+            reach = float(arms.manipulability(part.arm, Vec2.of(q0)))
+            if reach < SINGULAR:
+                raise ValueError(f"q0={q0.tolist()!r} is {reach:.3g} from a singular configuration of the {who} arm "
+                                 f"(|det J_p| over its largest value; at least {SINGULAR} needed): the arm is nearly "
+                                 "stretched out or folded; start away from it")
         if isinstance(scn.gains, HybridGains):
-            det = float(np.linalg.det(np.asarray(surfaces.jacobian(scn.model.surface, Vec2.of(q0)))))
+            det = float(np.linalg.det(np.asarray(surfaces.jacobian(scn.model.task, Vec2.of(q0)))))
             if abs(det) < 1e-9:
                 raise ValueError(f"q0={q0.tolist()!r}: the task Jacobian is singular (det J = {det:.3g}); the hybrid controller needs J⁻¹")
     return scn
@@ -145,21 +165,32 @@ def check_plants(scn: Scenario, plants: dict, model: str = "fixed", where: str =
 def step_rate(scn: Scenario) -> Array:
     """The stiffest closed-loop rate times the integrator step, max(sqrt(k/m), b/m)·dt/substeps; jittable.
 
-    The step is stable and accurate while this stays below STABLE_STEP[scn.integrator]. Stiffness
-    control adds k_p to the spring k_e; Table 9.3.1 closes its loops at the gains times m1, the
-    force loop scaled by the model's k_e error.
+    The step is stable and accurate while this stays below STABLE_STEP[scn.integrator]. m is the
+    smallest mass the end effector presents at the start, the smallest eigenvalue of the task-space
+    inertia (J_p M⁻¹ J_pᵀ)⁻¹ (m1 for the Cartesian arm). Stiffness control adds k_p to the spring
+    k_e; Table 9.3.1 closes its loops at the gains times m, the force loop scaled by the model's k_e
+    error.
     """
-    k_e, b_e, arm = scn.plant.contact.k_e, scn.plant.contact.damping, scn.plant.arm
+    k_e, b_e = scn.plant.contact.k_e, scn.plant.contact.damping
     b_e = jnp.zeros_like(k_e) if b_e is None else b_e
+    m = smallest_task_mass(scn.plant.arm, Vec2.of(scn.q0))
     g = scn.gains
     if isinstance(g, StiffnessGains):
         stiff, damp = k_e + g.kp, b_e + g.kv
     else:
         ratio = k_e / scn.model.k_e
-        stiff = arm.m1 * jnp.maximum(g.kTp, ratio * g.kNp) + k_e
-        damp = arm.m1 * jnp.maximum(g.kTv, ratio * g.kNv) + b_e
-    m = jnp.minimum(arm.m1, arm.m1 + arm.m2)
+        stiff = m * jnp.maximum(g.kTp, ratio * g.kNp) + k_e
+        damp = m * jnp.maximum(g.kTv, ratio * g.kNv) + b_e
     return jnp.maximum(jnp.sqrt(stiff / m), damp / m) * scn.dt / scn.substeps
+
+
+def smallest_task_mass(arm, q) -> Array:
+    """Smallest eigenvalue of the task-space inertia (J_p M⁻¹ J_pᵀ)⁻¹ at q [kg]."""
+    M_inv, J = inverse2(arms.mass_matrix(arm, q)), arms.tip_jacobian(arm, q)
+    JMi = [matvec(M_inv, Vec2(J[r][0], J[r][1])) for r in range(2)]  # rows of (M⁻¹ J_pᵀ)ᵀ
+    a, b, c = (J[0][0] * JMi[0][0] + J[0][1] * JMi[0][1], J[0][0] * JMi[1][0] + J[0][1] * JMi[1][1],
+               J[1][0] * JMi[1][0] + J[1][1] * JMi[1][1])
+    return 1.0 / (0.5 * (a + c) + jnp.sqrt(0.25 * (a - c) ** 2 + b**2))
 
 
 def _check_step_size(scn: Scenario, dt):

@@ -119,7 +119,7 @@ def _integrand(t: dict, scn: Scenario):
         term, weight = losses.tracking(t["channel"], t.get("scale", 1.0), t["kind"]), t.get("weight", 1.0)
         return term if weight == 1.0 else (lambda s: weight * term(s))
     if t["kind"] == "effort":
-        return losses.effort(t["weight"], losses.plant_gravity(scn))
+        return losses.effort(t["weight"], scn.plant.arm)
     return losses.torque_limit(t["limit"], t.get("weight", 1.0), t.get("softness", 0.1))
 
 
