@@ -45,11 +45,47 @@ def save(fig, path, dtype: str = "float64") -> None:
     plt.close(fig)
 
 
-def plot_response(traj, title: str, path) -> None:
-    """Tangent position and normal force against time, desired values dashed."""
-    fig, axes = response_axes(title)
+def plot_response(traj, title: str, path, drawing: dict | None = None) -> None:
+    """Tangent position and normal force against time, desired values dashed; with `drawing`, the
+    arm and the surface at a few instants beside them (plot_arm)."""
+    if drawing is None:
+        fig, axes = response_axes(title)
+    else:
+        fig = plt.figure(figsize=(11.5, 5.5))
+        grid = fig.add_gridspec(2, 2, width_ratios=(1.35, 1))
+        ax_v = fig.add_subplot(grid[0, 0])
+        ax_f = fig.add_subplot(grid[1, 0], sharex=ax_v)
+        axes = (ax_v, ax_f)
+        fig.suptitle(title, fontsize=11)
+        ax_v.set_ylabel("tangent position v [m]")
+        ax_f.set_ylabel("normal force $f_n$ [N]")
+        ax_f.set_xlabel("time t [s]")
+        for ax in axes:
+            ax.grid(alpha=0.3)
+        plot_arm(fig.add_subplot(grid[:, 1]), drawing)
     plot_traces(axes, traj, "", {"color": "C0", "lw": 1.6})
     save(fig, path)
+
+
+def plot_arm(ax, drawing: dict) -> None:
+    """The arm at a few instants: drawing["links"] (frames, joints + 1, 2) positions of the base,
+    the joints and the end effector [m] at drawing["times"] [s]; drawing["surface"] (k, 2) points of
+    the surface [m], the environment on the side drawing["inside"] (a point [m]) lies on."""
+    surface = np.asarray(drawing["surface"])
+    ax.plot(surface[:, 0], surface[:, 1], color="0.35", lw=2.5, label="surface", solid_capstyle="butt")
+    ax.text(*np.asarray(drawing["inside"]), "environment\n(spring $k_e$)", color="0.35", fontsize=8, ha="center",
+            va="center", style="italic")
+    links, times = np.asarray(drawing["links"]), np.asarray(drawing["times"])
+    colors = plt.cm.viridis(np.linspace(0.0, 0.85, len(times)))
+    for pts, t, c in zip(links, times, colors):
+        ax.plot(pts[:, 0], pts[:, 1], "-o", color=c, lw=2, ms=4, label=f"t = {t:g} s")
+        ax.plot(*pts[-1], "s", color=c, ms=6)
+    ax.plot(0, 0, "k^", ms=10, label="base")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m] (gravity along −y)")
+    ax.set_title("arm and surface", fontsize=10)
+    ax.grid(alpha=0.3)
 
 
 def plot_loss_history(history, task: str, path) -> None:

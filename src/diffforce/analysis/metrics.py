@@ -192,6 +192,11 @@ def final_value(channel: str) -> Reducer:
     return Reducer(lambda s0: s0[key], lambda acc, s, w: s[key], lambda acc: acc)
 
 
+def least(key: str) -> Reducer:
+    """Reducer returning the smallest value of a sample key over the rollout (e.g. manipulability)."""
+    return Reducer(lambda s0: s0[key], lambda acc, s, w: jnp.minimum(acc, s[key]), lambda acc: acc)
+
+
 def final_values(scn: Scenario, channels) -> dict[str, Array]:
     """{channel: y(T)}, the last sample of each channel, from one rollout: what a band "around the
     last sample" (docs/spec.md §6) needs before the rollout that measures against it, so such

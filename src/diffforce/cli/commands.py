@@ -18,7 +18,7 @@ from diffforce.simulation.validation import check, check_plants
 from diffforce.studies import config, settling, sweep_run, task as task_lib, tuning
 from diffforce.studies.sweep import sweep_from_config
 
-TRAJECTORY_COLUMNS = ("t", "q1", "q2", "dq1", "dq2", "u", "v", "f_n", "f_t", "tau1", "tau2", "v_d", "f_d", "u_d")
+TRAJECTORY_COLUMNS = ("t", "q1", "q2", "dq1", "dq2", "u", "v", "f_n", "f_t", "tau1", "tau2", "v_d", "f_d", "u_d", "manipulability")
 MEMORY_SHARE = 0.5  # a trajectory may take at most this share of the machine's memory
 
 

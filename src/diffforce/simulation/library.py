@@ -1,4 +1,5 @@
-"""The named scenarios of the seed (docs/spec.md §3), and a named scenario with the usual changes."""
+"""The named scenarios (docs/spec.md §3): the seed's, on its Cartesian arm, and the same tasks for the
+revolute two-link arm (§10); and a named scenario with the usual changes."""
 import math
 
 import jax.numpy as jnp
@@ -13,8 +14,8 @@ def _slanted_start(u, v):
     return jnp.array([(u + v) / math.sqrt(2), (v - u) / math.sqrt(2)])
 
 
-def _make(name, surface, gains, position, force, q0, duration=10.0, dt=1e-3, **static):
-    plant = Plant(arms.arm(), surface, contact_lib.environment(1000.0))
+def _make(name, surface, gains, position, force, q0, duration=10.0, dt=1e-3, arm=None, **static):
+    plant = Plant(arms.arm() if arm is None else arm, surface, contact_lib.environment(1000.0))
     model = Model(plant.arm, plant.surface, plant.contact.k_e)
     gains = type(gains)(*(jnp.asarray(g, dtype=float) for g in gains))
     return Scenario(
@@ -53,12 +54,56 @@ def hybrid_ellipse(**static) -> Scenario:
                  signal(amplitude=0.5, omega=1.0), signal(rise=1.0, rate=1.0), [2.0, 0.0], **static)
 
 
+# ---------------------------------------------------------------------------------------------
+# The revolute two-link arm of docs/spec.md §10 (1 kg, 1 m links, base at the origin, reach 2 m),
+# against surfaces placed well inside its workspace; starts and desired paths keep |sin q2| >= 0.5.
+
+def _revolute_start(point):
+    """Joint angles (elbow with q2 > 0) that put the end effector at point = (x, y) [m]."""
+    return arms.inverse_kinematics(arms.revolute_arm(), point)
+
+
+_REVOLUTE_PLANE = surfaces.plane(45.0, 1 / math.sqrt(2))  # the 45° line through (1, 0)
+_REVOLUTE_WALL = surfaces.wall(1.2)  # x = 1.2 m
+_REVOLUTE_ELLIPSE = surfaces.ellipse(1.5, 0.75)  # the seed's ellipse scaled by 3/4
+
+
+def revolute_stiffness_slanted(**static) -> Scenario:
+    u_e = 1 / math.sqrt(2)
+    return _make("revolute_stiffness_slanted", _REVOLUTE_PLANE, StiffnessGains(10.0, 10.0), signal(offset=1.1),
+                 signal(offset=2.0), _revolute_start(_slanted_start(u_e, 0.7)), arm=arms.revolute_arm(), **static)
+
+
+def revolute_hybrid_slanted(**static) -> Scenario:
+    u_e = 1 / math.sqrt(2)
+    return _make("revolute_hybrid_slanted", _REVOLUTE_PLANE, HybridGains(10.0, 10.0, 10.0, 10.0),
+                 signal(offset=1.0, amplitude=0.5, omega=1.0), signal(rise=1.0, rate=1.0),
+                 _revolute_start(_slanted_start(u_e, 1.0)), arm=arms.revolute_arm(), **static)
+
+
+def revolute_hybrid_wall(**static) -> Scenario:
+    return _make("revolute_hybrid_wall", _REVOLUTE_WALL, HybridGains(10.0, 10.0, 10.0, 10.0),
+                 signal(offset=0.3, amplitude=1.0, omega=1.0), signal(rise=1.0, rate=1.0),
+                 _revolute_start(jnp.array([1.2, 0.3])), arm=arms.revolute_arm(), **static)
+
+
+def revolute_stiffness_ellipse(**static) -> Scenario:
+    surface = _REVOLUTE_ELLIPSE
+    v_target = surface.h(surface.point(jnp.deg2rad(20.0)))[1]  # the point at phi_d = 20°
+    return _make("revolute_stiffness_ellipse", surface, StiffnessGains(10.0, 10.0), signal(offset=v_target),
+                 signal(offset=2.0), _revolute_start(jnp.array([1.5, 0.0])), arm=arms.revolute_arm(), **static)
+
+
 SCENARIOS = {
     "stiffness_slanted": (stiffness_slanted, "Ex. 9.2-3, Fig. 9.2.7: stiffness control on the 45° plane, v_d = 3 m, f_d = 2 N"),
     "hybrid_slanted": (hybrid_slanted, "Ex. 9.3-1, Fig. 9.3.2: hybrid control on the 45° plane, v_d = sin t, f_d = 1 - e^-t"),
     "hybrid_wall": (hybrid_wall, "Sec. 9.3, Fig. 9.3.1: hybrid control on the wall q1 = 3, v_d = sin t, f_d = 1 - e^-t"),
     "stiffness_ellipse": (stiffness_ellipse, "Ex. 9.2-2 + Table 9.2.1: stiffness control on the ellipse, point at 20°, 2 N"),
     "hybrid_ellipse": (hybrid_ellipse, "Ex. 9.2-2 + Table 9.3.1: hybrid control on the ellipse, v_d = 0.5 sin t, f_d = 1 - e^-t"),
+    "revolute_stiffness_slanted": (revolute_stiffness_slanted, "revolute two-link arm, stiffness control on the 45° line through (1, 0), v_d = 1.1 m, f_d = 2 N"),
+    "revolute_hybrid_slanted": (revolute_hybrid_slanted, "revolute two-link arm, hybrid control on the 45° line, v_d = 1 + 0.5 sin t, f_d = 1 - e^-t"),
+    "revolute_hybrid_wall": (revolute_hybrid_wall, "revolute two-link arm, hybrid control on the wall x = 1.2 m, v_d = 0.3 + sin t, f_d = 1 - e^-t"),
+    "revolute_stiffness_ellipse": (revolute_stiffness_ellipse, "revolute two-link arm, stiffness control inside the ellipse x²/1.5² + y²/0.75² = 1, point at 20°, 2 N"),
 }
 
 

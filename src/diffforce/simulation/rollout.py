@@ -7,6 +7,7 @@ revolute arm: |det J_p| over its largest value). It either stacks them into a
 trajectory or feeds them to a `Reducer`, which keeps only what it accumulates (no per-step
 storage): metrics and losses are reducers.
 """
+import warnings
 from typing import Any, Callable, NamedTuple
 
 import jax
@@ -18,7 +19,7 @@ from diffforce.control.signals import knot_windows
 from diffforce.physics import arms, contact as contact_lib, surfaces
 from diffforce.physics.vec import Vec2, inverse2, matvec, solve2
 from diffforce.simulation.scenario import Scenario
-from diffforce.simulation.validation import check, valid
+from diffforce.simulation.validation import SINGULAR, check, valid
 
 Sample = dict[str, Array]
 
@@ -196,5 +197,17 @@ _trajectory = jax.jit(rollout)
 
 
 def simulate(scn: Scenario) -> dict[str, Array]:
-    """Validate the scenario (docs/spec.md §9) and return its trajectory; compiled once per static setup."""
-    return _trajectory(check(scn))
+    """Validate the scenario (docs/spec.md §9) and return its trajectory; compiled once per static setup.
+
+    A trajectory that comes near a singular configuration of the arm (manipulability below
+    validation.SINGULAR) is returned with a warning that says when.
+    """
+    traj = _trajectory(check(scn))
+    if "manipulability" in traj:
+        i = int(jnp.argmin(traj["manipulability"]))
+        least = float(traj["manipulability"][i])
+        if least < SINGULAR:
+            warnings.warn(f"{scn.name}: the arm comes within manipulability {least:.3g} of a singular configuration "
+                          f"(below {SINGULAR}) at t = {float(traj['t'][i]):.4g} s; torques and forces near it are unreliable",
+                          RuntimeWarning, stacklevel=2)
+    return traj

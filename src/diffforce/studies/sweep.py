@@ -19,7 +19,7 @@ from diffforce.analysis import metrics, stability as stability_lib
 from diffforce.simulation.parameters import parameter_names, vary
 from diffforce.simulation.rollout import combine, rollout
 from diffforce.simulation.scenario import Scenario
-from diffforce.simulation.validation import STABLE_STEP, UNSTABLE_STEP, check, step_rate, valid
+from diffforce.simulation.validation import SINGULAR, STABLE_STEP, UNSTABLE_STEP, check, step_rate, valid
 from diffforce.studies import config as cfglib, schema
 from diffforce.studies.config import ConfigError
 
@@ -98,7 +98,8 @@ class Sweep:
     @property
     def columns(self) -> list[str]:
         metric_columns = [f"{c}_{m}" for c in metrics.CHANNELS for m in self.metrics]
-        return ["row", *self.names, *metric_columns, "stable", *self.margin_columns, "dt_ok", "valid"]
+        singular = ["singular"] if self.base.plant.arm.can_be_singular else []
+        return ["row", *self.names, *metric_columns, "stable", *self.margin_columns, "dt_ok", "valid", *singular]
 
     def row_margin(self, values) -> dict:
         """The linearisation's verdict on one row (stability.margin), next to the simulation's;
@@ -146,16 +147,24 @@ class Sweep:
             targets = {"position": scn.reference.position(end), "force": scn.reference.force(end)}
         else:
             targets = metrics.final_values(scn, channels)
-        result = rollout(scn, combine(**{c: metrics.step_metrics(c, metrics.bands(targets[c], self.threshold, self.tolerance, scn.q0))
-                                         for c in channels}))
+        reducers = {c: metrics.step_metrics(c, metrics.bands(targets[c], self.threshold, self.tolerance, scn.q0))
+                    for c in channels}
+        singular = scn.plant.arm.can_be_singular
+        if singular:  # how close the arm came to a singular J_p
+            reducers["reach"] = metrics.least("manipulability")
+        result = rollout(scn, combine(**reducers))
         # Rows are checked one by one (the axes' combinations included): an invalid row, or one
-        # whose step the integrator cannot take stably, gets NaN metrics and valid = 0.
+        # whose step the integrator cannot take stably, gets NaN metrics and valid = 0; a row whose
+        # arm came near a singular configuration gets NaN metrics and singular = 1.
         rate = step_rate(scn)
         ok = valid(scn) & (rate <= UNSTABLE_STEP[scn.integrator])
-        out = {f"{c}_{m}": jnp.where(ok, result[c][m], jnp.nan) for c in channels for m in self.metrics}
+        near = result["reach"] < SINGULAR if singular else jnp.zeros((), bool)
+        out = {f"{c}_{m}": jnp.where(ok & ~near, result[c][m], jnp.nan) for c in channels for m in self.metrics}
         out["stable"] = result["force"]["stable"]
         out["dt_ok"] = rate <= STABLE_STEP[scn.integrator]
         out["valid"] = ok
+        if singular:
+            out["singular"] = near
         return out
 
 @partial(jax.jit, static_argnums=2)  # compiled once per chunk shape, not re-traced every chunk
