@@ -44,3 +44,19 @@ def test_hybrid_matches_closed_form(name):
         f_expected = 1 - np.exp(-t) - error_solution(kNp, kNv, t)
         assert np.max(np.abs(np.asarray(traj["v"][i]) - v_expected)) <= TOL
         assert np.max(np.abs(np.asarray(traj["f_n"][i]) - f_expected)) <= TOL
+
+
+# The revolute arm (docs/spec.md §10): v_d = v0 + A sin t, so the position error starts with ė(0) = A.
+@pytest.mark.parametrize("name,v0,amplitude", [("revolute_hybrid_slanted", 1.0, 0.5), ("revolute_hybrid_wall", 0.3, 1.0)])
+def test_hybrid_decouples_the_revolute_arm_as_the_closed_form_says(name, v0, amplitude):
+    base = df.scenario(name)
+    gains = jnp.array(GAIN_SETS)
+    batch = jax.vmap(lambda g: df.with_params(base, kTp=g[0], kTv=g[1], kNp=g[2], kNv=g[3]))(gains)
+    traj = jax.jit(jax.vmap(df.rollout))(batch)
+    t = np.asarray(traj["t"][0])
+    for i, (kTp, kTv, kNp, kNv) in enumerate(GAIN_SETS):
+        v_expected = v0 + amplitude * (np.sin(t) - error_solution(kTp, kTv, t))
+        f_expected = 1 - np.exp(-t) - error_solution(kNp, kNv, t)
+        assert np.max(np.abs(np.asarray(traj["v"][i]) - v_expected)) <= TOL
+        assert np.max(np.abs(np.asarray(traj["f_n"][i]) - f_expected)) <= TOL
+        assert np.min(np.asarray(traj["manipulability"][i])) > 0.5  # far from singular all along

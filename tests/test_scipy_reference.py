@@ -84,3 +84,63 @@ def test_a_parameter_off_by_one_percent_fails_the_comparison(case, wrong):
     wrong_traj = df.simulate(df.with_params(df.scenario(name, spring=spring), **{**gains, **params, **wrong}))
     errors = (np.max(np.abs(np.asarray(wrong_traj[k]) - ref)) for k, ref in (("u", u_v[:, 0]), ("v", u_v[:, 1])))
     assert max(errors) > pos_tol or np.max(np.abs(np.asarray(wrong_traj["f_n"]) - f_n)) > force_tol
+
+
+# The revolute arm against an independent NumPy model written from the closed forms of docs/spec.md
+# §10: exact models, then the plant's masses, a link and k_e different from the controller's model.
+# Tolerances about ten times the errors measured here, as above.
+REVOLUTE_CASES = [
+    ("revolute_stiffness_slanted", {}, 5e-10, 5e-7),
+    ("revolute_hybrid_slanted", {}, 5e-11, 2e-8),
+    ("revolute_hybrid_wall", {}, 2e-10, 2e-7),
+    ("revolute_hybrid_wall", {"m1": 1.3, "m1_model": 1.0, "m2": 0.8, "m2_model": 1.0, "a2": 1.05, "a2_model": 1.0,
+                              "k_e": 1500.0, "k_e_model": 1000.0}, 7e-8, 3e-8),
+    ("revolute_stiffness_slanted", {"m2": 1.4, "m2_model": 1.0, "a1": 0.95, "a1_model": 1.0}, 2e-6, 2e-3),
+]
+
+
+def revolute_system(scn):
+    g = lambda k: float(df.get_param(scn, k))
+    plane = scn.plant.surface
+    angle, offset = float(np.arctan2(plane.tangent[1], plane.tangent[0])), float(plane.offset)
+    gains = [g(k) for k in type(scn.gains)._fields]
+    v = scn.reference.position
+    if v.amplitude is None:
+        v_d = ref.constant(float(v.offset))
+    else:
+        a, v0 = float(v.amplitude), float(v.offset)
+        v_d = lambda t: (v0 + a * np.sin(t), a * np.cos(t), -a * np.sin(t))
+    f_d = ref.rise if scn.reference.force.rise is not None else ref.constant(float(scn.reference.force.offset))
+    controller = "stiffness" if isinstance(scn.gains, df.StiffnessGains) else "hybrid"
+    return ref.RevoluteSystem(controller, gains, v_d, f_d, angle, offset, g("k_e"), g("k_e_model"),
+                              plant=tuple(g(k) for k in ("m1", "m2", "a1", "a2")),
+                              model=tuple(g(k + "_model") for k in ("m1", "m2", "a1", "a2")))
+
+
+def revolute_errors(name, params, wrong=None):
+    """Largest differences of u, v [m] and f_n [N] between diffforce (with `wrong` changes) and the
+    NumPy model of the scenario with `params`."""
+    scn = df.with_params(df.scenario(name), **params)
+    system = revolute_system(scn)
+    traj = df.simulate(df.with_params(scn, **(wrong or {})))
+    t = np.asarray(traj["t"])
+    y0 = np.concatenate([np.asarray(scn.q0), np.asarray(scn.dq0)])
+    sol = solve_ivp(system.rhs, (0, t[-1]), y0, method="DOP853", rtol=1e-11, atol=1e-12, t_eval=t)
+    assert sol.success, sol.message
+    u_v = np.array([system.h(q) for q in sol.y[:2].T])
+    f_n = np.array([system.force(q)[0] for q in sol.y[:2].T])
+    return (np.max(np.abs(np.asarray(traj["u"]) - u_v[:, 0])), np.max(np.abs(np.asarray(traj["v"]) - u_v[:, 1])),
+            np.max(np.abs(np.asarray(traj["f_n"]) - f_n)))
+
+
+@pytest.mark.parametrize("name,params,pos_tol,force_tol", REVOLUTE_CASES, ids=[f"{c[0]}-{i}" for i, c in enumerate(REVOLUTE_CASES)])
+def test_revolute_arm_matches_solve_ivp(name, params, pos_tol, force_tol):
+    u, v, f = revolute_errors(name, params)
+    assert u < pos_tol and v < pos_tol and f < force_tol
+
+
+@pytest.mark.parametrize("case,wrong", [(3, {"a2": 1.0605}), (3, {"m2": 0.808}), (4, {"a1_model": 1.01})])
+def test_a_revolute_arm_parameter_off_by_one_percent_fails_the_comparison(case, wrong):
+    name, params, pos_tol, force_tol = REVOLUTE_CASES[case]
+    u, v, f = revolute_errors(name, params, wrong)
+    assert max(u, v) > pos_tol or f > force_tol

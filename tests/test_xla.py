@@ -79,7 +79,9 @@ SETTINGS = """
 import json, os
 import diffforce as df, diffforce.cli, diffforce.studies.sweep_run  # every module, the command line's included
 import jax
-before = {"x64": bool(jax.config.jax_enable_x64), "devices": jax.device_count(),
+from jax._src import xla_bridge
+started = xla_bridge.backends_are_initialized()  # a module-level array would start it, fixing the devices
+before = {"started": started, "x64": bool(jax.config.jax_enable_x64), "devices": jax.device_count(),
           "device_flag": "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", "")}
 df.configure()
 print(json.dumps({**before, "x64_after": bool(jax.config.jax_enable_x64)}))
@@ -90,7 +92,7 @@ def test_importing_changes_neither_precision_nor_devices_until_configure_is_call
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     out = subprocess.run([sys.executable, "-c", SETTINGS], env=env, capture_output=True, text=True, check=True)
     result = json.loads(out.stdout.strip().splitlines()[-1])
-    assert result == {"x64": False, "devices": 1, "device_flag": False, "x64_after": True}
+    assert result == {"started": False, "x64": False, "devices": 1, "device_flag": False, "x64_after": True}
 
 
 def test_configure_splits_the_cpu_before_the_backend_starts_and_says_when_too_late():

@@ -193,8 +193,9 @@ def final_value(channel: str) -> Reducer:
 
 
 def least(key: str) -> Reducer:
-    """Reducer returning the smallest value of a sample key over the rollout (e.g. manipulability)."""
-    return Reducer(lambda s0: s0[key], lambda acc, s, w: jnp.minimum(acc, s[key]), lambda acc: acc)
+    """Reducer returning the smallest value of a sample key over the rollout (e.g. manipulability),
+    NaN samples (after a divergence) left out."""
+    return Reducer(lambda s0: s0[key], lambda acc, s, w: jnp.fmin(acc, s[key]), lambda acc: acc)
 
 
 def final_values(scn: Scenario, channels) -> dict[str, Array]:

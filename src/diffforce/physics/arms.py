@@ -7,7 +7,9 @@ energy V = g Σ m_i y_i define the Lagrangian; the equations of motion
     M(q) q̈ + V_m(q, q̇) q̇ + G(q) + F(q̇) + J_p(q)ᵀ f_p = τ
 
 take M = ∂²T/∂q̇², V_m q̇ = (∂²T/∂q̇∂q) q̇ - ∂T/∂q and G = ∂V/∂q from automatic differentiation, for
-any arm: closed forms are for the tests. Two kinds are built in:
+any arm: closed forms are for the tests. (Inside rollouts M and V_m q̇ are evaluated in the form
+Lagrange's equations take for point masses, Σ m_b J_bᵀ J_b and Σ m_b J_bᵀ J̇_b q̇, with J_b and J̇_b q̇
+by forward-mode autodiff of the kinematics: tested equal to the Hessian form, and 2-3× faster.) Two kinds are built in:
 
 - `CartesianArm`, the seed's arm (Ex. 9.2-1): two prismatic joints, q = (q1, q2) [m], p(q) = q.
   Joint 2 carries both masses, so M = diag(m1, m1 + m2) and G = (0, (m1 + m2) g): constant M and
@@ -136,17 +138,56 @@ def energy(arm: Arm, q, dq) -> Array:
     return kinetic_energy(arm, q, dq) + potential_energy(arm, q)
 
 
+def _unit(q, i):
+    if isinstance(q, jax.Array):  # joint positions as one (n,) array
+        return jnp.zeros_like(q).at[i].set(1.0)
+    leaves, tree = jax.tree.flatten(q)
+    return jax.tree.unflatten(tree, [jnp.ones_like(x) if j == i else jnp.zeros_like(x) for j, x in enumerate(leaves)])
+
+
+def point_jacobians(arm: Arm, q):
+    """cols[i][b] = ∂r_b/∂q_i, the velocity of point mass b per unit velocity of joint i."""
+    return [jax.jvp(arm.points, (q,), (_unit(q, i),))[1] for i in range(len(q))]
+
+
+def _like(q, values):
+    """values (one per joint) in the container q comes in: a Vec2, a tuple or an (n,) array."""
+    if isinstance(q, jax.Array):
+        return jnp.stack(values)
+    return jax.tree.unflatten(jax.tree.structure(q), list(values))
+
+
 def mass_matrix(arm: Arm, q):
-    """M(q) = ∂²T/∂q̇² as rows (T is quadratic in q̇: the Hessian at q̇ = 0 is exact)."""
+    """M(q) = ∂²T/∂q̇² as rows. For point masses Lagrange's equations give M = Σ m_b J_bᵀ J_b with
+    J_b = ∂r_b/∂q from forward-mode autodiff of the kinematics: the same matrix as the Hessian of
+    T (`lagrangian_mass_matrix`, tested equal), at a fraction of the cost inside a rollout."""
+    cols = point_jacobians(arm, q)
+    n = len(q)
+    entry = lambda j, k: sum(m * (cols[j][b][0] * cols[k][b][0] + cols[j][b][1] * cols[k][b][1]) for b, m in enumerate(arm.masses))
+    return _like(q, [_like(q, [entry(j, k) for k in range(n)]) for j in range(n)])
+
+
+def coriolis(arm: Arm, q, dq):
+    """V_m(q, q̇) q̇ = (∂²T/∂q̇∂q) q̇ - ∂T/∂q, Coriolis and centripetal joint forces: for point masses
+    Σ m_b J_bᵀ (J̇_b q̇), J̇_b q̇ the second derivative of r_b along q̇ (forward mode, tested equal to
+    `lagrangian_coriolis`); zero for a constant M."""
+    if arm.constant_mass:
+        return jax.tree.map(jnp.zeros_like, q)
+    velocity = lambda q_: jax.jvp(arm.points, (q_,), (dq,))[1]
+    accel = jax.jvp(velocity, (q,), (dq,))[1]
+    cols = point_jacobians(arm, q)
+    return _like(q, [sum(m * (cols[j][b][0] * accel[b][0] + cols[j][b][1] * accel[b][1]) for b, m in enumerate(arm.masses))
+                     for j in range(len(q))])
+
+
+def lagrangian_mass_matrix(arm: Arm, q):
+    """M(q) as the Hessian of the kinetic energy in q̇ (T is quadratic in q̇: exact at q̇ = 0)."""
     zero = jax.tree.map(jnp.zeros_like, q)
     return jax.hessian(kinetic_energy, argnums=2)(arm, q, zero)
 
 
-def coriolis(arm: Arm, q, dq):
-    """V_m(q, q̇) q̇ = (∂²T/∂q̇∂q) q̇ - ∂T/∂q: Coriolis and centripetal joint forces; zero for a
-    constant M."""
-    if arm.constant_mass:
-        return jax.tree.map(jnp.zeros_like, q)
+def lagrangian_coriolis(arm: Arm, q, dq):
+    """V_m q̇ = d/dt(∂T/∂q̇)|_{q̈=0} - ∂T/∂q, straight from the Lagrangian."""
     momentum = lambda q_: jax.grad(kinetic_energy, argnums=2)(arm, q_, dq)
     _, d_momentum = jax.jvp(momentum, (q,), (dq,))
     dT_dq = jax.grad(kinetic_energy, argnums=1)(arm, q, dq)
@@ -155,7 +196,7 @@ def coriolis(arm: Arm, q, dq):
 
 def coriolis_matrix(arm: Arm, q, dq):
     """C(q, q̇) with C q̇ = V_m q̇ from the Christoffel symbols of M, so that Ṁ - 2C is skew."""
-    dM = jax.jacfwd(lambda q_: mass_matrix(arm, q_))(q)  # dM[k][j][i] = ∂M_kj/∂q_i
+    dM = jax.jacfwd(lambda q_: lagrangian_mass_matrix(arm, q_))(q)  # dM[k][j][i] = ∂M_kj/∂q_i
     n = len(q)
     return tuple(tuple(sum(0.5 * (dM[k][j][i] + dM[k][i][j] - dM[i][j][k]) * dq[i] for i in range(n))
                        for j in range(n)) for k in range(n))

@@ -63,32 +63,31 @@ def _revolute_start(point):
     return arms.inverse_kinematics(arms.revolute_arm(), point)
 
 
-_REVOLUTE_PLANE = surfaces.plane(45.0, 1 / math.sqrt(2))  # the 45° line through (1, 0)
-_REVOLUTE_WALL = surfaces.wall(1.2)  # x = 1.2 m
-_REVOLUTE_ELLIPSE = surfaces.ellipse(1.5, 0.75)  # the seed's ellipse scaled by 3/4
+def _revolute_plane():
+    return surfaces.plane(45.0, 1 / math.sqrt(2))  # the 45° line through (1, 0)
 
 
 def revolute_stiffness_slanted(**static) -> Scenario:
     u_e = 1 / math.sqrt(2)
-    return _make("revolute_stiffness_slanted", _REVOLUTE_PLANE, StiffnessGains(10.0, 10.0), signal(offset=1.1),
+    return _make("revolute_stiffness_slanted", _revolute_plane(), StiffnessGains(10.0, 10.0), signal(offset=1.1),
                  signal(offset=2.0), _revolute_start(_slanted_start(u_e, 0.7)), arm=arms.revolute_arm(), **static)
 
 
 def revolute_hybrid_slanted(**static) -> Scenario:
     u_e = 1 / math.sqrt(2)
-    return _make("revolute_hybrid_slanted", _REVOLUTE_PLANE, HybridGains(10.0, 10.0, 10.0, 10.0),
+    return _make("revolute_hybrid_slanted", _revolute_plane(), HybridGains(10.0, 10.0, 10.0, 10.0),
                  signal(offset=1.0, amplitude=0.5, omega=1.0), signal(rise=1.0, rate=1.0),
                  _revolute_start(_slanted_start(u_e, 1.0)), arm=arms.revolute_arm(), **static)
 
 
 def revolute_hybrid_wall(**static) -> Scenario:
-    return _make("revolute_hybrid_wall", _REVOLUTE_WALL, HybridGains(10.0, 10.0, 10.0, 10.0),
+    return _make("revolute_hybrid_wall", surfaces.wall(1.2), HybridGains(10.0, 10.0, 10.0, 10.0),
                  signal(offset=0.3, amplitude=1.0, omega=1.0), signal(rise=1.0, rate=1.0),
                  _revolute_start(jnp.array([1.2, 0.3])), arm=arms.revolute_arm(), **static)
 
 
 def revolute_stiffness_ellipse(**static) -> Scenario:
-    surface = _REVOLUTE_ELLIPSE
+    surface = surfaces.ellipse(1.5, 0.75)  # the seed's ellipse scaled by 3/4
     v_target = surface.h(surface.point(jnp.deg2rad(20.0)))[1]  # the point at phi_d = 20°
     return _make("revolute_stiffness_ellipse", surface, StiffnessGains(10.0, 10.0), signal(offset=v_target),
                  signal(offset=2.0), _revolute_start(jnp.array([1.5, 0.0])), arm=arms.revolute_arm(), **static)
