@@ -1,4 +1,5 @@
-"""Rollout speed (docs/spec.md §8): one stiffness_slanted rollout, 10⁴ RK4 steps, float64.
+"""Rollout speed (docs/spec.md §8): one stiffness_slanted rollout, 10⁴ RK4 steps, float64; and the
+revolute arm's rollouts and gradients next to the Cartesian arm's on the same tasks (§10).
 
 Anchors timed in the same process:
 - a hand-written scalar-carry JAX rollout of the same system (the fastest this machine allows for
@@ -24,6 +25,7 @@ import scipy  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 
 from diffforce.analysis import metrics  # noqa: E402
+from report import print_table  # noqa: E402
 
 S2 = math.sqrt(2.0)
 U_E, K_E, KP, KV, V_D, F_D, M1, M12 = 3 / S2, 1000.0, 10.0, 10.0, 3.0, 2.0, 1.0, 2.0
@@ -77,6 +79,34 @@ def timed(fn, arg, repeats=100):
     return {"compile_s": time.perf_counter() - t0, "median_s": median_time(lambda: fn(arg), repeats)}, value
 
 
+def arm_comparison(ise) -> dict:
+    """One rollout (force ISE in the carry) and its reverse-mode gradient with respect to the first
+    gain, for each task on both arms, timed interleaved so that the machine's drift hits both."""
+    pairs = {"stiffness control, 45° plane": ("stiffness_slanted", "revolute_stiffness_slanted"),
+             "hybrid control, 45° plane": ("hybrid_slanted", "revolute_hybrid_slanted"),
+             "hybrid control, wall": ("hybrid_wall", "revolute_hybrid_wall")}
+    out = {}
+    for task, names in pairs.items():
+        runs = []
+        for name in names:
+            scn = df.scenario(name)
+            gain = type(scn.gains)._fields[0]
+            f = jax.jit(lambda s: df.rollout(s, ise))
+            g = jax.jit(jax.grad(lambda k, scn=scn, gain=gain: df.rollout(df.with_params(scn, **{gain: k}), ise)))
+            jax.block_until_ready((f(scn), g(10.0)))
+            runs.append((lambda f=f, scn=scn: f(scn), lambda g=g: g(10.0)))
+        best = [[np.inf, np.inf], [np.inf, np.inf]]
+        for _ in range(15):
+            for i, (roll, grad) in enumerate(runs):
+                for j, fn in enumerate((roll, grad)):
+                    t0 = time.perf_counter()
+                    jax.block_until_ready(fn())
+                    best[i][j] = min(best[i][j], time.perf_counter() - t0)
+        out[task] = {"cartesian_s": best[0][0], "revolute_s": best[1][0], "ratio": best[1][0] / best[0][0],
+                     "cartesian_grad_s": best[0][1], "revolute_grad_s": best[1][1], "grad_ratio": best[1][1] / best[0][1]}
+    return out
+
+
 def main():
     scn = df.scenario("stiffness_slanted")
     ise = df.Reducer(lambda s0: jnp.zeros(()), lambda acc, s, w: acc + w * (s["f_d"] - s["f_n"]) ** 2, lambda acc: acc)
@@ -93,15 +123,20 @@ def main():
 
     anchor = results["hand-written scalar-carry JAX (anchor)"]["median_s"]
     scipy_s = results["SciPy solve_ivp RK45 (rtol 1e-6, atol 1e-9), scalar rhs"]["median_s"]
-    print(f"one rollout of stiffness_slanted, 10⁴ RK4 steps, float64, {os.cpu_count()} CPUs, JAX {jax.__version__}")
-    print("| rollout | median | compile | / anchor | SciPy / this |")
-    print("|---|---|---|---|---|")
-    for name, r in results.items():
-        print(f"| {name} | {r['median_s'] * 1e3:.3f} ms | {r['compile_s']:.2f} s | {r['median_s'] / anchor:.2f}× | "
-              f"{scipy_s / r['median_s']:.1f}× |")
+    print_table(f"one rollout of stiffness_slanted, 10⁴ RK4 steps, float64, {os.cpu_count()} CPUs, JAX {jax.__version__}",
+                ["rollout", "median", "compile", "/ anchor", "SciPy / this"],
+                [[name, f"{r['median_s'] * 1e3:.3f} ms", f"{r['compile_s']:.2f} s", f"{r['median_s'] / anchor:.2f}×",
+                  f"{scipy_s / r['median_s']:.1f}×"] for name, r in results.items()])
+    arms = arm_comparison(ise)
+    print_table("\nthe revolute arm against the Cartesian arm, same task and controller (interleaved, best of 15)",
+                ["task", "Cartesian", "revolute", "revolute / Cartesian", "reverse gradient, Cartesian",
+                 "revolute", "revolute / Cartesian"],
+                [[task, f"{r['cartesian_s'] * 1e3:.2f} ms", f"{r['revolute_s'] * 1e3:.2f} ms", f"{r['ratio']:.2f}×",
+                  f"{r['cartesian_grad_s'] * 1e3:.1f} ms", f"{r['revolute_grad_s'] * 1e3:.1f} ms", f"{r['grad_ratio']:.1f}×"]
+                 for task, r in arms.items()])
     out = Path(__file__).parent / "results" / "rollout.json"
     out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps({"results": results, "jax": jax.__version__, "scipy": scipy.__version__,
+    out.write_text(json.dumps({"results": results, "arms": arms, "jax": jax.__version__, "scipy": scipy.__version__,
                                "numpy": np.__version__, "python": platform.python_version(),
                                "machine": platform.machine(), "cpus": os.cpu_count(),
                                "xla_flags": os.environ.get("XLA_FLAGS", "")}, indent=2))

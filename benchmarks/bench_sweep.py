@@ -30,6 +30,7 @@ import numpy as np  # noqa: E402
 from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: E402
 
 from diffforce.studies import evaluation, sweep, sweep_run  # noqa: E402
+from report import print_table  # noqa: E402
 
 BATCH = 4096
 CONFIG = {"scenario": "stiffness_slanted", "axes": {"kp": {"log": [2.0, 200.0, 64]}, "kv": {"log": [2.0, 100.0, 64]}}}
@@ -162,12 +163,10 @@ def main():
         "NumPy RK4 vectorised over the batch (one pass, lighter metrics)": numpy_rate(),
     }
     base = results["NumPy RK4 vectorised over the batch (one pass, lighter metrics)"]["rows_per_s"]
-    print(f"batch of {BATCH} stiffness_slanted rows, 10⁴ RK4 steps, {len(os.sched_getaffinity(0))} cores, JAX {jax.__version__}")
-    print("| sweep | rows × steps / s | rollouts per row | rows/s | compile | rows/s vs NumPy |")
-    print("|---|---|---|---|---|---|")
-    for name, r in results.items():
-        print(f"| {name} | {r['rollout_steps_per_s']:.3g} | {r['passes']} | {r['rows_per_s']:.0f} | {r.get('compile_s', 0):.1f} s | "
-              f"{r['rows_per_s'] / base:.1f}× |")
+    print_table(f"batch of {BATCH} stiffness_slanted rows, 10⁴ RK4 steps, {len(os.sched_getaffinity(0))} cores, JAX {jax.__version__}",
+                ["sweep", "rows × steps / s", "rollouts per row", "rows/s", "compile", "rows/s vs NumPy"],
+                [[name, f"{r['rollout_steps_per_s']:.3g}", f"{r['passes']}", f"{r['rows_per_s']:.0f}",
+                  f"{r.get('compile_s', 0):.1f} s", f"{r['rows_per_s'] / base:.1f}×"] for name, r in results.items()])
     err = agreement()
     print(f"\nNumPy and JAX agree on f_n(10 s) to {err:.1e} (relative).")
     s32 = sweep.sweep_from_config(CONFIG | {"dtype": "float32"})

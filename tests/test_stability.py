@@ -128,3 +128,11 @@ def test_a_sweep_reports_the_exact_margin_beside_the_simulations_verdict(tmp_pat
         np.testing.assert_allclose(r, float(stability.margin(df.with_params(base, kv=kv))["spectral_radius"]), rtol=1e-12)
     # beyond the boundary both say unstable; the diverged rows keep their margin (it says why)
     np.testing.assert_array_equal(table["stable"] == 0, table["spectral_radius"] > 1)
+
+
+@pytest.mark.parametrize("gains", [(10.0, 10.0, 10.0, 10.0), (25.0, 4.0, 6.0, 7.0)])
+def test_hybrid_control_decouples_the_revolute_arm_so_its_poles_are_the_gains_roots(gains):
+    scn = df.with_params(df.scenario("revolute_hybrid_wall"), **dict(zip(("kTp", "kTv", "kNp", "kNv"), gains)))
+    kTp, kTv, kNp, kNv = gains
+    expected = np.sort_complex(np.concatenate([np.roots([1, kTv, kTp]), np.roots([1, kNv, kNp])]))
+    np.testing.assert_allclose(np.sort_complex(np.asarray(stability.poles(scn))), expected, atol=1e-8)

@@ -56,6 +56,7 @@ class CartesianArm(NamedTuple):
     slip_speed: Array
 
     constant_mass = True  # p(q) is affine in q: M does not depend on q and V_m = 0
+    diagonal_mass = True  # orthogonal prismatic joints: M is diagonal
     can_be_singular = False  # J_p = I
 
     def points(self, q):
@@ -83,6 +84,7 @@ class RevoluteArm(NamedTuple):
     slip_speed: Array
 
     constant_mass = False
+    diagonal_mass = False
     can_be_singular = True  # stretched out or folded: J_p loses rank
 
     def points(self, q):
