@@ -2,7 +2,8 @@
 
 The data flow, and where each step lives:
 
-    physics/     the arm, the surfaces and the spring environment (the plant)
+    physics/     the arm (any planar arm from its Lagrangian), the surfaces and the spring
+                 environment (the plant)
     control/     desired signals and the control laws of Tables 9.2.1 and 9.3.1
     simulation/  the Scenario (plant + controller + reference), its parameters by name, its
                  validation, and the lax.scan rollout
@@ -22,7 +23,8 @@ _xla.configure()  # before anything starts JAX's backend: every rollout loop bec
 from diffforce.analysis import losses, metrics, stability  # noqa: E402
 from diffforce.control.controllers import HybridGains, Model, StiffnessGains  # noqa: E402
 from diffforce.control.signals import Reference, Signal, signal  # noqa: E402
-from diffforce.physics.arms import Arm, arm  # noqa: E402
+from diffforce.physics import arms  # noqa: E402
+from diffforce.physics.arms import Arm, CartesianArm, RevoluteArm, arm, revolute_arm  # noqa: E402
 from diffforce.physics.contact import Contact, environment  # noqa: E402
 from diffforce.physics.surfaces import Ellipse, Plane, ellipse, plane, wall  # noqa: E402
 from diffforce.runtime import configure  # noqa: E402
@@ -38,8 +40,8 @@ from diffforce.studies.tuning import tune  # noqa: E402
 
 __all__ = [
     # building blocks
-    "Arm", "Contact", "Ellipse", "HybridGains", "Model", "Plane", "Plant", "Reference", "Signal", "StiffnessGains",
-    "arm", "ellipse", "environment", "plane", "signal", "wall",
+    "Arm", "CartesianArm", "Contact", "Ellipse", "HybridGains", "Model", "Plane", "Plant", "Reference", "RevoluteArm",
+    "Signal", "StiffnessGains", "arm", "arms", "ellipse", "environment", "plane", "revolute_arm", "signal", "wall",
     # scenarios and rollouts
     "SCENARIOS", "Scenario", "Reducer", "check", "combine", "get_param", "parameter_names", "rollout", "scenario",
     "simulate", "valid", "vary", "with_knots", "with_params",
