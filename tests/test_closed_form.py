@@ -26,6 +26,13 @@ def error_solution(kp, kv, t):
 GAIN_SETS = [(10.0, 10.0, 10.0, 10.0), (25.0, 4.0, 6.0, 7.0), (9.0, 6.0, 30.0, 5.0)]
 
 
+def over_gain_sets(name):
+    """Trajectories of the named scenario for each of GAIN_SETS, in one vmapped rollout."""
+    base = df.scenario(name)
+    batch = jax.vmap(lambda g: df.with_params(base, kTp=g[0], kTv=g[1], kNp=g[2], kNv=g[3]))(jnp.array(GAIN_SETS))
+    return jax.jit(jax.vmap(df.rollout))(batch)
+
+
 def test_spec_closed_form_for_the_seed_gains():
     t = np.linspace(0, 10, 11)
     r1, r2 = -5 + np.sqrt(15), -5 - np.sqrt(15)
@@ -34,10 +41,7 @@ def test_spec_closed_form_for_the_seed_gains():
 
 @pytest.mark.parametrize("name", ["hybrid_slanted", "hybrid_wall"])
 def test_hybrid_matches_closed_form(name):
-    base = df.scenario(name)
-    gains = jnp.array(GAIN_SETS)
-    batch = jax.vmap(lambda g: df.with_params(base, kTp=g[0], kTv=g[1], kNp=g[2], kNv=g[3]))(gains)
-    traj = jax.jit(jax.vmap(df.rollout))(batch)
+    traj = over_gain_sets(name)
     t = np.asarray(traj["t"][0])
     for i, (kTp, kTv, kNp, kNv) in enumerate(GAIN_SETS):
         v_expected = np.sin(t) - error_solution(kTp, kTv, t)
@@ -49,10 +53,7 @@ def test_hybrid_matches_closed_form(name):
 # The revolute arm (docs/spec.md §10): v_d = v0 + A sin t, so the position error starts with ė(0) = A.
 @pytest.mark.parametrize("name,v0,amplitude", [("revolute_hybrid_slanted", 1.0, 0.5), ("revolute_hybrid_wall", 0.3, 1.0)])
 def test_hybrid_decouples_the_revolute_arm_as_the_closed_form_says(name, v0, amplitude):
-    base = df.scenario(name)
-    gains = jnp.array(GAIN_SETS)
-    batch = jax.vmap(lambda g: df.with_params(base, kTp=g[0], kTv=g[1], kNp=g[2], kNv=g[3]))(gains)
-    traj = jax.jit(jax.vmap(df.rollout))(batch)
+    traj = over_gain_sets(name)
     t = np.asarray(traj["t"][0])
     for i, (kTp, kTv, kNp, kNv) in enumerate(GAIN_SETS):
         v_expected = v0 + amplitude * (np.sin(t) - error_solution(kTp, kTv, t))

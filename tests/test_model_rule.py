@@ -101,8 +101,8 @@ def test_the_default_is_fixed_in_every_config():
 
 @pytest.mark.parametrize("model", ["fixed", "follows"])
 def test_settling_and_stability_curves_follow_the_rule(model):
-    curve = df.settling_curve(base(4.0), "force", np.array([K_E]), "step", model=model)
-    expected = metrics.response_metrics(by_hand(model, 4.0), "force")["settling_time"]
+    curve = df.settling_curve(base(2.0), "force", np.array([K_E]), "step", model=model)
+    expected = metrics.response_metrics(by_hand(model, 2.0), "force")["settling_time"]
     assert np.isfinite(expected)
     np.testing.assert_allclose(curve["t_s"][0], expected, rtol=1e-9)  # jvp and plain evaluation round apart
     margins = stability.stability_curve(base(), np.array([K_E]), model)
@@ -118,9 +118,9 @@ def test_commands_take_the_model_rule(tmp_path, capsys, model):
     margin = float(stability.margin(df.with_params(df.scenario("hybrid_slanted"), k_e=K_E,
                                                    k_e_model=K_E_MODEL if model == "fixed" else K_E))["spectral_abscissa"])
     assert f"spectral_abscissa from {margin:.4g}" in out
-    assert cli.main(["settling", *args, "--channel", "force", "--metric", "step", "--duration", "4", "--out", str(tmp_path / "se")]) == 0
+    assert cli.main(["settling", *args, "--channel", "force", "--metric", "step", "--duration", "2", "--out", str(tmp_path / "se")]) == 0
     capsys.readouterr()
     with open(tmp_path / "se" / "settling.csv") as f:
         t_s = float(f.read().splitlines()[1].split(",")[1])
-    expected = float(metrics.response_metrics(by_hand(model, 4.0), "force")["settling_time"])
+    expected = float(metrics.response_metrics(by_hand(model, 2.0), "force")["settling_time"])
     np.testing.assert_allclose(t_s, expected, rtol=1e-9)
