@@ -149,11 +149,10 @@ def revolute_loss(duration=0.5):
 
 
 def test_gradients_through_the_revolute_arm_match_finite_differences():
-    """Gains, plant and model masses, plant and model link lengths: one forward-mode gradient (the
-    tuner's reverse mode is checked on the Cartesian arm; here it would take 30 s to compile)."""
+    """Gains, plant and model masses, plant and model link lengths: one reverse-mode gradient."""
     loss = revolute_loss()
     at = {"kTp": 12.0, "kNv": 9.0, "m1": 1.1, "m2_model": 0.9, "a2": 1.02, "a1_model": 0.98}
-    grad = jax.jacfwd(lambda p: loss(**p))(at)
+    grad = jax.grad(lambda p: loss(**p))(at)
     for name, value in at.items():
         h = 1e-5 * value
         fd = (float(loss(**{**at, name: value + h})) - float(loss(**{**at, name: value - h}))) / (2 * h)

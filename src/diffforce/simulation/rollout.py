@@ -171,7 +171,7 @@ def rollout(scn: Scenario, reducer: Reducer | None = None):
     acc = None if reducer is None else reducer.init(observe(scn, k0, q0, dq0, pending)[3])
     # Reverse mode recomputes each step from its carry instead of storing every intermediate: the
     # revolute arm's gradients 4-5x faster (and 3x quicker to compile), the Cartesian ones as fast.
-    (k, q, dq, pending, acc), stacked = jax.lax.scan(step, (k0, q0, dq0, pending, acc), windows or None,
+    (k, q, dq, pending, acc), stacked = jax.lax.scan(jax.checkpoint(step), (k0, q0, dq0, pending, acc), windows or None,
                                                      length=scn.steps)
     last = observe(scn, k, q, dq, pending)[3]
     if reducer is None:
