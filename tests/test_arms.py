@@ -183,3 +183,13 @@ def test_revolute_scenarios_tune_sweep_and_settle_like_the_cartesian_ones(tmp_pa
     for ke, d in zip(curve["k_e"], curve["dts_dke"]):
         fd = (t_s(ke * (1 + 1e-5)) - t_s(ke * (1 - 1e-5))) / (2e-5 * ke)
         np.testing.assert_allclose(d, fd, rtol=1e-3)
+
+
+def test_the_command_line_says_when_a_trajectory_reaches_a_singular_configuration(tmp_path, capsys):
+    from diffforce import cli
+    args = ["simulate", "revolute_hybrid_wall", "--set", "a1=0.3", "--duration", "1", "--out", str(tmp_path / "t.csv")]
+    assert cli.main(args) == 0  # the trajectory is written, with its manipulability column
+    err = capsys.readouterr().err.splitlines()
+    assert any(line.startswith("diffforce simulate: warning: revolute_hybrid_wall: the arm comes within manipulability")
+               for line in err), err
+    assert "manipulability" in (tmp_path / "t.csv").read_text().splitlines()[0]

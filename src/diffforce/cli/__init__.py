@@ -5,6 +5,7 @@ Each command lives in commands.py; nothing here runs at import but the definitio
 import argparse
 import os
 import sys
+import warnings
 from pathlib import Path
 
 import jax
@@ -99,10 +100,14 @@ def compilation_cache_dir() -> Path | None:
 def _start_jax(command: str) -> None:
     """Configure JAX for a command before its backend starts: float64, devices, XLA options, the
     compilation cache."""
-    # float64, as the reference values are; a sweep shards its rows over one CPU device per core
-    runtime.configure(float64=True, cpu_devices="cores" if command == "sweep" else None)
-    if command == "sweep":  # takes no gradients: multi-output fusion computes each batched step once
-        _xla.configure(_xla.NO_GRADIENT_OPTIONS)
+    # float64, as the reference values are; a sweep shards its rows over one CPU device per core.
+    # In a process of its own the backend has not started yet; called from a running program
+    # (tests, scripts), the devices and options stay as that program set them, without a warning.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        runtime.configure(float64=True, cpu_devices="cores" if command == "sweep" else None)
+        if command == "sweep":  # takes no gradients: multi-output fusion computes each batched step once
+            _xla.configure(_xla.NO_GRADIENT_OPTIONS)
     cache = compilation_cache_dir()
     if cache is not None and jax.config.jax_compilation_cache_dir is None:
         jax.config.update("jax_compilation_cache_dir", str(cache))
@@ -114,6 +119,13 @@ def _start_jax(command: str) -> None:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    with warnings.catch_warnings():  # the caller's warning display is restored afterwards
+        # warnings about results (a singular configuration, a divergence): one line each
+        warnings.showwarning = lambda message, *_: print(f"diffforce {args.command}: warning: {message}", file=sys.stderr)
+        return _run(args)
+
+
+def _run(args) -> int:
     _start_jax(args.command)
     try:
         args.run(args)
