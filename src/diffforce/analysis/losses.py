@@ -14,7 +14,6 @@ from diffforce.analysis.metrics import CHANNELS
 from diffforce.physics import arms
 from diffforce.physics.vec import Vec2
 from diffforce.simulation.rollout import Reducer, Sample
-from diffforce.simulation.scenario import Scenario
 
 Term = Callable[[Sample], Array]
 ERRORS = ("ise", "iae", "itae")
