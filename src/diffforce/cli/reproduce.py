@@ -40,8 +40,8 @@ def drawing(scn, traj) -> dict:
         line = float(surface.offset) * n + s[:, None] * np.asarray(surface.tangent)
         inside = float(surface.offset) * n + 0.25 * n + s.mean() * np.asarray(surface.tangent)
     else:
-        phi = np.deg2rad(np.linspace(-40.0, 40.0, 81))
-        line = np.stack([float(surface.a) * np.cos(phi), float(surface.b) * np.sin(phi)], axis=1)
+        phi = jnp.deg2rad(jnp.linspace(-40.0, 40.0, 81))
+        line = np.stack(surface.point(phi), axis=1)
         inside = np.array([float(surface.a) + 0.25, 0.0])
     return {"links": np.asarray(points(jnp.asarray(q))), "times": np.asarray(FRAMES), "surface": line, "inside": inside}
 

@@ -185,7 +185,8 @@ def step_rate(scn: Scenario) -> Array:
 
 
 def smallest_task_mass(arm, q) -> Array:
-    """Smallest eigenvalue of the task-space inertia (J_p M⁻¹ J_pᵀ)⁻¹ at q [kg]."""
+    """Smallest eigenvalue of the task-space inertia (J_p M⁻¹ J_pᵀ)⁻¹ at q [kg], in closed form for a
+    symmetric 2×2 (no LAPACK call: sweep rows run it inside shard_map, where eig deadlocked)."""
     M_inv, J = inverse2(arms.mass_matrix(arm, q)), arms.tip_jacobian(arm, q)
     JMi = [matvec(M_inv, Vec2(J[r][0], J[r][1])) for r in range(2)]  # rows of (M⁻¹ J_pᵀ)ᵀ
     a, b, c = (J[0][0] * JMi[0][0] + J[0][1] * JMi[0][1], J[0][0] * JMi[1][0] + J[0][1] * JMi[1][1],
