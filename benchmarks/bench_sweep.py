@@ -29,7 +29,7 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: E402
 
-from diffforce.studies import evaluation, sweep, sweep_run  # noqa: E402
+from diffforce.studies.sweeps import definition as sweep, evaluation, run as sweep_run  # noqa: E402
 from report import print_table  # noqa: E402
 
 BATCH = 4096
@@ -127,7 +127,7 @@ def end_to_end(rows: int = 1_000_000, duration: float = 0.5, chunk: int = 16384)
     compute = evaluation.run_chunks(sweep.sweep_from_config(cfg), progress=False)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        summary = sweep_run.run(cfg, tmp, progress=False)
+        summary = sweep_run.run(cfg, tmp, progress=False).summary
         whole = time.perf_counter() - t0 - summary["compile_s"]
     return {"rows": rows, "steps": summary["steps"], "compute_s": compute["run_s"], "end_to_end_s": whole,
             "ratio": whole / compute["run_s"], "rows_per_s": rows / whole}

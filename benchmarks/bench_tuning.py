@@ -22,7 +22,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.optimize import minimize  # noqa: E402
 
-from diffforce.studies import config, tuning  # noqa: E402
+from diffforce.studies.config import reader as config  # noqa: E402
+from diffforce.studies.tuning import loop as tuning  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TASKS = {"hybrid_slanted_robust": 0.03, "stiffness_impact": 6.40}  # config -> target J
@@ -98,12 +99,12 @@ def bench_task(name: str, target: float) -> dict:
         c["tune"] = {k: v for k, v in c["tune"].items() if k not in ("rtol",)} | overrides
         with tempfile.TemporaryDirectory() as tmp:
             result = tuning.tune(c, tmp, progress=False)
-        hist = result["history"]
+        hist = result.history
         hit = next((h for h in hist if h["loss"] <= target), None)
-        per_eval = result["wall_s"] / len(hist)
+        per_eval = result.wall_s / len(hist)
         row(label, 0, len(hist), None if hit is None else (0, hit["evaluation"], per_eval * hit["evaluation"]),
-            result["final"]["loss"], result["wall_s"])
-        rows[label]["compile_s"] = result["compile_s"]
+            result.final.loss, result.wall_s)
+        rows[label]["compile_s"] = result.compile_s
 
     f = Counted(vg, target, budget, with_grad=True)
     t0 = time.perf_counter()

@@ -54,6 +54,6 @@ config = {
     "tune": {"gains": list(GAINS), "steps": 60},
 }
 result = df.tune(config, progress=False)  # out=DIR would also write result.json and checkpoints
-print(f"2. L-BFGS: J {result['initial']['loss']:.4f} -> {result['final']['loss']:.4f} in {result['evaluations']} "
-      f"evaluations (stopped: {result['stopped']}); gains " + ", ".join(f"{g}={v:.3g}" for g, v in result["final"]["gains"].items()))
-assert result["final"]["loss"] <= final * 1.05
+print(f"2. L-BFGS: J {result.initial.loss:.4f} -> {result.final.loss:.4f} in {result.evaluations} "
+      f"evaluations (stopped: {result.stopped}); gains " + ", ".join(f"{g}={v:.3g}" for g, v in result.final.gains.items()))
+assert result.final.loss <= final * 1.05

@@ -17,7 +17,7 @@ scn = df.scenario("stiffness_slanted", duration=6.0)
 k_e = np.geomspace(300.0, 3000.0, 6)  # [N/m]
 curve = df.settling_curve(scn, "force", k_e)
 print(" k_e [N/m]   t_s [s]   dt_s/dk_e [s m/N]   central difference")
-for ke, t, d in zip(curve["k_e"], curve["t_s"], curve["dts_dke"]):
+for ke, t, d in zip(curve.k_e, curve.t_s, curve.dts_dke):
     # an independent check: central finite differences of the plain metric
     t_s = lambda x: float(df.metrics.response_metrics(df.vary(scn, {"k_e": x}), "force")["settling_time"])
     fd = (t_s(ke * (1 + 1e-5)) - t_s(ke * (1 - 1e-5))) / (2e-5 * ke)

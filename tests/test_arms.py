@@ -10,6 +10,7 @@ import oracle as ref
 from diffforce.physics import arms
 from diffforce.physics.vec import Vec2
 from diffforce.simulation.rollout import INTEGRATOR_STEPS
+from diffforce.errors import InputError
 
 RNG = np.random.default_rng(7)
 
@@ -45,6 +46,7 @@ def test_cartesian_terms_equal_the_seeds_closed_forms():
     assert float(arms.manipulability(arm, q)) == 1.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("links", [2, 3])
 def test_mass_matrix_is_symmetric_positive_definite_and_mdot_minus_2c_is_skew(links):
     arm = arms.revolute_arm(tuple(RNG.uniform(0.5, 2.0, links)), tuple(RNG.uniform(0.5, 1.5, links)))
@@ -80,6 +82,7 @@ def energy_drift(arm, q0, dt, duration=2.0):
     return float(jnp.max(jnp.abs(energies - arms.energy(arm, q0, dq0))))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("links", [2, 3])
 def test_energy_is_conserved_to_the_order_of_rk4(links):
     arm = arms.revolute_arm((1.0,) * links, (1.0,) * links)
@@ -102,9 +105,9 @@ def test_inverse_kinematics_puts_the_tip_where_asked():
 def test_a_start_near_a_singular_configuration_is_refused():
     scn = df.scenario("revolute_hybrid_wall")
     stretched = scn.replace(q0=jnp.array([0.0, 0.01]))
-    with pytest.raises(ValueError, match="from a singular configuration of the plant arm"):
+    with pytest.raises(InputError, match="from a singular configuration of the plant arm"):
         df.check(stretched)
-    with pytest.raises(ValueError, match="from a singular configuration"):
+    with pytest.raises(InputError, match="from a singular configuration"):
         df.check(df.scenario("revolute_stiffness_slanted").replace(q0=jnp.array([0.5, np.pi - 0.02])))
 
 
@@ -123,10 +126,10 @@ def test_a_rollout_that_reaches_a_singular_configuration_is_flagged():
 
 def test_models_of_another_kind_or_length_are_refused():
     scn = df.scenario("revolute_hybrid_wall")
-    with pytest.raises(ValueError, match="model arm is a CartesianArm, the plant's a RevoluteArm"):
+    with pytest.raises(InputError, match="model arm is a CartesianArm, the plant's a RevoluteArm"):
         df.check(scn.replace(model=scn.model._replace(arm=arms.arm())))
     three = arms.revolute_arm((1.0,) * 3, (1.0,) * 3)
-    with pytest.raises(ValueError, match="has 3 links: rollouts and controllers need two"):
+    with pytest.raises(InputError, match="has 3 links: rollouts and controllers need two"):
         df.check(scn.replace(plant=scn.plant._replace(arm=three), model=scn.model._replace(arm=three)))
 
 
@@ -137,7 +140,7 @@ def test_link_parameters_by_name():
     changed = df.with_params(scn, a2=0.9, m1_model=1.2)
     assert float(df.get_param(changed, "a2")) == 0.9 and float(df.get_param(changed, "a2_model")) == 0.9
     assert float(df.get_param(changed, "m1")) == 1.0 and float(df.get_param(changed, "m1_model")) == 1.2
-    with pytest.raises(ValueError, match="a1=-1.0 is invalid: must be > 0 m"):
+    with pytest.raises(InputError, match="a1=-1.0 is invalid: must be > 0 m"):
         df.check(df.with_params(scn, a1=-1.0))
 
 
@@ -148,6 +151,7 @@ def revolute_loss(duration=0.5):
     return jax.jit(lambda **p: df.rollout(df.with_params(base, **p), df.losses.time_average(terms, duration)))
 
 
+@pytest.mark.slow
 def test_gradients_through_the_revolute_arm_match_finite_differences():
     """Gains, plant and model masses, plant and model link lengths: one reverse-mode gradient."""
     loss = revolute_loss()
@@ -160,18 +164,19 @@ def test_gradients_through_the_revolute_arm_match_finite_differences():
         np.testing.assert_allclose(float(grad[name]), fd, rtol=2e-5, err_msg=name)
 
 
+@pytest.mark.slow
 def test_revolute_scenarios_tune_sweep_and_settle_like_the_cartesian_ones(tmp_path):
     config = {"task": "revolute", "scenario": "revolute_hybrid_wall", "duration": 0.5, "batch": {"m2": [0.8, 1.2]},
               "loss": {"terms": [{"kind": "ise", "channel": "position", "scale": 0.01},
                                  {"kind": "ise", "channel": "force", "scale": 0.1}]},
               "tune": {"gains": ["kTp", "kNp"], "steps": 8}}
     result = df.tune(config, tmp_path / "tune", progress=False)
-    assert result["final"]["loss"] < 0.5 * result["initial"]["loss"]
+    assert result.final.loss < 0.5 * result.initial.loss
 
     # a B-spline added to v_d: a coefficient of 1.5 asks the arm to slide up the wall beyond its reach
     sweep = {"scenario": "revolute_hybrid_wall", "duration": 3.0, "knots": {"position": {"n": 4, "step": 1.0}},
              "axes": {"v_d_knot_2": [0.0, 1.5]}}
-    summary = df.sweep(sweep, tmp_path / "sweep", progress=False)
+    summary = df.sweep(sweep, tmp_path / "sweep", progress=False).summary
     from diffforce import _io
     rows = _io.read_csv(tmp_path / "sweep" / "sweep.csv")  # the second row is marked, its metrics NaN
     np.testing.assert_array_equal(rows["singular"], [0, 1])
@@ -180,7 +185,7 @@ def test_revolute_scenarios_tune_sweep_and_settle_like_the_cartesian_ones(tmp_pa
     scn = df.scenario("revolute_stiffness_slanted", duration=3.0)
     curve = df.settling_curve(scn, "force", np.array([800.0, 1200.0]))
     t_s = lambda ke: float(df.metrics.response_metrics(df.vary(scn, {"k_e": ke}), "force")["settling_time"])
-    for ke, d in zip(curve["k_e"], curve["dts_dke"]):
+    for ke, d in zip(curve.k_e, curve.dts_dke):
         fd = (t_s(ke * (1 + 1e-5)) - t_s(ke * (1 - 1e-5))) / (2e-5 * ke)
         np.testing.assert_allclose(d, fd, rtol=1e-3)
 

@@ -39,6 +39,7 @@ def test_spec_closed_form_for_the_seed_gains():
     np.testing.assert_allclose(error_solution(10, 10, t), (np.exp(r1 * t) - np.exp(r2 * t)) / (r1 - r2))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["hybrid_slanted", "hybrid_wall"])
 def test_hybrid_matches_closed_form(name):
     traj = over_gain_sets(name)
@@ -51,6 +52,7 @@ def test_hybrid_matches_closed_form(name):
 
 
 # The revolute arm (docs/spec.md §10): v_d = v0 + A sin t, so the position error starts with ė(0) = A.
+@pytest.mark.slow
 @pytest.mark.parametrize("name,v0,amplitude", [("revolute_hybrid_slanted", 1.0, 0.5), ("revolute_hybrid_wall", 0.3, 1.0)])
 def test_hybrid_decouples_the_revolute_arm_as_the_closed_form_says(name, v0, amplitude):
     traj = over_gain_sets(name)

@@ -30,3 +30,26 @@ def test_nothing_points_outside_the_repository():
             continue
         text = path.read_text()
         assert "../shared" not in text and "SPEC §" not in text, path.relative_to(ROOT)
+
+
+def test_the_specification_lists_every_parameter_as_the_code_declares_it():
+    """docs/spec.md §2.5 against the parts' own declarations (fields()): name, unit and rule."""
+    import diffforce as df
+    spec = (ROOT / "docs" / "spec.md").read_text()
+    documented = {(part, name): (unit, rule) for part, name, unit, rule in
+                  re.findall(r"^\| `(\w+)` \| `(\w+)` \| ([^|]+?) \| ([^|]+?) \|", spec, flags=re.M)}
+    declared = {}
+    for name in df.SCENARIOS:
+        scn = df.scenario(name)
+        for f in df.parameter_table(scn).values():
+            if f.path[0] in ("gains", "plant"):
+                part = type(scn.gains if f.path[0] == "gains" else getattr(scn.plant, f.path[1])).__name__
+                declared[(part, f.name)] = (f.unit or "-", f.rule.text if f.rule else "finite")
+    assert documented == declared
+
+
+def test_every_public_name_is_documented():
+    import diffforce as df
+    api = (ROOT / "docs" / "python.md").read_text()
+    missing = [n for n in df.__all__ if not re.search(rf"`(df\.)?{n}\b", api)]
+    assert not missing, f"docs/python.md does not mention {missing}"

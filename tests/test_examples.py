@@ -14,6 +14,7 @@ def test_there_are_examples_for_the_three_uses_and_more():
     assert {"quickstart", "autotune", "vmapped_study", "settling_sensitivity", "stability"} <= names
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.stem)
 def test_example_runs(path, tmp_path):
     env = {**os.environ, "DIFFFORCE_COMPILATION_CACHE": "0"}

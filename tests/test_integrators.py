@@ -16,6 +16,7 @@ def exact_v(t):
     return np.sin(t) - (np.exp(R1 * t) - np.exp(R2 * t)) / (R1 - R2)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("integrator,order", [("rk4", 4), ("semi_implicit_euler", 1)])
 def test_each_integrator_converges_at_its_order(integrator, order):
     # diffrax's test_ode_order: the slope of log-error against log-step. The wall with a two-sided
@@ -39,6 +40,7 @@ def test_substeps_equal_a_finer_period():
         np.testing.assert_allclose(np.asarray(a[k]), np.asarray(b[k])[::4], rtol=1e-11, atol=1e-12, err_msg=k)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("delay", [1, 3])
 def test_the_delay_line_applies_the_torque_of_d_periods_earlier(delay):
     scn = df.scenario("hybrid_slanted", control="sampled", delay=delay).replace(steps=300)

@@ -8,7 +8,9 @@ import textwrap
 import pytest
 
 from diffforce import _io, cli
-from diffforce.studies import sweep, sweep_run
+from diffforce.studies.sweeps import definition as sweep
+from diffforce.studies.sweeps import run as sweep_run
+from diffforce.errors import InputError
 import tomllib
 
 SWEEP = textwrap.dedent("""
@@ -21,6 +23,7 @@ SWEEP = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 def test_a_second_run_on_the_same_folder_is_refused_while_the_first_holds_it(tmp_path):
     holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
         import sys, time
@@ -31,13 +34,13 @@ def test_a_second_run_on_the_same_folder_is_refused_while_the_first_holds_it(tmp
     """)], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "held"
-        with pytest.raises(ValueError, match="in use by another diffforce run"):
+        with pytest.raises(InputError, match="in use by another diffforce run"):
             sweep_run.run(tomllib.loads(SWEEP), tmp_path, progress=False)
         assert not (tmp_path / "sweep.csv").exists()  # refused before touching anything
     finally:
         holder.kill()
         holder.wait()
-    summary = sweep_run.run(tomllib.loads(SWEEP), tmp_path, progress=False)  # the lock died with its process
+    summary = sweep_run.run(tomllib.loads(SWEEP), tmp_path, progress=False).summary  # the lock died with its process
     assert summary["complete"] and summary["rows"] == 6
 
 
@@ -74,6 +77,7 @@ def test_bad_command_lines_are_one_line_errors_before_any_work(tmp_path, monkeyp
 
 
 # Traced values: what `check` cannot see comes out NaN and flagged, never as a plausible number.
+@pytest.mark.slow
 def test_an_invalid_traced_parameter_gives_nan_not_a_number():
     import jax
     import jax.numpy as jnp
@@ -90,6 +94,7 @@ def test_an_invalid_traced_parameter_gives_nan_not_a_number():
     np.testing.assert_allclose(batch[3], single, rtol=1e-12)  # valid members are untouched
 
 
+@pytest.mark.slow
 def test_sweep_rows_are_validated_one_by_one(tmp_path):
     import numpy as np
     cfg = tomllib.loads(textwrap.dedent("""
@@ -100,7 +105,7 @@ def test_sweep_rows_are_validated_one_by_one(tmp_path):
         b = [1.0, 2.0]
         k_e = [1000.0, 1e9]
     """))
-    summary = sweep_run.run(cfg, tmp_path, progress=False)
+    summary = sweep_run.run(cfg, tmp_path, progress=False).summary
     table = _io.read_csv(tmp_path / "sweep.csv")
     bad = (table["a"] == table["b"]) | (table["k_e"] == 1e9)  # a circle (interior combination); dt 31x the rule
     np.testing.assert_array_equal(table["valid"] == 0, bad)
@@ -109,7 +114,7 @@ def test_sweep_rows_are_validated_one_by_one(tmp_path):
 
 
 def test_integrator_and_spring_are_settable_in_configs():
-    from diffforce.studies.config import ConfigError
+    from diffforce.errors import ConfigError
     cfg = tomllib.loads(SWEEP) | {"integrator": "semi_implicit_euler", "spring": "two_sided"}
     s = sweep.sweep_from_config(cfg)
     assert s.base.integrator == "semi_implicit_euler" and s.base.spring == "two_sided"

@@ -7,7 +7,7 @@ import pytest
 
 import diffforce as df
 from diffforce.analysis import metrics
-from diffforce.studies import tuning
+from diffforce.studies.tuning import loop as tuning
 
 STEPS, DT = 800, 1e-3
 
@@ -47,6 +47,7 @@ def numpy_loss(term, tr):
     {"kind": "torque_limit", "limit": 15.0, "weight": 2.0, "softness": 0.5},
     {"kind": "peak", "channel": "force", "sharpness": 4.0},
 ], ids=lambda t: t["kind"])
+@pytest.mark.slow
 def test_each_loss_term_equals_its_numpy_evaluation(term):
     task = single_plant_task([term])
     tr = {k: np.asarray(v) for k, v in df.simulate(task.base).items()}
@@ -65,6 +66,7 @@ def test_terms_add_and_the_batch_aggregates():
     np.testing.assert_allclose(float(task.loss(jnp.log(jnp.asarray(task.initial)))), max(per_plant), rtol=1e-10)
 
 
+@pytest.mark.slow
 def test_smooth_settling_approaches_the_exact_settling_time():
     # A response that leaves its band once: the surrogate tends to the exact metric as sharpness grows.
     scn = df.scenario("hybrid_slanted").replace(steps=8000)
@@ -128,8 +130,9 @@ def test_stopping_rules():
     assert stop_reason([1.0], gtol=2.0) == "gradient"
 
 
+@pytest.mark.slow
 def test_the_sweep_one_pass_path_equals_single_rollouts():
-    from diffforce.studies import sweep
+    from diffforce.studies.sweeps import definition as sweep
     cfg = {"scenario": "hybrid_slanted", "duration": 1.0, "axes": {"kNp": [5.0, 40.0], "kNv": [3.0, 12.0]},
            "metrics": {"target": "reference"}}
     s = sweep.sweep_from_config(cfg)
@@ -143,6 +146,7 @@ def test_the_sweep_one_pass_path_equals_single_rollouts():
             np.testing.assert_allclose(rows[f"force_{name}"][i], m[name], rtol=1e-10, err_msg=name)
 
 
+@pytest.mark.slow
 def test_metric_terms_equal_their_definitions():
     # settling: the smooth surrogate; overshoot: weight·softplus(overshoot - limit)², the overshoot
     # from the exact step metrics (tested against python-control in test_metrics)

@@ -10,6 +10,7 @@ import diffforce as df
 from diffforce.analysis import metrics
 from diffforce.cli import commands
 from diffforce.studies import settling
+from diffforce.errors import InputError
 
 DT = 1e-3
 T = jnp.arange(0, 12, DT)
@@ -75,20 +76,21 @@ def test_analytic_envelope_settling_time_scales_as_one_over_wn():
         np.testing.assert_allclose(float(deriv), -float(value) / wn, rtol=2e-3)
 
 
+@pytest.mark.slow
 def test_settling_curve_of_stiffness_slanted():
     scn = df.scenario("stiffness_slanted")
     k_e = np.array([500.0, 1000.0, 2000.0])
     curve = settling.settling_curve(scn, "position", k_e)
-    np.testing.assert_allclose(curve["t_s"][1], 3.401, atol=1e-3)  # docs/spec.md §4
-    fd = settling.finite_differences(curve)
-    np.testing.assert_allclose(curve["dts_dke"], fd, rtol=1e-3, atol=1e-9)
-    assert not settling.jumps(curve).any()
+    np.testing.assert_allclose(curve.t_s[1], 3.401, atol=1e-3)  # docs/spec.md §4
+    fd = curve.finite_differences()
+    np.testing.assert_allclose(curve.dts_dke, fd, rtol=1e-3, atol=1e-9)
+    assert not curve.jumps().any()
 
 
 def test_parse_ke():
     np.testing.assert_allclose(commands.parse_ke("100:100000:4"), [100, 1000, 10000, 100000])
     np.testing.assert_allclose(commands.parse_ke("500,1000"), [500, 1000])
-    with pytest.raises(ValueError, match="--ke='1:0:3'"):
+    with pytest.raises(InputError, match="--ke='1:0:3'"):
         commands.parse_ke("1:0:3")
 
 
@@ -100,11 +102,12 @@ def test_settling_jumps_are_flagged_only_where_t_s_is_discontinuous():
     t = 1 + 0.001 * k + np.where(np.arange(12) >= 5, -0.3, 0.0)
     crossings = np.array([3, 3, 3, 3, 3, 1, 1, 1, 1, 3, 3, 3])
     settled = np.arange(12) < 11
-    curve = {"k_e": k, "t_s": np.where(settled, t, np.inf), "dts_dke": np.full(12, 0.001), "crossings": crossings,
-             "settled": settled}
-    np.testing.assert_array_equal(np.flatnonzero(settling.jumps(curve)), [4, 10])
+    curve = df.SettlingCurve(df.scenario("stiffness_slanted"), "force", "step", 0.02, 0.01, "fixed", k,
+                             np.where(settled, t, np.inf), np.full(12, 0.001), settled, crossings, np.zeros(12))
+    np.testing.assert_array_equal(np.flatnonzero(curve.jumps()), [4, 10])
 
 
+@pytest.mark.slow
 def test_the_settling_command_writes_its_curve_and_figure(tmp_path):
     from diffforce import cli, _io
     assert cli.main(["settling", "stiffness_slanted", "--channel", "force", "--ke", "500,1000,2000", "--duration", "6",

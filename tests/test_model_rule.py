@@ -13,8 +13,10 @@ import pytest
 import diffforce as df
 from diffforce import cli
 from diffforce.analysis import metrics, stability
-from diffforce.studies import sweep, task as task_lib
-from diffforce.studies.config import ConfigError
+from diffforce.studies.sweeps import definition as sweep
+from diffforce.studies.tuning import task as task_lib
+from diffforce.errors import ConfigError
+from diffforce.errors import InputError
 
 K_E, K_E_MODEL = 2000.0, 1000.0
 
@@ -36,8 +38,8 @@ def test_vary_keeps_or_moves_the_model_and_an_explicit_model_value_wins():
     assert float(df.get_param(df.vary(scn, {"m1": 2.0}), "m1_model")) == 1.0
     # under vmap, as the studies use it
     batch = jax.vmap(lambda ke: df.vary(scn, {"k_e": ke}))(np.array([500.0, 2000.0]))
-    np.testing.assert_array_equal(batch.model.k_e, [K_E_MODEL, K_E_MODEL])
-    with pytest.raises(ValueError, match="model='bogus' is not one of"):
+    np.testing.assert_array_equal(batch.model.contact.k_e, [K_E_MODEL, K_E_MODEL])
+    with pytest.raises(InputError, match="model='bogus' is not one of"):
         df.vary(scn, {"k_e": K_E}, "bogus")
     # --set / [set] / with_params configure the scenario: plant and model alike
     assert float(df.get_param(df.with_params(scn, k_e=K_E), "k_e_model")) == K_E
@@ -78,11 +80,12 @@ def test_tuning_batch_follows_the_rule(model):
     cfg = tomllib.loads(TUNE.format(model=f'model = "{model}"'))
     task, _ = task_lib.task_from_config(cfg)
     plant = jax.tree.map(lambda x: x[0], task.plants(task.initial))
-    assert float(plant.model.k_e) == (K_E_MODEL if model == "fixed" else K_E)
+    assert float(plant.model.contact.k_e) == (K_E_MODEL if model == "fixed" else K_E)
     loss = float(task.loss(task.encode(task.initial)))
     np.testing.assert_allclose(loss, force_ise(by_hand(model)) / 0.5, rtol=1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model", ["fixed", "follows"])
 def test_sweep_axes_follow_the_rule(model):
     s = sweep.sweep_from_config(tomllib.loads(SWEEP.format(model=f'model = "{model}"')))
@@ -99,24 +102,26 @@ def test_the_default_is_fixed_in_every_config():
         task_lib.task_from_config(tomllib.loads(TUNE.format(model='model = "bogus"')))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model", ["fixed", "follows"])
 def test_settling_and_stability_curves_follow_the_rule(model):
     curve = df.settling_curve(base(2.0), "force", np.array([K_E]), "step", model=model)
     expected = metrics.response_metrics(by_hand(model, 2.0), "force")["settling_time"]
     assert np.isfinite(expected)
-    np.testing.assert_allclose(curve["t_s"][0], expected, rtol=1e-9)  # jvp and plain evaluation round apart
+    np.testing.assert_allclose(curve.t_s[0], expected, rtol=1e-9)  # jvp and plain evaluation round apart
     margins = stability.stability_curve(base(), np.array([K_E]), model)
-    np.testing.assert_allclose(margins["spectral_abscissa"][0], stability.margin(by_hand(model))["spectral_abscissa"],
+    np.testing.assert_allclose(margins.margin.value[0], stability.margin(by_hand(model)).value,
                                rtol=1e-9)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model", ["fixed", "follows"])
 def test_commands_take_the_model_rule(tmp_path, capsys, model):
     args = ["hybrid_slanted", "--set", "k_e_model=1000", "--ke", "2000", "--model", model]
     assert cli.main(["stability", *args, "--out", str(tmp_path / "st")]) == 0
     out = capsys.readouterr().out
     margin = float(stability.margin(df.with_params(df.scenario("hybrid_slanted"), k_e=K_E,
-                                                   k_e_model=K_E_MODEL if model == "fixed" else K_E))["spectral_abscissa"])
+                                                   k_e_model=K_E_MODEL if model == "fixed" else K_E)).value)
     assert f"spectral_abscissa from {margin:.4g}" in out
     assert cli.main(["settling", *args, "--channel", "force", "--metric", "step", "--duration", "2", "--out", str(tmp_path / "se")]) == 0
     capsys.readouterr()

@@ -2,6 +2,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import diffforce as df
 from diffforce.simulation import rollout as rollouts
@@ -52,6 +53,7 @@ def test_vmap_over_gains_equals_loop():
     assert_vmap_equals_loop(df.scenario("stiffness_slanted").replace(steps=500), "kp", [5.0, 10.0, 40.0], "f_n")
 
 
+@pytest.mark.slow
 def test_vmap_over_surfaces_equals_loop():
     assert_vmap_equals_loop(df.scenario("stiffness_slanted").replace(steps=500), "angle_deg", [40.0, 45.0, 50.0], "v")
     e_base = df.scenario("stiffness_ellipse").replace(steps=300)
@@ -76,6 +78,7 @@ def test_new_gain_values_do_not_recompile():
     assert len(traces) == 1
 
 
+@pytest.mark.slow
 def test_float32_within_float32_accuracy():
     scn = df.scenario("hybrid_slanted").replace(steps=2000)
     f64 = df.simulate(scn)

@@ -10,6 +10,7 @@ import diffforce as df
 from diffforce.analysis import losses
 from diffforce.control.signals import signal
 from diffforce.simulation.parameters import with_knots
+from diffforce.errors import InputError
 import oracle as ref
 
 COEFFS = np.array([0.5, -1.0, 2.0, 0.3, -0.7, 1.1])
@@ -40,6 +41,7 @@ def shaped_scenario(spring="one_sided"):
     return df.with_params(scn, **{f"f_d_knot_{i}": c for i, c in enumerate(COEFFS)})
 
 
+@pytest.mark.slow
 def test_a_shaped_force_reference_matches_solve_ivp():
     # The rollout hands each step a window of the coefficients; SciPy's model evaluates the whole spline.
     traj = df.simulate(shaped_scenario())
@@ -54,6 +56,7 @@ def test_a_shaped_force_reference_matches_solve_ivp():
     assert np.max(np.abs(np.asarray(traj["v"]) - u_v[:, 1])) < 1e-6
 
 
+@pytest.mark.slow
 def test_gradients_with_respect_to_the_coefficients_match_central_differences():
     base = shaped_scenario("two_sided").replace(steps=600)
     terms = [losses.tracking("force", 0.5), losses.tracking("position", 0.5)]
@@ -72,7 +75,7 @@ def test_gradients_with_respect_to_the_coefficients_match_central_differences():
 
 def test_knots_closer_than_the_control_period_are_refused():
     scn = with_knots(df.scenario("stiffness_slanted"), "force", 4, 0.0005)
-    with pytest.raises(ValueError, match="knot_step"):
+    with pytest.raises(InputError, match="knot_step"):
         df.check(scn)
 
 

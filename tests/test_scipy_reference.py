@@ -65,6 +65,7 @@ def solve_both(name, gains, params, options, spring):
 
 @pytest.mark.parametrize("name,gains,params,options,spring,pos_tol,force_tol", CASES,
                          ids=[f"{c[0]}-{i}" for i, c in enumerate(CASES)])
+@pytest.mark.slow
 def test_matches_solve_ivp(name, gains, params, options, spring, pos_tol, force_tol):
     traj, u_v, f_n = solve_both(name, gains, params, options, spring)
     assert np.max(np.abs(np.asarray(traj["u"]) - u_v[:, 0])) < pos_tol
@@ -133,6 +134,7 @@ def revolute_errors(name, params, wrong=None):
             np.max(np.abs(np.asarray(traj["f_n"]) - f_n)))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name,params,pos_tol,force_tol", REVOLUTE_CASES, ids=[f"{c[0]}-{i}" for i, c in enumerate(REVOLUTE_CASES)])
 def test_revolute_arm_matches_solve_ivp(name, params, pos_tol, force_tol):
     u, v, f = revolute_errors(name, params)

@@ -42,10 +42,11 @@ def deviation_growth(scn, q_star, seconds=3.0):
     return dev[-steps // 10:].max() / dev[0]
 
 
+@pytest.mark.slow
 def test_the_sampled_delay_boundary_agrees_with_simulation():
     # sweeps/stiffness_slanted_delay.toml: 1 kHz with a 4 ms delay diverges beyond k_v ≈ 330 N s/m
     base = stability.held(df.scenario("stiffness_slanted", control="sampled", delay=4))
-    radius = lambda kv: float(stability.margin(df.with_params(base, kv=kv))["spectral_radius"])
+    radius = lambda kv: float(stability.margin(df.with_params(base, kv=kv)).value)
     lo, hi = 200.0, 500.0
     assert radius(lo) < 1 < radius(hi)
     for _ in range(30):
@@ -59,16 +60,18 @@ def test_the_sampled_delay_boundary_agrees_with_simulation():
         assert (growth < 1) == decays, (kv, growth)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["kv", "k_e", "m1"])
 def test_the_derivative_of_the_spectral_abscissa_matches_central_differences(name):
     base = df.scenario("stiffness_slanted")
-    abscissa = lambda x: stability.margin(df.with_params(base, **{name: x}))["spectral_abscissa"]
+    abscissa = lambda x: stability.margin(df.with_params(base, **{name: x})).value
     x0 = float(df.get_param(base, name))
     h = 1e-5 * x0
     fd = (abscissa(x0 + h) - abscissa(x0 - h)) / (2 * h)
     np.testing.assert_allclose(float(jax.grad(abscissa)(x0)), float(fd), rtol=1e-5, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_the_equilibrium_derivative_is_the_implicit_one():
     # dq*/dk_e by the implicit function theorem against central differences of the Newton solve
     base = stability.held(df.scenario("stiffness_slanted"))
@@ -77,6 +80,7 @@ def test_the_equilibrium_derivative_is_the_implicit_one():
     np.testing.assert_allclose(np.asarray(jax.jacfwd(q)(1000.0)), np.asarray(fd), rtol=1e-6, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_the_stability_command_writes_poles_margins_and_figures(tmp_path):
     from diffforce import _io, cli
     assert cli.main(["stability", "stiffness_slanted", "--gains", "kv=330", "--control", "sampled", "--delay", "4",
@@ -97,8 +101,9 @@ def test_the_stability_command_writes_poles_margins_and_figures(tmp_path):
         assert (tmp_path / name).stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_a_pole_limit_term_makes_a_robust_design_stable_by_construction(tmp_path):
-    from diffforce.studies import tuning
+    from diffforce.studies.tuning import loop as tuning
     # Sampled stiffness control with a 4 ms delay: kv = 400 N s/m diverges on every plant. The
     # pole-limit term alone, with the dominant pole kept inside |z| <= 0.99999, pulls kv back.
     cfg = {"scenario": "stiffness_slanted", "control": "sampled", "delay": 4, "duration": 1.0,
@@ -106,30 +111,33 @@ def test_a_pole_limit_term_makes_a_robust_design_stable_by_construction(tmp_path
            "loss": {"terms": [{"kind": "pole_limit", "limit": 0.99999, "softness": 1e-4, "weight": 1e6}]},
            "tune": {"gains": ["kv"], "initial": {"kv": 400.0}, "steps": 40}}
     task, _ = tuning.task_and_settings(cfg)
-    before = [float(stability.margin(df.with_params(task.base, kv=400.0, k_e=k, k_e_model=1000.0))["spectral_radius"])
+    before = [float(stability.margin(df.with_params(task.base, kv=400.0, k_e=k, k_e_model=1000.0)).value)
               for k in (500.0, 2000.0)]
     assert min(before) > 1
     result = tuning.tune(cfg, tmp_path, progress=False)
-    kv = result["final"]["gains"]["kv"]
-    after = [float(stability.margin(df.with_params(task.base, kv=kv, k_e=k, k_e_model=1000.0))["spectral_radius"])
+    kv = result.final.gains["kv"]
+    after = [float(stability.margin(df.with_params(task.base, kv=kv, k_e=k, k_e_model=1000.0)).value)
              for k in (500.0, 2000.0)]
-    assert max(after) < 1 and result["counts"]["rollouts"] == 0  # no rollout needed
+    assert max(after) < 1 and result.counts["rollouts"] == 0  # no rollout needed
 
 
+@pytest.mark.slow
 def test_a_sweep_reports_the_exact_margin_beside_the_simulations_verdict(tmp_path):
     from diffforce import _io
-    from diffforce.studies import sweep, sweep_run
+    from diffforce.studies.sweeps import definition as sweep
+    from diffforce.studies.sweeps import run as sweep_run
     cfg = {"scenario": "stiffness_slanted", "control": "sampled", "delay": 4, "duration": 2.0,
            "axes": {"kv": [100.0, 250.0, 400.0, 600.0]}, "metrics": {"stability": True}}
     sweep_run.run(cfg, tmp_path, progress=False)
     table = _io.read_csv(tmp_path / "sweep.csv")
     base = sweep.sweep_from_config(cfg).base
     for kv, r in zip(table["kv"], table["spectral_radius"]):
-        np.testing.assert_allclose(r, float(stability.margin(df.with_params(base, kv=kv))["spectral_radius"]), rtol=1e-12)
+        np.testing.assert_allclose(r, float(stability.margin(df.with_params(base, kv=kv)).value), rtol=1e-12)
     # beyond the boundary both say unstable; the diverged rows keep their margin (it says why)
     np.testing.assert_array_equal(table["stable"] == 0, table["spectral_radius"] > 1)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("gains", [(10.0, 10.0, 10.0, 10.0), (25.0, 4.0, 6.0, 7.0)])
 def test_hybrid_control_decouples_the_revolute_arm_so_its_poles_are_the_gains_roots(gains):
     scn = df.with_params(df.scenario("revolute_hybrid_wall"), **dict(zip(("kTp", "kTv", "kNp", "kNv"), gains)))

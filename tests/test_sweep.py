@@ -12,8 +12,11 @@ import pytest
 
 from diffforce import _io, plots
 from diffforce.analysis import metrics
-from diffforce.studies import config, evaluation, sweep, sweep_run
-from diffforce.studies.config import ConfigError
+from diffforce.studies.config import reader as config
+from diffforce.studies.sweeps import evaluation
+from diffforce.studies.sweeps import definition as sweep
+from diffforce.studies.sweeps import run as sweep_run
+from diffforce.errors import ConfigError, InputError
 
 SHORT = """
 scenario = "stiffness_slanted"
@@ -106,6 +109,7 @@ def test_final_force_matches_the_closed_form_steady_state():
     assert np.all(rows["stable"] == 1) and np.all(rows["dt_ok"] == 1)
 
 
+@pytest.mark.slow
 def test_rows_equal_the_single_rollout_metrics():
     s = sweep.sweep_from_config(short_sweep())
     rows = evaluate_all(s)
@@ -117,6 +121,7 @@ def test_rows_equal_the_single_rollout_metrics():
                 np.testing.assert_allclose(rows[f"{channel}_{name}"][i], float(m[name]), rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_diverging_rows_are_flagged_and_leave_the_others_alone():
     # kv = 4000 N s/m with dt = 1 ms puts the damping mode far outside RK4's stability region.
     good = short_sweep() | {"axes": {"k_e": [1000.0], "kp": [10.0, 20.0], "kv": [15.0]}}
@@ -136,6 +141,7 @@ def _run_cli(args, devices: int, tmp_path):
                           text=True, cwd=tmp_path, timeout=300)
 
 
+@pytest.mark.slow
 def test_two_devices_give_the_same_rows_as_one(tmp_path):
     cfg = tmp_path / "sweep.toml"
     cfg.write_text(SHORT.format(duration=0.5, chunk=6) + '[[figure]]\nx = "kp"\ny = "kv"\nmetric = "force_peak"\nfacet = "k_e"\n')
@@ -164,6 +170,7 @@ sys.exit(main(["sweep", sys.argv[3], "--out", sys.argv[4]]))
 """
 
 
+@pytest.mark.slow
 def test_two_processes_through_jax_distributed_give_the_same_rows(tmp_path):
     import socket
     with socket.socket() as sock:
@@ -203,15 +210,15 @@ def test_a_killed_sweep_resumes_where_it_stopped(tmp_path, monkeypatch):
     killed_csv = tmp_path / "killed" / "sweep.csv"
     with open(killed_csv, "ab") as f:
         f.write(b"8,300,2.0,0.1")  # and sweep.csv ends in a torn line
-    with pytest.raises(ValueError, match="--resume"):
+    with pytest.raises(InputError, match="--resume"):
         sweep_run.run(cfg, tmp_path / "killed", progress=False)
-    summary = sweep_run.run(cfg, tmp_path / "killed", resume=True, progress=False)
+    summary = sweep_run.run(cfg, tmp_path / "killed", resume=True, progress=False).summary
     assert summary["resumed_at_row"] == 8 and summary["evaluated_rows"] == 4
     assert killed_csv.read_bytes() == (tmp_path / "whole" / "sweep.csv").read_bytes()
     assert summary["unstable_rows"] == 0 and summary["complete"]
 
     other = cfg | {"axes": {**cfg["axes"], "kv": [15.0, 41.0]}}
-    with pytest.raises(ValueError, match="another config"):
+    with pytest.raises(InputError, match="another config"):
         sweep_run.run(other, tmp_path / "killed", resume=True, progress=False)
 
 
@@ -220,19 +227,20 @@ def test_a_resumed_sweep_refuses_a_damaged_folder(tmp_path):
     sweep_run.run(cfg, tmp_path, progress=False)
     first = sorted((tmp_path / "chunks").iterdir())[0]
     first.write_bytes(b"not parquet")
-    with pytest.raises(ValueError, match="unreadable chunk"):
+    with pytest.raises(InputError, match="unreadable chunk"):
         sweep_run.run(cfg, tmp_path, resume=True, progress=False)
     first.unlink()
-    with pytest.raises(ValueError, match="starts at row 4"):
+    with pytest.raises(InputError, match="starts at row 4"):
         sweep_run.run(cfg, tmp_path, resume=True, progress=False)
     (tmp_path / "sweep.json").unlink()
-    with pytest.raises(ValueError, match="no sweep.json"):
+    with pytest.raises(InputError, match="no sweep.json"):
         sweep_run.run(cfg, tmp_path, resume=True, progress=False)
 
 
+@pytest.mark.slow
 def test_float32_rows_are_close_to_float64_and_the_difference_is_reported(tmp_path):
     cfg = short_sweep(chunk=12)
-    summary = sweep_run.run(cfg | {"dtype": "float32"}, tmp_path / "f32", progress=False)
+    summary = sweep_run.run(cfg | {"dtype": "float32"}, tmp_path / "f32", progress=False).summary
     sweep_run.run(cfg, tmp_path / "f64", progress=False)
     f32, f64 = (_io.read_csv(tmp_path / d / "sweep.csv") for d in ("f32", "f64"))
     for k in ("force_final", "force_peak", "position_final", "force_ise"):
@@ -251,6 +259,7 @@ def test_the_committed_sweep_configs_parse():
         assert s.n_rows >= 64 * 64 and s.figures, path
 
 
+@pytest.mark.slow
 def test_a_random_sweep_runs_and_draws_its_scatter_figure(tmp_path):
     cfg = parsed("""
         scenario = "stiffness_slanted"
@@ -266,7 +275,7 @@ def test_a_random_sweep_runs_and_draws_its_scatter_figure(tmp_path):
         metric = "force_peak"
         file = "scatter.png"
     """)
-    summary = sweep_run.run(cfg, tmp_path, progress=False)
+    summary = sweep_run.run(cfg, tmp_path, progress=False).summary
     table = _io.read_csv(tmp_path / "sweep.csv")
     assert len(table["row"]) == 40 and summary["complete"]
     # kv = 8000 N s/m is far beyond RK4's stability at dt = 1 ms: those rows, and only those, diverge
@@ -274,5 +283,5 @@ def test_a_random_sweep_runs_and_draws_its_scatter_figure(tmp_path):
     assert summary["unstable_rows"] == int(np.sum(table["kv"] == 8000.0)) > 0
     assert not (tmp_path / "scatter.png").exists()  # computing draws nothing: the command or the user draws
     s = sweep.sweep_from_config(cfg)
-    plots.plot_sweep(sweep_run.table(s, tmp_path, s.columns), s, s.figures[0], tmp_path / "scatter.png")
+    plots.plot_sweep(sweep_run.SweepResult(s, tmp_path, {}).table(), s, s.figures[0], tmp_path / "scatter.png")
     assert (tmp_path / "scatter.png").stat().st_size > 10_000

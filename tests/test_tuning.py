@@ -9,7 +9,10 @@ from jax.test_util import check_grads
 
 import diffforce as df
 from diffforce.analysis import losses
-from diffforce.studies import config, optimize, tuning
+from diffforce.studies.config import reader as config
+from diffforce.studies.tuning import optimize
+from diffforce.studies.tuning import loop as tuning
+from diffforce.errors import InputError
 import oracle as ref
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
@@ -28,6 +31,7 @@ def short_loss(name, steps=100, spring="one_sided", **fixed):
     ("hybrid_slanted", "one_sided", {"kTp": 10.0, "kNv": 10.0, "k_e": 1200.0, "k_e_model": 1000.0}),
     ("stiffness_slanted", "two_sided", {"kp": 10.0, "kv": 10.0, "m1": 1.0, "angle_deg": 45.0}),
 ])
+@pytest.mark.slow
 def test_check_grads_both_modes(name, spring, params):
     loss = short_loss(name, spring=spring)
     keys = list(params)
@@ -35,6 +39,7 @@ def test_check_grads_both_modes(name, spring, params):
     check_grads(f, (jnp.array(list(params.values())),), order=1, modes=["fwd", "rev"], atol=1e-5, rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_ellipse_axes_gradient_matches_central_differences():
     loss = short_loss("stiffness_ellipse", spring="two_sided")
     f = lambda x: loss(kp=10.0, a=x[0], b=x[1])
@@ -62,6 +67,7 @@ def canonical_loss_numpy(gains, k_e):
     return total / 6000
 
 
+@pytest.mark.slow
 def test_canonical_loss_is_spec_value_and_independent_recomputation():
     task, _ = tuning.task_and_settings(config.load(CANONICAL))
     J = float(task.loss(jnp.log(jnp.full(4, 10.0))))
@@ -70,6 +76,7 @@ def test_canonical_loss_is_spec_value_and_independent_recomputation():
     np.testing.assert_allclose(J, independent, rtol=1e-9)
 
 
+@pytest.mark.slow
 def test_canonical_gradient_matches_central_differences():
     task, _ = tuning.task_and_settings(config.load(CANONICAL))
     theta = jnp.log(jnp.array([30.0, 20.0, 50.0, 8.0]))
@@ -83,6 +90,7 @@ def test_canonical_gradient_matches_central_differences():
     assert abs(float(value) - float(f(theta))) < 1e-12
 
 
+@pytest.mark.slow
 def test_gradients_finite_at_contact_onset():
     # Both scenarios start exactly on the surface (d = 0), where max(0, d) has its kink.
     for name, keys in (("stiffness_slanted", ("kp", "kv", "k_e")), ("hybrid_slanted", ("kNp", "kNv", "k_e"))):
@@ -126,12 +134,13 @@ def small_cfg(tmp_path, opt="adam", lr=0.2, steps=6):
     return config.load(path)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("opt,steps", [("adam", 6), ("lbfgs", 12)])
 def test_a_run_killed_at_any_evaluation_resumes_to_the_same_result(tmp_path, monkeypatch, opt, steps):
     cfg = small_cfg(tmp_path, opt, steps=steps)
     whole = tuning.tune(cfg, tmp_path / "whole", progress=False)
-    assert whole["final"]["loss"] < whole["initial"]["loss"]
-    trials = [h["evaluation"] for h in whole["history"] if not h["accepted"]]  # mid-line-search points
+    assert whole.final.loss < whole.initial.loss
+    trials = [h["evaluation"] for h in whole.history if not h["accepted"]]  # mid-line-search points
     for kill_at in sorted({3, 4, *trials[:1]}):  # the process dies during evaluation kill_at, between checkpoints or on one
         real_tell, calls = type(tuning._optimizer(tuning.task_and_settings(cfg)[1], 0, 1)).tell, []
 
@@ -146,9 +155,9 @@ def test_a_run_killed_at_any_evaluation_resumes_to_the_same_result(tmp_path, mon
             tuning.tune(cfg, tmp_path / f"killed{kill_at}", progress=False)
         monkeypatch.undo()
         resumed = tuning.tune(cfg, tmp_path / f"killed{kill_at}", resume=True, progress=False)
-        assert resumed["final"] == whole["final"], kill_at
-        assert [h["loss"] for h in resumed["history"]] == [h["loss"] for h in whole["history"]], kill_at
-        assert resumed["counts"] == whole["counts"], kill_at
+        assert resumed.final == whole.final, kill_at
+        assert [h["loss"] for h in resumed.history] == [h["loss"] for h in whole.history], kill_at
+        assert resumed.counts == whole.counts, kill_at
     saved = json.loads((tmp_path / "whole" / "result.json").read_text())
     assert {"task", "initial", "final", "history", "rollouts", "wall_s", "versions", "counts", "compile_s"} <= set(saved)
     assert sum(saved["counts"].values()) - saved["counts"]["rollouts"] == saved["evaluations"] == len(saved["history"])
@@ -158,10 +167,10 @@ def test_a_run_killed_at_any_evaluation_resumes_to_the_same_result(tmp_path, mon
 def test_a_finished_run_is_not_overwritten_and_a_damaged_checkpoint_is_named(tmp_path):
     cfg = small_cfg(tmp_path, "lbfgs", steps=3)
     tuning.tune(cfg, tmp_path / "run", progress=False)
-    with pytest.raises(config.ConfigError, match="holds a tuning run already"):
+    with pytest.raises(InputError, match="holds a tuning run already"):
         tuning.tune(cfg, tmp_path / "run", progress=False)
     (tmp_path / "run" / "checkpoint.json").write_text('{"config": ')
-    with pytest.raises(config.ConfigError, match="checkpoint.json is damaged"):
+    with pytest.raises(InputError, match="checkpoint.json is damaged"):
         tuning.tune(cfg, tmp_path / "run", resume=True, progress=False)
 
 
@@ -171,23 +180,23 @@ def test_the_default_tuner_compiles_once(tmp_path, caplog):
     with jax.log_compiles(), caplog.at_level(logging.WARNING):
         result = tuning.tune(cfg, tmp_path / "run", progress=False)
     compiles = [r for r in caplog.records if "tuning_value_and_grad" in r.getMessage() and "Compiling" in r.getMessage()]
-    assert result["evaluations"] >= 8 and len(compiles) == 1
+    assert result.evaluations >= 8 and len(compiles) == 1
 
 
 def test_non_finite_steps_are_rejected(tmp_path):
     cfg = small_cfg(tmp_path, opt="sgd", lr=5e4)  # a step of e^(huge) in the gains diverges
     result = tuning.tune(cfg, tmp_path / "bad", progress=False)
-    rejected = [h for h in result["history"] if h.get("rejected")]
+    rejected = [h for h in result.history if h.get("rejected")]
     assert rejected and not any(h["accepted"] for h in rejected)
-    assert np.isfinite(result["final"]["loss"])
-    assert all(np.isfinite(result["final"]["gains"][g]) for g in ("kTp", "kNp"))
+    assert np.isfinite(result.final.loss)
+    assert all(np.isfinite(result.final.gains[g]) for g in ("kTp", "kNp"))
 
 
 @pytest.mark.parametrize("opt", [optimize.Lbfgs(np.zeros(2), np.ones(2)),
                                  optimize.FirstOrder(__import__("optax").adam(0.1), np.zeros(2), np.ones(2))])
 def test_a_non_finite_initial_loss_is_an_error(opt):
     state = opt.init(np.full(2, 0.5))
-    with pytest.raises(ValueError, match="not finite at the initial point"):
+    with pytest.raises(InputError, match="not finite at the initial point"):
         opt.tell(state, np.nan, np.zeros(2))
 
 
@@ -210,9 +219,9 @@ def test_tuner_settings_are_checked(tmp_path, change, message):
 
 def test_the_canonical_task_reaches_its_target_in_few_counted_evaluations(tmp_path):
     result = tuning.tune(config.load(CANONICAL), tmp_path, progress=False)
-    first_hit = next(h["evaluation"] for h in result["history"] if h["loss"] <= 0.03)
-    assert first_hit <= 20 and result["counts"]["value_and_grad_reverse"] == result["evaluations"] <= 60
-    assert result["final"]["loss"] < 0.0284 and result["stopped"] == "converged"  # docs/spec.md §5: best known ≈ 0.0283
+    first_hit = next(h["evaluation"] for h in result.history if h["loss"] <= 0.03)
+    assert first_hit <= 20 and result.counts["value_and_grad_reverse"] == result.evaluations <= 60
+    assert result.final.loss < 0.0284 and result.stopped == "converged"  # docs/spec.md §5: best known ≈ 0.0283
 
 
 # Known minima, every optimiser path (as optax tests its optimisers): the projected L-BFGS, and the
@@ -306,4 +315,4 @@ def test_tuned_gains_beyond_the_step_size_rule_are_reported_with_the_result():
     values = np.array([3e6 if g == "kNp" else v for g, v in zip(task.gains, task.initial)])
     warnings = tuning._final_checks(task, values)  # what tune() records under "warnings"
     assert len(warnings) == 1 and "[batch] k_e=500: dt=0.001 s is too large" in warnings[0]
-    assert tuning.tune(config.load(CANONICAL), steps=1, progress=False)["warnings"] == []
+    assert tuning.tune(config.load(CANONICAL), steps=1, progress=False).warnings == []

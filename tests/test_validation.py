@@ -9,6 +9,7 @@ import diffforce as df
 from diffforce.physics.vec import Vec2
 from diffforce.simulation.scenario import steps_for
 from diffforce import cli
+from diffforce.errors import InputError
 
 
 def base(name="stiffness_slanted"):
@@ -29,62 +30,62 @@ def base(name="stiffness_slanted"):
     ("mu", -0.1, "mu=-0.1 is invalid: must be >= 0"),
 ])
 def test_bad_parameter_values(key, value, message):
-    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(InputError, match=message.replace("(", r"\(").replace(")", r"\)")):
         df.simulate(df.with_params(base(), **{key: value}))
 
 
 def test_negative_hybrid_gain():
-    with pytest.raises(ValueError, match=r"kNv=-3.0 is invalid: must be >= 0"):
+    with pytest.raises(InputError, match=r"kNv=-3.0 is invalid: must be >= 0"):
         df.simulate(df.with_params(base("hybrid_slanted"), kNv=-3.0))
 
 
 @pytest.mark.parametrize("dt", [0.0, -1e-3, math.nan])
 def test_bad_dt(dt):
-    with pytest.raises(ValueError, match="dt="):
+    with pytest.raises(InputError, match="dt="):
         df.simulate(base().replace(dt=jnp.asarray(dt)))
 
 
 @pytest.mark.parametrize("duration,dt", [(0.0, 1e-3), (-1.0, 1e-3), (1.0005, 1e-3)])
 def test_bad_horizon(duration, dt):
-    with pytest.raises(ValueError, match="duration="):
+    with pytest.raises(InputError, match="duration="):
         steps_for(duration, dt)
 
 
 def test_bad_steps():
-    with pytest.raises(ValueError, match=r"steps=0 is invalid: must be a positive integer"):
+    with pytest.raises(InputError, match=r"steps=0 is invalid: must be a positive integer"):
         df.simulate(base().replace(steps=0))
 
 
 def test_unstable_dt_is_refused_with_the_remedy():
-    with pytest.raises(ValueError, match=r"dt=0.01 s is too large .* exceeds 1.0 allowed for rk4; .* substeps >= 4"):
+    with pytest.raises(InputError, match=r"dt=0.01 s is too large .* exceeds 1.0 allowed for rk4; .* substeps >= 4"):
         df.simulate(df.with_params(base().replace(dt=jnp.asarray(0.01)), k_e=1e5))
     df.simulate(df.with_params(base().replace(dt=jnp.asarray(0.01), substeps=4), k_e=1e5))  # the remedy works
 
 
 def test_unknown_names():
-    with pytest.raises(ValueError, match=r"unknown scenario 'nope'; known: stiffness_slanted"):
+    with pytest.raises(InputError, match=r"unknown scenario 'nope'; known: stiffness_slanted"):
         df.scenario("nope")
-    with pytest.raises(ValueError, match=r"unknown parameter 'kTp' for scenario 'stiffness_slanted'; allowed: kp, kv"):
+    with pytest.raises(InputError, match=r"unknown parameter 'kTp' for scenario 'stiffness_slanted'; allowed: kp, kv"):
         df.with_params(base(), kTp=3.0)
-    with pytest.raises(ValueError, match=r"unknown parameter 'a' for scenario 'stiffness_slanted'"):
+    with pytest.raises(InputError, match=r"unknown parameter 'a' for scenario 'stiffness_slanted'"):
         df.with_params(base(), a=3.0)
-    with pytest.raises(ValueError, match=r"integrator='euler' is not one of"):
+    with pytest.raises(InputError, match=r"integrator='euler' is not one of"):
         df.simulate(base().replace(integrator="euler"))
-    with pytest.raises(ValueError, match=r"delay=2 needs control='sampled'"):
+    with pytest.raises(InputError, match=r"delay=2 needs control='sampled'"):
         df.simulate(base().replace(delay=2))
 
 
 def test_start_outside_the_ellipse_valid_region():
     scn = df.scenario("stiffness_ellipse").replace(steps=10)
-    with pytest.raises(ValueError, match=r"q0=\[-1.0, 0.0\] puts the end effector at \[-1.0, 0.0\], outside the valid region of the plant surface Ellipse"):
+    with pytest.raises(InputError, match=r"q0=\[-1.0, 0.0\] puts the end effector at \[-1.0, 0.0\], outside the valid region of the plant surface Ellipse"):
         df.simulate(scn.replace(q0=jnp.array([-1.0, 0.0])))
     phi = np.deg2rad(40.0)
-    with pytest.raises(ValueError, match="outside the valid region"):
+    with pytest.raises(InputError, match="outside the valid region"):
         df.simulate(scn.replace(q0=jnp.array([2 * np.cos(phi), np.sin(phi)])))
 
 
 def test_circle_is_refused():
-    with pytest.raises(ValueError, match=r"a=1.0, b=1.0: the semi-axes must differ"):
+    with pytest.raises(InputError, match=r"a=1.0, b=1.0: the semi-axes must differ"):
         df.simulate(df.with_params(df.scenario("stiffness_ellipse").replace(steps=10), a=1.0, b=1.0))
 
 
@@ -93,7 +94,7 @@ def test_singular_jacobian_for_hybrid():
     # to zero makes J singular.
     scn = base("hybrid_slanted")
     bad = scn.model.surface._replace(tangent=Vec2(jnp.asarray(0.0), jnp.asarray(0.0)))
-    with pytest.raises(ValueError, match="the task Jacobian is singular"):
+    with pytest.raises(InputError, match="the task Jacobian is singular"):
         df.simulate(scn.replace(model=scn.model._replace(surface=bad)))
 
 

@@ -4,6 +4,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from diffforce import _xla
 
 COMPILED = """
@@ -64,8 +66,10 @@ def test_merged_adds_only_missing_options():
     assert _xla.missing({"x": "1", "q": None}, flags) == {"q": None}
 
 
+@pytest.mark.slow
 def test_a_second_command_in_a_fresh_process_compiles_nothing_new(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)  # the test suite's own cache: this test needs one of its own
     env.update({"DIFFFORCE_CACHE_DIR": str(tmp_path / "cache"), "DIFFFORCE_COMPILATION_CACHE": "1"})
     cmd = [sys.executable, "-m", "diffforce.cli", "simulate", "hybrid_wall", "--duration", "0.05", "--out", str(tmp_path / "t.csv")]
     subprocess.run(cmd, env=env, check=True, capture_output=True, cwd=tmp_path)
@@ -77,7 +81,7 @@ def test_a_second_command_in_a_fresh_process_compiles_nothing_new(tmp_path):
 
 SETTINGS = """
 import json, os
-import diffforce as df, diffforce.cli, diffforce.studies.sweep_run  # every module, the command line's included
+import diffforce as df, diffforce.cli, diffforce.studies.sweeps.run  # every module, the command line's included
 import jax
 from jax._src import xla_bridge
 started = xla_bridge.backends_are_initialized()  # a module-level array would start it, fixing the devices

@@ -20,33 +20,37 @@ from diffforce import _xla
 
 _xla.configure()  # before anything starts JAX's backend: every rollout loop becomes one kernel
 
-from diffforce.analysis import losses, metrics, stability  # noqa: E402
+from diffforce.analysis import losses, metrics, stability, terms  # noqa: E402
+from diffforce.analysis.stability import Margin, StabilityCurve  # noqa: E402
 from diffforce.control.controllers import HybridGains, Model, StiffnessGains  # noqa: E402
 from diffforce.control.signals import Reference, Signal, signal  # noqa: E402
 from diffforce.physics import arms  # noqa: E402
 from diffforce.physics.arms import Arm, CartesianArm, RevoluteArm, arm, revolute_arm  # noqa: E402
+from diffforce.errors import InputError  # noqa: E402
 from diffforce.physics.contact import Contact, environment  # noqa: E402
 from diffforce.physics.surfaces import Ellipse, Plane, ellipse, plane, wall  # noqa: E402
 from diffforce.runtime import configure  # noqa: E402
 from diffforce.simulation.library import SCENARIOS, scenario  # noqa: E402
 from diffforce.simulation.parameters import get_param, parameter_names, vary, with_knots, with_params  # noqa: E402
+from diffforce.simulation.parameters import table as parameter_table  # noqa: E402
 from diffforce.simulation.rollout import Reducer, combine, rollout, simulate  # noqa: E402
 from diffforce.simulation.scenario import Plant, Scenario  # noqa: E402
 from diffforce.simulation.validation import check, valid  # noqa: E402
-from diffforce.studies.settling import settling_curve  # noqa: E402
-from diffforce.studies.sweep_run import run as sweep  # noqa: E402
-from diffforce.studies.task import Task  # noqa: E402
-from diffforce.studies.tuning import tune  # noqa: E402
+from diffforce.studies.settling import SettlingCurve, settling_curve  # noqa: E402
+from diffforce.studies.sweeps.run import SweepResult, run as sweep  # noqa: E402
+from diffforce.studies.tuning.loop import TuneResult, tune  # noqa: E402
+from diffforce.studies.tuning.task import Task  # noqa: E402
 
 __all__ = [
     # building blocks
     "Arm", "CartesianArm", "Contact", "Ellipse", "HybridGains", "Model", "Plane", "Plant", "Reference", "RevoluteArm",
     "Signal", "StiffnessGains", "arm", "arms", "ellipse", "environment", "plane", "revolute_arm", "signal", "wall",
     # scenarios and rollouts
-    "SCENARIOS", "Scenario", "Reducer", "check", "combine", "get_param", "parameter_names", "rollout", "scenario",
-    "simulate", "valid", "vary", "with_knots", "with_params",
-    # scoring and studies
-    "Task", "losses", "metrics", "settling_curve", "stability", "sweep", "tune",
-    # process settings
-    "configure",
+    "SCENARIOS", "Scenario", "Reducer", "check", "combine", "get_param", "parameter_names", "parameter_table", "rollout",
+    "scenario", "simulate", "valid", "vary", "with_knots", "with_params",
+    # scoring and studies, and their results
+    "Margin", "SettlingCurve", "StabilityCurve", "SweepResult", "Task", "TuneResult", "losses", "metrics",
+    "settling_curve", "stability", "sweep", "terms", "tune",
+    # errors and process settings
+    "InputError", "configure",
 ]

@@ -9,16 +9,18 @@ from pathlib import Path
 
 import numpy as np
 
+from diffforce.errors import InputError
+
 
 def output_folder(folder, option: str = "--out") -> Path:
-    """The folder, created if need be; a ValueError naming it when it cannot hold results."""
+    """The folder, created if need be; an InputError naming it when it cannot hold results."""
     folder = Path(folder)
     for part in (folder, *folder.parents):
         if part.exists():
             if not part.is_dir():
-                raise ValueError(f"{option}={str(folder)!r}: {str(part)!r} is a file, not a folder")
+                raise InputError(f"{option}={str(folder)!r}: {str(part)!r} is a file, not a folder")
             if not os.access(part, os.W_OK | os.X_OK):
-                raise ValueError(f"{option}={str(folder)!r}: {str(part)!r} is not writable")
+                raise InputError(f"{option}={str(folder)!r}: {str(part)!r} is not writable")
             break
     folder.mkdir(parents=True, exist_ok=True)
     return folder
@@ -35,7 +37,7 @@ def owned(folder):
     try:
         lock.acquire(timeout=0)
     except Timeout:
-        raise ValueError(f"{folder} is in use by another diffforce run (it holds {folder / '.lock'}): "
+        raise InputError(f"{folder} is in use by another diffforce run (it holds {folder / '.lock'}): "
                          "wait for it to end, or choose another --out") from None
     try:
         yield folder

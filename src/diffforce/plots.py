@@ -155,10 +155,10 @@ def plot_tuning_responses(task, initial_gains, final_gains, before, after, path)
     save(fig, path)
 
 
-def plot_settling(curve, jump_after, scenario: str, channel: str, metric: str, k_e_model: float | None, path) -> None:
-    """t_s against k_e (log axis) with its derivative as the sensitivity dt_s/d ln k_e; jumps marked.
-    k_e_model: what the controller assumes, or None where its model follows each plant."""
-    k, ts, ok = curve["k_e"], curve["t_s"], curve["settled"]
+def plot_settling(curve, path) -> None:
+    """A SettlingCurve: t_s against k_e (log axis) with its derivative as the sensitivity dt_s/d ln k_e; jumps marked."""
+    k, ts, ok, jump_after = curve.k_e, curve.t_s, curve.settled, curve.jumps()
+    scenario, channel, metric, k_e_model = curve.scenario.name, curve.channel, curve.metric, curve.assumed_k_e
     fig, (ax, ax_d) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
     what = "settling time (2 % band)" if metric == "step" else "tracking-error settling time"
     model = "controller knows each plant's k_e" if k_e_model is None else f"controller assumes k_e = {k_e_model:g} N/m"
@@ -166,7 +166,7 @@ def plot_settling(curve, jump_after, scenario: str, channel: str, metric: str, k
     ax.semilogx(k[ok], ts[ok], "C0.-", ms=3, lw=1, label="$t_s$")
     if (~ok).any():
         ax.semilogx(k[~ok], np.full((~ok).sum(), np.nanmax(np.where(ok, ts, np.nan)) if ok.any() else 0), "rx", label="never settles")
-    ax_d.semilogx(k[ok], (k * curve["dts_dke"])[ok], "C1.-", ms=3, lw=1, label=r"exact $k_e\,dt_s/dk_e$ (implicit function theorem)")
+    ax_d.semilogx(k[ok], (k * curve.dts_dke)[ok], "C1.-", ms=3, lw=1, label=r"exact $k_e\,dt_s/dk_e$ (implicit function theorem)")
     for i in np.flatnonzero(jump_after):
         for a in (ax, ax_d):
             a.axvspan(k[i], k[i + 1], color="C3", alpha=0.25, lw=0, label="jump (peak enters/leaves band)" if i == np.flatnonzero(jump_after)[0] else None)
@@ -277,9 +277,8 @@ def plot_sweep(table: dict, sweep, figure: dict, path) -> None:
             ax.pcolormesh(xe, ye, np.ma.masked_where(~never, never.astype(float)), cmap="Greys", vmin=0, vmax=2.5, shading="flat")
             ax.pcolor(xe, ye, np.ma.masked_where(~bad, bad.astype(float)), cmap="Reds", vmin=0, vmax=1.2,
                       hatch="xx", edgecolor="darkred", lw=0, shading="flat")
-            margin = next((c for c in ("spectral_abscissa", "spectral_radius") if c in table), None)
-            if margin is not None:  # the linearisation's stability boundary
-                level = 1.0 if margin == "spectral_radius" else 0.0
+            if sweep.stability:  # the linearisation's stability boundary
+                margin, level = sweep.margin_kind.name, sweep.margin_kind.level
                 grid_m = np.full(shape, np.nan)
                 grid_m[index] = table[margin][sel]
                 if np.nanmin(grid_m) < level < np.nanmax(grid_m):
@@ -340,10 +339,10 @@ def _held_note(scn) -> str:
     return f"{scn.name}, {what}; references held at their final values, linearised in contact"
 
 
-def plot_poles(curve, scn, path) -> None:
-    """Poles in the complex plane (the z-plane for sampled control), coloured by plant k_e."""
+def plot_poles(curve, path) -> None:
+    """Poles of a StabilityCurve in the complex plane (the z-plane for sampled control), coloured by plant k_e."""
     from matplotlib.colors import LogNorm
-    lam, k = curve["poles"], curve["k_e"]
+    lam, k, scn = curve.poles, curve.k_e, curve.scenario
     fig, ax = plt.subplots(figsize=(6.8, 5.2))
     sc = ax.scatter(lam.real.ravel(), lam.imag.ravel(), c=np.repeat(k, lam.shape[1]), cmap="viridis", s=10,
                     norm=LogNorm(k.min(), max(k.max(), k.min() * 1.0001)))
@@ -363,20 +362,18 @@ def plot_poles(curve, scn, path) -> None:
     save(fig, path)
 
 
-def plot_margin(curve, scn, path) -> None:
-    """Stability margin (spectral abscissa or radius) and dominant damping ratio against plant k_e."""
-    k = curve["k_e"]
-    sampled = "spectral_radius" in curve
-    key, level = ("spectral_radius", 1.0) if sampled else ("spectral_abscissa", 0.0)
+def plot_margin(curve, path) -> None:
+    """Stability margin (spectral abscissa or radius) and dominant damping ratio of a StabilityCurve against plant k_e."""
+    k, kind, scn = curve.k_e, curve.margin.kind, curve.scenario
     fig, (ax, ax_z) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
-    ax.semilogx(k, curve[key], "C0.-", ms=3, lw=1, label=key.replace("_", " ") + " of the dominant pole")
-    ax.axhline(level, color="C3", lw=1, ls="--", label="stability boundary")
-    for i, b in enumerate(curve.get("boundaries", [])):
+    ax.semilogx(k, curve.margin.value, "C0.-", ms=3, lw=1, label=kind.name.replace("_", " ") + " of the dominant pole")
+    ax.axhline(kind.level, color="C3", lw=1, ls="--", label="stability boundary")
+    for i, b in enumerate(curve.boundaries):
         for a in (ax, ax_z):
             a.axvline(b, color="C3", lw=0.8, ls=":", label=f"stability lost/regained at k_e = {b:.4g} N/m" if a is ax else None)
-    ax.set_ylabel("max |z| [-]" if sampled else "max Re s [1/s]")
+    ax.set_ylabel(kind.label)
     ax.legend(fontsize=8)
-    ax_z.semilogx(k, curve["damping_ratio"], "C1.-", ms=3, lw=1, label="damping ratio ζ of the dominant pole")
+    ax_z.semilogx(k, curve.margin.damping_ratio, "C1.-", ms=3, lw=1, label="damping ratio ζ of the dominant pole")
     ax_z.set_ylabel("ζ [-]")
     ax_z.set_xlabel("plant stiffness $k_e$ [N/m]")
     ax_z.legend(fontsize=8)

@@ -8,6 +8,8 @@ off-switch: it changes no result, only how fast loops run.)
 import os
 import warnings
 
+from diffforce.errors import InputError
+
 DEVICE_FLAG = "--xla_force_host_platform_device_count"
 
 
@@ -26,7 +28,7 @@ def configure(float64: bool = True, cpu_devices: int | str | None = None) -> Non
     if cpu_devices is not None:
         n = len(os.sched_getaffinity(0)) if cpu_devices == "cores" else cpu_devices
         if not (isinstance(n, int) and n >= 1):
-            raise ValueError(f"cpu_devices={cpu_devices!r} must be None, 'cores' or a positive integer")
+            raise InputError(f"cpu_devices={cpu_devices!r} must be None, 'cores' or a positive integer")
         flags = os.environ.get("XLA_FLAGS", "")
         from diffforce import _xla
         if _xla.backend_started() or DEVICE_FLAG in flags:

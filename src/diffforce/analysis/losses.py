@@ -11,6 +11,7 @@ from jax import Array
 from jax.nn import softplus
 
 from diffforce.analysis.metrics import CHANNELS
+from diffforce.errors import InputError
 from diffforce.physics import arms
 from diffforce.physics.vec import Vec2
 from diffforce.simulation.rollout import Reducer, Sample
@@ -25,11 +26,11 @@ def tracking(channel: str, scale: float = 1.0, kind: str = "ise") -> Term:
     kind: "ise" (e²), "iae" (|e|) or "itae" (t·|e|).
     """
     if channel not in CHANNELS:
-        raise ValueError(f"channel={channel!r} is not one of {tuple(CHANNELS)}")
+        raise InputError(f"channel={channel!r} is not one of {tuple(CHANNELS)}")
     if kind not in ERRORS:
-        raise ValueError(f"kind={kind!r} is not one of {ERRORS}")
+        raise InputError(f"kind={kind!r} is not one of {ERRORS}")
     if not scale > 0:
-        raise ValueError(f"scale={scale!r} is invalid: must be > 0")
+        raise InputError(f"scale={scale!r} is invalid: must be > 0")
     key, ref = CHANNELS[channel]
 
     def term(s: Sample) -> Array:
@@ -51,9 +52,14 @@ def torque_limit(limit: float, weight: float = 1.0, softness: float = 0.1) -> Te
     """Smooth penalty weight·softplus((|τ_i| - limit)/softness)²·softness², ≈ the squared excess
     over the limit [N²], differentiable everywhere (a smooth saturation of the actuators' range)."""
     if not limit > 0:
-        raise ValueError(f"limit={limit!r} is invalid: must be > 0 N")
-    excess = lambda tau: (softness * softplus((jnp.abs(tau) - limit) / softness)) ** 2
+        raise InputError(f"limit={limit!r} is invalid: must be > 0 N")
+    excess = lambda tau: hinge(jnp.abs(tau) - limit, softness)
     return lambda s: weight * (excess(s["tau1"]) + excess(s["tau2"]))
+
+
+def hinge(excess, softness):
+    """(softness·softplus(excess/softness))²: ≈ excess² above 0, ≈ 0 below, smooth over `softness`."""
+    return (softness * softplus(excess / softness)) ** 2
 
 
 def time_average(terms: list[Term], duration) -> Reducer:
@@ -72,9 +78,9 @@ def smooth_peak(channel: str, sharpness: float = 10.0) -> Reducer:
     keeps the exponentials from overflowing.
     """
     if channel not in CHANNELS:
-        raise ValueError(f"channel={channel!r} is not one of {tuple(CHANNELS)}")
+        raise InputError(f"channel={channel!r} is not one of {tuple(CHANNELS)}")
     if not sharpness > 0:
-        raise ValueError(f"sharpness={sharpness!r} is invalid: must be > 0")
+        raise InputError(f"sharpness={sharpness!r} is invalid: must be > 0")
     key = CHANNELS[channel][0]
 
     def init(s0):
@@ -101,8 +107,8 @@ def aggregate(losses: Array, how: str = "mean", alpha: float = 0.5) -> Array:
         return jnp.max(losses)
     if how == "cvar":
         if not 0 < alpha <= 1:
-            raise ValueError(f"alpha={alpha!r} is invalid: must be in (0, 1]")
+            raise InputError(f"alpha={alpha!r} is invalid: must be in (0, 1]")
         n = losses.shape[0]
         k = max(1, int(round(alpha * n)))
         return jnp.mean(jnp.sort(losses)[n - k:])
-    raise ValueError(f"aggregate={how!r} is not one of {AGGREGATES}")
+    raise InputError(f"aggregate={how!r} is not one of {AGGREGATES}")

@@ -20,6 +20,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from diffforce.simulation.rollout import Reducer, Sample, combine, rollout
+from diffforce.errors import InputError
 from diffforce.simulation.scenario import Scenario
 
 # channel -> (sample key of the response, sample key of its reference)
@@ -93,7 +94,7 @@ class _Acc(NamedTuple):
 def step_metrics(channel: str, bands: "Bands") -> Reducer:
     """Reducer of the step and tracking metrics of one channel ("position" or "force")."""
     if channel not in CHANNELS:
-        raise ValueError(f"channel={channel!r} is not one of {tuple(CHANNELS)}")
+        raise InputError(f"channel={channel!r} is not one of {tuple(CHANNELS)}")
     key, ref_key = CHANNELS[channel]
 
     def parts(acc_y0, s: Sample):

@@ -13,6 +13,9 @@ Equilibria come from a Newton solve of q̈(q, 0) = 0 (not from simulating to ste
 `jax.lax.custom_root`, so derivatives of the poles with respect to any parameter see the moving
 equilibrium through the implicit function theorem.
 """
+import dataclasses
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -107,68 +110,111 @@ def poles(scn: Scenario) -> Array:
     return jnp.linalg.eigvals(matrix)
 
 
-def margin(scn: Scenario, eigenvalues: Array | None = None) -> dict[str, Array]:
-    """The dominant pole and the stability margin (docs/spec.md §11).
+class MarginKind(NamedTuple):
+    """What a margin measures: its column name, the level where stability changes, its axis label."""
 
-    continuous: spectral_abscissa = max Re λ (< 0 is stable); sampled: spectral_radius = max |λ|
-    (< 1 is stable). Natural frequency and damping ratio of the dominant pole, for sampled control
-    from its continuous equivalent s = ln(λ)/dt.
-    """
+    name: str
+    level: float
+    label: str
+
+
+MARGIN_KINDS = {"continuous": MarginKind("spectral_abscissa", 0.0, "max Re s [1/s]"),
+                "sampled": MarginKind("spectral_radius", 1.0, "max |z| [-]")}
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Margin:
+    """The dominant pole's verdict on stability (docs/spec.md §11).
+
+    value: the spectral abscissa max Re λ [1/s] of continuous control (stable below 0), or the
+    spectral radius max |λ| of sampled control (stable below 1): `kind` says which. The natural
+    frequency [rad/s] and damping ratio of the dominant pole, for sampled control from its
+    continuous equivalent s = ln(λ)/dt. Arrays of any shape (one per plant of a curve)."""
+
+    value: Array
+    damping_ratio: Array
+    natural_frequency: Array
+    control: str = dataclasses.field(metadata=dict(static=True))
+
+    @property
+    def kind(self) -> MarginKind:
+        return MARGIN_KINDS[self.control]
+
+    @property
+    def stable(self) -> Array:
+        return self.value < self.kind.level
+
+    def columns(self, prefix: str = "", suffix: str = "") -> dict:
+        """{name: values} with the margin under its kind's name (spectral_abscissa or _radius)."""
+        names = (self.kind.name, "damping_ratio", "natural_frequency")
+        return {f"{prefix}{n}{suffix}": np.asarray(v) for n, v in zip(names, (self.value, self.damping_ratio, self.natural_frequency))}
+
+
+def margin(scn: Scenario, eigenvalues: Array | None = None) -> Margin:
+    """The dominant pole and the stability margin of the held loop (`Margin`)."""
     lam = poles(scn) if eigenvalues is None else eigenvalues
     if scn.control == "sampled":
         i = jnp.argmax(jnp.abs(lam))
         s = jnp.log(lam[i]) / scn.dt
-        value = {"spectral_radius": jnp.abs(lam[i])}
+        value = jnp.abs(lam[i])
     else:
         i = jnp.argmax(jnp.real(lam))
         s = lam[i]
-        value = {"spectral_abscissa": jnp.real(lam[i])}
+        value = jnp.real(lam[i])
     wn = jnp.abs(s)
-    return {**value, "natural_frequency": wn, "damping_ratio": -jnp.real(s) / jnp.where(wn > 0, wn, 1.0)}
+    return Margin(value, -jnp.real(s) / jnp.where(wn > 0, wn, 1.0), wn, scn.control)
 
 
 # ---------------------------------------------------------------------------------------------
 # Poles and margins over a range of plant stiffness
 
-def stability_curve(scn: Scenario, k_e, model: str = "fixed") -> dict:
-    """Poles, margin, dominant pole and the margin's derivatives d/dk_e for each plant k_e [N/m],
-    varied by the rule of `vary` (model "fixed": the controller keeps its own k_e).
+@dataclasses.dataclass(frozen=True)
+class StabilityCurve:
+    """Poles and margins of a scenario's closed loop against the plant's k_e (`stability_curve`).
 
-    Returns (n,) arrays "k_e", the margin ("spectral_abscissa" [1/s] for continuous control,
-    "spectral_radius" for sampled), "damping_ratio", "natural_frequency" [rad/s], each with its
-    derivative "d_<name>_dke", "poles" (n, n_states) complex, and "boundaries" (`boundaries`).
-    """
+    k_e: (n,) plant stiffnesses [N/m]; margin: their `Margin`s ((n,) arrays); derivative: the
+    margin's derivatives d/dk_e, as a `Margin` of (n,) arrays; poles: (n, n_states) complex;
+    boundaries: the k_e where stability is lost or regained; scenario and model: what was varied, and by
+    which rule (`vary`)."""
+
+    scenario: Scenario
+    model: str
+    k_e: np.ndarray
+    margin: Margin
+    derivative: Margin
+    poles: np.ndarray
+    boundaries: list
+
+    def tables(self) -> tuple[dict, dict]:
+        """(poles: one row per pole and k_e, margins: one row per k_e) as columns."""
+        lam = self.poles
+        poles_table = {"k_e": np.repeat(self.k_e, lam.shape[1]), "re": lam.real.ravel(), "im": lam.imag.ravel()}
+        return poles_table, {"k_e": self.k_e, **self.margin.columns(), **self.derivative.columns("d_", "_dke")}
+
+
+def stability_curve(scn: Scenario, k_e, model: str = "fixed") -> StabilityCurve:
+    """Poles, margin, dominant pole and the margin's derivatives d/dk_e for each plant k_e [N/m],
+    varied by the rule of `vary` (model "fixed": the controller keeps its own k_e)."""
     def at(ke):
         s = vary(scn, {"k_e": ke}, model)
-        m = margin(s)
-        return m, poles(s)
+        return margin(s), poles(s)
 
     def with_derivative(ke):
         (m, lam), (dm, _) = jax.jvp(at, (ke,), (jnp.ones_like(ke),))
-        return m, {f"d_{k}_dke": v for k, v in dm.items()}, lam
+        return m, dm, lam
 
     m, dm, lam = jax.jit(jax.vmap(with_derivative))(jnp.asarray(k_e, float))
-    curve = {"k_e": np.asarray(k_e, float), **{k: np.asarray(v) for k, v in m.items()},
-             **{k: np.asarray(v) for k, v in dm.items()}, "poles": np.asarray(lam)}
-    curve["boundaries"] = boundaries(curve)
-    return curve
+    m, dm = jax.tree.map(np.asarray, m), jax.tree.map(np.asarray, dm)
+    k_e = np.asarray(k_e, float)
+    return StabilityCurve(scn, model, k_e, m, dm, np.asarray(lam), boundaries(k_e, m))
 
 
-def boundaries(curve: dict) -> list[float]:
-    """k_e at which stability is lost or regained: where the margin crosses 0 (abscissa) or 1
-    (radius), interpolated linearly in log k_e between grid points."""
-    key, level = ("spectral_radius", 1.0) if "spectral_radius" in curve else ("spectral_abscissa", 0.0)
-    g, k = curve[key] - level, np.log(curve["k_e"])
+def boundaries(k_e: np.ndarray, m: Margin) -> list[float]:
+    """k_e at which stability is lost or regained: where the margin crosses its level (0 for the
+    abscissa, 1 for the radius), interpolated linearly in log k_e between grid points."""
+    g, k = m.value - m.kind.level, np.log(k_e)
     out = []
     for i in np.flatnonzero(np.sign(g[1:]) != np.sign(g[:-1])):
         out.append(float(np.exp(k[i] - g[i] * (k[i + 1] - k[i]) / (g[i + 1] - g[i]))))
     return out
-
-
-def tables(curve: dict) -> tuple[dict, dict]:
-    """(poles: one row per pole and k_e, margins: one row per k_e) of a stability curve, as columns."""
-    lam = curve["poles"]
-    poles_table = {"k_e": np.repeat(curve["k_e"], lam.shape[1]), "re": lam.real.ravel(), "im": lam.imag.ravel()}
-    key = "spectral_radius" if "spectral_radius" in curve else "spectral_abscissa"
-    names = [key, "damping_ratio", "natural_frequency"]
-    return poles_table, {"k_e": curve["k_e"], **{n: curve[n] for n in names}, **{f"d_{n}_dke": curve[f"d_{n}_dke"] for n in names}}

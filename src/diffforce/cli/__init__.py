@@ -11,6 +11,7 @@ from pathlib import Path
 import jax
 
 from diffforce import _xla, runtime
+from diffforce.errors import InputError
 from diffforce.simulation.library import SCENARIOS
 from diffforce.simulation.parameters import MODEL_RULES
 
@@ -18,14 +19,20 @@ from diffforce.simulation.parameters import MODEL_RULES
 def build_parser() -> argparse.ArgumentParser:
     from diffforce.cli import commands
     parser = argparse.ArgumentParser(prog="diffforce", description="Differentiable simulator of robot force control (Lewis, Dawson & Abdallah, ch. 9).")
+    parser.add_argument("--debug", action="store_true", help=f"print the traceback of an internal error (or set {DEBUG}=1)")
     sub = parser.add_subparsers(dest="command", required=True)
 
     sub.add_parser("scenarios", help="list the named scenarios and their source in the seed").set_defaults(run=commands.scenarios)
 
+    p = sub.add_parser("parameters", help="a scenario's parameters by name: value, unit, valid range, meaning")
+    p.add_argument("name", choices=list(SCENARIOS), metavar="NAME", help=f"one of: {', '.join(SCENARIOS)}")
+    p.set_defaults(run=commands.parameters)
+
     p = sub.add_parser("simulate", help="simulate a scenario and write its trajectory as CSV")
     p.add_argument("name", choices=list(SCENARIOS), metavar="NAME", help=f"one of: {', '.join(SCENARIOS)}")
     p.add_argument("--gains", help="gain changes, e.g. kp=25,kv=7 or kTp=20,kNv=8")
-    p.add_argument("--set", help="parameter changes, e.g. k_e=3000,k_e_model=1000,m1=2 (a plant parameter sets the model too, unless NAME_model is given)")
+    p.add_argument("--set", help="parameter changes, e.g. k_e=3000,k_e_model=1000,m1=2 (a plant parameter sets the model "
+                   "too, unless NAME_model is given); `diffforce parameters NAME` lists them")
     p.add_argument("--duration", type=float, help="horizon [s] (default 10)")
     p.add_argument("--dt", type=float, help="sample and control period [s] (default 0.001)")
     p.add_argument("--control", choices=("continuous", "sampled"), default="continuous")
@@ -81,7 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-CACHE_SWITCH, CACHE_DIR = "DIFFFORCE_COMPILATION_CACHE", "DIFFFORCE_CACHE_DIR"
+CACHE_SWITCH, CACHE_DIR, DEBUG = "DIFFFORCE_COMPILATION_CACHE", "DIFFFORCE_CACHE_DIR", "DIFFFORCE_DEBUG"
 
 
 def compilation_cache_dir() -> Path | None:
@@ -129,17 +136,20 @@ def _run(args) -> int:
     _start_jax(args.command)
     try:
         args.run(args)
-    except ValueError as err:  # the user's mistakes (UsageError, ConfigError, bad parameters)
+    except InputError as err:  # the user's mistakes (usage, configs, parameters, folders)
         print(f"diffforce {args.command}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"diffforce {args.command}: interrupted", file=sys.stderr)
         return 130
-    except Exception as err:  # not the user's mistake: say so, with the traceback for a report
-        import traceback
-        traceback.print_exc()
+    except Exception as err:  # not the user's mistake: say so, with the traceback on request
+        debug = args.debug or os.environ.get(DEBUG, "").strip().lower() in ("1", "true", "yes", "on")
+        if debug:
+            import traceback
+            traceback.print_exc()
+        where = "the traceback above" if debug else f"the traceback that --debug (or {DEBUG}=1) prints"
         print(f"diffforce {args.command}: internal error ({type(err).__name__}: {err}); this is a bug in "
-              "diffforce, please report it with the traceback above", file=sys.stderr)
+              f"diffforce, please report it with {where}", file=sys.stderr)
         return 1
     return 0
 

@@ -10,20 +10,18 @@ from diffforce import _io, plots
 from diffforce.analysis import stability
 from diffforce.cli import reproduce
 from diffforce.control.controllers import StiffnessGains
+from diffforce.errors import UsageError
 from diffforce.simulation.library import SCENARIOS, scenario
-from diffforce.simulation.parameters import get_param, with_params
+from diffforce.simulation.parameters import get_param, table, value_of, with_params
 from diffforce.simulation.rollout import simulate
 from diffforce.simulation.scenario import Scenario
 from diffforce.simulation.validation import check, check_plants
-from diffforce.studies import config, settling, sweep_run, task as task_lib, tuning
-from diffforce.studies.sweep import sweep_from_config
+from diffforce.studies import settling
+from diffforce.studies.sweeps import run as sweep_run
+from diffforce.studies.tuning import loop as tuning
 
 TRAJECTORY_COLUMNS = ("t", "q1", "q2", "dq1", "dq2", "u", "v", "f_n", "f_t", "tau1", "tau2", "v_d", "f_d", "u_d", "manipulability")
 MEMORY_SHARE = 0.5  # a trajectory may take at most this share of the machine's memory
-
-
-class UsageError(ValueError):
-    """A command-line mistake: reported as one line, exit status 2."""
 
 
 def parse_assignments(text: str | None, option: str) -> dict[str, float]:
@@ -94,6 +92,21 @@ def scenarios(args) -> None:
         print(f"{name:<{width}}  {source}")
 
 
+def parameters(args) -> None:
+    """The scenario's parameter table: what --set, --gains, [set], [batch] and [axes] take."""
+    scn = scenario(args.name)
+    rows = [(f.name, _shown(value_of(scn, f)), f.unit, f.allowed.removesuffix(f.unit).strip(), f.help)
+            for f in table(scn).values()]
+    head = ("name", "value", "unit", "valid", "what it is")
+    widths = [max(len(r[i]) for r in [head, *rows]) for i in range(4)]
+    for r in [head, *rows]:
+        print("  ".join(c.ljust(w) for c, w in zip(r[:4], widths)) + "  " + r[4])
+
+
+def _shown(value) -> str:
+    return "absent" if value is None else f"{float(value):.6g}"
+
+
 def simulate_command(args) -> None:
     scn = configured(args, control=args.control)
     writable_file(args.out)
@@ -113,26 +126,19 @@ def reproduce_command(args) -> None:
 
 
 def tune(args) -> None:
-    cfg = config.load(args.config)
-    result = tuning.tune(cfg, args.out, steps=args.steps, resume=args.resume)
-    task, _ = task_lib.task_from_config(cfg)
-    out = Path(args.out)
-    initial, final = task.initial, np.array(list(result["final"]["gains"].values()))
-    plots.plot_loss_history(result["history"], task.name, out / f"tuning_{task.name}_loss.png")
+    result = tuning.tune(args.config, args.out, steps=args.steps, resume=args.resume)
+    task, out = result.task, Path(args.out)
+    initial, final = result.initial_values, result.final_values
+    plots.plot_loss_history(result.history, task.name, out / f"tuning_{task.name}_loss.png")
     plots.plot_tuning_responses(task, initial, final, task.trajectories(initial), task.trajectories(final),
                                 out / f"tuning_{task.name}.png")
     fmt = lambda g: ", ".join(f"{k}={v:.4g}" for k, v in g.items())
-    print(f"{result['task']}: J {result['initial']['loss']:.6g} -> {result['final']['loss']:.6g} "
-          f"in {result['evaluations']} evaluations ({result['rollouts']} rollouts, {result['wall_s']:.1f} s); "
-          f"gains {fmt(result['final']['gains'])}")
-    for warning in result["warnings"]:
+    print(f"{task.name}: J {result.initial.loss:.6g} -> {result.final.loss:.6g} "
+          f"in {result.evaluations} evaluations ({result.counts['rollouts']} rollouts, {result.wall_s:.1f} s); "
+          f"gains {fmt(result.final.gains)}")
+    for warning in result.warnings:
         print(f"warning: {warning}")
     print(f"wrote {out / 'result.json'}, {out / f'tuning_{task.name}.png'}, {out / f'tuning_{task.name}_loss.png'}")
-
-
-def _model_k_e(scn: Scenario, model: str) -> float | None:
-    """What the controller assumes while the plant's k_e varies; None where it follows each plant."""
-    return float(get_param(scn, "k_e_model")) if model == "fixed" else None
 
 
 def settling_command(args) -> None:
@@ -142,10 +148,9 @@ def settling_command(args) -> None:
     check_plants(scn, {"k_e": k_e}, args.model, "--ke")  # every plant checked as `simulate` does, before any work
     out = _io.output_folder(args.out)
     curve = settling.settling_curve(scn, args.channel, k_e, metric, model=args.model)
-    columns = settling.columns(curve, args.check_fd)
+    columns = curve.columns(args.check_fd)
     _io.write_csv(out / "settling.csv", columns)
-    plots.plot_settling(curve, columns["jump_to_next"].astype(bool), scn.name, args.channel, metric,
-                        _model_k_e(scn, args.model), out / "settling.png")
+    plots.plot_settling(curve, out / "settling.png")
     n_jumps = int(columns["jump_to_next"].sum())
     print(f"{args.name} {args.channel} ({metric}): t_s from {np.nanmin(columns['t_s']):.4g} to {np.nanmax(columns['t_s']):.4g} s "
           f"over k_e = {columns['k_e'][0]:g}..{columns['k_e'][-1]:g} N/m, {n_jumps} jumps, "
@@ -159,25 +164,24 @@ def stability_command(args) -> None:
     check_plants(scn, {"k_e": k_e}, args.model, "--ke")
     out = _io.output_folder(args.out)
     curve = stability.stability_curve(scn, k_e, args.model)
-    poles, margins = stability.tables(curve)
+    poles, margins = curve.tables()
     _io.write_csv(out / "poles.csv", poles)
     _io.write_csv(out / "stability.csv", margins)
-    plots.plot_poles(curve, scn, out / "stability_poles.png")
-    plots.plot_margin(curve, scn, out / "stability_margin.png")
-    key = "spectral_radius" if args.control == "sampled" else "spectral_abscissa"
+    plots.plot_poles(curve, out / "stability_poles.png")
+    plots.plot_margin(curve, out / "stability_margin.png")
+    m = curve.margin
     held = "" if args.name.startswith("stiffness") else " (references held at their final values)"
-    print(f"{args.name}, {args.control} control{held}: {key} from {curve[key].min():.4g} to {curve[key].max():.4g} over "
+    print(f"{args.name}, {args.control} control{held}: {m.kind.name} from {m.value.min():.4g} to {m.value.max():.4g} over "
           f"k_e = {k_e[0]:g}..{k_e[-1]:g} N/m; " + ("stability lost or regained at k_e = "
-          + ", ".join(f"{b:.4g}" for b in curve["boundaries"]) + " N/m" if curve["boundaries"] else "no change of stability"))
+          + ", ".join(f"{b:.4g}" for b in curve.boundaries) + " N/m" if curve.boundaries else "no change of stability"))
     print(f"wrote {out / 'poles.csv'}, {out / 'stability.csv'}, stability_poles.png, stability_margin.png")
 
 
 def sweep(args) -> None:
-    cfg = config.load(args.config)
-    summary = sweep_run.run(cfg, args.out, resume=args.resume, chunk=args.chunk, allow_large=args.allow_large)
+    result = sweep_run.run(args.config, args.out, resume=args.resume, chunk=args.chunk, allow_large=args.allow_large)
     if jax.process_index() != 0:  # several hosts: process 0 reports and writes
         return
-    definition = sweep_from_config(cfg)
+    definition, summary = result.sweep, result.summary
     fig_dir = Path(args.figures) if args.figures is not None else Path(args.out)
     files = [fig_dir / f["file"] for f in definition.figures]
     if files:
@@ -185,9 +189,9 @@ def sweep(args) -> None:
         needed = {"row", "stable", "dt_ok", *definition.margin_columns}
         needed |= {f[k] for f in definition.figures for k in ("x", "y", "metric", "facet") if k in f}
         needed |= {a for f in definition.figures for a in f["at"]}
-        table = sweep_run.table(definition, args.out, needed)
+        rows = result.table(needed)
         for fig, path in zip(definition.figures, files):
-            plots.plot_sweep(table, definition, fig, path)
+            plots.plot_sweep(rows, definition, fig, path)
     rate = summary["rollout_steps_per_s"]
     print(f"{summary['scenario']}: {summary['rows']} rows ({summary['evaluated_rows']} evaluated now, from row "
           f"{summary['resumed_at_row']}) in {summary['wall_s']:.1f} s (+ {summary['compile_s']:.1f} s compile) on {len(summary['devices'])} device(s)"

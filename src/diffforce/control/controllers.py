@@ -1,30 +1,24 @@
 """Stiffness control (Table 9.2.1) and hybrid position/force control (Table 9.3.1).
 
 A controller is its gains (a NamedTuple whose type selects the law) plus a `Model`: what the
-controller believes about the arm, the surface and k_e, set apart from the plant when needed.
+controller believes about the arm, the surface and the contact, set apart from the plant when needed.
 """
 from typing import NamedTuple
 
 from jax import Array
 
 from diffforce.control.signals import Reference
+from diffforce.fields import NON_NEGATIVE, POSITIVE, Field
 from diffforce.physics import arms, surfaces
-from diffforce.physics.surfaces import Surface
-from diffforce.physics.task import Attached
+from diffforce.physics.plant import Plant
 from diffforce.physics.vec import Vec2, matvec, solve2
 
 
-class Model(NamedTuple):
-    """The controller's model of the world (defaults to the plant's true values)."""
+class Model(Plant):
+    """The controller's model of the world: arm, surface and contact as the controller believes them
+    (the plant's true values by default). The laws use its arm's M, V_m q̇, G, its surface and its k_e."""
 
-    arm: arms.Arm
-    surface: Surface
-    k_e: Array  # assumed environment stiffness [N/m]
-
-    @property
-    def task(self) -> Attached:
-        """The model's surface seen from its arm's joints."""
-        return Attached(self.surface, self.arm)
+    __slots__ = ()
 
 
 class StiffnessGains(NamedTuple):
@@ -32,6 +26,10 @@ class StiffnessGains(NamedTuple):
 
     kp: Array
     kv: Array
+
+    def fields(self) -> tuple[Field, ...]:
+        return (Field("kp", ("kp",), "N/m", "stiffness K_p = kp I (the normal command is u_d = u_e + f_d/kp)", POSITIVE),
+                Field("kv", ("kv",), "N s/m", "damping K_v = kv I", NON_NEGATIVE))
 
 
 class HybridGains(NamedTuple):
@@ -42,9 +40,14 @@ class HybridGains(NamedTuple):
     kNp: Array
     kNv: Array
 
+    def fields(self) -> tuple[Field, ...]:
+        return (Field("kTp", ("kTp",), "1/s²", "tangent position loop, proportional", NON_NEGATIVE),
+                Field("kTv", ("kTv",), "1/s", "tangent position loop, derivative", NON_NEGATIVE),
+                Field("kNp", ("kNp",), "1/s²", "normal force loop, proportional", NON_NEGATIVE),
+                Field("kNv", ("kNv",), "1/s", "normal force loop, derivative", NON_NEGATIVE))
+
 
 Gains = StiffnessGains | HybridGains
-GAIN_NAMES = {StiffnessGains: StiffnessGains._fields, HybridGains: HybridGains._fields}
 
 
 def stiffness_torque(gains: StiffnessGains, model: Model, ref: Reference, t, q, dq, f):
@@ -75,8 +78,9 @@ def hybrid_torque(gains: HybridGains, model: Model, ref: Reference, t, q, dq, f)
     v_d, dv_d, ddv_d = ref.position.derivatives(t)
     f_d, df_d, ddf_d = ref.force.derivatives(t)
     a_T = ddv_d + gains.kTv * (dv_d - dx[1]) + gains.kTp * (v_d - x[1])  # position loop
-    df_n = model.k_e * dx[0]  # eq. (9.3.16)
-    a_N = (ddf_d + gains.kNv * (df_d - df_n) + gains.kNp * (f_d - f[0])) / model.k_e  # force loop
+    k_e = model.contact.k_e
+    df_n = k_e * dx[0]  # eq. (9.3.16)
+    a_N = (ddf_d + gains.kNv * (df_d - df_n) + gains.kNp * (f_d - f[0])) / k_e  # force loop
     a = Vec2(a_N, a_T)
     task = model.task
     qdd = solve2(surfaces.jacobian(task, q), a - surfaces.jdot_qdot(task, q, dq))

@@ -26,6 +26,8 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from diffforce.errors import InputError
+from diffforce.fields import NON_NEGATIVE, POSITIVE, Field
 from diffforce.physics.vec import Vec2
 
 
@@ -55,6 +57,9 @@ class CartesianArm(NamedTuple):
     coulomb: Array
     slip_speed: Array
 
+    def fields(self) -> tuple[Field, ...]:
+        return _joint_fields(self, "m", "N")
+
     constant_mass = True  # p(q) is affine in q: M does not depend on q and V_m = 0
     diagonal_mass = True  # orthogonal prismatic joints: M is diagonal
     can_be_singular = False  # J_p = I
@@ -83,6 +88,11 @@ class RevoluteArm(NamedTuple):
     coulomb: Array
     slip_speed: Array
 
+    def fields(self) -> tuple[Field, ...]:
+        masses = _joint_fields(self, "rad", "N m")
+        lengths = tuple(Field(f"a{i + 1}", ("lengths", i), "m", f"length of link {i + 1}", POSITIVE) for i in range(len(self.lengths)))
+        return masses[:len(self.masses)] + lengths + masses[len(self.masses):]
+
     constant_mass = False
     diagonal_mass = False
     can_be_singular = True  # stretched out or folded: J_p loses rank
@@ -100,7 +110,17 @@ class RevoluteArm(NamedTuple):
 
 
 Arm = CartesianArm | RevoluteArm
-KINDS = {"cartesian": CartesianArm, "revolute": RevoluteArm}
+
+
+def _joint_fields(arm: Arm, joint: str, effort: str) -> tuple[Field, ...]:
+    """Masses, g and the joint friction of an arm whose joints move in `joint` units under `effort`."""
+    masses = tuple(Field(f"m{i + 1}", ("masses", i), "kg", f"point mass {i + 1}", POSITIVE) for i in range(len(arm.masses)))
+    return masses + (
+        Field("g", ("g",), "m/s²", "gravitational acceleration, along -y"),
+        Field("viscous", ("viscous",), f"{effort} s/{joint}", "viscous joint friction coefficient", NON_NEGATIVE),
+        Field("coulomb", ("coulomb",), effort, "Coulomb joint friction", NON_NEGATIVE),
+        Field("joint_slip_speed", ("slip_speed",), f"{joint}/s", "velocity scale of the tanh smoothing the Coulomb term",
+              POSITIVE))
 
 
 def _scalars(values):
@@ -116,7 +136,7 @@ def arm(m1=1.0, m2=1.0, g=9.81, viscous=None, coulomb=None, slip_speed=1e-3) -> 
 def revolute_arm(masses=(1.0, 1.0), lengths=(1.0, 1.0), g=9.81, viscous=None, coulomb=None, slip_speed=1e-3) -> RevoluteArm:
     """A planar revolute chain; by default the two-link arm of docs/spec.md §10 (1 kg, 1 m links)."""
     if len(masses) != len(lengths) or not masses:
-        raise ValueError(f"masses={masses!r} and lengths={lengths!r} must have one entry per link")
+        raise InputError(f"masses={masses!r} and lengths={lengths!r} must have one entry per link")
     return RevoluteArm(_scalars(masses), _scalars(lengths), jnp.asarray(g, dtype=float), optional(viscous),
                        optional(coulomb), jnp.asarray(slip_speed, dtype=float))
 

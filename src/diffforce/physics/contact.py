@@ -5,6 +5,8 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from diffforce.errors import InputError
+from diffforce.fields import NON_NEGATIVE, POSITIVE, Field
 from diffforce.physics.arms import optional
 from diffforce.physics.surfaces import Surface
 from diffforce.physics.vec import Vec2
@@ -27,6 +29,13 @@ class Contact(NamedTuple):
     friction: Array
     slip_speed: Array
 
+    def fields(self) -> tuple[Field, ...]:
+        return (Field("k_e", ("k_e",), "N/m", "environment stiffness", POSITIVE),
+                Field("b_e", ("damping",), "N s/m", "contact damping (in contact only)", NON_NEGATIVE),
+                Field("mu", ("friction",), "", "Coulomb friction coefficient of the surface", NON_NEGATIVE),
+                Field("slip_speed", ("slip_speed",), "m/s", "velocity scale of the tanh smoothing the surface friction's sign",
+                      POSITIVE))
+
 
 def environment(k_e=1000.0, damping=None, friction=None, slip_speed=1e-3) -> Contact:
     """The seed's frictionless, undamped spring with k_e = 1000 N/m by default."""
@@ -48,7 +57,7 @@ def contact_force(env: Contact, surface: Surface, q: Vec2, dq: Vec2, spring: str
     elif spring == "two_sided":
         f_n = push
     else:
-        raise ValueError(f"spring={spring!r} is not one of {SPRING_LAWS}")
+        raise InputError(f"spring={spring!r} is not one of {SPRING_LAWS}")
     if env.friction is None:
         return Vec2(f_n, jnp.zeros_like(f_n))
     tangent_speed = jax.jvp(lambda p: surface.h(p)[1], (q,), (dq,))[1]

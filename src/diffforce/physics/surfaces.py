@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from diffforce.fields import POSITIVE, Field
 from diffforce.physics.vec import Vec2
 
 # Newton iterations that invert v along the ellipse, from the small-angle guess. The valid region
@@ -29,6 +30,11 @@ class Plane(NamedTuple):
 
     tangent: Vec2
     offset: Array
+
+    def fields(self) -> tuple[Field, ...]:
+        return (Field("angle_deg", ("tangent",), "deg", "inclination of the plane from the q1 axis (90: a wall)",
+                      to_stored=tangent_at, from_stored=lambda t: jnp.rad2deg(jnp.arctan2(t[1], t[0]))),
+                Field("offset", ("offset",), "m", "normal coordinate u_e of the plane"))
 
     @property
     def angle(self) -> Array:
@@ -83,6 +89,10 @@ class Ellipse(NamedTuple):
 
     a: Array
     b: Array
+
+    def fields(self) -> tuple[Field, ...]:
+        return (Field("a", ("a",), "m", "semi-axis of the ellipse along q1", POSITIVE),
+                Field("b", ("b",), "m", "semi-axis of the ellipse along q2 (different from a)", POSITIVE))
 
     def _normal(self, q: Array) -> Array:
         # Unnormalised outward normal (q1/a², q2/b²) of the level set through q.

@@ -47,9 +47,6 @@ class Vec2(NamedTuple):
     def __neg__(self):
         return Vec2(-self[0], -self[1])
 
-    def dot(self, other: "Vec2") -> Array:
-        return self[0] * other[0] + self[1] * other[1]
-
     def array(self) -> Array:
         """(2,) array of the pair."""
         return jnp.stack([self[0], self[1]])

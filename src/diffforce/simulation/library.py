@@ -5,6 +5,7 @@ import math
 import jax.numpy as jnp
 
 from diffforce.control.controllers import HybridGains, Model, StiffnessGains
+from diffforce.errors import InputError
 from diffforce.control.signals import Reference, signal
 from diffforce.physics import arms, contact as contact_lib, surfaces
 from diffforce.simulation.scenario import Plant, Scenario, steps_for
@@ -16,7 +17,7 @@ def _slanted_start(u, v):
 
 def _make(name, surface, gains, position, force, q0, duration=10.0, dt=1e-3, arm=None, **static):
     plant = Plant(arms.arm() if arm is None else arm, surface, contact_lib.environment(1000.0))
-    model = Model(plant.arm, plant.surface, plant.contact.k_e)
+    model = Model(*plant)
     gains = type(gains)(*(jnp.asarray(g, dtype=float) for g in gains))
     return Scenario(
         plant=plant, gains=gains, model=model, reference=Reference(position, force),
@@ -113,7 +114,7 @@ def scenario(name: str, duration: float | None = None, dt: float | None = None, 
     default 10 s and 1 ms); static options (integrator, control, delay, substeps, spring) as keywords.
     """
     if name not in SCENARIOS:
-        raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
+        raise InputError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
     scn = SCENARIOS[name][0](**static)
     if dt is not None or duration is not None:
         dt = float(scn.dt) if dt is None else dt

@@ -5,8 +5,6 @@ so new values never recompile; its static fields (steps, integrator, control tim
 select what gets compiled.
 """
 import dataclasses
-from typing import NamedTuple
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -15,24 +13,11 @@ from jax import Array
 from diffforce.control import controllers
 from diffforce.control.controllers import Model
 from diffforce.control.signals import Reference
-from diffforce.physics import arms, contact as contact_lib, surfaces
-from diffforce.physics.task import Attached
+from diffforce.errors import InputError
+from diffforce.physics.plant import Plant
 
 INTEGRATORS = ("rk4", "semi_implicit_euler")
 CONTROL_TIMINGS = ("continuous", "sampled")
-
-class Plant(NamedTuple):
-    """The true system: arm, surface and spring environment."""
-
-    arm: arms.Arm
-    surface: surfaces.Surface
-    contact: contact_lib.Contact
-
-    @property
-    def task(self) -> Attached:
-        """The surface seen from the arm's joints: x = h(p(q))."""
-        return Attached(self.surface, self.arm)
-
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
@@ -42,7 +27,7 @@ class Scenario:
     Arguments:
         plant: the true arm, surface and environment.
         gains: StiffnessGains or HybridGains; their type selects the control law.
-        model: the controller's model (arm, surface, k_e), by default equal to the plant's.
+        model: the controller's model (arm, surface, contact: the plant's shape), by default equal to the plant's.
         reference: desired v_d(t) [m] and f_d(t) [N].
         q0, dq0: (2,) initial joint positions [m] and velocities [m/s].
         dt: sample period [s]: one control period, and the spacing of recorded samples.
@@ -88,9 +73,9 @@ def steps_for(duration: float, dt: float) -> int:
     """Number of periods dt in duration, which must be a whole multiple of dt."""
     for pname, value in (("duration", duration), ("dt", dt)):
         if not (np.isfinite(value) and value > 0):
-            raise ValueError(f"{pname}={value!r}: must be a positive finite number of seconds")
+            raise InputError(f"{pname}={value!r}: must be a positive finite number of seconds")
     steps = round(duration / dt)
     if steps < 1 or abs(steps * dt - duration) > 1e-9 * max(duration, 1.0):
-        raise ValueError(f"duration={duration!r} must be a whole positive multiple of dt={dt!r}")
+        raise InputError(f"duration={duration!r} must be a whole positive multiple of dt={dt!r}")
     return steps
 

@@ -6,9 +6,11 @@ import numpy as np
 from jax import Array
 
 from diffforce.control.controllers import HybridGains, StiffnessGains
+from diffforce.errors import InputError
+from diffforce.fields import POSITIVE
 from diffforce.physics import arms, contact as contact_lib, surfaces
 from diffforce.physics.vec import Vec2, inverse2, matvec
-from diffforce.simulation.parameters import vary
+from diffforce.simulation.parameters import table, value_of, vary
 from diffforce.simulation.scenario import CONTROL_TIMINGS, INTEGRATORS, Scenario
 
 # Smallest manipulability (arms.manipulability: |det J_p| over its largest value, |sin q2| for the
@@ -35,33 +37,16 @@ def _require(name, value, ok, allowed):
     v = _concrete(value)
     if v is not None and not np.all(ok(v)):
         shown = v.item() if v.size == 1 else v.tolist()
-        raise ValueError(f"{name}={shown!r} is invalid: must be {allowed}")
+        raise InputError(f"{name}={shown!r} is invalid: must be {allowed}")
     return v
 
 
-_POSITIVE, _NONNEG = (lambda v: v > 0), (lambda v: v >= 0)
-
-
 def _rules(scn: Scenario) -> list:
-    """(name, value, ok, allowed) of every parameter rule of docs/spec.md §9; ok works on NumPy and JAX
-    arrays alike, so `check` (eager, with messages) and `valid` (traced) apply the same rules."""
-    rules = []
-    for who, arm in (("", scn.plant.arm), ("_model", scn.model.arm)):
-        rules += [(f"m{i + 1}{who}", m, _POSITIVE, "> 0 kg") for i, m in enumerate(arm.masses)]
-        rules += [(f"a{i + 1}{who}", a, _POSITIVE, "> 0 m") for i, a in enumerate(getattr(arm, "lengths", ()))]
-        rules += [(f"viscous{who}", arm.viscous, _NONNEG, ">= 0"), (f"coulomb{who}", arm.coulomb, _NONNEG, ">= 0"),
-                  (f"slip_speed{who}", arm.slip_speed, _POSITIVE, "> 0")]
-    contact = scn.plant.contact
-    rules += [("k_e", contact.k_e, _POSITIVE, "> 0 N/m"), ("k_e_model", scn.model.k_e, _POSITIVE, "> 0 N/m"),
-              ("b_e", contact.damping, _NONNEG, ">= 0 N s/m"), ("mu", contact.friction, _NONNEG, ">= 0"),
-              ("slip_speed", contact.slip_speed, _POSITIVE, "> 0 m/s"), ("dt", scn.dt, _POSITIVE, "> 0 s")]
-    for who, surface in (("", scn.plant.surface), ("_model", scn.model.surface)):
-        if isinstance(surface, surfaces.Ellipse):
-            rules += [(f"a{who}", surface.a, _POSITIVE, "> 0 m"), (f"b{who}", surface.b, _POSITIVE, "> 0 m")]
-    for name in type(scn.gains)._fields:
-        rule, allowed = (_POSITIVE, "> 0 (u_d = u_e + f_d/kp)") if name == "kp" else (_NONNEG, ">= 0")
-        rules.append((name, getattr(scn.gains, name), rule, allowed))
-    return rules
+    """(name, value, ok, allowed) of every rule of the parameter table (docs/spec.md §2.5) and of dt;
+    ok works on NumPy and JAX arrays alike, so `check` (eager, with messages) and `valid` (traced)
+    apply the same rules."""
+    rows = [(f.name, value_of(scn, f), f.rule.ok, f.allowed) for f in table(scn).values() if f.rule is not None]
+    return rows + [("dt", scn.dt, POSITIVE.ok, "> 0 s")]
 
 
 def valid(scn: Scenario) -> Array:
@@ -74,39 +59,40 @@ def valid(scn: Scenario) -> Array:
         if value is not None:
             ok = ok & jnp.all(rule(value))
     for surface in (scn.plant.surface, scn.model.surface):
-        if isinstance(surface, surfaces.Ellipse):
+        if isinstance(surface, surfaces.Ellipse):  # a circle has no tangent coordinate
             ok = ok & (jnp.abs(surface.a - surface.b) > 1e-6 * jnp.maximum(jnp.abs(surface.a), jnp.abs(surface.b)))
     return ok
 
 
 def check(scn: Scenario, step_size: bool = True) -> Scenario:
-    """Raise ValueError naming the parameter, its value and what is allowed; return scn.
+    """Raise InputError naming the parameter, its value and what is allowed; return scn.
 
     step_size=False skips the step-size rule (sweeps report it per row instead, as `dt_ok`).
     """
     if scn.integrator not in INTEGRATORS:
-        raise ValueError(f"integrator={scn.integrator!r} is not one of {INTEGRATORS}")
+        raise InputError(f"integrator={scn.integrator!r} is not one of {INTEGRATORS}")
     if scn.control not in CONTROL_TIMINGS:
-        raise ValueError(f"control={scn.control!r} is not one of {CONTROL_TIMINGS}")
+        raise InputError(f"control={scn.control!r} is not one of {CONTROL_TIMINGS}")
     if scn.spring not in contact_lib.SPRING_LAWS:
-        raise ValueError(f"spring={scn.spring!r} is not one of {contact_lib.SPRING_LAWS}")
+        raise InputError(f"spring={scn.spring!r} is not one of {contact_lib.SPRING_LAWS}")
     for name, value in (("steps", scn.steps), ("substeps", scn.substeps)):
         if not isinstance(value, int) or value < 1:
-            raise ValueError(f"{name}={value!r} is invalid: must be a positive integer")
+            raise InputError(f"{name}={value!r} is invalid: must be a positive integer")
     if type(scn.plant.arm) is not type(scn.model.arm):
-        raise ValueError(f"the controller's model arm is a {type(scn.model.arm).__name__}, the plant's a "
+        raise InputError(f"the controller's model arm is a {type(scn.model.arm).__name__}, the plant's a "
                          f"{type(scn.plant.arm).__name__}: a model differs from the plant in its parameters, not its kind")
     for who, arm in (("plant", scn.plant.arm), ("model", scn.model.arm)):
         if len(arm.masses) != 2:
-            raise ValueError(f"the {who} arm has {len(arm.masses)} links: rollouts and controllers need two "
+            raise InputError(f"the {who} arm has {len(arm.masses)} links: rollouts and controllers need two "
                              "(a planar task has two coordinates; redundant arms are not implemented)")
     if not isinstance(scn.delay, int) or scn.delay < 0:
-        raise ValueError(f"delay={scn.delay!r} is invalid: must be a non-negative integer number of periods")
+        raise InputError(f"delay={scn.delay!r} is invalid: must be a non-negative integer number of periods")
     if scn.delay and scn.control != "sampled":
-        raise ValueError(f"delay={scn.delay!r} needs control='sampled', not {scn.control!r}")
+        raise InputError(f"delay={scn.delay!r} needs control='sampled', not {scn.control!r}")
 
     rules = _rules(scn)
-    for name, value, _, _ in rules:  # named by the parameter first, then every other leaf by its path
+    named = [(f.name, value_of(scn, f)) for f in table(scn).values()] + [("dt", scn.dt)]
+    for name, value in named:  # named by the parameter first, then every other leaf by its path
         _require(name, value, np.isfinite, "finite")
     for path, leaf in jax.tree_util.tree_flatten_with_path(scn)[0]:
         _require(jax.tree_util.keystr(path).lstrip("."), leaf, np.isfinite, "finite")
@@ -117,14 +103,14 @@ def check(scn: Scenario, step_size: bool = True) -> Scenario:
     for who, surface in (("", scn.plant.surface), ("_model", scn.model.surface)):
         a, b = values.get(f"a{who}"), values.get(f"b{who}")
         if a is not None and b is not None and np.any(np.isclose(a, b, rtol=1e-6)):
-            raise ValueError(f"a{who}={a.item()!r}, b{who}={b.item()!r}: the semi-axes must differ (on a circle v vanishes)")
+            raise InputError(f"a{who}={a.item()!r}, b{who}={b.item()!r}: the semi-axes must differ (on a circle v vanishes)")
 
     for part in ("position", "force"):
         sig = getattr(scn.reference, part)
         if sig.knots is not None:
-            step = _require(f"{part} knot_step", sig.knot_step, _POSITIVE, "> 0 s")
+            step = _require(f"{part} knot_step", sig.knot_step, POSITIVE.ok, "> 0 s")
             if step is not None and dt is not None and np.any(step < dt * (1 - 1e-9)):
-                raise ValueError(f"{part} knot_step={float(np.min(step))!r} s is shorter than dt={float(np.max(dt))!r} s: "
+                raise InputError(f"{part} knot_step={float(np.min(step))!r} s is shorter than dt={float(np.max(dt))!r} s: "
                                  "a reference's B-spline coefficients must be at least one control period apart")
     if step_size:
         _check_step_size(scn, dt)
@@ -132,18 +118,18 @@ def check(scn: Scenario, step_size: bool = True) -> Scenario:
     if q0 is not None:
         for who, part in (("plant", scn.plant), ("model", scn.model)):
             if not bool(part.task.valid(Vec2.of(q0))):
-                raise ValueError(f"q0={q0.tolist()!r} puts the end effector at {np.asarray(part.arm.tip(Vec2.of(q0))).round(6).tolist()}, "
+                raise InputError(f"q0={q0.tolist()!r} puts the end effector at {np.asarray(part.arm.tip(Vec2.of(q0))).round(6).tolist()}, "
                                  f"outside the valid region of the {who} surface {type(part.surface).__name__} "
                                  "(x > 0 and v monotone along the surface)")
             reach = float(arms.manipulability(part.arm, Vec2.of(q0)))
             if reach < SINGULAR:
-                raise ValueError(f"q0={q0.tolist()!r} is {reach:.3g} from a singular configuration of the {who} arm "
+                raise InputError(f"q0={q0.tolist()!r} is {reach:.3g} from a singular configuration of the {who} arm "
                                  f"(|det J_p| over its largest value; at least {SINGULAR} needed): the arm is nearly "
                                  "stretched out or folded; start away from it")
         if isinstance(scn.gains, HybridGains):
             det = float(np.linalg.det(np.asarray(surfaces.jacobian(scn.model.task, Vec2.of(q0)))))
             if abs(det) < 1e-9:
-                raise ValueError(f"q0={q0.tolist()!r}: the task Jacobian is singular (det J = {det:.3g}); the hybrid controller needs J⁻¹")
+                raise InputError(f"q0={q0.tolist()!r}: the task Jacobian is singular (det J = {det:.3g}); the hybrid controller needs J⁻¹")
     return scn
 
 
@@ -158,8 +144,8 @@ def check_plants(scn: Scenario, plants: dict, model: str = "fixed", where: str =
         values = dict(zip(plants, map(float, row)))
         try:
             check(vary(scn, values, model))
-        except ValueError as err:
-            raise ValueError(f"{where} {', '.join(f'{k}={v:g}' for k, v in values.items())}: {err}") from None
+        except InputError as err:
+            raise InputError(f"{where} {', '.join(f'{k}={v:g}' for k, v in values.items())}: {err}") from None
 
 
 def step_rate(scn: Scenario) -> Array:
@@ -178,7 +164,7 @@ def step_rate(scn: Scenario) -> Array:
     if isinstance(g, StiffnessGains):
         stiff, damp = k_e + g.kp, b_e + g.kv
     else:
-        ratio = k_e / scn.model.k_e
+        ratio = k_e / scn.model.contact.k_e
         stiff = m * jnp.maximum(g.kTp, ratio * g.kNp) + k_e
         damp = m * jnp.maximum(g.kTv, ratio * g.kNv) + b_e
     return jnp.maximum(jnp.sqrt(stiff / m), damp / m) * scn.dt / scn.substeps
@@ -202,6 +188,6 @@ def _check_step_size(scn: Scenario, dt):
     if rate is not None and np.any(rate > limit):
         worst = float(np.max(rate))
         need = scn.substeps * worst / limit
-        raise ValueError(f"dt={float(np.max(dt))!r} s is too large for the stiffest mode: sqrt((k_e + k_p)/m)·dt/substeps = "
+        raise InputError(f"dt={float(np.max(dt))!r} s is too large for the stiffest mode: sqrt((k_e + k_p)/m)·dt/substeps = "
                          f"{worst:.3g} exceeds {limit} allowed for {scn.integrator}; use dt <= {float(np.max(dt)) * limit / worst:.3g} s "
                          f"or substeps >= {int(np.ceil(need)) if need < 1e6 else f'{need:.3g}'}")

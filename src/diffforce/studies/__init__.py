@@ -1,2 +1,3 @@
-"""Many rollouts: tuning (task, tuning, optimize), sweeps (sweep, evaluation, sweep_run, table),
-settling curves (settling), and the TOML configs they read (config, schema)."""
+"""Many rollouts: tuning/ (task, optimisers, loop), sweeps/ (definition, evaluation, storage, run),
+settling curves (settling.py), the TOML configs they read (config/), and the run folder that tune
+and sweep write into (runs.py)."""

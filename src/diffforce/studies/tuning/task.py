@@ -1,7 +1,7 @@
 """A tuning task: the tuned parameters, a batch of plants and the loss that scores them.
 
 The loss is a pure function of the decision variables (log-gains; B-spline coefficients of the
-references as they are), differentiable by forward or reverse mode; tuning.py drives it.
+references as they are), differentiable by forward or reverse mode; loop.py drives it.
 """
 from dataclasses import dataclass
 
@@ -9,16 +9,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from diffforce.analysis import losses, metrics, stability
+from diffforce.analysis import losses, terms as terms_lib
+from diffforce.errors import ConfigError
 from diffforce.simulation.parameters import get_param, knot_names, parameter_names, vary, with_params
-from diffforce.simulation.rollout import combine, rollout
+from diffforce.simulation.rollout import rollout
 from diffforce.simulation.scenario import Scenario
 from diffforce.simulation.validation import check_plants
-from diffforce.studies import config as cfglib, schema
-from diffforce.studies.config import ConfigError
-
-INTEGRAL_KINDS = ("ise", "iae", "itae", "effort", "torque_limit")  # time averages, summed in one reducer
-METRIC_KINDS = ("settling", "overshoot")  # measured against y_final: the last sample unless a target is given
+from diffforce.studies.config import reader, schema
 
 
 @dataclass(frozen=True)
@@ -28,7 +25,7 @@ class Task:
     name: str
     base: Scenario
     batch: dict[str, np.ndarray]  # parameter -> (n_plants,) values, zipped
-    terms: tuple[dict, ...]
+    terms: tuple[terms_lib.Term, ...]  # the loss's terms (analysis/terms.py)
     aggregate: str
     alpha: float
     gains: tuple[str, ...]  # the tuned parameters: gains, and B-spline coefficients of references
@@ -51,9 +48,8 @@ class Task:
 
     @property
     def passes(self) -> int:
-        """Rollouts of each plant per loss evaluation (see plant_loss)."""
-        rolled = any(t["kind"] != "pole_limit" for t in self.terms)
-        return int(rolled) + any(t["kind"] in METRIC_KINDS and t.get("target") is None for t in self.terms)
+        """Rollouts of each plant per loss evaluation (terms.plant_loss)."""
+        return terms_lib.passes(self.terms)
 
     @property
     def n_plants(self) -> int:
@@ -78,68 +74,30 @@ class Task:
         return jax.jit(jax.vmap(rollout))(self.plants(jnp.asarray(values)))
 
     def plant_loss(self, scn: Scenario):
-        """Loss of one scenario, in at most two rollouts: a first one for the final values that
-        metric terms without a target need (their band is around the last sample), then one that
-        reduces every term side by side."""
-        finals = metrics.final_values(scn, [t["channel"] for t in self.terms
-                                            if t["kind"] in METRIC_KINDS and t.get("target") is None])
-        integral = [_integrand(t, scn) for t in self.terms if t["kind"] in INTEGRAL_KINDS]
-        reducers = {"integral": losses.time_average(integral, scn.dt * scn.steps)} if integral else {}
-        for i, t in enumerate(self.terms):
-            target = t.get("target", finals.get(t.get("channel")))
-            threshold = t.get("threshold", 0.02)
-            if t["kind"] == "peak":
-                reducers[f"term{i}"] = losses.smooth_peak(t["channel"], t.get("sharpness", 10.0))
-            elif t["kind"] == "settling":
-                reducers[f"term{i}"] = metrics.smooth_settling(t["channel"], target, threshold, t.get("sharpness", 20.0))
-            elif t["kind"] == "overshoot":
-                reducers[f"term{i}"] = metrics.step_metrics(t["channel"], metrics.bands(target, threshold, like=scn.q0))
-        reduced = rollout(scn, combine(**reducers)) if reducers else {}
-        total = reduced.get("integral", 0.0)
-        for i, t in enumerate(self.terms):
-            weight = t.get("weight", 1.0)
-            if t["kind"] in ("peak", "settling"):
-                total = total + weight * reduced[f"term{i}"]
-            elif t["kind"] == "overshoot":  # smooth hinge on the overshoot above its limit [%]
-                total = total + weight * jax.nn.softplus(reduced[f"term{i}"]["overshoot"] - t["limit"]) ** 2
-            elif t["kind"] == "pole_limit":  # stable by construction: the linearisation, not a rollout
-                m = stability.margin(scn)
-                value = m.get("spectral_abscissa", m.get("spectral_radius"))
-                soft = t.get("softness", 0.05)
-                total = total + weight * (soft * jax.nn.softplus((value - t["limit"]) / soft)) ** 2
-        return total
+        """Loss of one scenario (terms.plant_loss)."""
+        return terms_lib.plant_loss(self.terms, scn)
 
     def loss(self, theta):
         per_plant = jax.vmap(self.plant_loss)(self.plants(self.decode(theta)))
         return losses.aggregate(per_plant, self.aggregate, self.alpha)
 
 
-def _integrand(t: dict, scn: Scenario):
-    if t["kind"] in losses.ERRORS:
-        term, weight = losses.tracking(t["channel"], t.get("scale", 1.0), t["kind"]), t.get("weight", 1.0)
-        return term if weight == 1.0 else (lambda s: weight * term(s))
-    if t["kind"] == "effort":
-        return losses.effort(t["weight"], scn.plant.arm)
-    return losses.torque_limit(t["limit"], t.get("weight", 1.0), t.get("softness", 0.1))
-
-
-
 def task_from_config(cfg: dict) -> tuple[Task, schema.TuneConfig]:
     """(Task, the decoded config) from a parsed TOML config; ConfigError names a bad key, its value and the rule."""
-    c, base = cfglib.decode_study(cfg, schema.TuneConfig)
-    cfglib.check_keys(c.batch, parameter_names(base), "[batch]")
-    batch = {k: cfglib.values_of(v, f"[batch] {k}") for k, v in c.batch.items()}
+    c, base = reader.decode_study(cfg, schema.TuneConfig)
+    reader.check_keys(c.batch, parameter_names(base), "[batch]")
+    batch = {k: reader.values_of(v, f"[batch] {k}") for k, v in c.batch.items()}
     if len({len(v) for v in batch.values()}) > 1:
         raise ConfigError("[batch]: all lists must have the same length (plants are zipped, not crossed)")
 
     tune = c.tune
     gains = _expand(tune.gains, base)
-    cfglib.check_keys(tune.initial, gains, "[tune.initial]")
+    reader.check_keys(tune.initial, gains, "[tune.initial]")
     initial = np.array([tune.initial.get(g, float(get_param(base, g))) for g in gains])
     knots = set(knot_names(base))
     if any(v <= 0 for g, v in zip(gains, initial) if g not in knots):
         raise ConfigError(f"[tune.initial]: gains must be > 0 (they are tuned as log-gains), got {initial.tolist()}")
-    task = Task(c.task, base, batch, tuple(schema.as_dict(t) for t in c.loss.terms), c.loss.aggregate, c.loss.alpha,
+    task = Task(c.task, base, batch, tuple(c.loss.terms), c.loss.aggregate, c.loss.alpha,
                 tuple(gains), initial, c.model)
     check_plants(task.tuned(initial), task.batch, task.model, "[batch]")
     return task, c

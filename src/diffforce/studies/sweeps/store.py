@@ -16,6 +16,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from diffforce import _io
+from diffforce.errors import InputError
 
 CHUNK_NAME = re.compile(r"rows_(\d{12})_(\d{12})\.parquet")
 
@@ -41,7 +42,7 @@ class RowStore:
     def files(self) -> list[tuple[int, int, Path]]:
         """(first row, end row, path) of every chunk file, in row order; checks they are contiguous."""
         if not self.chunks.is_dir():
-            raise ValueError(f"{self.folder}: has sweep.csv but no chunks/ folder (written by an older diffforce?): "
+            raise InputError(f"{self.folder}: has sweep.csv but no chunks/ folder (written by an older diffforce?): "
                              "choose another --out")
         found = []
         for path in self.chunks.iterdir():
@@ -52,7 +53,7 @@ class RowStore:
         expected = 0
         for lo, hi, path in found:
             if lo != expected or hi <= lo:
-                raise ValueError(f"{path}: chunk starts at row {lo}, but the rows before it end at {expected}: "
+                raise InputError(f"{path}: chunk starts at row {lo}, but the rows before it end at {expected}: "
                                  "the folder was changed by hand; choose another --out")
             expected = hi
         return found
@@ -65,9 +66,9 @@ class RowStore:
             try:
                 table = pq.read_table(path)
             except (OSError, pa.ArrowException) as err:
-                raise ValueError(f"{path}: unreadable chunk ({err}); remove it to recompute its rows") from None
+                raise InputError(f"{path}: unreadable chunk ({err}); remove it to recompute its rows") from None
             if table.column_names != self.columns or table.num_rows != hi - lo:
-                raise ValueError(f"{path}: its columns or row count do not match this sweep "
+                raise InputError(f"{path}: its columns or row count do not match this sweep "
                                  f"({table.num_rows} rows of {table.column_names}); choose another --out")
             n = hi
         return n

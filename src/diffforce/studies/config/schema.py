@@ -3,7 +3,8 @@
 msgspec checks types, ranges, enums, unknown keys, nested tables and lists while it converts the
 parsed TOML, and names the key path of what it rejects (`decode` adds the value found there). What
 depends on the scenario (parameter names in [set], [batch], [axes]; gain names) is checked after
-decoding, by the code that knows the scenario (config.py, task.py, tuning.py, sweep.py).
+decoding, by the code that knows the scenario (reader.py, tuning/task.py, tuning/loop.py, sweeps/definition.py).
+The loss terms are declared with what they compute, in analysis/terms.py.
 """
 import re
 from typing import Annotated, Literal, Union
@@ -11,19 +12,18 @@ from typing import Annotated, Literal, Union
 import msgspec
 from msgspec import Meta, Struct
 
+from diffforce.analysis.terms import TERMS, AnyTerm, NonNegative, Positive
+from diffforce.errors import ConfigError
 from diffforce.simulation.library import SCENARIOS
 from diffforce.simulation.parameters import MODEL_RULES
 from diffforce.simulation.scenario import CONTROL_TIMINGS, INTEGRATORS
 
-Positive = Annotated[float, Meta(gt=0)]
-NonNegative = Annotated[float, Meta(ge=0)]
 PositiveInt = Annotated[int, Meta(ge=1)]
 NonNegativeInt = Annotated[int, Meta(ge=0)]
-Channel = Literal["position", "force"]
 ScenarioName = Literal[tuple(SCENARIOS)]  # type: ignore[valid-type]
 # A list of values, or one of {linear = [lo, hi, n]}, {log = [lo, hi, n]} (grids and batches) and
 # {uniform = [lo, hi]}, {loguniform = [lo, hi]} (random samples): the table's key is checked by
-# the code that builds the values (config.values_of, sweep._axis), which knows which are allowed.
+# the code that builds the values (reader.values_of, sweeps/definition._axis), which knows which are allowed.
 Values = Union[Annotated[list[float], Meta(min_length=1)], dict[str, list[Union[int, float]]]]
 
 
@@ -61,63 +61,7 @@ class Base(Table, kw_only=True):
 # ---------------------------------------------------------------------------------------------
 # Tuning
 
-class Term(Table, tag_field="kind", kw_only=True):
-    weight: Positive = 1.0
-
-
-class Tracking(Term, kw_only=True):
-    channel: Channel
-    scale: Positive = 1.0
-
-
-class Ise(Tracking, tag="ise", kw_only=True):
-    pass
-
-
-class Iae(Tracking, tag="iae", kw_only=True):
-    pass
-
-
-class Itae(Tracking, tag="itae", kw_only=True):
-    pass
-
-
-class Effort(Term, tag="effort", kw_only=True):
-    weight: Positive  # required: the effort's scale against the tracking terms
-
-
-class TorqueLimit(Term, tag="torque_limit", kw_only=True):
-    limit: Positive  # [N]
-    softness: Positive = 0.1  # [N]
-
-
-class Peak(Term, tag="peak", kw_only=True):
-    channel: Channel
-    sharpness: Positive = 10.0  # [1/unit of the channel]
-
-
-class Settling(Term, tag="settling", kw_only=True):
-    channel: Channel
-    threshold: Positive = 0.02
-    sharpness: Positive = 20.0
-    target: float | None = None
-
-
-class Overshoot(Term, tag="overshoot", kw_only=True):
-    channel: Channel
-    limit: NonNegative  # [%]
-    threshold: Positive = 0.02
-    target: float | None = None
-
-
-class PoleLimit(Term, tag="pole_limit", kw_only=True):
-    """Keep every plant's dominant pole left of `limit` (continuous: max Re s [1/s]) or inside it
-    (sampled: max |z|): weight·(softness·softplus((margin - limit)/softness))²."""
-    limit: float
-    softness: Positive = 0.05
-
-
-TermSpec = Union[Ise, Iae, Itae, Effort, TorqueLimit, Peak, Settling, Overshoot, PoleLimit]
+TermSpec = AnyTerm  # the loss terms, declared with what they compute (analysis/terms.py)
 
 
 class Loss(Table, kw_only=True):
@@ -191,7 +135,6 @@ class SweepConfig(Base, kw_only=True):
 
 def decode(cfg: dict, kind: type):
     """The config as `kind`; ConfigError naming the key path, the value found there and the rule."""
-    from diffforce.studies.config import ConfigError
     try:
         return msgspec.convert(cfg, kind)
     except msgspec.ValidationError as err:
@@ -207,7 +150,7 @@ def decode(cfg: dict, kind: type):
         if rule.startswith(("Object contains unknown field", "Object missing required field")):
             raise ConfigError(f"config: [{where}]: {rule}") from None
         if where.endswith(".kind"):
-            rule += f"; allowed: {', '.join(t.__struct_config__.tag for t in TermSpec.__args__)}"
+            rule += f"; allowed: {', '.join(t.__struct_config__.tag for t in TERMS)}"
         raise ConfigError(f"config: key {where} = {value!r}: {rule}") from None
 
 

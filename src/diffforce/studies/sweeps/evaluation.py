@@ -9,7 +9,7 @@ import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 from tqdm import tqdm
 
-from diffforce.studies.sweep import Sweep
+from diffforce.studies.sweeps.definition import Sweep
 
 MESH_AXIS = "rows"
 
@@ -22,8 +22,8 @@ def mesh() -> jax.sharding.Mesh:
 def evaluator(sweep: Sweep, device_mesh: jax.sharding.Mesh, rows_per_device: int):
     """jit(values (B, n_axes) -> {column: (B,)}) with the rows split over the mesh's devices.
 
-    Each device maps its share in batches of `sweep.lanes_for(...)` rows (lax.map), so the state of
-    the rows advanced together stays in cache. check_vma=False: the controller's Jᵀ comes from
+    Each device maps its share in batches of `sweep.lanes` rows (lax.map; fewer where its share is
+    smaller), so the state of the rows advanced together stays in cache. check_vma=False: the controller's Jᵀ comes from
     jax.vjp of h, whose cotangent type check does not yet see through the per-device (varying)
     batch; the computation has no collectives.
     """

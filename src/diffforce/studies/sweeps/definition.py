@@ -4,7 +4,7 @@ A sweep evaluates a grid (the Cartesian product of its axes) or a seeded random 
 parameter combinations. Each row is one scenario with its axis values, varied on the base by the
 rule of `vary`; its metrics are reduced inside the rollout's scan (no per-step storage), so memory
 grows with the chunk size, not with the horizon or the number of rows. evaluation.py runs rows
-over a device mesh; sweep_run.py stores them chunk by chunk and resumes.
+over a device mesh; run.py stores them chunk by chunk (store.py) and resumes.
 """
 import dataclasses
 import math
@@ -20,8 +20,8 @@ from diffforce.simulation.parameters import parameter_names, vary
 from diffforce.simulation.rollout import combine, rollout
 from diffforce.simulation.scenario import Scenario
 from diffforce.simulation.validation import SINGULAR, STABLE_STEP, UNSTABLE_STEP, check, step_rate, valid
-from diffforce.studies import config as cfglib, schema
-from diffforce.studies.config import ConfigError
+from diffforce.errors import ConfigError, InputError
+from diffforce.studies.config import reader, schema
 
 # Metrics of each channel written by default, and those that may be asked for as well.
 DEFAULT_METRICS = ("settling_time", "error_settling_time", "overshoot", "peak", "final", "steady_state_error", "ise")
@@ -105,14 +105,16 @@ class Sweep:
         """The linearisation's verdict on one row (stability.margin), next to the simulation's;
         NaN for an invalid row."""
         scn = self.scenario(values)
-        (name,) = self.margin_columns
-        return {name: jnp.where(valid(scn), stability_lib.margin(scn)[name], jnp.nan)}
+        return {self.margin_kind.name: jnp.where(valid(scn), stability_lib.margin(scn).value, jnp.nan)}
+
+    @property
+    def margin_kind(self) -> stability_lib.MarginKind:
+        """What the margin column measures (the spectral abscissa or radius), by the base's control."""
+        return stability_lib.MARGIN_KINDS[self.base.control]
 
     @property
     def margin_columns(self) -> list[str]:
-        if not self.stability:
-            return []
-        return ["spectral_radius" if self.base.control == "sampled" else "spectral_abscissa"]
+        return [self.margin_kind.name] if self.stability else []
 
     def parameters(self, start: int, stop: int) -> np.ndarray:
         """(stop - start, n_axes) parameter values of rows start..stop-1.
@@ -188,19 +190,19 @@ def _axis(name: str, declared, random: bool) -> Axis:
         if how == "loguniform" and args[0] <= 0:
             raise ConfigError(f"{where}: loguniform = {args!r} needs lo > 0")
         return Axis(name, low=float(args[0]), high=float(args[1]), log=how == "loguniform")
-    return Axis(name, values=cfglib.values_of(declared, where))
+    return Axis(name, values=reader.values_of(declared, where))
 
 
 def sweep_from_config(cfg: dict) -> Sweep:
     """A Sweep from a parsed TOML config; ConfigError names a bad key, its value and the rule."""
-    c, base = cfglib.decode_study(cfg, schema.SweepConfig)
+    c, base = reader.decode_study(cfg, schema.SweepConfig)
     try:
         check(base)
-    except ValueError as err:
+    except InputError as err:
         raise ConfigError(f"config: the base scenario is invalid: {err}") from None
     samples, seed = (c.sample.n, c.sample.seed) if c.sample is not None else (None, 0)
 
-    cfglib.check_keys(c.axes, parameter_names(base), "[axes]")
+    reader.check_keys(c.axes, parameter_names(base), "[axes]")
     axes = tuple(_axis(name, declared, samples is not None) for name, declared in c.axes.items())
     overlap = [a.name for a in axes if a.name in c.set]
     if overlap:
@@ -258,7 +260,7 @@ def _validate_axes(sweep: Sweep) -> None:
             values = np.array([a.extremes[0] if j != i else v for j, a in enumerate(sweep.axes)])
             try:
                 check(sweep.scenario(values), step_size=False)
-            except ValueError as err:
+            except InputError as err:
                 raise ConfigError(f"[axes] {axis.name} = {float(v)!r}: {err}") from None
 
 
@@ -271,7 +273,7 @@ def _figure(figure: dict, i: int, axes, names) -> dict:
     allowed = [f"{c}_{m}" for c in metrics.CHANNELS for m in names]
     if figure["metric"] not in allowed:
         raise ConfigError(f"{where}: key 'metric' = {figure['metric']!r} is not a column of this sweep; allowed: {', '.join(allowed)}")
-    cfglib.check_keys(figure["at"], axis_names, f"{where} at")
+    reader.check_keys(figure["at"], axis_names, f"{where} at")
     used = {figure["x"], figure["y"], figure.get("facet"), *figure["at"]}
     free = [a.name for a in axes if a.name not in used and a.values is not None and len(a.values) > 1]
     if free:

@@ -21,6 +21,8 @@ import jax
 import numpy as np
 import optax
 
+from diffforce.errors import InputError
+
 
 def project(x, lo, hi):
     return np.minimum(np.maximum(x, lo), hi)
@@ -57,7 +59,7 @@ class Lbfgs:
         st = dict(state)
         if st["phase"] == "start":
             if not _finite(value, grad):
-                raise ValueError(f"the loss or its gradient is not finite at the initial point (J = {value}): choose other initial gains")
+                raise InputError(f"the loss or its gradient is not finite at the initial point (J = {value}): choose other initial gains")
             st.update(x=st["trial"], f=value, g=grad, phase="search")
             return self._next_search(st), True
         x, f, g, trial = st["x"], st["f"], st["g"], st["trial"]
@@ -144,7 +146,7 @@ class FirstOrder:
         value, grad = float(value), np.asarray(grad, float)
         st = dict(state)
         if st["phase"] == "start" and not _finite(value, grad):
-            raise ValueError(f"the loss or its gradient is not finite at the initial point (J = {value}): choose other initial gains")
+            raise InputError(f"the loss or its gradient is not finite at the initial point (J = {value}): choose other initial gains")
         accepted = _finite(value, grad)
         if accepted:
             if st["next_state"] is not None:
@@ -201,6 +203,6 @@ def from_json(data, template: dict) -> dict:
         if state.get(key) is not None:
             leaves, treedef = jax.tree.flatten(template["opt_state"])
             if len(state[key]) != len(leaves):
-                raise ValueError(f"checkpoint: optimiser state has {len(state[key])} leaves, expected {len(leaves)}")
+                raise InputError(f"checkpoint: optimiser state has {len(state[key])} leaves, expected {len(leaves)}")
             state[key] = jax.tree.unflatten(treedef, [jax.numpy.asarray(a, dtype=l.dtype) for a, l in zip(state[key], leaves)])
     return state

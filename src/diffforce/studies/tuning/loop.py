@@ -1,12 +1,13 @@
 """The tuning loop: an optimiser (projected L-BFGS, or optax) around one compiled value-and-gradient
 function of a Task's loss, with stopping rules, counted evaluations and resumable checkpoints.
 
-`tune` returns the result (and, given a folder, writes result.json and checkpoints as it goes);
+`tune` returns a `TuneResult` (and, given a folder, writes result.json and checkpoints as it goes);
 drawing it is the command line's business (plots.py).
 """
-import json
+import dataclasses
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -14,12 +15,13 @@ import numpy as np
 import optax
 from tqdm import tqdm
 
-from diffforce import _io
+from diffforce.errors import ConfigError, InputError
 from diffforce.simulation.parameters import knot_names
 from diffforce.simulation.validation import check_plants
-from diffforce.studies import config as cfglib, optimize, schema
-from diffforce.studies.config import ConfigError
-from diffforce.studies.task import Task, task_from_config
+from diffforce.studies import runs
+from diffforce.studies.config import reader, schema
+from diffforce.studies.tuning import optimize
+from diffforce.studies.tuning.task import Task, task_from_config
 
 DEFAULT_BOUNDS = {True: [1e-6, 1e9], False: [-1e6, 1e6]}  # log-scaled gains, coefficients
 # Measured (benchmarks/bench_tuning.py, 2-core CPU, loop as one kernel): value and gradient cost
@@ -60,7 +62,7 @@ def settings_from_config(c: schema.TuneConfig, task: Task) -> dict:
         "window": tune.window,
     }
     _check_optimizer_args(tune.optimizer, settings["optimizer_args"])
-    cfglib.check_keys(settings["bounds"], gains, "[tune.bounds]")
+    reader.check_keys(settings["bounds"], gains, "[tune.bounds]")
     for g, b in settings["bounds"].items():
         if not ((g in knots or 0 < b[0]) and b[0] < b[1] and all(np.isfinite(b))):
             rule = "lo < hi" if g in knots else "0 < lo < hi (gains are positive)"
@@ -75,7 +77,7 @@ def _check_optimizer_args(optimizer: str, args: dict) -> None:
     else:
         params = inspect.signature(getattr(optax, optimizer)).parameters
         allowed = {k: object for k in params if k != "learning_rate"}
-    cfglib.check_keys(args, list(allowed), "[tune.optimizer_args]")
+    reader.check_keys(args, list(allowed), "[tune.optimizer_args]")
     for key, value in args.items():
         if allowed[key] is int and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
             raise ConfigError(f"[tune.optimizer_args]: key {key!r} = {value!r} must be a positive integer")
@@ -121,44 +123,113 @@ def _optimizer(settings, lo, hi):
 
 
 
-def tune(cfg: dict | str | Path, out=None, steps: int | None = None, resume: bool = False, progress: bool = True) -> dict:
+class Point(NamedTuple):
+    """One evaluation of a tuning run: the tuned parameters by name, the loss, which evaluation."""
+
+    gains: dict
+    loss: float
+    evaluation: int
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneResult:
+    """What a tuning run found (`tune`); `to_json()` is result.json (docs/spec.md §7).
+
+    task: the Task tuned; initial and final (the best accepted evaluation): `Point`s; stopped: why
+    it stopped; counts: every evaluation by kind, and the rollouts; history: every evaluation (loss,
+    parameters, accepted or a line-search trial); compile_s and wall_s apart; warnings: what
+    `simulate` would refuse about the tuned parameters on some plant."""
+
+    task: Task
+    initial: Point
+    final: Point
+    stopped: str
+    optimizer: dict
+    gradient: str
+    counts: dict
+    history: list
+    compile_s: float
+    wall_s: float
+    versions: dict
+    warnings: list
+
+    @property
+    def evaluations(self) -> int:
+        return len(self.history)
+
+    @property
+    def initial_values(self) -> np.ndarray:
+        return np.array(list(self.initial.gains.values()))
+
+    @property
+    def final_values(self) -> np.ndarray:
+        return np.array(list(self.final.gains.values()))
+
+    def to_json(self) -> dict:
+        task = self.task
+        return {
+            "task": task.name,
+            "scenario": task.base.name,
+            "initial": {"gains": self.initial.gains, "loss": self.initial.loss},
+            "final": self.final._asdict(),
+            "stopped": self.stopped,
+            "optimizer": self.optimizer,
+            "gradient": self.gradient,
+            "counts": self.counts,
+            "rollouts": self.counts["rollouts"],
+            "rollouts_per_evaluation": {"plants": task.n_plants, "passes": task.passes},
+            "evaluations": self.evaluations,
+            "history": self.history,
+            "compile_s": self.compile_s,
+            "wall_s": self.wall_s,
+            "versions": self.versions,
+            "warnings": self.warnings,
+        }
+
+
+def tune(cfg: dict | str | Path, out=None, steps: int | None = None, resume: bool = False, progress: bool = True) -> TuneResult:
     """Run the tuning task of a config (a parsed TOML dict, or the path of a .toml file).
 
-    Returns the result: initial and final (best) parameters and losses, why it stopped, counts of
-    evaluations and rollouts, and every evaluation in `history`. Given a folder `out`, it also writes
-    out/result.json and a checkpoint every `checkpoint_every` evaluations, from which `resume=True`
-    continues a killed run to the same result; one run at a time owns the folder. `steps` caps the
-    evaluations of value and gradient (each iteration of a first-order optimiser is one; L-BFGS
-    spends one per line-search trial).
+    Returns the `TuneResult`: initial and final (best) parameters and losses, why it stopped,
+    counts of evaluations and rollouts, and every evaluation in `history`. Given a folder `out`, it
+    also writes out/result.json and a checkpoint every `checkpoint_every` evaluations, from which
+    `resume=True` continues a killed run to the same result; one run at a time owns the folder.
+    `steps` caps the evaluations of value and gradient (each iteration of a first-order optimiser
+    is one; L-BFGS spends one per line-search trial).
     """
-    cfg = cfglib.load(cfg) if isinstance(cfg, str | Path) else cfg
+    cfg = reader.load(cfg) if isinstance(cfg, str | Path) else cfg
     task, settings = task_and_settings(cfg)
     if steps is not None:
         if steps < 1:
             raise ConfigError(f"--steps={steps!r} must be >= 1")
         settings["steps"] = steps
+    digest = runs.digest({**cfg, "_settings": {k: v for k, v in settings.items() if k != "steps"}})
     if out is None:
-        return _tune(task, settings, cfg, None, False, progress)
-    with _io.owned(out):
-        return _tune(task, settings, cfg, Path(out), resume, progress)
+        return _tune(task, settings, digest, None, False, progress)
+    with runs.RunFolder(out, "tuning run", digest).owned() as folder:
+        return _tune(task, settings, digest, folder, resume, progress)
 
 
-def _tune(task: Task, settings: dict, cfg: dict, out: Path | None, resume: bool, progress: bool) -> dict:
-    ckpt, result_path = (None, None) if out is None else (out / "checkpoint.json", out / "result.json")
-    if out is not None and not resume and (ckpt.exists() or result_path.exists()):
-        raise ConfigError(f"{out} holds a tuning run already: pass --resume to continue it, or choose another --out")
+CHECKPOINT, RESULT = "checkpoint.json", "result.json"
+
+
+def _tune(task: Task, settings: dict, digest: str, folder: runs.RunFolder | None, resume: bool, progress: bool) -> TuneResult:
     box = np.array([settings["bounds"].get(g, DEFAULT_BOUNDS[bool(log)]) for g, log in zip(task.gains, task.log_scaled)])
     lo, hi = task.encode(box[:, 0]), task.encode(box[:, 1])
     opt = _optimizer(settings, lo, hi)
     mode = gradient_mode(settings["gradient"], len(task.gains))
-    digest = cfglib.digest({**cfg, "_settings": {k: v for k, v in settings.items() if k != "steps"}})
     state = opt.init(task.encode(task.initial))
     counts = {"loss": 0, "value_and_grad_forward": 0, "value_and_grad_reverse": 0, "jacobian": 0, "rollouts": 0}
     history, wall = [], 0.0
-    if resume and ckpt is not None and ckpt.exists():
-        state, counts, history, wall = _load_checkpoint(ckpt, state, digest)
-    elif resume:
-        print(f"no checkpoint in {out}: starting from the initial gains")
+    if folder is not None:
+        ckpt = folder / CHECKPOINT
+        saved = {}
+        if resume and ckpt.exists():
+            saved = folder.read_json(CHECKPOINT, ("config", "state", "counts", "history", "wall"), "remove it to start again")
+        if folder.start(resume, ckpt.exists() or (folder / RESULT).exists(), saved.get("config"), ckpt):
+            state, counts, history, wall = _restore(saved, state, ckpt)
+        elif resume:
+            print(f"no checkpoint in {folder.path}: starting from the initial gains")
 
     t0 = time.perf_counter()
     evaluate = value_and_grad(task.loss, mode).lower(jnp.asarray(opt.ask(state))).compile()
@@ -183,33 +254,25 @@ def _tune(task: Task, settings: dict, cfg: dict, out: Path | None, resume: bool,
         stop_reason = _should_stop(history, state, opt, settings)
         bar.update(1)
         bar.set_postfix(loss=f"{float(value):.5g}", best=f"{best['loss']:.5g}")
-        if ckpt is not None and (len(history) % settings["checkpoint_every"] == 0 or stop_reason
-                                 or len(history) == settings["steps"]):
-            _save_checkpoint(ckpt, state, counts, history, time.perf_counter() - t_start, digest)
+        if folder is not None and (len(history) % settings["checkpoint_every"] == 0 or stop_reason
+                                   or len(history) == settings["steps"]):
+            folder.write_json(CHECKPOINT, {"config": digest, "state": optimize.to_json(state), "counts": counts,
+                                           "history": history, "wall": time.perf_counter() - t_start})
     bar.close()
 
-    result = {
-        "task": task.name,
-        "scenario": task.base.name,
-        "initial": {"gains": dict(zip(task.gains, task.initial.tolist())), "loss": history[0]["loss"]},
-        "final": {"gains": dict(zip(task.gains, best["gains"])), "loss": best["loss"], "evaluation": best["evaluation"]},
-        "stopped": stop_reason or "steps",
-        "optimizer": {k: settings[k] for k in ("optimizer", "steps", "gtol", "rtol", "window")}
-                     | ({"learning_rate": settings["learning_rate"], "schedule": settings["schedule"]}
-                        if settings["optimizer"] != "lbfgs" else {}),
-        "gradient": f"{mode} mode of the loss in log-gains",
-        "counts": counts,
-        "rollouts": counts["rollouts"],
-        "rollouts_per_evaluation": {"plants": task.n_plants, "passes": task.passes},
-        "evaluations": len(history),
-        "history": history,
-        "compile_s": compile_s,
-        "wall_s": time.perf_counter() - t_start,
-        "versions": cfglib.versions(),
-        "warnings": _final_checks(task, np.asarray(best["gains"])),
-    }
-    if result_path is not None:
-        _io.write_json(result_path, result)
+    result = TuneResult(
+        task=task,
+        initial=Point(dict(zip(task.gains, task.initial.tolist())), history[0]["loss"], 1),
+        final=Point(dict(zip(task.gains, best["gains"])), best["loss"], best["evaluation"]),
+        stopped=stop_reason or "steps",
+        optimizer={k: settings[k] for k in ("optimizer", "steps", "gtol", "rtol", "window")}
+                  | ({"learning_rate": settings["learning_rate"], "schedule": settings["schedule"]}
+                     if settings["optimizer"] != "lbfgs" else {}),
+        gradient=f"{mode} mode of the loss in log-gains",
+        counts=counts, history=history, compile_s=compile_s, wall_s=time.perf_counter() - t_start,
+        versions=runs.versions(), warnings=_final_checks(task, np.asarray(best["gains"])))
+    if folder is not None:
+        folder.write_json(RESULT, result.to_json())
     return result
 
 
@@ -218,7 +281,7 @@ def _final_checks(task: Task, values: np.ndarray) -> list[str]:
     step-size rule while it searches): a result to use with care, said next to it."""
     try:
         check_plants(task.tuned(values), task.batch, task.model, "[batch]")
-    except ValueError as err:
+    except InputError as err:
         return [f"the tuned parameters fail a check on some plant: {err}"]
     return []
 
@@ -246,17 +309,9 @@ def _should_stop(history, state, opt, settings) -> str | None:
     return None
 
 
-def _save_checkpoint(path, state, counts, history, wall, digest):
-    _io.write_json(path, {"config": digest, "state": optimize.to_json(state), "counts": counts, "history": history, "wall": wall})
-
-
-def _load_checkpoint(path, template, digest):
+def _restore(saved: dict, template, path):
+    """(optimiser state, counts, history, wall time) of a checkpoint; a damaged one is named."""
     try:
-        data = json.loads(Path(path).read_text())
-        if data["config"] != digest:
-            raise ConfigError(f"{path} was written for another config or settings: run without --resume into another --out")
-        return optimize.from_json(data["state"], template), data["counts"], data["history"], data["wall"]
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError, UnicodeDecodeError) as err:
-        if isinstance(err, ConfigError):
-            raise
+        return optimize.from_json(saved["state"], template), saved["counts"], saved["history"], saved["wall"]
+    except (KeyError, TypeError, ValueError) as err:
         raise ConfigError(f"{path} is damaged ({type(err).__name__}: {err}); remove it to start again") from None

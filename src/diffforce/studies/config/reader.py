@@ -3,24 +3,18 @@
 Their schema (types, ranges, enums, unknown keys) is declared once in schema.py; what depends on the
 scenario (parameter and gain names) is checked here and by the code that reads each kind of config.
 """
-import hashlib
-import json
 import tomllib
 from pathlib import Path
 
 import numpy as np
 
+from diffforce.errors import ConfigError, InputError
 from diffforce.simulation.library import scenario
 from diffforce.simulation.parameters import KNOT_PREFIX, parameter_names, with_knots, with_params
 from diffforce.simulation.scenario import Scenario
-from diffforce.studies import schema
-
+from diffforce.studies.config import schema
 
 MAX_AXIS_POINTS = 10**7
-
-
-class ConfigError(ValueError):
-    """A malformed config: the message names the key."""
 
 
 def load(path) -> dict:
@@ -69,7 +63,7 @@ def base_scenario(cfg) -> Scenario:
             knots = getattr(cfg.knots, part)
             if knots is not None:
                 scn = with_knots(scn, part, knots.n, knots.step)
-    except ValueError as err:
+    except InputError as err:
         raise ConfigError(f"config: {err}") from None
     check_keys(cfg.set, parameter_names(scn), "[set]")
     return with_params(scn, **cfg.set)
@@ -79,25 +73,3 @@ def decode_study(cfg: dict, kind):
     """(decoded config of schema type `kind`, its base scenario) for `tune` and `sweep`."""
     decoded = schema.decode(cfg, kind)
     return decoded, base_scenario(decoded)
-
-
-def digest(cfg: dict) -> str:
-    """A short hash of a config, recorded with a run's files so that a resume can tell its own."""
-    return hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def versions() -> dict:
-    """Versions of what computed a result, recorded with it."""
-    import platform
-    import jax
-    import optax
-    return {"diffforce": _version(), "jax": jax.__version__, "optax": optax.__version__, "numpy": np.__version__,
-            "python": platform.python_version()}
-
-
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-    try:
-        return version("diffforce")
-    except PackageNotFoundError:
-        return "unknown"

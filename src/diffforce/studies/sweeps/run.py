@@ -1,0 +1,97 @@
+"""Running a sweep into a folder: rows stored chunk by chunk (store.RowStore) while they compute,
+resumable after the last complete chunk, with a summary in sweep.json. One run owns a folder."""
+import dataclasses
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from diffforce.errors import ConfigError, InputError
+from diffforce.studies import runs
+from diffforce.studies.config import reader
+from diffforce.studies.sweeps.definition import Sweep, check_size, sweep_from_config
+from diffforce.studies.sweeps.evaluation import float64_difference, run_chunks
+from diffforce.studies.sweeps.store import RowStore
+
+SUMMARY = "sweep.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepResult:
+    """A sweep run into a folder (`run`): its definition, the folder, and the summary written to
+    sweep.json (rows, evaluated rows, where it resumed, diverged and invalid rows, timing, devices)."""
+
+    sweep: Sweep
+    folder: Path
+    summary: dict
+
+    def table(self, columns=None) -> dict[str, np.ndarray]:
+        """Columns of the rows stored in the folder (all by default), e.g. for figures."""
+        wanted = self.sweep.columns if columns is None else [c for c in self.sweep.columns if c in set(columns)]
+        return RowStore(self.folder, self.sweep.columns).read(wanted)
+
+
+def run(cfg: dict | str | Path, out, resume: bool = False, chunk: int | None = None, progress: bool = True,
+        allow_large: bool = False) -> SweepResult:
+    """Run (or resume) the sweep of a config (a parsed TOML dict or a .toml path) into out/:
+    chunks/*.parquet, sweep.csv and sweep.json. One run at a time owns out/ (a lock)."""
+    cfg = reader.load(cfg) if isinstance(cfg, str | Path) else cfg
+    sweep = sweep_from_config(cfg)
+    if chunk is not None:
+        if chunk < 1:
+            raise ConfigError(f"--chunk={chunk!r} must be a positive number of rows")
+        sweep = dataclasses.replace(sweep, chunk=chunk)
+    check_size(sweep, out, allow_large)
+    folder = runs.RunFolder(out, "sweep", runs.digest(cfg))
+    if jax.process_index() != 0:  # several processes: only process 0 writes
+        return _run(sweep, cfg, folder, resume, progress)
+    with folder.owned():
+        return _run(sweep, cfg, folder, resume, progress)
+
+
+def _run(sweep: Sweep, cfg: dict, folder: runs.RunFolder, resume: bool, progress: bool) -> SweepResult:
+    store = RowStore(folder.path, sweep.columns)
+    writer = jax.process_index() == 0
+    start, unstable_before, invalid_before = 0, 0, 0
+    found = None
+    if store.exists() and resume and (folder / SUMMARY).exists():
+        found = folder.read_json(SUMMARY, ("config_digest",))["config_digest"]
+    elif store.exists() and resume and any(store.chunks.glob("rows_*.parquet")):
+        raise InputError(f"{folder.path} has sweep rows but no {SUMMARY}, so its config is unknown: choose another --out")
+    if folder.start(resume, store.exists(), found, folder / SUMMARY):
+        start = store.complete_rows()
+        flags = store.read(["stable", "valid"])
+        unstable_before, invalid_before = int(np.sum(flags["stable"] == 0)), int(np.sum(flags["valid"] == 0))
+        if writer:
+            store.rebuild_csv()
+    elif writer:
+        store.create()
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+        start = int(multihost_utils.broadcast_one_to_all(np.int64(start)))
+
+    meta = {"config": cfg, "config_digest": folder.digest, "scenario": sweep.base.name, "rows": sweep.n_rows,
+            "columns": sweep.columns, "dtype": sweep.dtype, "passes": sweep.passes, "steps": sweep.base.steps,
+            "devices": [str(d) for d in jax.devices()], "versions": runs.versions()}
+    if writer:
+        folder.write_json(SUMMARY, {**meta, "complete": start >= sweep.n_rows})
+    t0 = time.perf_counter()
+    try:
+        timing = run_chunks(sweep, start, store.put if writer else None, progress)
+    finally:
+        store.close()
+    wall = time.perf_counter() - t0  # compute and writing, compile included
+
+    evaluated, seconds = timing["rows"], timing["run_s"]
+    summary = {**meta, "complete": True, "resumed_at_row": start, "evaluated_rows": evaluated, "chunk": timing["chunk"],
+               "compile_s": timing["compile_s"], "wall_s": seconds, "written_s": wall - timing["compile_s"],
+               "unstable_rows": unstable_before + timing["unstable_rows"],
+               "invalid_rows": invalid_before + timing["invalid_rows"],
+               "rows_per_s": evaluated / seconds if evaluated else None,
+               "rollout_steps_per_s": evaluated * sweep.base.steps / seconds if evaluated else None}
+    if sweep.dtype != "float64":
+        summary["float64_difference"] = float64_difference(sweep)
+    if writer:
+        folder.write_json(SUMMARY, summary)
+    return SweepResult(sweep, folder.path, summary)

@@ -1,0 +1,1 @@
+"""Tuning: the task (parameters, plants, loss), the optimisers, and the loop that drives them."""
