@@ -219,18 +219,18 @@ SCATTER_POINTS = 50_000  # points drawn per panel of a random sweep
 
 
 def plot_sweep(table: dict, sweep, figure: dict, path) -> None:
-    """One figure of a sweep: heatmaps (grid) or scatter plots (random samples) of figure['metric']
-    over figure['x'] × figure['y'], one panel per value of figure['facet']; cells that diverged are
+    """One figure of a sweep (a schema.Figure): heatmaps (grid) or scatter plots (random samples) of
+    figure.metric over figure.x × figure.y, one panel per value of figure.facet; cells that diverged are
     hatched red. For settling times, responses still outside the band after 95 % of the horizon
     are grey: with the band around the last sample they settle by definition at the very end."""
     from matplotlib.colors import LogNorm, Normalize
     from matplotlib.patches import Patch
 
-    x, y, metric, facet = figure["x"], figure["y"], figure["metric"], figure.get("facet")
+    x, y, metric, facet = figure.x, figure.y, figure.metric, figure.facet
     sampled, boundary_drawn = "", False
     keep = np.ones(len(table["row"]), bool)
     axes = {a.name: a for a in sweep.axes}
-    for name, value in figure["at"].items():  # the nearest value the sweep has
+    for name, value in figure.at.items():  # the nearest value the sweep has
         have = np.unique(table[name])
         keep &= table[name] == have[np.argmin(np.abs(have - value))]
     facet_values = np.unique(table[facet][keep]) if facet else [None]
@@ -240,7 +240,9 @@ def plot_sweep(table: dict, sweep, figure: dict, path) -> None:
     if metric.endswith("_time"):  # times below one sample period show as "at once" (0: never left the band)
         shown = np.maximum(shown, float(sweep.base.dt))
     finite = shown[keep][np.isfinite(shown[keep])]
-    log_color = figure.get("log_color", bool(finite.size and finite.min() > 0 and finite.max() > 20 * finite.min()))
+    log_color = figure.log_color
+    if log_color is None:  # a log scale where the values span more than a factor 20
+        log_color = bool(finite.size and finite.min() > 0 and finite.max() > 20 * finite.min())
     if finite.size == 0:
         norm = Normalize(0, 1)
     elif log_color:
@@ -311,8 +313,8 @@ def plot_sweep(table: dict, sweep, figure: dict, path) -> None:
             ax.set_xlabel(PARAMETER_LABELS.get(x, x))
     for ax in grid.flat[n:]:
         ax.set_visible(False)
-    fixed = ", ".join(f"{k} = {v:g}" for k, v in figure["at"].items())
-    title = figure.get("title") or f"{sweep.base.name}: {metric_label(metric)}"
+    fixed = ", ".join(f"{k} = {v:g}" for k, v in figure.at.items())
+    title = figure.title or f"{sweep.base.name}: {metric_label(metric)}"
     fig.suptitle(title + (f" ({fixed})" if fixed else "") + sampled, fontsize=11)
     fig.tight_layout(rect=(0, 0.06, 1 - 1.6 / width, 1))  # room for the colour bar and its label
     cax = fig.add_axes((1 - 1.45 / width, 0.15, 0.12 / width, 0.7))

@@ -183,12 +183,11 @@ def sweep(args) -> None:
         return
     definition, summary = result.sweep, result.summary
     fig_dir = Path(args.figures) if args.figures is not None else Path(args.out)
-    files = [fig_dir / f["file"] for f in definition.figures]
+    files = [fig_dir / f.file for f in definition.figures]
     if files:
         fig_dir.mkdir(parents=True, exist_ok=True)
         needed = {"row", "stable", "dt_ok", *definition.margin_columns}
-        needed |= {f[k] for f in definition.figures for k in ("x", "y", "metric", "facet") if k in f}
-        needed |= {a for f in definition.figures for a in f["at"]}
+        needed |= {n for f in definition.figures for n in (f.x, f.y, f.metric, f.facet, *f.at) if n is not None}
         rows = result.table(needed)
         for fig, path in zip(definition.figures, files):
             plots.plot_sweep(rows, definition, fig, path)

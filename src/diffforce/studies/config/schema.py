@@ -176,10 +176,3 @@ def _find(node, path: str, type_name: str | None, where: str = ""):
         return None
     step = f".{m[1]}" if m[1] else f"[{m[2]}]"
     return _find(child, path[m.end():], type_name, where + step)
-
-
-def as_dict(struct) -> dict:
-    """A decoded table as a plain dict (absent options left out), for code that reads dicts."""
-    out = {k: v for k, v in msgspec.structs.asdict(struct).items() if v is not None}
-    tag = type(struct).__struct_config__.tag
-    return {"kind": tag, **out} if isinstance(tag, str) else out

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import msgspec
 import numpy as np
 
 from diffforce.analysis import metrics, stability as stability_lib
@@ -212,7 +213,7 @@ def sweep_from_config(cfg: dict) -> Sweep:
     for n in names:
         if n not in METRICS:
             raise ConfigError(f"[metrics]: {n!r} in key 'names' is not one of {', '.join(METRICS)}")
-    figures = tuple(_figure(schema.as_dict(f), i, axes, names) for i, f in enumerate(c.figure))
+    figures = tuple(_figure(f, i, axes, names) for i, f in enumerate(c.figure))
     sweep = Sweep(base, axes, c.model, samples, seed, names, c.metrics.target, c.metrics.threshold, c.metrics.tolerance,
                   c.chunk, figures, dtype=c.dtype, lanes=c.lanes, stability=c.metrics.stability)
     _validate_axes(sweep)
@@ -264,18 +265,21 @@ def _validate_axes(sweep: Sweep) -> None:
                 raise ConfigError(f"[axes] {axis.name} = {float(v)!r}: {err}") from None
 
 
-def _figure(figure: dict, i: int, axes, names) -> dict:
+def _figure(figure: schema.Figure, i: int, axes, names) -> schema.Figure:
+    """The figure checked against the sweep's axes and columns, its file named (by default
+    sweep_<i>_<metric>.png)."""
     where = f"[[figure]] #{i + 1}"
     axis_names = [a.name for a in axes]
     for key in ("x", "y", "facet"):
-        if key in figure and figure[key] not in axis_names:
-            raise ConfigError(f"{where}: key {key!r} = {figure[key]!r} is not one of the axes {', '.join(axis_names)}")
+        value = getattr(figure, key)
+        if value is not None and value not in axis_names:
+            raise ConfigError(f"{where}: key {key!r} = {value!r} is not one of the axes {', '.join(axis_names)}")
     allowed = [f"{c}_{m}" for c in metrics.CHANNELS for m in names]
-    if figure["metric"] not in allowed:
-        raise ConfigError(f"{where}: key 'metric' = {figure['metric']!r} is not a column of this sweep; allowed: {', '.join(allowed)}")
-    reader.check_keys(figure["at"], axis_names, f"{where} at")
-    used = {figure["x"], figure["y"], figure.get("facet"), *figure["at"]}
+    if figure.metric not in allowed:
+        raise ConfigError(f"{where}: key 'metric' = {figure.metric!r} is not a column of this sweep; allowed: {', '.join(allowed)}")
+    reader.check_keys(figure.at, axis_names, f"{where} at")
+    used = {figure.x, figure.y, figure.facet, *figure.at}
     free = [a.name for a in axes if a.name not in used and a.values is not None and len(a.values) > 1]
     if free:
         raise ConfigError(f"{where}: axis {free[0]!r} is neither x, y nor facet: fix it with at = {{{free[0]} = VALUE}}")
-    return {"file": f"sweep_{i + 1}_{figure['metric']}.png", **figure}
+    return msgspec.structs.replace(figure, file=figure.file or f"sweep_{i + 1}_{figure.metric}.png")
