@@ -17,11 +17,16 @@ curve = df.stability.stability_curve(scn, k_e)
 print(" k_e [N/m]  spectral radius  damping ratio")
 for ke, r, z in zip(curve.k_e, curve.margin.value, curve.margin.damping_ratio):
     print(f"{ke:10.0f}  {r:15.4f}  {z:13.3f}" + ("  unstable" if r >= 1 else ""))
-print("stability lost or regained at k_e =", ", ".join(f"{b:.4g} N/m" for b in curve.boundaries) or "nowhere in range")
+for b in curve.boundaries:  # each solved exactly between the grid points that bracket it
+    print(f"stability {'lost' if b.lost else 'regained'} at k_e = {b.value:.8g} N/m (to {b.tolerance:.0e} relative)")
+(b,) = curve.boundaries
+assert b.lost and abs(b.value - 11683.87) < 0.01  # the same for any grid that brackets it
 
-# The linearisation agrees with a simulation: a stable plant's force settles, an unstable one's does not.
-for ke in (k_e[0], k_e[-1]):
-    traj = df.simulate(df.vary(scn, {"k_e": float(ke)}))
-    tail = np.asarray(traj["f_n"][-2000:])
-    print(f"k_e = {ke:.0f} N/m: f_n over the last 2 s spans {np.ptp(tail):.3g} N")
-assert curve.boundaries and np.ptp(np.asarray(df.simulate(df.vary(scn, {"k_e": float(k_e[-1])}))["f_n"][-2000:])) > 1.0
+# The linearisation agrees with a simulation: 1 % below the boundary the force's oscillation decays,
+# 1 % above it grows (its span over the last 2 s against that over 4-6 s).
+growth = []
+for ke in (0.99 * b.value, 1.01 * b.value):
+    f_n = np.asarray(df.simulate(df.vary(scn, {"k_e": ke}))["f_n"])
+    growth.append(np.ptp(f_n[-2000:]) / np.ptp(f_n[4000:6000]))
+    print(f"k_e = {ke:.0f} N/m: the oscillation of f_n changes by {growth[-1]:.3g}x from 4-6 s to 8-10 s")
+assert growth[0] < 1.0 < growth[1]

@@ -18,9 +18,23 @@ kp = jnp.geomspace(3.0, 100.0, 8)  # [N/m]
 angle = jnp.array([30.0, 45.0, 60.0])  # plane inclination [deg]; the controller knows it ("follows")
 
 
+def on_plane(scn, angle):
+    """The plane turned to `angle` about the origin, the arm starting on it where it started on the
+    45° plane (u = u_e, v = 5 m): turning the plane alone would leave the start 1.22 m inside the
+    60° plane, a 1222 N push that says nothing about the controller (df.check refuses it)."""
+    row = df.vary(scn, {"angle_deg": angle}, model="follows")
+    a = jnp.deg2rad(angle)
+    normal, tangent = jnp.stack([jnp.sin(a), -jnp.cos(a)]), jnp.stack([jnp.cos(a), jnp.sin(a)])
+    return row.replace(q0=df.get_param(row, "offset") * normal + 5.0 * tangent)
+
+
 def force_metrics(kp, angle):
-    row = df.vary(df.with_params(scn, kp=kp), {"angle_deg": angle}, model="follows")
+    row = on_plane(df.with_params(scn, kp=kp), angle)
     return df.metrics.response_metrics(row, "force")  # the 2 % band around the last sample
+
+
+for a in angle:  # every row starts on its plane, as `check` wants (vmap cannot check traced values)
+    df.check(on_plane(scn, float(a)))
 
 
 grid = jax.jit(jax.vmap(jax.vmap(force_metrics, (None, 0)), (0, None)))(kp, angle)  # (8, 3) of each metric

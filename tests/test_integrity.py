@@ -101,7 +101,7 @@ def test_sweep_rows_are_validated_one_by_one(tmp_path):
         scenario = "stiffness_ellipse"
         duration = 0.2
         [axes]
-        a = [1.5, 2.0, 2.5]
+        a = [1.95, 2.0, 2.5]         # the start (2, 0) stays within 5 cm of the ellipse
         b = [1.0, 2.0]
         k_e = [1000.0, 1e9]
     """))

@@ -54,6 +54,7 @@ def test_each_loss_term_equals_its_numpy_evaluation(term):
     np.testing.assert_allclose(float(task.loss(jnp.log(jnp.asarray(task.initial)))), numpy_loss(term, tr), rtol=1e-10)
 
 
+@pytest.mark.slow
 def test_terms_add_and_the_batch_aggregates():
     terms = [{"kind": "ise", "channel": "force", "scale": 0.1}, {"kind": "peak", "channel": "force", "sharpness": 4.0}]
     cfg = {"scenario": "stiffness_slanted", "duration": STEPS * DT, "batch": {"k_e": [500.0, 2000.0]},

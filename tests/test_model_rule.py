@@ -75,6 +75,7 @@ k_e = [2000.0]
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model", ["fixed", "follows"])
 def test_tuning_batch_follows_the_rule(model):
     cfg = tomllib.loads(TUNE.format(model=f'model = "{model}"'))

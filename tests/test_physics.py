@@ -55,7 +55,8 @@ def test_vmap_over_gains_equals_loop():
 
 @pytest.mark.slow
 def test_vmap_over_surfaces_equals_loop():
-    assert_vmap_equals_loop(df.scenario("stiffness_slanted").replace(steps=500), "angle_deg", [40.0, 45.0, 50.0], "v")
+    # planes turned by up to 1° about the origin: the start (5 m along the 45° plane) stays within 9 cm of each
+    assert_vmap_equals_loop(df.scenario("stiffness_slanted").replace(steps=500), "angle_deg", [44.0, 45.0, 46.0], "v")
     e_base = df.scenario("stiffness_ellipse").replace(steps=300)
     axes = jnp.array([[2.0, 1.0], [2.2, 1.1]])
     batched = jax.jit(jax.vmap(lambda ab: df.rollout(df.with_params(e_base, a=ab[0], b=ab[1]))))(axes)

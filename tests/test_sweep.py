@@ -222,14 +222,24 @@ def test_a_killed_sweep_resumes_where_it_stopped(tmp_path, monkeypatch):
         sweep_run.run(other, tmp_path / "killed", resume=True, progress=False)
 
 
-def test_a_resumed_sweep_refuses_a_damaged_folder(tmp_path):
+def test_a_resumed_sweep_recomputes_a_damaged_chunk_and_refuses_a_folder_changed_by_hand(tmp_path):
     cfg = short_sweep(chunk=4)
+    sweep_run.run(cfg, tmp_path / "whole", progress=False)
+    expected = (tmp_path / "whole" / "sweep.csv").read_bytes()
     sweep_run.run(cfg, tmp_path, progress=False)
-    first = sorted((tmp_path / "chunks").iterdir())[0]
-    first.write_bytes(b"not parquet")
-    with pytest.raises(InputError, match="unreadable chunk"):
-        sweep_run.run(cfg, tmp_path, resume=True, progress=False)
-    first.unlink()
+    chunks = sorted((tmp_path / "chunks").iterdir())
+    chunks[0].write_bytes(b"not parquet")  # unreadable
+    data = bytearray(chunks[1].read_bytes())
+    for at in (40, 41):  # two flipped bytes inside the first column's values: still readable Parquet
+        data[at] ^= 0xFF
+    chunks[1].write_bytes(bytes(data))
+    import pyarrow.parquet as pq
+    assert pq.read_table(chunks[1]).column("row").to_pylist() != [4, 5, 6, 7]  # readable, and wrong
+    summary = sweep_run.run(cfg, tmp_path, resume=True, progress=False).summary
+    assert (tmp_path / "sweep.csv").read_bytes() == expected and summary["complete"]
+    from diffforce.studies.sweeps.store import RowStore
+    assert not RowStore(tmp_path, sweep.sweep_from_config(cfg).columns).damaged()
+    sorted((tmp_path / "chunks").iterdir())[0].unlink()
     with pytest.raises(InputError, match="starts at row 4"):
         sweep_run.run(cfg, tmp_path, resume=True, progress=False)
     (tmp_path / "sweep.json").unlink()

@@ -12,17 +12,21 @@ import numpy as np
 from diffforce.errors import InputError
 
 
-def output_folder(folder, option: str = "--out") -> Path:
-    """The folder, created if need be; an InputError naming it when it cannot hold results."""
+def output_folder(folder, option: str = "--out", create: bool = True) -> Path:
+    """The folder, created if need be (create=False: only checked, before any work); an InputError
+    naming it when it cannot hold results."""
     folder = Path(folder)
     for part in (folder, *folder.parents):
+        if part.is_symlink() and not part.exists():  # dangling, or a loop
+            raise InputError(f"{option}={str(folder)!r}: {str(part)!r} is a symbolic link to nothing (dangling, or a loop)")
         if part.exists():
             if not part.is_dir():
                 raise InputError(f"{option}={str(folder)!r}: {str(part)!r} is a file, not a folder")
             if not os.access(part, os.W_OK | os.X_OK):
                 raise InputError(f"{option}={str(folder)!r}: {str(part)!r} is not writable")
             break
-    folder.mkdir(parents=True, exist_ok=True)
+    if create:
+        folder.mkdir(parents=True, exist_ok=True)
     return folder
 
 

@@ -370,9 +370,10 @@ def plot_margin(curve, path) -> None:
     fig, (ax, ax_z) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
     ax.semilogx(k, curve.margin.value, "C0.-", ms=3, lw=1, label=kind.name.replace("_", " ") + " of the dominant pole")
     ax.axhline(kind.level, color="C3", lw=1, ls="--", label="stability boundary")
-    for i, b in enumerate(curve.boundaries):
+    for b in curve.boundaries:
+        what = "lost" if b.lost else "regained"
         for a in (ax, ax_z):
-            a.axvline(b, color="C3", lw=0.8, ls=":", label=f"stability lost/regained at k_e = {b:.4g} N/m" if a is ax else None)
+            a.axvline(b.value, color="C3", lw=0.8, ls=":", label=f"stability {what} at k_e = {b.value:.5g} N/m" if a is ax else None)
     ax.set_ylabel(kind.label)
     ax.legend(fontsize=8)
     ax_z.semilogx(k, curve.margin.damping_ratio, "C1.-", ms=3, lw=1, label="damping ratio ζ of the dominant pole")

@@ -14,6 +14,7 @@ Equilibria come from a Newton solve of q̈(q, 0) = 0 (not from simulating to ste
 equilibrium through the implicit function theorem.
 """
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -169,52 +170,148 @@ def margin(scn: Scenario, eigenvalues: Array | None = None) -> Margin:
 # ---------------------------------------------------------------------------------------------
 # Poles and margins over a range of plant stiffness
 
+class Boundary(NamedTuple):
+    """Where stability changes along a parameter: its value, solved to `tolerance` (relative for a
+    positive parameter, absolute otherwise), and whether stability is lost (True) or regained
+    (False) as the parameter grows there."""
+
+    value: float
+    lost: bool
+    tolerance: float
+
+
+BOUNDARY_TOL = 1e-10  # tolerance of each boundary's root solve (in log k_e for positive parameters)
+_ROOT_STEPS = 100
+
+
 @dataclasses.dataclass(frozen=True)
 class StabilityCurve:
-    """Poles and margins of a scenario's closed loop against the plant's k_e (`stability_curve`).
+    """Poles and margins of a scenario's closed loop against one plant parameter (`stability_curve`).
 
-    k_e: (n,) plant stiffnesses [N/m]; margin: their `Margin`s ((n,) arrays); derivative: the
-    margin's derivatives d/dk_e, as a `Margin` of (n,) arrays; poles: (n, n_states) complex;
-    boundaries: the k_e where stability is lost or regained; scenario and model: what was varied, and by
-    which rule (`vary`)."""
+    parameter: the varied one (`k_e` by default); values: (n,) its values; margin: their `Margin`s
+    ((n,) arrays); derivative: the margin's derivatives with respect to the parameter, as a
+    `Margin` of (n,) arrays; poles: (n, n_states) complex; boundaries: each `Boundary` where
+    stability is lost or regained, solved exactly between the values that bracket it; scenario
+    and model: what was varied, and by which rule (`vary`)."""
 
     scenario: Scenario
     model: str
-    k_e: np.ndarray
+    parameter: str
+    values: np.ndarray
     margin: Margin
     derivative: Margin
     poles: np.ndarray
     boundaries: list
 
+    @property
+    def k_e(self) -> np.ndarray:
+        return self.values
+
     def tables(self) -> tuple[dict, dict]:
-        """(poles: one row per pole and k_e, margins: one row per k_e) as columns."""
-        lam = self.poles
-        poles_table = {"k_e": np.repeat(self.k_e, lam.shape[1]), "re": lam.real.ravel(), "im": lam.imag.ravel()}
-        return poles_table, {"k_e": self.k_e, **self.margin.columns(), **self.derivative.columns("d_", "_dke")}
+        """(poles: one row per pole and value, margins: one row per value) as columns."""
+        lam, p = self.poles, self.parameter
+        poles_table = {p: np.repeat(self.values, lam.shape[1]), "re": lam.real.ravel(), "im": lam.imag.ravel()}
+        return poles_table, {p: self.values, **self.margin.columns(), **self.derivative.columns("d_", f"_d{p.replace('_', '')}")}
+
+    def stable_interval(self, lo: float, hi: float) -> tuple[float | None, float | None]:
+        """(low, high): the interval of the parameter around [lo, hi] over which the loop stays
+        stable, from the boundaries; None where it reaches beyond the values searched. (nan, nan)
+        where the loop is unstable somewhere in [lo, hi] itself."""
+        inside = self.margin.value[(self.values >= lo) & (self.values <= hi)]
+        if not np.all(inside < self.margin.kind.level) or any(lo <= b.value <= hi for b in self.boundaries):
+            return float("nan"), float("nan")
+        below = [b.value for b in self.boundaries if b.value < lo]
+        above = [b.value for b in self.boundaries if b.value > hi]
+        return (max(below) if below else None), (min(above) if above else None)
 
 
-def stability_curve(scn: Scenario, k_e, model: str = "fixed") -> StabilityCurve:
-    """Poles, margin, dominant pole and the margin's derivatives d/dk_e for each plant k_e [N/m],
-    varied by the rule of `vary` (model "fixed": the controller keeps its own k_e)."""
-    def at(ke):
-        s = vary(scn, {"k_e": ke}, model)
+def _positive(scn: Scenario, parameter: str) -> bool:
+    from diffforce.fields import POSITIVE
+    from diffforce.simulation.parameters import table
+    return table(scn)[parameter].rule is POSITIVE
+
+
+@functools.partial(jax.jit, static_argnames=("parameter", "model"))
+def margins_over(scn: Scenario, values, parameter: str = "k_e", model: str = "fixed"):
+    """(Margin, its derivative with respect to the parameter, poles) at each of (n,) values of a
+    plant parameter, varied on scn by the rule of `vary`; compiled once per scenario structure."""
+    def at(v):
+        s = vary(scn, {parameter: v}, model)
         return margin(s), poles(s)
 
-    def with_derivative(ke):
-        (m, lam), (dm, _) = jax.jvp(at, (ke,), (jnp.ones_like(ke),))
+    def with_derivative(v):
+        (m, lam), (dm, _) = jax.jvp(at, (v,), (jnp.ones_like(v),))
         return m, dm, lam
+    return jax.vmap(with_derivative)(values)
 
-    m, dm, lam = jax.jit(jax.vmap(with_derivative))(jnp.asarray(k_e, float))
+
+@functools.partial(jax.jit, static_argnames=("parameter", "model"))
+def margins_at(scn: Scenario, values, parameter: str = "k_e", model: str = "fixed") -> Margin:
+    """The Margin at each of (n,) values of a plant parameter, varied on scn by the rule of `vary`
+    (no derivatives, no poles: the cheaper call for a search)."""
+    return jax.vmap(lambda v: margin(vary(scn, {parameter: v}, model)))(values)
+
+
+def stability_curve(scn: Scenario, k_e, model: str = "fixed", parameter: str = "k_e", step_size: bool = True,
+                    where: str = "plant") -> StabilityCurve:
+    """Poles, margin, dominant pole and the margin's derivatives for each value of a plant
+    parameter (k_e [N/m] by default), varied by the rule of `vary` (model "fixed": the controller
+    keeps its own model), and the exact boundaries where stability changes. Every value is checked
+    first, as `check` would (an InputError names the first bad one, after `where`: what the values
+    were given as; step_size=False leaves out the step-size rule, whose excess the sampled map's
+    radius shows anyway)."""
+    from diffforce.simulation.validation import check_plants
+    values = np.asarray(k_e, float)
+    check_plants(scn, {parameter: values}, model, where, step_size)
+    m, dm, lam = margins_over(scn, jnp.asarray(values), parameter, model)
     m, dm = jax.tree.map(np.asarray, m), jax.tree.map(np.asarray, dm)
-    k_e = np.asarray(k_e, float)
-    return StabilityCurve(scn, model, k_e, m, dm, np.asarray(lam), boundaries(k_e, m))
+    log = _positive(scn, parameter) and bool(np.all(values > 0))
+    return StabilityCurve(scn, model, parameter, values, m, dm, np.asarray(lam),
+                          boundaries(scn, model, parameter, values, m, log))
 
 
-def boundaries(k_e: np.ndarray, m: Margin) -> list[float]:
-    """k_e at which stability is lost or regained: where the margin crosses its level (0 for the
-    abscissa, 1 for the radius), interpolated linearly in log k_e between grid points."""
-    g, k = m.value - m.kind.level, np.log(k_e)
+@functools.partial(jax.jit, static_argnames=("parameter", "model", "log"))
+def _excess_and_slope(scn: Scenario, x, level, parameter: str, model: str, log: bool):
+    def excess(x):
+        return margin(vary(scn, {parameter: jnp.exp(x) if log else x}, model)).value - level
+    return jax.jvp(excess, (x,), (jnp.ones_like(x),))
+
+
+def boundaries(scn: Scenario, model: str, parameter: str, values: np.ndarray, m: Margin, log: bool = True) -> list[Boundary]:
+    """Each value of the parameter at which stability is lost or regained, solved exactly between
+    the grid values that bracket it: a safeguarded Newton iteration (in log of the parameter when
+    it is positive) on margin - level with the margin's exact derivative, kept inside the bracket
+    by bisection. The margin is a maximum over pole branches: continuous, with kinks where the
+    dominant branch changes, so interpolating it misplaces the crossing; the bracket locates it and
+    Newton's steps follow the branch that crosses."""
+    level = m.kind.level
+    g = np.asarray(m.value) - level
+    crossing = np.flatnonzero(np.sign(g[1:]) * np.sign(g[:-1]) < 0)
+    if not crossing.size:
+        return []
+    to_x, from_x = (np.log, np.exp) if log else ((lambda v: v), (lambda x: x))
+    value_and_slope = lambda x: _excess_and_slope(scn, x, level, parameter, model, log)
     out = []
-    for i in np.flatnonzero(np.sign(g[1:]) != np.sign(g[:-1])):
-        out.append(float(np.exp(k[i] - g[i] * (k[i + 1] - k[i]) / (g[i + 1] - g[i]))))
+    for i in crossing:
+        lo, hi, g_lo = to_x(values[i]), to_x(values[i + 1]), g[i]
+        x = lo - g[i] * (hi - lo) / (g[i + 1] - g[i])  # from the interpolated crossing
+        tol = BOUNDARY_TOL * (1.0 if log else max(1.0, abs(x)))
+        root = None
+        for _ in range(_ROOT_STEPS):
+            gx, slope = (float(v) for v in value_and_slope(jnp.asarray(x, float)))
+            if gx == 0.0:
+                root = x
+                break
+            if np.sign(gx) == np.sign(g_lo):
+                lo, g_lo = x, gx
+            else:
+                hi = x
+            newton = x - gx / slope if slope != 0 and np.isfinite(slope) else np.nan
+            if hi - lo <= tol or (lo <= newton <= hi and abs(newton - x) <= 0.1 * tol):
+                root = newton if lo <= newton <= hi else 0.5 * (lo + hi)
+                break
+            x = newton if lo < newton < hi else 0.5 * (lo + hi)
+        if root is None:
+            raise RuntimeError(f"the stability boundary in {parameter} between {values[i]:g} and {values[i + 1]:g} did not converge")
+        out.append(Boundary(float(from_x(root)), bool(g[i] < 0), BOUNDARY_TOL))
     return out

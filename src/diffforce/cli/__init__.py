@@ -139,6 +139,11 @@ def _run(args) -> int:
     except InputError as err:  # the user's mistakes (usage, configs, parameters, folders)
         print(f"diffforce {args.command}: error: {err}", file=sys.stderr)
         return 2
+    except OSError as err:  # the disk, not diffforce: full, read-only, a bad path
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"diffforce {args.command}: error: {where}{err.strerror or err}; free space, fix the path or its "
+              "permissions, or choose another; a tune or sweep then continues with --resume", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"diffforce {args.command}: interrupted", file=sys.stderr)
         return 130

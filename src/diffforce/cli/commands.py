@@ -15,10 +15,10 @@ from diffforce.simulation.library import SCENARIOS, scenario
 from diffforce.simulation.parameters import get_param, table, value_of, with_params
 from diffforce.simulation.rollout import simulate
 from diffforce.simulation.scenario import Scenario
-from diffforce.simulation.validation import check, check_plants
+from diffforce.simulation.validation import check
 from diffforce.studies import settling
 from diffforce.studies.sweeps import run as sweep_run
-from diffforce.studies.tuning import loop as tuning
+from diffforce.studies.tuning import loop as tuning, margins
 
 TRAJECTORY_COLUMNS = ("t", "q1", "q2", "dq1", "dq2", "u", "v", "f_n", "f_t", "tau1", "tau2", "v_d", "f_d", "u_d", "manipulability")
 MEMORY_SHARE = 0.5  # a trajectory may take at most this share of the machine's memory
@@ -41,6 +41,9 @@ def parse_assignments(text: str | None, option: str) -> dict[str, float]:
     return values
 
 
+MAX_KE_POINTS = 10_000  # each a linearisation or a rollout with its derivative
+
+
 def parse_ke(text: str) -> np.ndarray:
     """'lo:hi:n' (n log-spaced values) or a comma list of k_e values [N/m]."""
     try:
@@ -49,12 +52,18 @@ def parse_ke(text: str) -> np.ndarray:
             lo, hi, n = float(lo), float(hi), int(n)
             if not (0 < lo < hi and n >= 2):
                 raise ValueError
-            return np.geomspace(lo, hi, n)
-        values = np.array([float(v) for v in text.split(",")])
+        else:
+            values = np.array([float(v) for v in text.split(",")])
     except ValueError:
         raise UsageError(f"--ke={text!r} must be lo:hi:n with 0 < lo < hi and n >= 2, or a comma list of positive numbers") from None
+    if ":" in text:
+        if n > MAX_KE_POINTS:
+            raise UsageError(f"--ke={text!r} asks for {n:,} plants; at most {MAX_KE_POINTS:,}")
+        return np.geomspace(lo, hi, n)
     if values.size == 0 or np.any(values <= 0) or not np.all(np.isfinite(values)):
         raise UsageError(f"--ke={text!r}: stiffness values must be positive and finite")
+    if values.size > MAX_KE_POINTS:
+        raise UsageError(f"--ke={text!r} asks for {values.size:,} plants; at most {MAX_KE_POINTS:,}")
     return values
 
 
@@ -136,6 +145,7 @@ def tune(args) -> None:
     print(f"{task.name}: J {result.initial.loss:.6g} -> {result.final.loss:.6g} "
           f"in {result.evaluations} evaluations ({result.counts['rollouts']} rollouts, {result.wall_s:.1f} s); "
           f"gains {fmt(result.final.gains)}")
+    print(margins.summary(result.stability))
     for warning in result.warnings:
         print(f"warning: {warning}")
     print(f"wrote {out / 'result.json'}, {out / f'tuning_{task.name}.png'}, {out / f'tuning_{task.name}_loss.png'}")
@@ -145,9 +155,9 @@ def settling_command(args) -> None:
     scn = configured(args)
     k_e = parse_ke(args.ke)
     metric = args.metric or ("step" if isinstance(scn.gains, StiffnessGains) else "tracking")
-    check_plants(scn, {"k_e": k_e}, args.model, "--ke")  # every plant checked as `simulate` does, before any work
+    _io.output_folder(args.out, create=False)
+    curve = settling.settling_curve(scn, args.channel, k_e, metric, model=args.model, where="--ke")  # checks every plant first
     out = _io.output_folder(args.out)
-    curve = settling.settling_curve(scn, args.channel, k_e, metric, model=args.model)
     columns = curve.columns(args.check_fd)
     _io.write_csv(out / "settling.csv", columns)
     plots.plot_settling(curve, out / "settling.png")
@@ -161,9 +171,9 @@ def settling_command(args) -> None:
 def stability_command(args) -> None:
     scn = check(configured(args, control=args.control, delay=args.delay))
     k_e = parse_ke(args.ke) if args.ke else np.array([float(get_param(scn, "k_e"))])
-    check_plants(scn, {"k_e": k_e}, args.model, "--ke")
+    _io.output_folder(args.out, create=False)
+    curve = stability.stability_curve(scn, k_e, args.model, where="--ke")  # checks every plant first
     out = _io.output_folder(args.out)
-    curve = stability.stability_curve(scn, k_e, args.model)
     poles, margins = curve.tables()
     _io.write_csv(out / "poles.csv", poles)
     _io.write_csv(out / "stability.csv", margins)
@@ -171,13 +181,16 @@ def stability_command(args) -> None:
     plots.plot_margin(curve, out / "stability_margin.png")
     m = curve.margin
     held = "" if args.name.startswith("stiffness") else " (references held at their final values)"
+    changes = "; ".join(f"stability {'lost' if b.lost else 'regained'} at k_e = {b.value:.8g} N/m (solved to {b.tolerance:.0e} relative)"
+                        for b in curve.boundaries)
     print(f"{args.name}, {args.control} control{held}: {m.kind.name} from {m.value.min():.4g} to {m.value.max():.4g} over "
-          f"k_e = {k_e[0]:g}..{k_e[-1]:g} N/m; " + ("stability lost or regained at k_e = "
-          + ", ".join(f"{b:.4g}" for b in curve.boundaries) + " N/m" if curve.boundaries else "no change of stability"))
+          f"k_e = {k_e[0]:g}..{k_e[-1]:g} N/m; " + (changes or "no change of stability"))
     print(f"wrote {out / 'poles.csv'}, {out / 'stability.csv'}, stability_poles.png, stability_margin.png")
 
 
 def sweep(args) -> None:
+    if args.figures is not None:
+        _io.output_folder(args.figures, "--figures", create=False)  # before any work
     result = sweep_run.run(args.config, args.out, resume=args.resume, chunk=args.chunk, allow_large=args.allow_large)
     if jax.process_index() != 0:  # several hosts: process 0 reports and writes
         return

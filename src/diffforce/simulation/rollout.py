@@ -20,7 +20,7 @@ from diffforce.control.signals import knot_windows
 from diffforce.physics import arms, contact as contact_lib, surfaces
 from diffforce.physics.vec import Vec2, inverse2, matvec, solve2
 from diffforce.simulation.scenario import Scenario
-from diffforce.simulation.validation import SINGULAR, check, valid
+from diffforce.simulation.validation import SINGULAR, check, computable
 
 Sample = dict[str, Array]
 
@@ -178,12 +178,13 @@ def rollout(scn: Scenario, reducer: Reducer | None = None):
         out = jax.tree.map(lambda xs, x: jnp.concatenate([xs, x[None]]), stacked, last)
     else:
         out = reducer.finalize(reducer.update(acc, last, jnp.zeros((), dtype)))
-    return poisoned(out, valid(scn))
+    return poisoned(out, computable(scn))
 
 
 def poisoned(tree, ok):
-    """tree where ok, else NaN (floats) and False (flags): a traced invalid parameter (under jit or
-    vmap, where `check` cannot see it) never comes out as a plausible number."""
+    """tree where ok, else NaN (floats) and False (flags): a traced invalid parameter, or a step the
+    integrator cannot take (under jit or vmap, where `check` cannot see them), never comes out as a
+    plausible number."""
     def poison(x):
         x = jnp.asarray(x)
         if jnp.issubdtype(x.dtype, jnp.floating):

@@ -13,6 +13,15 @@ from diffforce.physics.vec import Vec2, inverse2, matvec
 from diffforce.simulation.parameters import table, value_of, vary
 from diffforce.simulation.scenario import CONTROL_TIMINGS, INTEGRATORS, Scenario
 
+# Largest static sizes: substeps are unrolled into the compiled step and the delay line is carried
+# (and linearised) as 2·delay scalars, so both set compile time and memory, not just run time.
+MAX_SUBSTEPS = 256
+MAX_DELAY = 1000
+# How far inside the plant's surface a start may be [m]: a start pressed in (near the equilibrium
+# force) is fine, but further in the spring starts with a force nobody asked for (k_e·depth) and the
+# response says more about the start than about the controller.
+START_DEPTH = 0.1
+
 # Smallest manipulability (arms.manipulability: |det J_p| over its largest value, |sin q2| for the
 # revolute pair) a start may have; a rollout that comes closer is flagged singular.
 SINGULAR = 0.05
@@ -64,6 +73,12 @@ def valid(scn: Scenario) -> Array:
     return ok
 
 
+def computable(scn: Scenario) -> Array:
+    """`valid`, and the step within the integrator's own stability bound (UNSTABLE_STEP): where it
+    is not, what the integrator computes is no solution of the equations of motion; jittable."""
+    return valid(scn) & (step_rate(scn) <= UNSTABLE_STEP[scn.integrator])
+
+
 def check(scn: Scenario, step_size: bool = True) -> Scenario:
     """Raise InputError naming the parameter, its value and what is allowed; return scn.
 
@@ -85,8 +100,14 @@ def check(scn: Scenario, step_size: bool = True) -> Scenario:
         if len(arm.masses) != 2:
             raise InputError(f"the {who} arm has {len(arm.masses)} links: rollouts and controllers need two "
                              "(a planar task has two coordinates; redundant arms are not implemented)")
+    if scn.substeps > MAX_SUBSTEPS:
+        raise InputError(f"substeps={scn.substeps!r} is invalid: at most {MAX_SUBSTEPS} (each is unrolled into the compiled "
+                         "step, so compile time grows with them); use a smaller dt instead")
     if not isinstance(scn.delay, int) or scn.delay < 0:
         raise InputError(f"delay={scn.delay!r} is invalid: must be a non-negative integer number of periods")
+    if scn.delay > MAX_DELAY:
+        raise InputError(f"delay={scn.delay!r} is invalid: at most {MAX_DELAY} periods (the delay line is carried and "
+                         f"linearised as 2·delay states)")
     if scn.delay and scn.control != "sampled":
         raise InputError(f"delay={scn.delay!r} needs control='sampled', not {scn.control!r}")
 
@@ -126,6 +147,12 @@ def check(scn: Scenario, step_size: bool = True) -> Scenario:
                 raise InputError(f"q0={q0.tolist()!r} is {reach:.3g} from a singular configuration of the {who} arm "
                                  f"(|det J_p| over its largest value; at least {SINGULAR} needed): the arm is nearly "
                                  "stretched out or folded; start away from it")
+            if who == "plant":
+                depth = float(part.task.depth(Vec2.of(q0)))
+                if depth > START_DEPTH:
+                    raise InputError(f"q0={q0.tolist()!r} starts {depth:.4g} m inside the plant surface (an initial spring "
+                                     f"force of {float(part.contact.k_e) * depth:.4g} N): start on or outside it (at most "
+                                     f"{START_DEPTH} m inside)")
         if isinstance(scn.gains, HybridGains):
             det = float(np.linalg.det(np.asarray(surfaces.jacobian(scn.model.task, Vec2.of(q0)))))
             if abs(det) < 1e-9:
@@ -133,17 +160,21 @@ def check(scn: Scenario, step_size: bool = True) -> Scenario:
     return scn
 
 
-def check_plants(scn: Scenario, plants: dict, model: str = "fixed", where: str = "plant") -> None:
+def check_plants(scn: Scenario, plants: dict, model: str = "fixed", where: str = "plant", step_size: bool = True) -> None:
     """check() for each plant of a study: plants = {parameter: (n,) values}, zipped, varied by the
     rule of `vary`. The first plant that fails is named with its values."""
     if not plants:
-        check(scn)
+        check(scn, step_size)
         return
     rows = np.unique(np.stack([np.asarray(v, float) for v in plants.values()], axis=1), axis=0)
+    if list(plants) == ["k_e"] and np.all(np.isfinite(rows)):
+        # k_e enters the rules only through k_e > 0 and the step rate, which grows with it: its
+        # extremes decide for every value between them (a curve's hundreds of plants in two checks)
+        rows = rows[[0, -1]]
     for row in rows:
         values = dict(zip(plants, map(float, row)))
         try:
-            check(vary(scn, values, model))
+            check(vary(scn, values, model), step_size)
         except InputError as err:
             raise InputError(f"{where} {', '.join(f'{k}={v:g}' for k, v in values.items())}: {err}") from None
 

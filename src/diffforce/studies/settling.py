@@ -16,6 +16,7 @@ from diffforce.analysis import metrics
 from diffforce.errors import InputError
 from diffforce.simulation.parameters import get_param, vary
 from diffforce.simulation.scenario import Scenario
+from diffforce.simulation.validation import check_plants
 
 # step: settling into the band around y_final; tracking: the error |e| staying below a tolerance
 KINDS = ("step", "tracking")
@@ -88,7 +89,7 @@ class SettlingCurve:
 
 
 def settling_curve(scn: Scenario, channel: str, k_e, metric: str = "step", threshold=0.02, tolerance=0.01,
-                   model: str = "fixed") -> SettlingCurve:
+                   model: str = "fixed", where: str = "plant") -> SettlingCurve:
     """Settling time against the plant's stiffness, with its exact derivative.
 
     Arguments:
@@ -97,9 +98,13 @@ def settling_curve(scn: Scenario, channel: str, k_e, metric: str = "step", thres
         channel: "position" or "force".
         k_e: (n,) plant stiffnesses [N/m].
         metric: "step" (2 % band around the last sample) or "tracking" (|e| < tolerance).
+
+    Every plant is checked first, as `check` would (an InputError names the first bad one, after
+    `where`: what the plants were given as).
     """
     if metric not in KINDS:
         raise InputError(f"metric={metric!r} is not one of {KINDS}")
+    check_plants(scn, {"k_e": np.asarray(k_e, float)}, model, where)  # every plant, as `simulate` checks it
     curve = SettlingCurve(scn, channel, metric, threshold, tolerance, model, *[np.zeros(0)] * 6)
 
     def with_derivative(ke):

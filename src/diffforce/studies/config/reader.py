@@ -25,6 +25,11 @@ def load(path) -> dict:
         return tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: not valid TOML: {err}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: values nest too deeply (tables or arrays within each other beyond Python's "
+                          "recursion limit)") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{path}: not UTF-8 text ({err})") from None
 
 
 def check_keys(table: dict, allowed, where: str) -> None:

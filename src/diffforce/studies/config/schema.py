@@ -21,6 +21,9 @@ from diffforce.simulation.scenario import CONTROL_TIMINGS, INTEGRATORS
 PositiveInt = Annotated[int, Meta(ge=1)]
 NonNegativeInt = Annotated[int, Meta(ge=0)]
 ScenarioName = Literal[tuple(SCENARIOS)]  # type: ignore[valid-type]
+# Names that become file names inside --out: no folder separators, no "..", no hidden files.
+FileStem = Annotated[str, Meta(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", max_length=100)]
+ImageFile = Annotated[str, Meta(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*\.(png|pdf|svg)$", max_length=100)]
 # A list of values, or one of {linear = [lo, hi, n]}, {log = [lo, hi, n]} (grids and batches) and
 # {uniform = [lo, hi]}, {loguniform = [lo, hi]} (random samples): the table's key is checked by
 # the code that builds the values (reader.values_of, sweeps/definition._axis), which knows which are allowed.
@@ -89,7 +92,7 @@ class Tune(Table, kw_only=True):
 
 
 class TuneConfig(Base, kw_only=True):
-    task: str = "task"
+    task: FileStem = "task"
     batch: dict[str, Values] = {}
     loss: Loss
     tune: Tune
@@ -119,11 +122,11 @@ class Figure(Table, kw_only=True):
     at: dict[str, float] = {}
     log_color: bool | None = None
     title: str | None = None
-    file: str | None = None
+    file: ImageFile | None = None  # a file name inside --figures (default sweep_<i>_<metric>.png)
 
 
 class SweepConfig(Base, kw_only=True):
-    sweep: str = "sweep"
+    sweep: FileStem = "sweep"
     axes: Annotated[dict[str, Values], Meta(min_length=1)]
     sample: Sample | None = None
     metrics: Metrics = msgspec.field(default_factory=Metrics)
@@ -137,6 +140,9 @@ def decode(cfg: dict, kind: type):
     """The config as `kind`; ConfigError naming the key path, the value found there and the rule."""
     try:
         return msgspec.convert(cfg, kind)
+    except RecursionError:
+        raise ConfigError("config: values nest too deeply (tables or lists within each other beyond Python's "
+                          "recursion limit)") from None
     except msgspec.ValidationError as err:
         message = str(err)
         rule, _, path = message.partition(" - at `")

@@ -20,7 +20,7 @@ from diffforce.analysis import metrics, stability as stability_lib
 from diffforce.simulation.parameters import parameter_names, vary
 from diffforce.simulation.rollout import combine, rollout
 from diffforce.simulation.scenario import Scenario
-from diffforce.simulation.validation import SINGULAR, STABLE_STEP, UNSTABLE_STEP, check, step_rate, valid
+from diffforce.simulation.validation import SINGULAR, STABLE_STEP, check, computable, step_rate, valid
 from diffforce.errors import ConfigError, InputError
 from diffforce.studies.config import reader, schema
 
@@ -160,7 +160,7 @@ class Sweep:
         # whose step the integrator cannot take stably, gets NaN metrics and valid = 0; a row whose
         # arm came near a singular configuration gets NaN metrics and singular = 1.
         rate = step_rate(scn)
-        ok = valid(scn) & (rate <= UNSTABLE_STEP[scn.integrator])
+        ok = computable(scn)
         near = result["reach"] < SINGULAR if singular else jnp.zeros((), bool)
         out = {f"{c}_{m}": jnp.where(ok & ~near, result[c][m], jnp.nan) for c in channels for m in self.metrics}
         out["stable"] = result["force"]["stable"]
@@ -210,10 +210,15 @@ def sweep_from_config(cfg: dict) -> Sweep:
         raise ConfigError(f"[axes]: {overlap[0]!r} is also fixed in [set]")
 
     names = tuple(c.metrics.names if c.metrics.names is not None else DEFAULT_METRICS)
-    for n in names:
+    for i, n in enumerate(names):
         if n not in METRICS:
             raise ConfigError(f"[metrics]: {n!r} in key 'names' is not one of {', '.join(METRICS)}")
+        if n in names[:i]:
+            raise ConfigError(f"[metrics]: {n!r} appears more than once in key 'names'")
     figures = tuple(_figure(f, i, axes, names) for i, f in enumerate(c.figure))
+    files = [f.file for f in figures]
+    if len(set(files)) != len(files):
+        raise ConfigError(f"[[figure]]: file {next(f for f in files if files.count(f) > 1)!r} is named by more than one figure")
     sweep = Sweep(base, axes, c.model, samples, seed, names, c.metrics.target, c.metrics.threshold, c.metrics.tolerance,
                   c.chunk, figures, dtype=c.dtype, lanes=c.lanes, stability=c.metrics.stability)
     _validate_axes(sweep)
@@ -223,14 +228,17 @@ def sweep_from_config(cfg: dict) -> Sweep:
 # Sizes refused unless the user raises the limit (--allow-large): work that would not fit.
 LIMITS = {"rows": 10**9, "hours": 24.0}
 CSV_BYTES_PER_CELL = 20  # shortest round-trip floats, measured on sweep.csv files
+CHUNK_FILE_BYTES = 8192  # a Parquet file's footer and its file system blocks, beyond its values
 PLANNING_RATE = 1e8  # rows × steps per second on one 2-core CPU (benchmarks/bench_sweep.py)
 
 
 def estimate(sweep: Sweep) -> dict:
-    """Rows, bytes on disk (Parquet chunks plus sweep.csv) and expected run time on a 2-core CPU."""
+    """Rows, bytes on disk (Parquet chunks plus sweep.csv) and expected run time on a 2-core CPU
+    (substeps counted: each is a step of the integrator)."""
     rows, cells = sweep.n_rows, sweep.n_rows * len(sweep.columns)
-    return {"rows": rows, "bytes": cells * (8 + CSV_BYTES_PER_CELL),
-            "hours": rows * sweep.base.steps * sweep.passes / 2 / PLANNING_RATE / 3600}
+    files = -(-rows // sweep.chunk)
+    return {"rows": rows, "bytes": cells * (8 + CSV_BYTES_PER_CELL) + files * CHUNK_FILE_BYTES,
+            "hours": rows * sweep.base.steps * sweep.base.substeps * sweep.passes / 2 / PLANNING_RATE / 3600}
 
 
 def check_size(sweep: Sweep, out, allow_large: bool = False) -> dict:
@@ -241,6 +249,8 @@ def check_size(sweep: Sweep, out, allow_large: bool = False) -> dict:
     while not where.exists():
         where = where.parent
     free = shutil.disk_usage(where).free
+    if where == Path(out).resolve():  # a resumed sweep's own files are part of what it needs
+        free += sum(f.stat().st_size for f in where.rglob("*") if f.is_file())
     said = f"{est['rows']:,} rows, about {est['bytes'] / 1e9:.3g} GB on disk and {est['hours']:.3g} h on a 2-core CPU"
     if est["bytes"] > free:
         raise ConfigError(f"the sweep needs {said}, but {where} has {free / 1e9:.3g} GB free")

@@ -45,19 +45,22 @@ def _to_host(tree) -> dict[str, np.ndarray]:
     return {k: np.asarray(v) for k, v in tree.items()}
 
 
-def run_chunks(sweep: Sweep, start: int = 0, on_chunk=None, progress: bool = True, device_mesh=None) -> dict:
-    """Evaluate rows start..n_rows-1 chunk by chunk; call on_chunk(first_row, columns) after each.
+def run_chunks(sweep: Sweep, start: int = 0, on_chunk=None, progress: bool = True, device_mesh=None,
+               stop: int | None = None) -> dict:
+    """Evaluate rows start..stop-1 (by default to the last row) chunk by chunk; call
+    on_chunk(first_row, columns) after each.
 
     Chunk k+1 is dispatched before chunk k is fetched and handed on, so the devices never wait for
     the host. Rows that diverged (stable = 0) keep their parameters and flags, with NaN metrics:
     they never stop the sweep, and rows are independent lanes, so they never touch other rows.
     Returns the rows evaluated, how many diverged, the compile time and the run time [s].
     """
-    if start >= sweep.n_rows:
+    stop = sweep.n_rows if stop is None else min(stop, sweep.n_rows)
+    if start >= stop:
         return {"rows": 0, "unstable_rows": 0, "invalid_rows": 0, "compile_s": 0.0, "run_s": 0.0, "chunk": 0}
     device_mesh = device_mesh or mesh()
     n_dev = device_mesh.size
-    chunk = -(-min(sweep.chunk, sweep.n_rows - start) // n_dev) * n_dev  # whole rows per device
+    chunk = -(-min(sweep.chunk, stop - start) // n_dev) * n_dev  # whole rows per device
     sharding = NamedSharding(device_mesh, PartitionSpec(MESH_AXIS))
     t0 = time.perf_counter()
     shape = jax.ShapeDtypeStruct((chunk, len(sweep.axes)), jnp.result_type(float), sharding=sharding)
@@ -93,8 +96,8 @@ def run_chunks(sweep: Sweep, start: int = 0, on_chunk=None, progress: bool = Tru
         bar.update(hi - lo)
 
     in_flight = None
-    for lo in range(start, sweep.n_rows, chunk):
-        values = sweep.parameters(lo, min(lo + chunk, sweep.n_rows))
+    for lo in range(start, stop, chunk):
+        values = sweep.parameters(lo, min(lo + chunk, stop))
         padded = np.concatenate([values, np.repeat(values[-1:], chunk - len(values), axis=0)])
         result = evaluate(_on_mesh(padded, sharding))  # asynchronous
         if in_flight is not None:

@@ -43,23 +43,43 @@ def run(cfg: dict | str | Path, out, resume: bool = False, chunk: int | None = N
             raise ConfigError(f"--chunk={chunk!r} must be a positive number of rows")
         sweep = dataclasses.replace(sweep, chunk=chunk)
     check_size(sweep, out, allow_large)
-    folder = runs.RunFolder(out, "sweep", runs.digest(cfg))
+    # figures are drawn from the stored rows: changing them on --resume redraws, it recomputes nothing
+    folder = runs.RunFolder(out, "sweep", runs.digest({k: v for k, v in cfg.items() if k != "figure"}))
     if jax.process_index() != 0:  # several processes: only process 0 writes
         return _run(sweep, cfg, folder, resume, progress)
     with folder.owned():
         return _run(sweep, cfg, folder, resume, progress)
 
 
+def _repair(sweep: Sweep, store: RowStore, progress: bool) -> None:
+    """Recompute the rows of every damaged chunk (store.damaged) in place of reading them as data."""
+    bad = store.damaged()
+    if bad and jax.process_count() > 1:
+        raise InputError(f"{bad[0][2]} is damaged: resume in a single process to recompute its rows")
+    for lo, hi, path in bad:
+        print(f"{path} is damaged (unreadable, or its values do not match their checksum): recomputing rows {lo}..{hi - 1}")
+        path.unlink()
+        run_chunks(sweep, lo, lambda first, columns: store.put(first, columns, csv=False), progress, stop=hi)
+    store.wait()
+
+
 def _run(sweep: Sweep, cfg: dict, folder: runs.RunFolder, resume: bool, progress: bool) -> SweepResult:
     store = RowStore(folder.path, sweep.columns)
     writer = jax.process_index() == 0
     start, unstable_before, invalid_before = 0, 0, 0
-    found = None
+    saved = {}
     if store.exists() and resume and (folder / SUMMARY).exists():
-        found = folder.read_json(SUMMARY, ("config_digest",))["config_digest"]
+        saved = folder.read_json(SUMMARY, ("config_digest", "devices"))
     elif store.exists() and resume and any(store.chunks.glob("rows_*.parquet")):
         raise InputError(f"{folder.path} has sweep rows but no {SUMMARY}, so its config is unknown: choose another --out")
-    if folder.start(resume, store.exists(), found, folder / SUMMARY):
+    devices = [str(d) for d in jax.devices()]
+    if folder.start(resume, store.exists(), saved.get("config_digest"), folder / SUMMARY):
+        if len(saved["devices"]) != len(devices):
+            raise InputError(f"{folder.path} was started on {len(saved['devices'])} device(s) ({', '.join(map(str, saved['devices']))}), "
+                             f"this process has {len(devices)}: rows computed on another number of devices differ in "
+                             "rounding, so resume with the same devices (on CPU: XLA_FLAGS=--xla_force_host_platform_device_count="
+                             f"{len(saved['devices'])}) or start again in another --out")
+        _repair(sweep, store, progress)
         start = store.complete_rows()
         flags = store.read(["stable", "valid"])
         unstable_before, invalid_before = int(np.sum(flags["stable"] == 0)), int(np.sum(flags["valid"] == 0))
@@ -73,7 +93,7 @@ def _run(sweep: Sweep, cfg: dict, folder: runs.RunFolder, resume: bool, progress
 
     meta = {"config": cfg, "config_digest": folder.digest, "scenario": sweep.base.name, "rows": sweep.n_rows,
             "columns": sweep.columns, "dtype": sweep.dtype, "passes": sweep.passes, "steps": sweep.base.steps,
-            "devices": [str(d) for d in jax.devices()], "versions": runs.versions()}
+            "devices": devices, "versions": runs.versions()}
     if writer:
         folder.write_json(SUMMARY, {**meta, "complete": start >= sweep.n_rows})
     t0 = time.perf_counter()

@@ -20,7 +20,7 @@ from diffforce.simulation.parameters import knot_names
 from diffforce.simulation.validation import check_plants
 from diffforce.studies import runs
 from diffforce.studies.config import reader, schema
-from diffforce.studies.tuning import optimize
+from diffforce.studies.tuning import margins, optimize
 from diffforce.studies.tuning.task import Task, task_from_config
 
 DEFAULT_BOUNDS = {True: [1e-6, 1e9], False: [-1e6, 1e6]}  # log-scaled gains, coefficients
@@ -67,6 +67,10 @@ def settings_from_config(c: schema.TuneConfig, task: Task) -> dict:
         if not ((g in knots or 0 < b[0]) and b[0] < b[1] and all(np.isfinite(b))):
             rule = "lo < hi" if g in knots else "0 < lo < hi (gains are positive)"
             raise ConfigError(f"[tune.bounds]: key {g!r} = {b!r} must be [lo, hi] of finite numbers with {rule}")
+        start = float(task.initial[gains.index(g)])
+        if not b[0] <= start <= b[1]:
+            raise ConfigError(f"[tune.initial]: {g} = {start:g} is outside [tune.bounds] {g} = {list(b)!r}: "
+                              "start inside the bounds")
     return settings
 
 
@@ -137,8 +141,10 @@ class TuneResult:
 
     task: the Task tuned; initial and final (the best accepted evaluation): `Point`s; stopped: why
     it stopped; counts: every evaluation by kind, and the rollouts; history: every evaluation (loss,
-    parameters, accepted or a line-search trial); compile_s and wall_s apart; warnings: what
-    `simulate` would refuse about the tuned parameters on some plant."""
+    parameters, accepted or a line-search trial); compile_s and wall_s apart; stability: the tuned
+    controller's margin on each plant and the interval of each varied parameter over which it stays
+    stable (margins.report); warnings: what `simulate` would refuse about the tuned parameters on
+    some plant, and where they are close to losing stability."""
 
     task: Task
     initial: Point
@@ -151,6 +157,7 @@ class TuneResult:
     compile_s: float
     wall_s: float
     versions: dict
+    stability: dict
     warnings: list
 
     @property
@@ -183,6 +190,7 @@ class TuneResult:
             "compile_s": self.compile_s,
             "wall_s": self.wall_s,
             "versions": self.versions,
+            "stability": self.stability,
             "warnings": self.warnings,
         }
 
@@ -260,6 +268,9 @@ def _tune(task: Task, settings: dict, digest: str, folder: runs.RunFolder | None
                                            "history": history, "wall": time.perf_counter() - t_start})
     bar.close()
 
+    wall_s = time.perf_counter() - t_start  # the tuning itself; the report below is apart
+    best_values = np.asarray(best["gains"])
+    report = margins.report(task, best_values)
     result = TuneResult(
         task=task,
         initial=Point(dict(zip(task.gains, task.initial.tolist())), history[0]["loss"], 1),
@@ -269,8 +280,9 @@ def _tune(task: Task, settings: dict, digest: str, folder: runs.RunFolder | None
                   | ({"learning_rate": settings["learning_rate"], "schedule": settings["schedule"]}
                      if settings["optimizer"] != "lbfgs" else {}),
         gradient=f"{mode} mode of the loss in log-gains",
-        counts=counts, history=history, compile_s=compile_s, wall_s=time.perf_counter() - t_start,
-        versions=runs.versions(), warnings=_final_checks(task, np.asarray(best["gains"])))
+        counts=counts, history=history, compile_s=compile_s, wall_s=wall_s,
+        versions=runs.versions(), stability=report,
+        warnings=_final_checks(task, best_values) + margins.warnings_of(report))
     if folder is not None:
         folder.write_json(RESULT, result.to_json())
     return result

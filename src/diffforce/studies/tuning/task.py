@@ -18,6 +18,9 @@ from diffforce.simulation.validation import check_plants
 from diffforce.studies.config import reader, schema
 
 
+MAX_PLANTS = 4096  # plants a tuning [batch] may hold
+
+
 @dataclass(frozen=True)
 class Task:
     """A tuning task: a batch of plants, a loss, and the gains to tune."""
@@ -89,6 +92,10 @@ def task_from_config(cfg: dict) -> tuple[Task, schema.TuneConfig]:
     batch = {k: reader.values_of(v, f"[batch] {k}") for k, v in c.batch.items()}
     if len({len(v) for v in batch.values()}) > 1:
         raise ConfigError("[batch]: all lists must have the same length (plants are zipped, not crossed)")
+    plants = len(next(iter(batch.values()))) if batch else 1
+    if plants > MAX_PLANTS:
+        raise ConfigError(f"[batch]: {plants:,} plants; at most {MAX_PLANTS:,} (every evaluation rolls out each one, "
+                          "and a reverse-mode gradient keeps each one's carry per step)")
 
     tune = c.tune
     gains = _expand(tune.gains, base)
