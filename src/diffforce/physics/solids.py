@@ -1,0 +1,103 @@
+"""Surfaces in 3-D and the contact at a spatial arm's tool tip (docs/spec.md §12.2).
+
+A surface is the boundary of a material the tool presses into: a half-space (a table, a wall, any
+plane by a point and its outward unit normal), a solid sphere or a solid cylinder. `depth(x)` is how
+far a point is inside the material (positive inside), `normal(x)` the outward unit normal there.
+The contact force is the planar code's spring (physics/contact.py) along the normal: one-sided,
+damping only in contact and never pulling, with an optional Coulomb friction μ f_n against the
+tangential slip, smoothed over the contact's slip speed. The arm feels the force at its tool tip
+through the transpose of the tool point's Jacobian.
+"""
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from diffforce.physics.contact import Contact
+
+
+class HalfSpace(NamedTuple):
+    """The material below a plane: `point` on it [m] and the unit `normal` pointing out of it."""
+
+    point: Array
+    normal: Array
+
+    def depth(self, x) -> Array:
+        return self.normal @ (self.point - x)
+
+    def outward(self, x) -> Array:
+        return self.normal
+
+
+class Sphere(NamedTuple):
+    """A solid ball of `radius` [m] about `center`."""
+
+    center: Array
+    radius: Array
+
+    def depth(self, x) -> Array:
+        return self.radius - jnp.linalg.norm(x - self.center)
+
+    def outward(self, x) -> Array:
+        d = x - self.center
+        return d / jnp.linalg.norm(d)
+
+
+class Cylinder(NamedTuple):
+    """A solid cylinder of `radius` [m] about the infinite line through `point` along unit `axis`."""
+
+    point: Array
+    axis: Array
+    radius: Array
+
+    def _radial(self, x):
+        d = x - self.point
+        return d - (d @ self.axis) * self.axis
+
+    def depth(self, x) -> Array:
+        return self.radius - jnp.linalg.norm(self._radial(x))
+
+    def outward(self, x) -> Array:
+        r = self._radial(x)
+        return r / jnp.linalg.norm(r)
+
+
+Solid = HalfSpace | Sphere | Cylinder
+
+
+def table(height=0.0) -> HalfSpace:
+    """A horizontal table top at z = height [m], the material below it."""
+    return HalfSpace(jnp.array([0.0, 0.0, 1.0]) * jnp.asarray(height, float), jnp.array([0.0, 0.0, 1.0]))
+
+
+def plane(point, normal) -> HalfSpace:
+    """Any plane by a point on it and its outward normal (normalised here)."""
+    n = jnp.asarray(normal, float)
+    return HalfSpace(jnp.asarray(point, float), n / jnp.linalg.norm(n))
+
+
+class TipContact(NamedTuple):
+    """The contact at the tool tip: the force on the arm (3,) [N, world], the normal force f_n [N],
+    the penetration d [m] and the tangential slip velocity (3,) [m/s]."""
+
+    force: Array
+    normal_force: Array
+    depth: Array
+    slip: Array
+
+
+def tip_contact(solid: Solid, env: Contact, x, dx, tip_radius=0.0) -> TipContact:
+    """The contact of a spherical tip of `tip_radius` centred at x (velocity dx) with the solid."""
+    d, d_dot = jax.jvp(solid.depth, (x,), (dx,))
+    d = d + tip_radius
+    push = env.k_e * d if env.damping is None else env.k_e * d + env.damping * d_dot
+    # where-selects keep the gradient finite and exact on both sides of contact onset (contact.py)
+    f_n = jnp.where(d > 0, jnp.maximum(push, 0.0), 0.0)
+    n = solid.outward(x)
+    slip = dx - (n @ dx) * n
+    force = f_n * n
+    if env.friction is not None:
+        speed = jnp.sqrt(slip @ slip + env.slip_speed**2)  # |slip|, smoothed below slip_speed
+        force = force - env.friction * f_n * slip / speed
+    return TipContact(force, f_n, d, slip)

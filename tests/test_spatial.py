@@ -1,0 +1,300 @@
+"""Spatial arms from URDF (docs/spec.md §12) against Pinocchio (its own URDF parser and algorithms),
+closed-form properties (symmetric positive definite M, Ṁ - 2C skew, energy conserved at RK4's
+order), the planar arms written as URDF, finite differences, and the loader's errors."""
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import diffforce as df
+from diffforce.errors import InputError
+from diffforce.physics import arms, spatial, urdf
+from diffforce.physics.vec import Vec2
+
+pin = pytest.importorskip("pinocchio")
+
+ROBOTS = {  # example-robot-data file, end link
+    "panda": ("panda_description/urdf/panda.urdf", "panda_link8"),  # the flange; the hand hangs from it
+    "ur5": ("ur_description/urdf/ur5_robot.urdf", "tool0"),
+    "kinova": ("kinova_description/robots/kinova.urdf", "j2s6s200_end_effector"),
+}
+
+
+def pinocchio_model(name):
+    """Pinocchio's model of the same URDF, with the joints off the arm (fingers) locked at zero."""
+    path, end = ROBOTS[name]
+    path = urdf.robot_description(path)
+    model = pin.buildModelFromUrdf(str(path))
+    arm = urdf.load(path, end_link=end)
+    lock = [model.getJointId(j) for j in model.names[1:] if j not in arm.names]
+    if lock:
+        model = pin.buildReducedModel(model, lock, pin.neutral(model))
+    assert tuple(model.names[1:]) == arm.names
+    return model, model.getFrameId(end), arm
+
+
+def pin_q(model, theta):
+    """Pinocchio's configuration for joint angles theta: continuous joints as (cos, sin)."""
+    return np.concatenate([[t] if model.joints[i + 1].nq == 1 else [math.cos(t), math.sin(t)] for i, t in enumerate(theta)])
+
+
+def compare(model, frame, arm, theta, v, a, tau):
+    """Each quantity of ours against Pinocchio's: their largest difference relative to Pinocchio's size."""
+    data = model.createData()
+    q = pin_q(model, theta)
+    M = pin.crba(model, data, q)
+    ref = {"M": np.triu(M) + np.triu(M, 1).T, "nle": pin.nonLinearEffects(model, data, q, v),
+           "gravity": pin.computeGeneralizedGravity(model, data, q), "rnea": pin.rnea(model, data, q, v, a),
+           "aba": pin.aba(model, data, q, v, tau)}
+    pin.forwardKinematics(model, data, q, v, 0 * v)
+    pin.updateFramePlacements(model, data)
+    acc = pin.getFrameClassicalAcceleration(model, data, frame, pin.LOCAL_WORLD_ALIGNED)
+    ref |= {"position": data.oMf[frame].translation, "rotation": data.oMf[frame].rotation,
+            "jacobian": pin.computeFrameJacobian(model, data, q, frame, pin.LOCAL_WORLD_ALIGNED),
+            "jdot_qdot": np.concatenate([acc.linear, acc.angular])}
+    th, dq, ddq = jnp.asarray(theta), jnp.asarray(v), jnp.asarray(a)
+    rotation, position = spatial.tool_pose(arm, th)
+    ours = {"M": spatial.mass_matrix(arm, th), "nle": spatial.bias(arm, th, dq), "gravity": spatial.gravity(arm, th),
+            "rnea": spatial.rnea(arm, th, dq, ddq), "aba": spatial.forward_dynamics(arm, th, dq, jnp.asarray(tau)),
+            "position": position, "rotation": rotation, "jacobian": spatial.tool_jacobian(arm, th),
+            "jdot_qdot": spatial.tool_jdot_qdot(arm, th, dq)}
+    return {k: float(np.max(np.abs(np.asarray(ours[k]) - ref[k])) / np.max(np.abs(ref[k]))) for k in ref}
+
+
+def random_states(arm, n=20, seed=0):
+    rng = np.random.default_rng(seed)
+    lo = np.where(np.isfinite(arm.lower), arm.lower, -math.pi)
+    hi = np.where(np.isfinite(arm.upper), arm.upper, math.pi)
+    for _ in range(n):
+        yield (rng.uniform(lo, hi), rng.normal(size=arm.dof), rng.normal(size=arm.dof), 10 * rng.normal(size=arm.dof))
+
+
+@pytest.mark.parametrize("robot", list(ROBOTS))
+def test_dynamics_and_kinematics_match_pinocchio(robot):
+    model, frame, arm = pinocchio_model(robot)
+    arm = arm.replace(damping=0 * arm.damping, friction=0 * arm.friction)  # Pinocchio's ABA has no joint friction
+    worst = {}
+    for state in random_states(arm):
+        for k, err in compare(model, frame, arm, *state).items():
+            worst[k] = max(worst.get(k, 0.0), err)
+    assert max(worst.values()) < 1e-10, worst
+
+
+@pytest.mark.parametrize("change", ["mass", "length"])
+def test_a_one_percent_error_in_a_mass_or_a_length_fails_the_comparison(change):
+    model, frame, arm = pinocchio_model("panda")
+    arm = arm.replace(damping=0 * arm.damping, friction=0 * arm.friction)
+    if change == "mass":
+        wrong = arm.replace(mass=arm.mass.at[3].multiply(1.01))
+    else:
+        wrong = arm.replace(placement_translation=arm.placement_translation.at[4].multiply(1.01))
+    state = next(random_states(arm))
+    assert max(compare(model, frame, arm, *state).values()) < 1e-10
+    assert max(compare(model, frame, wrong, *state).values()) > 1e-4
+
+
+@pytest.fixture(scope="module")
+def panda():
+    return urdf.load(urdf.robot_description(ROBOTS["panda"][0]), end_link="panda_link8", armature=0.1)
+
+
+def test_mass_matrix_is_symmetric_positive_definite_and_mdot_minus_2c_is_skew(panda):
+    """C from the Christoffel symbols of M (autodiff of the CRBA): its product with q̇ is RNEA's
+    Coriolis and centrifugal term, and Ṁ - 2C is skew."""
+    dM = jax.jacfwd(spatial.mass_matrix, argnums=1)
+    for theta, v, _, _ in random_states(panda, 5, seed=1):
+        q, dq = jnp.asarray(theta), jnp.asarray(v)
+        M = np.asarray(spatial.mass_matrix(panda, q))
+        np.testing.assert_allclose(M, M.T, atol=1e-15)
+        assert np.linalg.eigvalsh(M).min() > 0.05  # the armature alone gives 0.1
+        D = np.asarray(dM(panda, q))  # D[i, j, k] = ∂M_ij/∂q_k
+        C = 0.5 * np.einsum("ijk,k->ij", D + D.transpose(0, 2, 1) - D.transpose(2, 1, 0), v)
+        coriolis = np.asarray(spatial.bias(panda, q, dq) - spatial.gravity(panda, q))
+        np.testing.assert_allclose(C @ v, coriolis, rtol=1e-10, atol=1e-12)
+        Mdot = np.einsum("ijk,k->ij", D, v)
+        S = Mdot - 2 * C
+        np.testing.assert_allclose(S, -S.T, atol=1e-12)
+
+
+def test_gravity_is_the_gradient_of_the_potential_energy(panda):
+    for theta, *_ in random_states(panda, 3, seed=2):
+        q = jnp.asarray(theta)
+        np.testing.assert_allclose(spatial.gravity(panda, q), jax.grad(spatial.potential_energy, argnums=1)(panda, q),
+                                   rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_energy_is_conserved_to_the_order_of_rk4(panda):
+    """100 RK4 steps of the free, frictionless arm at three step sizes (one compiled program, the
+    step size traced): the energy error is n·O(h⁵), so it falls with h at slope 5 or more when n is
+    fixed (more before the asymptotic range); wrong dynamics would not conserve energy at all and
+    fall at slope 1."""
+    free = panda.replace(damping=0 * panda.damping, friction=0 * panda.friction)
+    n = free.dof
+
+    def field(x):
+        return jnp.concatenate([x[n:], spatial.forward_dynamics(free, x[:n], x[n:], jnp.zeros(n))])
+
+    def energy(x):
+        return spatial.kinetic_energy(free, x[:n], x[n:]) + spatial.potential_energy(free, x[:n])
+
+    @jax.jit
+    def energy_error(h):
+        def step(x, _):
+            k1 = field(x)
+            k2 = field(x + h / 2 * k1)
+            k3 = field(x + h / 2 * k2)
+            k4 = field(x + h * k3)
+            return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), None
+        x0 = jnp.asarray([0.3, -0.5, 0.2, -1.8, 0.1, 1.2, 0.4, 1.0, -0.5, 0.8, 0.3, -1.2, 0.6, 1.5])
+        return jnp.abs(energy(jax.lax.scan(step, x0, length=100)[0]) - energy(x0))
+
+    h = np.array([4e-3, 2e-3, 1e-3])
+    errors = np.array([float(energy_error(x)) for x in h])
+    slopes = np.diff(np.log(errors)) / np.diff(np.log(h))
+    assert np.all(slopes > 4.5) and errors[-1] < 1e-12 * 10.0, (errors, slopes)
+
+
+# ---------------------------------------------------------------------------------------------
+# The planar arms written as URDF
+
+def planar_revolute_urdf(masses=(1.0, 1.0), lengths=(1.0, 1.0)) -> str:
+    """The revolute two-link arm of docs/spec.md §10: joints about z, point masses at the link ends."""
+    links, joints = ['<link name="base"/>'], []
+    parent = "base"
+    for i, (m, a) in enumerate(zip(masses, lengths)):
+        origin = "0 0 0" if i == 0 else f"{lengths[i - 1]} 0 0"
+        links.append(f'<link name="l{i}"><inertial><origin xyz="{a} 0 0"/><mass value="{m}"/>'
+                     '<inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link>')
+        joints.append(f'<joint name="j{i}" type="revolute"><parent link="{parent}"/><child link="l{i}"/>'
+                      f'<origin xyz="{origin}"/><axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="100" velocity="10"/></joint>')
+        parent = f"l{i}"
+    links.append('<link name="tip"/>')
+    joints.append(f'<joint name="tip_joint" type="fixed"><parent link="{parent}"/><child link="tip"/><origin xyz="{lengths[-1]} 0 0"/></joint>')
+    return f'<robot name="planar">{"".join(links)}{"".join(joints)}</robot>'
+
+
+def cartesian_urdf(m1=1.0, m2=1.0) -> str:
+    """The seed's Cartesian arm: a slide along y carrying m2 and a slide along x carrying m1."""
+    return ('<robot name="cartesian"><link name="base"/>'
+            f'<link name="slide_y"><inertial><mass value="{m2}"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link>'
+            f'<link name="slide_x"><inertial><mass value="{m1}"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link>'
+            '<joint name="q2" type="prismatic"><parent link="base"/><child link="slide_y"/><axis xyz="0 1 0"/></joint>'
+            '<joint name="q1" type="prismatic"><parent link="slide_y"/><child link="slide_x"/><axis xyz="1 0 0"/></joint></robot>')
+
+
+def test_the_planar_arms_written_as_urdf_have_the_built_in_arms_dynamics():
+    rng = np.random.default_rng(3)
+    revolute = urdf.load(planar_revolute_urdf((1.3, 0.7), (1.1, 0.8)), gravity=(0.0, -9.81, 0.0))
+    planar = arms.revolute_arm((1.3, 0.7), (1.1, 0.8))
+    cartesian = urdf.load(cartesian_urdf(1.5, 0.5), gravity=(0.0, -9.81, 0.0))
+    seed = arms.arm(1.5, 0.5)
+    for _ in range(10):
+        q, dq = rng.uniform(-2, 2, 2), rng.normal(size=2)
+        Q, dQ = Vec2(*map(jnp.asarray, q)), Vec2(*map(jnp.asarray, dq))
+        np.testing.assert_allclose(spatial.mass_matrix(revolute, jnp.asarray(q)), np.array(arms.mass_matrix(planar, Q)), atol=1e-12)
+        np.testing.assert_allclose(spatial.bias(revolute, jnp.asarray(q), jnp.asarray(dq)),
+                                   np.array(arms.coriolis(planar, Q, dQ)) + np.array(arms.gravity(planar, Q)), atol=1e-12)
+        np.testing.assert_allclose(spatial.tool_pose(revolute, jnp.asarray(q))[1][:2], np.array(planar.tip(Q)), atol=1e-12)
+        swap = [1, 0]  # the chain moves q2 (the y slide) first
+        np.testing.assert_allclose(np.asarray(spatial.mass_matrix(cartesian, jnp.asarray(q[swap])))[np.ix_(swap, swap)],
+                                   np.array(arms.mass_matrix(seed, Q)), atol=1e-12)
+        np.testing.assert_allclose(np.asarray(spatial.gravity(cartesian, jnp.asarray(q[swap])))[swap], np.array(arms.gravity(seed, Q)), atol=1e-12)
+
+
+# ---------------------------------------------------------------------------------------------
+# Derivatives and the loader's errors
+
+@pytest.mark.slow
+def test_gradients_with_respect_to_a_link_mass_and_the_tool_length_match_central_differences(panda):
+    """A tracking loss of a short free fall under joint PD plus the model's gravity compensation."""
+    q0 = jnp.asarray([0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8])
+
+    def loss(mass4, tool_z):
+        arm = panda.replace(mass=panda.mass.at[4].set(mass4), tool_translation=panda.tool_translation.at[2].set(tool_z))
+
+        def step(x, _):
+            q, dq = x
+            tau = 50.0 * (q0 - q) - 5.0 * dq + spatial.gravity(panda, q)  # the model's gravity, not the plant's
+            return (q + 1e-3 * dq, dq + 1e-3 * spatial.forward_dynamics(arm, q, dq, tau)), None
+        q, _ = jax.lax.scan(step, (q0, jnp.zeros(7)), length=100)[0]
+        return jnp.sum(spatial.tool_pose(arm, q)[1] ** 2)
+
+    base = (float(panda.mass[4]), float(panda.tool_translation[2]))
+    grad = jax.jit(jax.grad(loss, argnums=(0, 1)))(*base)
+    loss = jax.jit(loss)
+    for i, h in ((0, 1e-4), (1, 1e-6)):
+        up, down = list(base), list(base)
+        up[i] += h
+        down[i] -= h
+        fd = (loss(*up) - loss(*down)) / (2 * h)
+        assert abs(float(grad[i])) > 1e-8
+        np.testing.assert_allclose(float(grad[i]), float(fd), rtol=1e-5)
+
+
+@pytest.mark.parametrize("text,message", [
+    ('<robot name="r"><link name="a"/><link name="b"/><joint name="f" type="floating"><parent link="a"/><child link="b"/></joint></robot>',
+     "joint 'f' is of type 'floating'"),
+    ('<robot name="r"><link name="a"/><link name="b"/><joint name="j" type="revolute"><parent link="a"/><child link="b"/>'
+     '<axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="1" velocity="1"/></joint></robot>',
+     "link 'b', moved by joint 'j', has no inertial"),
+    ('<robot name="r"><link name="a"/><link name="b"/><link name="c"/></robot>', "has 3 root links"),
+    ('<robot name="r"><link name="a">', "cannot read the URDF"),
+])
+def test_unsupported_urdf_content_is_named(text, message):
+    with pytest.raises(InputError, match=message):
+        urdf.load(text)
+
+
+def test_a_branching_urdf_needs_its_end_link_and_a_mimic_on_the_arm_is_refused():
+    path = urdf.robot_description(ROBOTS["panda"][0])
+    with pytest.raises(InputError, match="branches .* name the end link"):
+        urdf.load(path)
+    with pytest.raises(InputError, match="joint 'panda_finger_joint2' mimics 'panda_finger_joint1'"):
+        urdf.load(path, end_link="panda_rightfinger")
+    with pytest.raises(InputError, match="does not exist"):
+        urdf.load("/nonexistent/robot.urdf")
+    arm = urdf.load(path, end_link="panda_link8")
+    assert arm.dof == 7 and arm.names[0] == "panda_joint1" and float(arm.effort_limit[0]) == 87.0
+    tcp = urdf.load(path, end_link="panda_hand_tcp")  # the hand's mass stays with either end link
+    np.testing.assert_allclose(float(jnp.sum(tcp.mass)), float(jnp.sum(arm.mass)), rtol=1e-12)
+
+
+# ---------------------------------------------------------------------------------------------
+# Contact in 3-D
+
+def test_tip_contact_against_closed_forms():
+    from diffforce.physics import solids
+    env = df.environment(2e4, damping=50.0, friction=0.5, slip_speed=1e-4)
+    table = solids.table(0.2)
+    x, dx = jnp.array([0.4, 0.1, 0.197]), jnp.array([0.3, -0.4, -0.01])  # 3 mm in, sliding at 0.5 m/s, sinking
+    c = solids.tip_contact(table, env, x, dx)
+    f_n = 2e4 * 0.003 + 50.0 * 0.01
+    np.testing.assert_allclose(c.normal_force, f_n, rtol=1e-12)
+    np.testing.assert_allclose(c.force, [-0.5 * f_n * 0.6, 0.5 * f_n * 0.8, f_n], rtol=1e-6)  # friction against the slip
+    assert float(solids.tip_contact(table, env, x + jnp.array([0, 0, 0.01]), dx).normal_force) == 0.0  # above: none
+    pulling = solids.tip_contact(table, env, x, jnp.array([0.0, 0.0, 2.0]))  # leaving fast: damping may not pull
+    assert float(pulling.normal_force) == 0.0
+    ball = solids.Sphere(jnp.zeros(3), jnp.asarray(0.5))
+    c = solids.tip_contact(ball, df.environment(1000.0), jnp.array([0.0, 0.3, 0.4 - 0.01]), jnp.zeros(3), tip_radius=0.02)
+    np.testing.assert_allclose(c.depth, 0.5 - np.hypot(0.3, 0.39) + 0.02, rtol=1e-12)
+    np.testing.assert_allclose(c.force / c.normal_force, np.array([0.0, 0.3, 0.39]) / np.hypot(0.3, 0.39), rtol=1e-12)
+    rod = solids.Cylinder(jnp.zeros(3), jnp.array([0.0, 0.0, 1.0]), jnp.asarray(0.1))
+    np.testing.assert_allclose(solids.tip_contact(rod, df.environment(1000.0), jnp.array([0.095, 0.0, 3.0]), jnp.zeros(3)).force,
+                               [5.0, 0.0, 0.0], rtol=1e-10)
+
+
+def test_the_joints_feel_the_tip_force_as_the_gradient_of_the_springs_energy(panda):
+    """Jᵀ f at the joints equals -∂/∂q of ½ k_e d(q)², d the tool tip's depth in the table."""
+    from diffforce.physics import solids
+    env, table = df.environment(2e4), solids.table(0.3)
+    tip = lambda q: spatial.tool_pose(panda, q)[1]
+    for theta, *_ in random_states(panda, 4, seed=5):
+        q = jnp.asarray(theta)
+        table = solids.table(float(tip(q)[2]) + 0.004)  # the tip 4 mm into the table
+        f = solids.tip_contact(table, env, tip(q), jnp.zeros(3)).force
+        tau = spatial.tool_jacobian(panda, q)[:3].T @ f
+        energy = lambda q: 0.5 * 2e4 * table.depth(tip(q)) ** 2
+        np.testing.assert_allclose(tau, -jax.grad(energy)(q), rtol=1e-10, atol=1e-12)
