@@ -1,0 +1,139 @@
+"""One Panda rollout under joint PD plus gravity compensation (docs/spec.md §12), 1 ms RK4, against
+the alternatives a user would pick, in one run on this machine:
+
+- diffforce.spatial: RK4 in `lax.scan`, the controller's gravity and the forward dynamics (CRBA,
+  RNEA, Cholesky) in every stage, compiled once;
+- MuJoCo's C simulator (its RK4) with the same controller in a Python loop, once per step;
+- Pinocchio's ABA with RK4 in NumPy, the controller in every stage.
+
+All three start from the same state and must end at the same joint positions (to 1e-8 rad); the
+controller holds its torque over each step on MuJoCo's side, so there the hold differs (O(dt)).
+The user's work is counted: steps of the rollout.
+
+Run: python benchmarks/bench_spatial.py   (writes benchmarks/results/spatial.json)
+"""
+import json
+import re
+import time
+from pathlib import Path
+
+import diffforce  # noqa: F401  (first: it configures XLA before JAX starts its backend)
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+jax.config.update("jax_enable_x64", True)
+from diffforce.physics import spatial, urdf  # noqa: E402
+from report import print_table  # noqa: E402
+
+STEPS, DT, REPEATS = 2000, 1e-3, 5
+KP, KD = 100.0, 20.0
+READY = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
+START = READY + np.array([0.2, -0.1, 0.15, 0.2, -0.1, 0.1, 0.2])
+PATH = urdf.robot_description("panda_description/urdf/panda.urdf")
+
+
+def best(fn):
+    fn()
+    times = []
+    for _ in range(REPEATS):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return min(times), out
+
+
+def diffforce_rollout():
+    arm = urdf.load(PATH, end_link="panda_link8", armature=0.1)
+    arm = arm.replace(damping=0 * arm.damping, friction=0 * arm.friction)
+    target = jnp.asarray(READY)
+
+    def field(q, dq):
+        tau = KP * (target - q) - KD * dq + spatial.gravity(arm, q)
+        return dq, spatial.forward_dynamics(arm, q, dq, tau)
+
+    def step(x, _):
+        q, dq = x
+        k1 = field(q, dq)
+        k2 = field(q + DT / 2 * k1[0], dq + DT / 2 * k1[1])
+        k3 = field(q + DT / 2 * k2[0], dq + DT / 2 * k2[1])
+        k4 = field(q + DT * k3[0], dq + DT * k3[1])
+        return (q + DT / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0]), dq + DT / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])), None
+
+    run = jax.jit(lambda q0: jax.lax.scan(step, (q0, jnp.zeros(7)), length=STEPS)[0][0])
+    t0 = time.perf_counter()
+    compiled = run.lower(jnp.asarray(START)).compile()
+    compile_s = time.perf_counter() - t0
+    seconds, q = best(lambda: np.asarray(compiled(jnp.asarray(START))))
+    return seconds, compile_s, q
+
+
+def mujoco_rollout():
+    import mujoco
+    text = re.sub(r"<(visual|collision)>.*?</\1>", "", PATH.read_text(), flags=re.S)
+    model = mujoco.MjModel.from_xml_string(text)
+    model.opt.timestep, model.opt.integrator = DT, mujoco.mjtIntegrator.mjINT_RK4
+    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+    model.dof_armature[:7] = 0.1
+    model.dof_damping[:] = 0.0
+    data = mujoco.MjData(model)
+    n = model.nv  # the fingers are joints of MuJoCo's model too: held at zero by a stiff PD
+
+    def run():
+        mujoco.mj_resetData(model, data)
+        data.qpos[:7] = START
+        target = np.concatenate([READY, np.zeros(n - 7)])
+        for _ in range(STEPS):
+            mujoco.mj_forward(model, data)
+            gain = np.where(np.arange(n) < 7, KP, 1e3)
+            data.qfrc_applied[:] = gain * (target - data.qpos) - KD * data.qvel + data.qfrc_bias - 0 * data.qvel
+            mujoco.mj_step(model, data)
+        return data.qpos[:7].copy()
+    return best(run)
+
+
+def pinocchio_rollout():
+    import pinocchio as pin
+    model = pin.buildModelFromUrdf(str(PATH))
+    lock = [model.getJointId(j) for j in model.names[1:] if not j.startswith("panda_joint")]
+    model = pin.buildReducedModel(model, lock, pin.neutral(model))
+    model.armature[:] = 0.1
+    data = model.createData()
+
+    def field(q, dq):
+        tau = KP * (READY - q) - KD * dq + pin.computeGeneralizedGravity(model, data, q)
+        return dq, pin.aba(model, data, q, dq, tau)
+
+    def run():
+        q, dq = START.copy(), np.zeros(7)
+        for _ in range(STEPS):
+            k1 = field(q, dq)
+            k2 = field(q + DT / 2 * k1[0], dq + DT / 2 * k1[1])
+            k3 = field(q + DT / 2 * k2[0], dq + DT / 2 * k2[1])
+            k4 = field(q + DT * k3[0], dq + DT * k3[1])
+            q, dq = q + DT / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0]), dq + DT / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+        return q
+    return best(run)
+
+
+def main():
+    ours, compile_s, q_ours = diffforce_rollout()
+    pin_s, q_pin = pinocchio_rollout()
+    mj_s, q_mj = mujoco_rollout()
+    agree = float(np.max(np.abs(q_ours - q_pin)))
+    rows = {"diffforce.spatial (jit, lax.scan RK4)": (ours, compile_s), "MuJoCo C RK4, controller in a Python loop": (mj_s, 0.0),
+            "Pinocchio ABA, RK4 in NumPy": (pin_s, 0.0)}
+    table = [[name, f"{1e6 * s / STEPS:.1f} µs", f"{c:.1f} s", f"{s / ours:.2f}×"] for name, (s, c) in rows.items()]
+    print_table(f"Panda rollout, {STEPS} RK4 steps of 1 ms, joint PD + gravity compensation (best of {REPEATS})",
+                ["rollout", "per step", "compile", "time / diffforce"], table)
+    print(f"final joint positions: diffforce vs Pinocchio {agree:.1e} rad; vs MuJoCo (torque held per step) "
+          f"{float(np.max(np.abs(q_ours - q_mj))):.1e} rad")
+    assert agree < 1e-8
+    out = Path(__file__).parent / "results" / "spatial.json"
+    out.write_text(json.dumps({"steps": STEPS, "dt": DT, "per_step_s": {k: v[0] / STEPS for k, v in rows.items()},
+                               "compile_s": compile_s, "final_difference_pinocchio_rad": agree,
+                               "jax": jax.__version__}, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
