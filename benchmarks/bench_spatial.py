@@ -1,8 +1,8 @@
 """One Panda rollout under joint PD plus gravity compensation (docs/spec.md §12), 1 ms RK4, against
 the alternatives a user would pick, in one run on this machine:
 
-- diffforce.spatial: RK4 in `lax.scan`, the controller's gravity and the forward dynamics (CRBA,
-  RNEA, Cholesky) in every stage, compiled once;
+- diffforce.spatial: `spatial.rk4_step` in `lax.scan`, the controller's gravity and the forward
+  dynamics (CRBA, RNEA, Cholesky) in every stage, compiled once;
 - MuJoCo's C simulator (its RK4) with the same controller in a Python loop, once per step;
 - Pinocchio's ABA with RK4 in NumPy, the controller in every stage.
 
@@ -53,12 +53,7 @@ def diffforce_rollout():
         return dq, spatial.forward_dynamics(arm, q, dq, tau)
 
     def step(x, _):
-        q, dq = x
-        k1 = field(q, dq)
-        k2 = field(q + DT / 2 * k1[0], dq + DT / 2 * k1[1])
-        k3 = field(q + DT / 2 * k2[0], dq + DT / 2 * k2[1])
-        k4 = field(q + DT * k3[0], dq + DT * k3[1])
-        return (q + DT / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0]), dq + DT / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])), None
+        return spatial.rk4_step(field, *x, DT), None
 
     run = jax.jit(lambda q0: jax.lax.scan(step, (q0, jnp.zeros(7)), length=STEPS)[0][0])
     t0 = time.perf_counter()
@@ -121,7 +116,7 @@ def main():
     pin_s, q_pin = pinocchio_rollout()
     mj_s, q_mj = mujoco_rollout()
     agree = float(np.max(np.abs(q_ours - q_pin)))
-    rows = {"diffforce.spatial (jit, lax.scan RK4)": (ours, compile_s), "MuJoCo C RK4, controller in a Python loop": (mj_s, 0.0),
+    rows = {"diffforce.spatial (jit, lax.scan of rk4_step)": (ours, compile_s), "MuJoCo C RK4, controller in a Python loop": (mj_s, 0.0),
             "Pinocchio ABA, RK4 in NumPy": (pin_s, 0.0)}
     table = [[name, f"{1e6 * s / STEPS:.1f} µs", f"{c:.1f} s", f"{s / ours:.2f}×"] for name, (s, c) in rows.items()]
     print_table(f"Panda rollout, {STEPS} RK4 steps of 1 ms, joint PD + gravity compensation (best of {REPEATS})",

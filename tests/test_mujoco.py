@@ -58,14 +58,8 @@ def held_rk4(arm, q0, dq0, generalized_force, steps):
         return dq, spatial.forward_dynamics(arm, q, dq, tau)
 
     def step(x, k):
-        q, dq = x
-        tau = generalized_force(k, q, dq)
-        k1 = field(q, dq, tau)
-        k2 = field(q + DT / 2 * k1[0], dq + DT / 2 * k1[1], tau)
-        k3 = field(q + DT / 2 * k2[0], dq + DT / 2 * k2[1], tau)
-        k4 = field(q + DT * k3[0], dq + DT * k3[1], tau)
-        q = q + DT / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-        dq = dq + DT / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+        tau = generalized_force(k, *x)
+        q, dq = spatial.rk4_step(lambda q, dq: field(q, dq, tau), *x, DT)
         return (q, dq), q
     return np.asarray(jax.jit(lambda: jax.lax.scan(step, (q0, dq0), jnp.arange(steps))[1])())
 

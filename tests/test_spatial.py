@@ -54,13 +54,17 @@ def compare(model, frame, arm, theta, v, a, tau):
     ref |= {"position": data.oMf[frame].translation, "rotation": data.oMf[frame].rotation,
             "jacobian": pin.computeFrameJacobian(model, data, q, frame, pin.LOCAL_WORLD_ALIGNED),
             "jdot_qdot": np.concatenate([acc.linear, acc.angular])}
-    th, dq, ddq = jnp.asarray(theta), jnp.asarray(v), jnp.asarray(a)
-    rotation, position = spatial.tool_pose(arm, th)
-    ours = {"M": spatial.mass_matrix(arm, th), "nle": spatial.bias(arm, th, dq), "gravity": spatial.gravity(arm, th),
-            "rnea": spatial.rnea(arm, th, dq, ddq), "aba": spatial.forward_dynamics(arm, th, dq, jnp.asarray(tau)),
-            "position": position, "rotation": rotation, "jacobian": spatial.tool_jacobian(arm, th),
-            "jdot_qdot": spatial.tool_jdot_qdot(arm, th, dq)}
+    ours = _ours(arm, jnp.asarray(theta), jnp.asarray(v), jnp.asarray(a), jnp.asarray(tau))
     return {k: float(np.max(np.abs(np.asarray(ours[k]) - ref[k])) / np.max(np.abs(ref[k]))) for k in ref}
+
+
+@jax.jit
+def _ours(arm, q, dq, ddq, tau):
+    rotation, position = spatial.tool_pose(arm, q)
+    return {"M": spatial.mass_matrix(arm, q), "nle": spatial.bias(arm, q, dq), "gravity": spatial.gravity(arm, q),
+            "rnea": spatial.rnea(arm, q, dq, ddq), "aba": spatial.forward_dynamics(arm, q, dq, tau),
+            "position": position, "rotation": rotation, "jacobian": spatial.tool_jacobian(arm, q),
+            "jdot_qdot": spatial.tool_jdot_qdot(arm, q, dq)}
 
 
 def random_states(arm, n=20, seed=0):
@@ -143,11 +147,8 @@ def test_energy_is_conserved_to_the_order_of_rk4(panda):
     @jax.jit
     def energy_error(h):
         def step(x, _):
-            k1 = field(x)
-            k2 = field(x + h / 2 * k1)
-            k3 = field(x + h / 2 * k2)
-            k4 = field(x + h * k3)
-            return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), None
+            q, dq = spatial.rk4_step(lambda q, dq: tuple(jnp.split(field(jnp.concatenate([q, dq])), 2)), x[:n], x[n:], h)
+            return jnp.concatenate([q, dq]), None
         x0 = jnp.asarray([0.3, -0.5, 0.2, -1.8, 0.1, 1.2, 0.4, 1.0, -0.5, 0.8, 0.3, -1.2, 0.6, 1.5])
         return jnp.abs(energy(jax.lax.scan(step, x0, length=100)[0]) - energy(x0))
 
@@ -209,7 +210,8 @@ def test_the_planar_arms_written_as_urdf_have_the_built_in_arms_dynamics():
 
 @pytest.mark.slow
 def test_gradients_with_respect_to_a_link_mass_and_the_tool_length_match_central_differences(panda):
-    """A tracking loss of a short free fall under joint PD plus the model's gravity compensation."""
+    """A tracking loss of a short motion under joint PD plus the model's gravity compensation
+    (the plant's link mass and tool differ from what the controller compensates)."""
     q0 = jnp.asarray([0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8])
 
     def loss(mass4, tool_z):
@@ -223,13 +225,15 @@ def test_gradients_with_respect_to_a_link_mass_and_the_tool_length_match_central
         return jnp.sum(spatial.tool_pose(arm, q)[1] ** 2)
 
     base = (float(panda.mass[4]), float(panda.tool_translation[2]))
-    grad = jax.jit(jax.grad(loss, argnums=(0, 1)))(*base)
-    loss = jax.jit(loss)
+    # one compiled program gives the gradient (forward mode, the cheaper for two parameters) and,
+    # at the perturbed points, the values the central differences take
+    both = jax.jit(jax.jacfwd(lambda m, t: (loss(m, t), loss(m, t)), argnums=(0, 1), has_aux=True))
+    grad = both(*base)[0]
     for i, h in ((0, 1e-4), (1, 1e-6)):
         up, down = list(base), list(base)
         up[i] += h
         down[i] -= h
-        fd = (loss(*up) - loss(*down)) / (2 * h)
+        fd = (both(*up)[1] - both(*down)[1]) / (2 * h)
         assert abs(float(grad[i])) > 1e-8
         np.testing.assert_allclose(float(grad[i]), float(fd), rtol=1e-5)
 

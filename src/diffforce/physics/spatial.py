@@ -82,40 +82,91 @@ class SpatialArm:
         return dataclasses.replace(self, **changes)
 
 
-def _skew_rotation(axis, angle):
-    """Rotation by `angle` about the unit `axis` (Rodrigues)."""
+# 3-vectors and 3×3 matrices as arrays, but every product written as elementwise multiplies and
+# sums: XLA on CPU fuses those into the one kernel of a rollout's step, while each 3×3 matmul
+# (a dot) or LAPACK call would be a kernel of its own (measured 13× slower per step).
+
+def _v(x):
+    return x
+
+
+def _m(x):
+    return x
+
+
+def _add(a, b):
+    return a + b
+
+
+def _sub(a, b):
+    return a - b
+
+
+def _scale(s, a):
+    return s * a
+
+
+def _dot(a, b):
+    return jnp.sum(a * b)
+
+
+def _cross(a, b):
+    return jnp.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _mv(R, a):
+    return jnp.sum(R * a[None, :], axis=1)
+
+
+def _mtv(R, a):
+    return jnp.sum(R * a[:, None], axis=0)
+
+
+def _mm(A, B):
+    return jnp.sum(A[:, :, None] * B[None, :, :], axis=1)
+
+
+def _rotation(axis, angle):
+    """Rotation by `angle` about the unit `axis` (Rodrigues), as rows of scalars."""
     x, y, z = axis[0], axis[1], axis[2]
     c, s = jnp.cos(angle), jnp.sin(angle)
     t = 1.0 - c
-    return jnp.stack([
-        jnp.stack([c + x * x * t, x * y * t - z * s, x * z * t + y * s]),
-        jnp.stack([y * x * t + z * s, c + y * y * t, y * z * t - x * s]),
-        jnp.stack([z * x * t - y * s, z * y * t + x * s, c + z * z * t]),
-    ])
+    return jnp.stack([jnp.stack([c + x * x * t, x * y * t - z * s, x * z * t + y * s]),
+                      jnp.stack([y * x * t + z * s, c + y * y * t, y * z * t - x * s]),
+                      jnp.stack([z * x * t - y * s, z * y * t + x * s, c + z * z * t])])
+
+
+def _transforms(arm: SpatialArm, q) -> list:
+    """(R, p) of link i's frame in link i-1's frame for each joint, as tuples of scalars."""
+    out = []
+    for i in range(arm.dof):
+        R_f, p_f, a = _m(arm.placement_rotation[i]), _v(arm.placement_translation[i]), _v(arm.axis[i])
+        if arm.prismatic[i]:
+            out.append((R_f, _add(p_f, _mv(R_f, _scale(q[i], a)))))
+        else:
+            out.append((_mm(R_f, _rotation(a, q[i])), p_f))
+    return out
 
 
 def joint_transforms(arm: SpatialArm, q) -> list[tuple[Array, Array]]:
     """(R, p) of link i's frame in link i-1's frame for each joint, at joint positions q (n,)."""
-    out = []
-    for i in range(arm.dof):
-        R_f, p_f, a = arm.placement_rotation[i], arm.placement_translation[i], arm.axis[i]
-        if arm.prismatic[i]:
-            out.append((R_f, p_f + R_f @ (a * q[i])))
-        else:
-            out.append((R_f @ _skew_rotation(a, q[i]), p_f))
-    return out
+    return _transforms(arm, q)
+
+
+def _poses(arm: SpatialArm, q):
+    R, p = _m(arm.base_rotation), _v(arm.base_translation)
+    poses = []
+    for R_i, p_i in _transforms(arm, q):
+        p = _add(p, _mv(R, p_i))
+        R = _mm(R, R_i)
+        poses.append((R, p))
+    tool = (_mm(R, _m(arm.tool_rotation)), _add(p, _mv(R, _v(arm.tool_translation))))
+    return poses, tool
 
 
 def forward_kinematics(arm: SpatialArm, q) -> tuple[list[tuple[Array, Array]], tuple[Array, Array]]:
     """(world pose (R, p) of every link frame, world pose of the tool frame) at q (n,)."""
-    R, p = arm.base_rotation, arm.base_translation
-    poses = []
-    for R_i, p_i in joint_transforms(arm, q):
-        p = p + R @ p_i
-        R = R @ R_i
-        poses.append((R, p))
-    tool = (R @ arm.tool_rotation, p + R @ arm.tool_translation)
-    return poses, tool
+    return _poses(arm, q)
 
 
 def tool_pose(arm: SpatialArm, q) -> tuple[Array, Array]:
@@ -123,105 +174,139 @@ def tool_pose(arm: SpatialArm, q) -> tuple[Array, Array]:
     return forward_kinematics(arm, q)[1]
 
 
-def _motion(arm: SpatialArm, i: int):
+def _motion(arm: SpatialArm, i: int, zero):
     """Joint i's motion subspace S_i as (angular, linear) 3-vectors in its link's frame."""
-    a, zero = arm.axis[i], jnp.zeros(3, arm.axis.dtype)
-    return (zero, a) if arm.prismatic[i] else (a, zero)
+    a, z = arm.axis[i], jnp.zeros(3, arm.axis.dtype)
+    return (z, a) if arm.prismatic[i] else (a, z)
 
 
 def _to_child(R, p, w, v):
     """Motion (w, v) of the parent's frame, expressed at the child's frame (R, p in the parent)."""
-    w_c = R.T @ w
-    return w_c, R.T @ (v + jnp.cross(w, p))
+    return _mtv(R, w), _mtv(R, _add(v, _cross(w, p)))
 
 
 def _to_parent(R, p, n, f):
     """Force (n, f) at the child's frame (R, p in the parent), expressed at the parent's frame."""
-    f_p = R @ f
-    return R @ n + jnp.cross(p, f_p), f_p
+    f_p = _mv(R, f)
+    return _add(_mv(R, n), _cross(p, f_p)), f_p
 
 
 def _body_force(arm: SpatialArm, i: int, w, v, dw, dv):
     """I_i a_i + v_i ×* I_i v_i: the force link i needs for its spatial velocity (w, v) and
     acceleration (dw, dv), at its frame's origin."""
-    m, c, Ic = arm.mass[i], arm.com[i], arm.inertia[i]
+    m, c, Ic = arm.mass[i], _v(arm.com[i]), _m(arm.inertia[i])
     # momentum at the origin: h = m (v + w × c), L = Ic w + c × h
-    h = m * (v + jnp.cross(w, c))
-    L = Ic @ w + jnp.cross(c, h)
+    h = _scale(m, _add(v, _cross(w, c)))
+    L = _add(_mv(Ic, w), _cross(c, h))
     # rate of change of momentum for acceleration (dw, dv), plus the velocity-product terms
-    dh = m * (dv + jnp.cross(dw, c))
-    dL = Ic @ dw + jnp.cross(c, dh)
-    return dL + jnp.cross(w, L) + jnp.cross(v, h), dh + jnp.cross(w, h)
+    dh = _scale(m, _add(dv, _cross(dw, c)))
+    dL = _add(_mv(Ic, dw), _cross(c, dh))
+    return _add(_add(dL, _cross(w, L)), _cross(v, h)), _add(dh, _cross(w, h))
+
+
+def _rnea(arm: SpatialArm, q, dq, ddq, gravity: bool):
+    zero = jnp.zeros((), arm.mass.dtype)
+    z = jnp.zeros(3, arm.mass.dtype)
+    g_base = _mtv(arm.base_rotation, arm.gravity) if gravity else z
+    w, v, dw, dv = z, z, z, _scale(-1.0, g_base)  # gravity as an upward acceleration of the base
+    transforms = _transforms(arm, q)
+    forces = []
+    for i, (R, p) in enumerate(transforms):
+        s_w, s_v = _motion(arm, i, zero)
+        w, v = _to_child(R, p, w, v)
+        dw, dv = _to_child(R, p, dw, dv)
+        jw, jv = _scale(dq[i], s_w), _scale(dq[i], s_v)
+        w, v = _add(w, jw), _add(v, jv)
+        # a_i = X a_{i-1} + S q̈ + v_i ×m (S q̇)
+        dw = _add(_add(dw, _scale(ddq[i], s_w)), _cross(w, jw))
+        dv = _add(_add(_add(dv, _scale(ddq[i], s_v)), _cross(w, jv)), _cross(v, jw))
+        forces.append(_body_force(arm, i, w, v, dw, dv))
+    tau = [None] * arm.dof
+    carried = None
+    for i in reversed(range(arm.dof)):
+        n_i, f_i = forces[i]
+        if carried is not None:
+            n_i, f_i = _add(n_i, carried[0]), _add(f_i, carried[1])
+        s_w, s_v = _motion(arm, i, zero)
+        tau[i] = _dot(s_w, n_i) + _dot(s_v, f_i)
+        carried = _to_parent(*transforms[i], n_i, f_i)
+    return tau
 
 
 def rnea(arm: SpatialArm, q, dq, ddq, gravity: bool = True) -> Array:
     """Joint forces τ (n,) [N m or N] for accelerations ddq at (q, dq): M q̈ + C q̇ + G, without the
     armature and the joint friction (see `inverse_dynamics`)."""
-    dtype = q.dtype
-    g_base = arm.base_rotation.T @ arm.gravity if gravity else jnp.zeros(3, dtype)
-    w, v = jnp.zeros(3, dtype), jnp.zeros(3, dtype)
-    dw, dv = jnp.zeros(3, dtype), -g_base  # gravity as an upward acceleration of the base
-    transforms = joint_transforms(arm, q)
-    forces = []
-    for i, (R, p) in enumerate(transforms):
-        s_w, s_v = _motion(arm, i)
-        w, v = _to_child(R, p, w, v)
-        dw, dv = _to_child(R, p, dw, dv)
-        jw, jv = s_w * dq[i], s_v * dq[i]
-        w, v = w + jw, v + jv
-        # a_i = X a_{i-1} + S q̈ + v_i ×m (S q̇)
-        dw = dw + s_w * ddq[i] + jnp.cross(w, jw)
-        dv = dv + s_v * ddq[i] + jnp.cross(w, jv) + jnp.cross(v, jw)
-        forces.append(_body_force(arm, i, w, v, dw, dv))
-    tau = [None] * arm.dof
-    n_c = f_c = None
-    for i in reversed(range(arm.dof)):
-        n_i, f_i = forces[i]
-        if n_c is not None:
-            n_i, f_i = n_i + n_c, f_i + f_c
-        s_w, s_v = _motion(arm, i)
-        tau[i] = s_w @ n_i + s_v @ f_i
-        n_c, f_c = _to_parent(*transforms[i], n_i, f_i)
-    return jnp.stack(tau)
+    return jnp.stack(_rnea(arm, q, dq, ddq, gravity))
 
 
-def mass_matrix(arm: SpatialArm, q) -> Array:
-    """M(q) (n, n) [kg m² or kg]: the composite-rigid-body algorithm, plus the armature."""
+def _mass_rows(arm: SpatialArm, q):
+    """M(q) plus the armature, as rows of scalars (the composite-rigid-body algorithm)."""
     n = arm.dof
-    transforms = joint_transforms(arm, q)
-    # composite inertia of the subtree of each link, at its frame: (mass, first moment m c, rotational
-    # inertia about the frame's origin)
+    zero = jnp.zeros((), arm.mass.dtype)
+    transforms = _transforms(arm, q)
+    # composite inertia of the subtree of each link at its frame: (mass, first moment m c,
+    # rotational inertia about the frame's origin)
     comp = []
     for i in range(n):
-        m, c, Ic = arm.mass[i], arm.com[i], arm.inertia[i]
-        comp.append([m, m * c, Ic + m * (jnp.dot(c, c) * jnp.eye(3, dtype=q.dtype) - jnp.outer(c, c))])
+        m, c, Ic = arm.mass[i], _v(arm.com[i]), _m(arm.inertia[i])
+        eye = jnp.eye(3, dtype=arm.mass.dtype)
+        J = Ic + m * (_dot(c, c) * eye - c[:, None] * c[None, :])
+        comp.append([m, _scale(m, c), J])
     for i in reversed(range(1, n)):  # add each subtree into its parent's frame
         R, p = transforms[i]
         m, mc, J = comp[i]
-        mc_p = R @ mc
-        J_rot = R @ J @ R.T
+        mc_p = _mv(R, mc)
+        J_rot = _mm(_mm(R, J), R.T)
+        eye = jnp.eye(3, dtype=arm.mass.dtype)
         # parallel axis for a body whose first moment about the child origin is mc_p, shifted by p
-        shift = m * (jnp.dot(p, p) * jnp.eye(3, dtype=q.dtype) - jnp.outer(p, p))
-        cross = 2 * jnp.dot(p, mc_p) * jnp.eye(3, dtype=q.dtype) - jnp.outer(p, mc_p) - jnp.outer(mc_p, p)
-        comp[i - 1][0] = comp[i - 1][0] + m
-        comp[i - 1][1] = comp[i - 1][1] + m * p + mc_p
-        comp[i - 1][2] = comp[i - 1][2] + J_rot + shift + cross
+        J_p = (J_rot + m * (_dot(p, p) * eye - p[:, None] * p[None, :])
+               + 2 * _dot(p, mc_p) * eye - p[:, None] * mc_p[None, :] - mc_p[:, None] * p[None, :])
+        parent = comp[i - 1]
+        parent[0] = parent[0] + m
+        parent[1] = parent[1] + m * p + mc_p
+        parent[2] = parent[2] + J_p
     rows = [[None] * n for _ in range(n)]
     for i in range(n):
         m, mc, J = comp[i]
-        s_w, s_v = _motion(arm, i)
+        s_w, s_v = _motion(arm, i, zero)
         # force of the composite body for unit motion S_i: F = I^c S_i
-        n_f = J @ s_w + jnp.cross(mc, s_v)
-        f_f = m * s_v - jnp.cross(mc, s_w)
+        n_f = _add(_mv(J, s_w), _cross(mc, s_v))
+        f_f = _sub(_scale(m, s_v), _cross(mc, s_w))
         j = i
         while True:
-            t_w, t_v = _motion(arm, j)
-            rows[i][j] = rows[j][i] = t_w @ n_f + t_v @ f_f
+            t_w, t_v = _motion(arm, j, zero)
+            rows[i][j] = rows[j][i] = _dot(t_w, n_f) + _dot(t_v, f_f)
             if j == 0:
                 break
             n_f, f_f = _to_parent(*transforms[j], n_f, f_f)
             j -= 1
-    return jnp.stack([jnp.stack(r) for r in rows]) + jnp.diag(arm.armature)
+    for i in range(n):
+        rows[i][i] = rows[i][i] + arm.armature[i]
+    return rows
+
+
+def mass_matrix(arm: SpatialArm, q) -> Array:
+    """M(q) (n, n) [kg m² or kg]: the composite-rigid-body algorithm, plus the armature."""
+    return jnp.stack([jnp.stack(r) for r in _mass_rows(arm, q)])
+
+
+def _solve_spd(A, b):
+    """x with A x = b for a symmetric positive definite A (rows of scalars): Cholesky, unrolled."""
+    n = len(b)
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        d = A[j][j] - sum(L[j][k] * L[j][k] for k in range(j))
+        L[j][j] = jnp.sqrt(d)
+        inv = 1.0 / L[j][j]
+        for i in range(j + 1, n):
+            L[i][j] = (A[i][j] - sum(L[i][k] * L[j][k] for k in range(j))) * inv
+    y = []
+    for i in range(n):
+        y.append((b[i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i])
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (y[i] - sum(L[k][i] * x[k] for k in range(i + 1, n))) / L[i][i]
+    return x
 
 
 def bias(arm: SpatialArm, q, dq) -> Array:
@@ -246,21 +331,20 @@ def inverse_dynamics(arm: SpatialArm, q, dq, ddq) -> Array:
 
 def forward_dynamics(arm: SpatialArm, q, dq, tau) -> Array:
     """q̈ (n,) from the joint forces τ: (M + armature) q̈ = τ - C q̇ - G - joint friction."""
-    M = mass_matrix(arm, q)
-    rhs = tau - bias(arm, q, dq) - joint_friction(arm, dq)
-    return jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(M), rhs)
+    h = _rnea(arm, q, dq, jnp.zeros_like(q), True)
+    friction = joint_friction(arm, dq)
+    rhs = [tau[i] - h[i] - friction[i] for i in range(arm.dof)]
+    return jnp.stack(_solve_spd(_mass_rows(arm, q), rhs))
 
 
 def tool_jacobian(arm: SpatialArm, q) -> Array:
     """(6, n) geometric Jacobian of the tool point: linear velocity rows, then angular, world axes."""
-    poses, (_, p_tool) = forward_kinematics(arm, q)
+    poses, (_, p_tool) = _poses(arm, q)
     cols = []
     for i, (R, p) in enumerate(poses):
-        axis = R @ arm.axis[i]  # joint i's axis in the world (the joint frame's axes are link i's)
-        if arm.prismatic[i]:
-            cols.append(jnp.concatenate([axis, jnp.zeros(3, q.dtype)]))
-        else:
-            cols.append(jnp.concatenate([jnp.cross(axis, p_tool - p), axis]))
+        axis = _mv(R, _v(arm.axis[i]))  # joint i's axis in the world (the joint frame's axes are link i's)
+        zeros = jnp.zeros(3, arm.mass.dtype)
+        cols.append(jnp.concatenate([axis, zeros] if arm.prismatic[i] else [_cross(axis, p_tool - p), axis]))
     return jnp.stack(cols, axis=1)
 
 
@@ -276,5 +360,27 @@ def kinetic_energy(arm: SpatialArm, q, dq) -> Array:
 
 def potential_energy(arm: SpatialArm, q) -> Array:
     """-Σ m_i g·c_i [J], the centres of mass in the world."""
-    poses, _ = forward_kinematics(arm, q)
-    return -sum(arm.mass[i] * (arm.gravity @ (p + R @ arm.com[i])) for i, (R, p) in enumerate(poses))
+    poses, _ = _poses(arm, q)
+    return -sum(arm.mass[i] * _dot(_v(arm.gravity), _add(p, _mv(R, _v(arm.com[i])))) for i, (R, p) in enumerate(poses))
+
+
+_RK4_NODES = (0.0, 0.5, 0.5, 1.0)
+_RK4_WEIGHTS = (1 / 6, 1 / 3, 1 / 3, 1 / 6)
+
+
+def rk4_step(field, q, dq, h):
+    """One classical RK4 step of (q̇, q̈) = field(q, q̇) over h, its four stages as one `lax.scan`.
+
+    A spatial arm's stage (CRBA, RNEA, Cholesky) is a large graph: the stages unrolled, a rollout
+    of the Panda compiled in 55 s; as a loop, in 5 s, running as fast (7.8 µs per step)."""
+    dtype = q.dtype
+
+    def stage(carry, coefficients):
+        kq, kv, sq, sv = carry
+        node, weight = coefficients
+        kq, kv = field(q + (h * node) * kq, dq + (h * node) * kv)
+        return (kq, kv, sq + weight * kq, sv + weight * kv), None
+    zero = jnp.zeros_like(q)
+    coefficients = (jnp.asarray(_RK4_NODES, dtype), jnp.asarray(_RK4_WEIGHTS, dtype))
+    (_, _, sq, sv), _ = jax.lax.scan(stage, (zero, zero, zero, zero), coefficients)
+    return q + h * sq, dq + h * sv
