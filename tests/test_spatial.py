@@ -208,34 +208,26 @@ def test_the_planar_arms_written_as_urdf_have_the_built_in_arms_dynamics():
 # ---------------------------------------------------------------------------------------------
 # Derivatives and the loader's errors
 
+def _central(f, x, h):
+    return (f(x + h) - f(x - h)) / (2 * h)
+
+
 @pytest.mark.slow
-def test_gradients_with_respect_to_a_link_mass_and_the_tool_length_match_central_differences(panda):
-    """A tracking loss of a short motion under joint PD plus the model's gravity compensation
-    (the plant's link mass and tool differ from what the controller compensates)."""
-    q0 = jnp.asarray([0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8])
+def test_derivatives_with_respect_to_a_link_mass_and_the_tool_length_match_central_differences(panda):
+    """The Panda's q̈ and tool position against a link mass and the tool length (every parameter is
+    traced), at a state away from rest."""
+    q, dq, tau = jnp.asarray([0.3, -0.5, 0.2, -1.8, 0.1, 1.2, 0.4]), jnp.linspace(-1.0, 1.0, 7), jnp.linspace(5.0, -5.0, 7)
 
-    def loss(mass4, tool_z):
+    def outputs(mass4, tool_z):
         arm = panda.replace(mass=panda.mass.at[4].set(mass4), tool_translation=panda.tool_translation.at[2].set(tool_z))
-
-        def step(x, _):
-            q, dq = x
-            tau = 50.0 * (q0 - q) - 5.0 * dq + spatial.gravity(panda, q)  # the model's gravity, not the plant's
-            return (q + 1e-3 * dq, dq + 1e-3 * spatial.forward_dynamics(arm, q, dq, tau)), None
-        q, _ = jax.lax.scan(step, (q0, jnp.zeros(7)), length=100)[0]
-        return jnp.sum(spatial.tool_pose(arm, q)[1] ** 2)
-
+        return jnp.concatenate([spatial.forward_dynamics(arm, q, dq, tau), spatial.tool_pose(arm, q)[1],
+                                spatial.tool_jdot_qdot(arm, q, dq)])
+    f = jax.jit(outputs)
     base = (float(panda.mass[4]), float(panda.tool_translation[2]))
-    # one compiled program gives the gradient (forward mode, the cheaper for two parameters) and,
-    # at the perturbed points, the values the central differences take
-    both = jax.jit(jax.jacfwd(lambda m, t: (loss(m, t), loss(m, t)), argnums=(0, 1), has_aux=True))
-    grad = both(*base)[0]
-    for i, h in ((0, 1e-4), (1, 1e-6)):
-        up, down = list(base), list(base)
-        up[i] += h
-        down[i] -= h
-        fd = (both(*up)[1] - both(*down)[1]) / (2 * h)
-        assert abs(float(grad[i])) > 1e-8
-        np.testing.assert_allclose(float(grad[i]), float(fd), rtol=1e-5)
+    jac = jax.jit(jax.jacfwd(outputs, argnums=(0, 1)))(*base)
+    np.testing.assert_allclose(jac[0], _central(lambda m: f(m, base[1]), base[0], 1e-5), rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(jac[1], _central(lambda t: f(base[0], t), base[1], 1e-6), rtol=1e-6, atol=1e-9)
+    assert np.abs(jac[0]).max() > 1e-3 and np.abs(jac[1][7:10]).max() > 0.5
 
 
 @pytest.mark.parametrize("text,message", [
