@@ -111,6 +111,7 @@ def test_a_start_near_a_singular_configuration_is_refused():
         df.check(df.scenario("revolute_stiffness_slanted").replace(q0=jnp.array([0.5, np.pi - 0.02])))
 
 
+@pytest.mark.slow
 def test_a_rollout_that_reaches_a_singular_configuration_is_flagged():
     scn = df.scenario("revolute_hybrid_wall", duration=3.0)
     far = scn.replace(reference=scn.reference._replace(position=df.signal(offset=0.3, amplitude=2.0, omega=1.0)))
@@ -170,7 +171,7 @@ def test_revolute_scenarios_tune_sweep_and_settle_like_the_cartesian_ones(tmp_pa
               "loss": {"terms": [{"kind": "ise", "channel": "position", "scale": 0.01},
                                  {"kind": "ise", "channel": "force", "scale": 0.1}]},
               "tune": {"gains": ["kTp", "kNp"], "steps": 8}}
-    result = df.tune(config, tmp_path / "tune", progress=False)
+    result = df.tune(config, tmp_path / "tune", progress=False, stability=False)
     assert result.final.loss < 0.5 * result.initial.loss
 
     # a B-spline added to v_d: a coefficient of 1.5 asks the arm to slide up the wall beyond its reach
@@ -190,6 +191,7 @@ def test_revolute_scenarios_tune_sweep_and_settle_like_the_cartesian_ones(tmp_pa
         np.testing.assert_allclose(d, fd, rtol=1e-3)
 
 
+@pytest.mark.slow
 def test_the_command_line_says_when_a_trajectory_reaches_a_singular_configuration(tmp_path, capsys):
     from diffforce import cli
     args = ["simulate", "revolute_hybrid_wall", "--set", "a1=0.3", "--duration", "1", "--out", str(tmp_path / "t.csv")]

@@ -32,6 +32,7 @@ def test_each_integrator_converges_at_its_order(integrator, order):
     assert abs(slope - order) < 0.3, (slope, errors)
 
 
+@pytest.mark.slow
 def test_substeps_equal_a_finer_period():
     coarse = df.scenario("stiffness_slanted", substeps=4).replace(steps=500)
     fine = df.scenario("stiffness_slanted").replace(dt=np.float64(0.00025), steps=2000)

@@ -33,6 +33,7 @@ def ur5():
     return model, urdf.load(path, end_link="wrist_3_link")  # MuJoCo fuses tool0 into wrist_3_link
 
 
+@pytest.mark.slow
 def test_mass_matrix_and_bias_forces_match_mujoco(ur5):
     model, arm = ur5
     data = mujoco.MjData(model)

@@ -92,6 +92,7 @@ def test_float32_within_float32_accuracy():
     assert np.max(np.abs(np.asarray(f32["f_n"]) - np.asarray(f64["f_n"]))) < 1000.0 * position_tol
 
 
+@pytest.mark.slow
 def test_sampled_control_and_delay_run_and_differ():
     scn = df.scenario("hybrid_slanted").replace(steps=2000)
     cont = df.simulate(scn)
@@ -103,6 +104,7 @@ def test_sampled_control_and_delay_run_and_differ():
     assert 0 < e_zoh < e_del < 0.5
 
 
+@pytest.mark.slow
 def test_semi_implicit_euler_converges_to_rk4():
     scn = df.scenario("hybrid_wall").replace(steps=1000)
     rk4 = df.simulate(scn)

@@ -75,6 +75,7 @@ def random_states(arm, n=20, seed=0):
         yield (rng.uniform(lo, hi), rng.normal(size=arm.dof), rng.normal(size=arm.dof), 10 * rng.normal(size=arm.dof))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("robot", list(ROBOTS))
 def test_dynamics_and_kinematics_match_pinocchio(robot):
     model, frame, arm = pinocchio_model(robot)
@@ -86,6 +87,7 @@ def test_dynamics_and_kinematics_match_pinocchio(robot):
     assert max(worst.values()) < 1e-10, worst
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("change", ["mass", "length"])
 def test_a_one_percent_error_in_a_mass_or_a_length_fails_the_comparison(change):
     model, frame, arm = pinocchio_model("panda")
@@ -104,6 +106,7 @@ def panda():
     return urdf.load(urdf.robot_description(ROBOTS["panda"][0]), end_link="panda_link8", armature=0.1)
 
 
+@pytest.mark.slow
 def test_mass_matrix_is_symmetric_positive_definite_and_mdot_minus_2c_is_skew(panda):
     """C from the Christoffel symbols of M (autodiff of the CRBA): its product with q̇ is RNEA's
     Coriolis and centrifugal term, and Ṁ - 2C is skew."""
@@ -122,6 +125,7 @@ def test_mass_matrix_is_symmetric_positive_definite_and_mdot_minus_2c_is_skew(pa
         np.testing.assert_allclose(S, -S.T, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_gravity_is_the_gradient_of_the_potential_energy(panda):
     for theta, *_ in random_states(panda, 3, seed=2):
         q = jnp.asarray(theta)

@@ -190,6 +190,7 @@ def test_two_processes_through_jax_distributed_give_the_same_rows(tmp_path):
     assert (tmp_path / "p0" / "sweep.csv").read_text() == (tmp_path / "single" / "sweep.csv").read_text()
 
 
+@pytest.mark.slow
 def test_a_killed_sweep_resumes_where_it_stopped(tmp_path, monkeypatch):
     cfg = short_sweep(chunk=4)
     sweep_run.run(cfg, tmp_path / "whole", progress=False)

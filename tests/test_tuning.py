@@ -138,7 +138,7 @@ def small_cfg(tmp_path, opt="adam", lr=0.2, steps=6):
 @pytest.mark.parametrize("opt,steps", [("adam", 6), ("lbfgs", 12)])
 def test_a_run_killed_at_any_evaluation_resumes_to_the_same_result(tmp_path, monkeypatch, opt, steps):
     cfg = small_cfg(tmp_path, opt, steps=steps)
-    whole = tuning.tune(cfg, tmp_path / "whole", progress=False)
+    whole = tuning.tune(cfg, tmp_path / "whole", progress=False, stability=False)
     assert whole.final.loss < whole.initial.loss
     trials = [h["evaluation"] for h in whole.history if not h["accepted"]]  # mid-line-search points
     for kill_at in sorted({3, 4, *trials[:1]}):  # the process dies during evaluation kill_at, between checkpoints or on one
@@ -152,9 +152,9 @@ def test_a_run_killed_at_any_evaluation_resumes_to_the_same_result(tmp_path, mon
 
         monkeypatch.setattr(type(tuning._optimizer(tuning.task_and_settings(cfg)[1], 0, 1)), "tell", dying_tell)
         with pytest.raises(KeyboardInterrupt):
-            tuning.tune(cfg, tmp_path / f"killed{kill_at}", progress=False)
+            tuning.tune(cfg, tmp_path / f"killed{kill_at}", progress=False, stability=False)
         monkeypatch.undo()
-        resumed = tuning.tune(cfg, tmp_path / f"killed{kill_at}", resume=True, progress=False)
+        resumed = tuning.tune(cfg, tmp_path / f"killed{kill_at}", resume=True, progress=False, stability=False)
         assert resumed.final == whole.final, kill_at
         assert [h["loss"] for h in resumed.history] == [h["loss"] for h in whole.history], kill_at
         assert resumed.counts == whole.counts, kill_at
@@ -166,14 +166,15 @@ def test_a_run_killed_at_any_evaluation_resumes_to_the_same_result(tmp_path, mon
 
 def test_a_finished_run_is_not_overwritten_and_a_damaged_checkpoint_is_named(tmp_path):
     cfg = small_cfg(tmp_path, "lbfgs", steps=3)
-    tuning.tune(cfg, tmp_path / "run", progress=False)
+    tuning.tune(cfg, tmp_path / "run", progress=False, stability=False)
     with pytest.raises(InputError, match="holds a tuning run already"):
-        tuning.tune(cfg, tmp_path / "run", progress=False)
+        tuning.tune(cfg, tmp_path / "run", progress=False, stability=False)
     (tmp_path / "run" / "checkpoint.json").write_text('{"config": ')
     with pytest.raises(InputError, match="checkpoint.json is damaged"):
-        tuning.tune(cfg, tmp_path / "run", resume=True, progress=False)
+        tuning.tune(cfg, tmp_path / "run", resume=True, progress=False, stability=False)
 
 
+@pytest.mark.slow
 def test_the_default_tuner_compiles_once(tmp_path, caplog):
     import logging
     cfg = small_cfg(tmp_path, "lbfgs", steps=12)
@@ -217,6 +218,7 @@ def test_tuner_settings_are_checked(tmp_path, change, message):
         tuning.task_and_settings(cfg)
 
 
+@pytest.mark.slow
 def test_the_canonical_task_reaches_its_target_in_few_counted_evaluations(tmp_path):
     result = tuning.tune(config.load(CANONICAL), tmp_path, progress=False)
     first_hit = next(h["evaluation"] for h in result.history if h["loss"] <= 0.03)

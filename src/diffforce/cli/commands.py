@@ -145,7 +145,7 @@ def tune(args) -> None:
     print(f"{task.name}: J {result.initial.loss:.6g} -> {result.final.loss:.6g} "
           f"in {result.evaluations} evaluations ({result.counts['rollouts']} rollouts, {result.wall_s:.1f} s); "
           f"gains {fmt(result.final.gains)}")
-    print(margins.summary(result.stability))
+    print(margins.summary(result.stability))  # the command always reports it
     for warning in result.warnings:
         print(f"warning: {warning}")
     print(f"wrote {out / 'result.json'}, {out / f'tuning_{task.name}.png'}, {out / f'tuning_{task.name}_loss.png'}")

@@ -157,7 +157,7 @@ class TuneResult:
     compile_s: float
     wall_s: float
     versions: dict
-    stability: dict
+    stability: dict | None
     warnings: list
 
     @property
@@ -195,7 +195,8 @@ class TuneResult:
         }
 
 
-def tune(cfg: dict | str | Path, out=None, steps: int | None = None, resume: bool = False, progress: bool = True) -> TuneResult:
+def tune(cfg: dict | str | Path, out=None, steps: int | None = None, resume: bool = False, progress: bool = True,
+         stability: bool = True) -> TuneResult:
     """Run the tuning task of a config (a parsed TOML dict, or the path of a .toml file).
 
     Returns the `TuneResult`: initial and final (best) parameters and losses, why it stopped,
@@ -203,7 +204,8 @@ def tune(cfg: dict | str | Path, out=None, steps: int | None = None, resume: boo
     also writes out/result.json and a checkpoint every `checkpoint_every` evaluations, from which
     `resume=True` continues a killed run to the same result; one run at a time owns the folder.
     `steps` caps the evaluations of value and gradient (each iteration of a first-order optimiser
-    is one; L-BFGS spends one per line-search trial).
+    is one; L-BFGS spends one per line-search trial). stability=False leaves out the stability
+    report of the tuned gains (`result.stability` is then None), for loops of many short runs.
     """
     cfg = reader.load(cfg) if isinstance(cfg, str | Path) else cfg
     task, settings = task_and_settings(cfg)
@@ -213,15 +215,16 @@ def tune(cfg: dict | str | Path, out=None, steps: int | None = None, resume: boo
         settings["steps"] = steps
     digest = runs.digest({**cfg, "_settings": {k: v for k, v in settings.items() if k != "steps"}})
     if out is None:
-        return _tune(task, settings, digest, None, False, progress)
+        return _tune(task, settings, digest, None, False, progress, stability)
     with runs.RunFolder(out, "tuning run", digest).owned() as folder:
-        return _tune(task, settings, digest, folder, resume, progress)
+        return _tune(task, settings, digest, folder, resume, progress, stability)
 
 
 CHECKPOINT, RESULT = "checkpoint.json", "result.json"
 
 
-def _tune(task: Task, settings: dict, digest: str, folder: runs.RunFolder | None, resume: bool, progress: bool) -> TuneResult:
+def _tune(task: Task, settings: dict, digest: str, folder: runs.RunFolder | None, resume: bool, progress: bool,
+          stability: bool) -> TuneResult:
     box = np.array([settings["bounds"].get(g, DEFAULT_BOUNDS[bool(log)]) for g, log in zip(task.gains, task.log_scaled)])
     lo, hi = task.encode(box[:, 0]), task.encode(box[:, 1])
     opt = _optimizer(settings, lo, hi)
@@ -270,7 +273,7 @@ def _tune(task: Task, settings: dict, digest: str, folder: runs.RunFolder | None
 
     wall_s = time.perf_counter() - t_start  # the tuning itself; the report below is apart
     best_values = np.asarray(best["gains"])
-    report = margins.report(task, best_values)
+    report = margins.report(task, best_values) if stability else None
     result = TuneResult(
         task=task,
         initial=Point(dict(zip(task.gains, task.initial.tolist())), history[0]["loss"], 1),
@@ -282,7 +285,7 @@ def _tune(task: Task, settings: dict, digest: str, folder: runs.RunFolder | None
         gradient=f"{mode} mode of the loss in log-gains",
         counts=counts, history=history, compile_s=compile_s, wall_s=wall_s,
         versions=runs.versions(), stability=report,
-        warnings=_final_checks(task, best_values) + margins.warnings_of(report))
+        warnings=_final_checks(task, best_values) + (margins.warnings_of(report) if report else []))
     if folder is not None:
         folder.write_json(RESULT, result.to_json())
     return result
