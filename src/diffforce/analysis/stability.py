@@ -23,11 +23,13 @@ import numpy as np
 from jax import Array
 
 from diffforce.control.signals import Reference, signal
+from diffforce.fields import POSITIVE
 from diffforce.physics import surfaces
 from diffforce.physics.vec import Vec2, solve2
-from diffforce.simulation.parameters import vary
+from diffforce.simulation.parameters import table, vary
 from diffforce.simulation.rollout import advance, controlled, inverse_mass, vector_field
 from diffforce.simulation.scenario import Scenario
+from diffforce.simulation.validation import check_plants
 
 NEWTON_STEPS = 30
 
@@ -226,8 +228,6 @@ class StabilityCurve:
 
 
 def _positive(scn: Scenario, parameter: str) -> bool:
-    from diffforce.fields import POSITIVE
-    from diffforce.simulation.parameters import table
     return table(scn)[parameter].rule is POSITIVE
 
 
@@ -260,7 +260,6 @@ def stability_curve(scn: Scenario, k_e, model: str = "fixed", parameter: str = "
     first, as `check` would (an InputError names the first bad one, after `where`: what the values
     were given as; step_size=False leaves out the step-size rule, whose excess the sampled map's
     radius shows anyway)."""
-    from diffforce.simulation.validation import check_plants
     values = np.asarray(k_e, float)
     check_plants(scn, {parameter: values}, model, where, step_size)
     m, dm, lam = margins_over(scn, jnp.asarray(values), parameter, model)

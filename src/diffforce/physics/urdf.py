@@ -16,6 +16,7 @@ the chain into a `SpatialArm`:
 Unsupported content is an InputError naming it: a floating or planar joint on the path, a mimic
 joint on the path, a second root, a link moved by a joint but carrying no mass at all.
 """
+import io
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -32,7 +33,6 @@ def _load(source):
     text = str(source)
     try:
         if text.lstrip().startswith("<"):
-            import io
             return yourdfpy.URDF.load(io.StringIO(text), load_meshes=False, build_scene_graph=False,
                                       load_collision_meshes=False)
         path = Path(source)
@@ -155,7 +155,9 @@ def load(source, end_link: str | None = None, tool=None, armature=None, gravity=
     arm_armature = np.zeros(n) if armature is None else np.broadcast_to(np.asarray(armature, float), (n,)).copy()
     limit = lambda j, key, default: float(getattr(j.limit, key)) if j.limit is not None and getattr(j.limit, key) is not None else default
     dynamic = lambda j, key: float(getattr(j.dynamics, key) or 0.0) if j.dynamics is not None else 0.0
-    axis = lambda j: np.asarray(j.axis if j.axis is not None else (1.0, 0.0, 0.0), float) / np.linalg.norm(j.axis if j.axis is not None else (1.0, 0.0, 0.0))
+    def axis(j):  # URDF's default axis is x
+        a = np.asarray(j.axis if j.axis is not None else (1.0, 0.0, 0.0), float)
+        return a / np.linalg.norm(a)
     f = lambda x: jnp.asarray(np.asarray(x, float))
     return SpatialArm(
         placement_rotation=f([T[:3, :3] for _, T in joints]), placement_translation=f([T[:3, 3] for _, T in joints]),
