@@ -1,7 +1,7 @@
 """One Panda rollout under joint PD plus gravity compensation (docs/spec.md §12), 1 ms RK4, against
 the alternatives a user would pick, in one run on this machine:
 
-- diffforce.spatial: `spatial.rk4_step` in `lax.scan`, the controller's gravity and the forward
+- diffforce.spatial: `integrators.rk4` (stages as a `lax.scan`), the controller's gravity and the forward
   dynamics (CRBA, RNEA, Cholesky) in every stage, compiled once;
 - MuJoCo's C simulator (its RK4) with the same controller in a Python loop, once per step;
 - Pinocchio's ABA with RK4 in NumPy, the controller in every stage.
@@ -24,6 +24,7 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 from diffforce.physics import spatial, urdf  # noqa: E402
+from diffforce.simulation.integrators import rk4  # noqa: E402
 from report import print_table  # noqa: E402
 
 STEPS, DT, REPEATS = 2000, 1e-3, 5
@@ -53,7 +54,7 @@ def diffforce_rollout():
         return dq, spatial.forward_dynamics(arm, q, dq, tau)
 
     def step(x, _):
-        return spatial.rk4_step(field, *x, DT), None
+        return rk4(lambda t, q, dq: field(q, dq), 0.0, *x, DT, as_loop=True), None
 
     run = jax.jit(lambda q0: jax.lax.scan(step, (q0, jnp.zeros(7)), length=STEPS)[0][0])
     t0 = time.perf_counter()
@@ -116,7 +117,7 @@ def main():
     pin_s, q_pin = pinocchio_rollout()
     mj_s, q_mj = mujoco_rollout()
     agree = float(np.max(np.abs(q_ours - q_pin)))
-    rows = {"diffforce.spatial (jit, lax.scan of rk4_step)": (ours, compile_s), "MuJoCo C RK4, controller in a Python loop": (mj_s, 0.0),
+    rows = {"diffforce.spatial (jit, lax.scan of integrators.rk4)": (ours, compile_s), "MuJoCo C RK4, controller in a Python loop": (mj_s, 0.0),
             "Pinocchio ABA, RK4 in NumPy": (pin_s, 0.0)}
     table = [[name, f"{1e6 * s / STEPS:.1f} µs", f"{c:.1f} s", f"{s / ours:.2f}×"] for name, (s, c) in rows.items()]
     print_table(f"Panda rollout, {STEPS} RK4 steps of 1 ms, joint PD + gravity compensation (best of {REPEATS})",

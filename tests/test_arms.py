@@ -9,7 +9,7 @@ import diffforce as df
 import oracle as ref
 from diffforce.physics import arms
 from diffforce.physics.vec import Vec2
-from diffforce.simulation.rollout import INTEGRATOR_STEPS
+from diffforce.simulation.integrators import INTEGRATOR_STEPS
 from diffforce.errors import InputError
 
 RNG = np.random.default_rng(7)

@@ -32,6 +32,9 @@ def test_nothing_points_outside_the_repository():
         assert "../shared" not in text and "SPEC §" not in text, path.relative_to(ROOT)
 
 
+PER_JOINT = ("SpatialArm", "JointPDGains")
+
+
 def test_the_specification_lists_every_parameter_as_the_code_declares_it():
     """docs/spec.md §2.5 against the parts' own declarations (fields()): name, unit and rule."""
     import diffforce as df
@@ -44,7 +47,9 @@ def test_the_specification_lists_every_parameter_as_the_code_declares_it():
         for f in df.parameter_table(scn).values():
             if f.path[0] in ("gains", "plant"):
                 part = type(scn.gains if f.path[0] == "gains" else getattr(scn.plant, f.path[1])).__name__
-                declared[(part, f.name)] = (f.unit or "-", f.rule.text if f.rule else "finite")
+                # a spatial arm's per-joint rows are documented once, as NAME_i (kp_qi for joint PD)
+                name = re.sub(r"(_q?)\d+$", r"\1i", f.name) if part in PER_JOINT else f.name
+                declared[(part, name)] = (f.unit or "-", f.rule.text if f.rule else "finite")
     assert documented == declared
 
 

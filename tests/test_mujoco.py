@@ -15,6 +15,7 @@ import pytest
 
 import diffforce as df
 from diffforce.physics import solids, spatial, urdf
+from diffforce.simulation.integrators import rk4
 
 mujoco = pytest.importorskip("mujoco")
 
@@ -60,7 +61,7 @@ def held_rk4(arm, q0, dq0, generalized_force, steps):
 
     def step(x, k):
         tau = generalized_force(k, *x)
-        q, dq = spatial.rk4_step(lambda q, dq: field(q, dq, tau), *x, DT)
+        q, dq = rk4(lambda t, q, dq: field(q, dq, tau), 0.0, *x, DT, as_loop=True)
         return (q, dq), q
     return np.asarray(jax.jit(lambda: jax.lax.scan(step, (q0, dq0), jnp.arange(steps))[1])())
 

@@ -12,6 +12,7 @@ import diffforce as df
 from diffforce.errors import InputError
 from diffforce.physics import arms, spatial, urdf
 from diffforce.physics.vec import Vec2
+from diffforce.simulation.integrators import rk4
 
 pin = pytest.importorskip("pinocchio")
 
@@ -151,7 +152,7 @@ def test_energy_is_conserved_to_the_order_of_rk4(panda):
     @jax.jit
     def energy_error(h):
         def step(x, _):
-            q, dq = spatial.rk4_step(lambda q, dq: tuple(jnp.split(field(jnp.concatenate([q, dq])), 2)), x[:n], x[n:], h)
+            q, dq = rk4(lambda t, q, dq: tuple(jnp.split(field(jnp.concatenate([q, dq])), 2)), 0.0, x[:n], x[n:], h, as_loop=True)
             return jnp.concatenate([q, dq]), None
         x0 = jnp.asarray([0.3, -0.5, 0.2, -1.8, 0.1, 1.2, 0.4, 1.0, -0.5, 0.8, 0.3, -1.2, 0.6, 1.5])
         return jnp.abs(energy(jax.lax.scan(step, x0, length=100)[0]) - energy(x0))

@@ -14,20 +14,26 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from diffforce.fields import POSITIVE, Field
 from diffforce.physics.contact import Contact
 
 
 class HalfSpace(NamedTuple):
-    """The material below a plane: `point` on it [m] and the unit `normal` pointing out of it."""
+    """The material below the plane n·x = offset: the unit `normal` n points out of it (toward the
+    robot) and `offset` [m] places it along n (a table's height for n = +z)."""
 
-    point: Array
     normal: Array
+    offset: Array
 
     def depth(self, x) -> Array:
-        return self.normal @ (self.point - x)
+        return self.offset - _dot(self.normal, x)
 
     def outward(self, x) -> Array:
         return self.normal
+
+    def fields(self) -> tuple[Field, ...]:
+        return (Field("offset", ("offset",), "m", "position of the plane along its outward normal n (n·x = offset on it; "
+                      "a table's height)"),)
 
 
 class Sphere(NamedTuple):
@@ -37,11 +43,15 @@ class Sphere(NamedTuple):
     radius: Array
 
     def depth(self, x) -> Array:
-        return self.radius - jnp.linalg.norm(x - self.center)
+        return self.radius - _norm(x - self.center)
 
     def outward(self, x) -> Array:
         d = x - self.center
-        return d / jnp.linalg.norm(d)
+        return d / _norm(d)
+
+    def fields(self) -> tuple[Field, ...]:
+        return (*(Field(f"center_{c}", ("center", k), "m", f"centre of the sphere, world {c}") for k, c in enumerate("xyz")),
+                Field("radius", ("radius",), "m", "radius of the sphere", POSITIVE))
 
 
 class Cylinder(NamedTuple):
@@ -53,14 +63,19 @@ class Cylinder(NamedTuple):
 
     def _radial(self, x):
         d = x - self.point
-        return d - (d @ self.axis) * self.axis
+        return d - _dot(d, self.axis) * self.axis
 
     def depth(self, x) -> Array:
-        return self.radius - jnp.linalg.norm(self._radial(x))
+        return self.radius - _norm(self._radial(x))
 
     def outward(self, x) -> Array:
         r = self._radial(x)
-        return r / jnp.linalg.norm(r)
+        return r / _norm(r)
+
+    def fields(self) -> tuple[Field, ...]:
+        return (*(Field(f"axis_point_{c}", ("point", k), "m", f"a point on the cylinder's axis, world {c}")
+                  for k, c in enumerate("xyz")),
+                Field("radius", ("radius",), "m", "radius of the cylinder", POSITIVE))
 
 
 Solid = HalfSpace | Sphere | Cylinder
@@ -68,13 +83,24 @@ Solid = HalfSpace | Sphere | Cylinder
 
 def table(height=0.0) -> HalfSpace:
     """A horizontal table top at z = height [m], the material below it."""
-    return HalfSpace(jnp.array([0.0, 0.0, 1.0]) * jnp.asarray(height, float), jnp.array([0.0, 0.0, 1.0]))
+    return HalfSpace(jnp.array([0.0, 0.0, 1.0]), jnp.asarray(height, float))
 
 
 def plane(point, normal) -> HalfSpace:
     """Any plane by a point on it and its outward normal (normalised here)."""
     n = jnp.asarray(normal, float)
-    return HalfSpace(jnp.asarray(point, float), n / jnp.linalg.norm(n))
+    n = n / jnp.linalg.norm(n)
+    return HalfSpace(n, n @ jnp.asarray(point, float))
+
+
+# Dot products and norms as elementwise sums: each `@` of small vectors is a kernel of its own on
+# CPU, outside the fused step (physics/spatial.py).
+def _dot(a, b):
+    return jnp.sum(a * b)
+
+
+def _norm(a):
+    return jnp.sqrt(jnp.sum(a * a))
 
 
 class TipContact(NamedTuple):
@@ -95,9 +121,9 @@ def tip_contact(solid: Solid, env: Contact, x, dx, tip_radius=0.0) -> TipContact
     # where-selects keep the gradient finite and exact on both sides of contact onset (contact.py)
     f_n = jnp.where(d > 0, jnp.maximum(push, 0.0), 0.0)
     n = solid.outward(x)
-    slip = dx - (n @ dx) * n
+    slip = dx - _dot(n, dx) * n
     force = f_n * n
     if env.friction is not None:
-        speed = jnp.sqrt(slip @ slip + env.slip_speed**2)  # |slip|, smoothed below slip_speed
+        speed = jnp.sqrt(_dot(slip, slip) + env.slip_speed**2)  # |slip|, smoothed below slip_speed
         force = force - env.friction * f_n * slip / speed
     return TipContact(force, f_n, d, slip)

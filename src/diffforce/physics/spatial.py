@@ -23,6 +23,8 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from diffforce.fields import NON_NEGATIVE, POSITIVE, Field
+
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
@@ -40,8 +42,11 @@ class SpatialArm:
         damping: (n,) viscous joint friction [N m s/rad or N s/m].
         friction: (n,) Coulomb joint friction [N m or N], smoothed by tanh(q̇/slip_speed).
         slip_speed: velocity scale of that smoothing [rad/s].
-        tool_rotation, tool_translation: (3, 3), (3,) the tool frame in the last link's frame; the
-            tool point (the contact point) is its origin.
+        tool_rotation, tool_translation: (3, 3), (3,) the tool mount in the last link's frame (the
+            flange and any fixed tool transform).
+        tool_length: a probe of this length [m] along the mount's z axis; its end is the tool point,
+            the centre of the spherical tip of `tip_radius` [m] that touches surfaces.
+        payload_mass, payload_com: a point mass [kg] held at payload_com (3,) [m] in the mount's frame.
         base_rotation, base_translation: (3, 3), (3,) the base in the world frame.
         gravity: (3,) gravitational acceleration in the world frame [m/s²].
         lower, upper, velocity_limit, effort_limit: (n,) joint limits from the URDF.
@@ -62,6 +67,10 @@ class SpatialArm:
     slip_speed: Array
     tool_rotation: Array
     tool_translation: Array
+    tool_length: Array
+    tip_radius: Array
+    payload_mass: Array
+    payload_com: Array
     base_rotation: Array
     base_translation: Array
     gravity: Array
@@ -80,6 +89,28 @@ class SpatialArm:
 
     def replace(self, **changes) -> "SpatialArm":
         return dataclasses.replace(self, **changes)
+
+    def fields(self) -> tuple[Field, ...]:
+        """The parameters studies vary (docs/spec.md §12.4): per joint i (1-based) the mass of the
+        link it moves, its armature and friction; the payload, the tool and gravity."""
+        per_joint = []
+        for key, unit_r, unit_p, rule, text in (
+                ("mass", "kg", "kg", POSITIVE, "mass of the link moved by joint {i} ({link})"),
+                ("armature", "kg m²", "kg", NON_NEGATIVE, "rotor inertia reflected to joint {i} ({joint})"),
+                ("damping", "N m s/rad", "N s/m", NON_NEGATIVE, "viscous friction of joint {i} ({joint})"),
+                ("friction", "N m", "N", NON_NEGATIVE, "Coulomb friction of joint {i} ({joint})")):
+            per_joint += [Field(f"{key}_{i + 1}", (key, i), unit_p if self.prismatic[i] else unit_r,
+                                text.format(i=i + 1, link=self.links[i], joint=self.names[i]), rule)
+                          for i in range(self.dof)]
+        return (*per_joint,
+                Field("payload", ("payload_mass",), "kg", "point mass held by the tool", NON_NEGATIVE),
+                *(Field(f"payload_{c}", ("payload_com", k), "m", f"payload position along the tool mount's {c} axis")
+                  for k, c in enumerate("xyz")),
+                Field("tool_length", ("tool_length",), "m", "probe length along the tool mount's z axis", NON_NEGATIVE),
+                Field("tip_radius", ("tip_radius",), "m", "radius of the probe's spherical tip", NON_NEGATIVE),
+                Field("joint_slip_speed", ("slip_speed",), "rad/s", "velocity scale of the tanh smoothing joint friction",
+                      POSITIVE),
+                Field("g", ("gravity", 2), "m/s²", "gravitational acceleration along world z (-9.81: down)"))
 
 
 # 3-vectors and 3×3 matrices as arrays, but every product written as elementwise multiplies and
@@ -160,7 +191,8 @@ def _poses(arm: SpatialArm, q):
         p = _add(p, _mv(R, p_i))
         R = _mm(R, R_i)
         poses.append((R, p))
-    tool = (_mm(R, _m(arm.tool_rotation)), _add(p, _mv(R, _v(arm.tool_translation))))
+    R_tool = _mm(R, _m(arm.tool_rotation))
+    tool = (R_tool, _add(p, _add(_mv(R, _v(arm.tool_translation)), _scale(arm.tool_length, R_tool[:, 2]))))
     return poses, tool
 
 
@@ -191,10 +223,23 @@ def _to_parent(R, p, n, f):
     return _add(_mv(R, n), _cross(p, f_p)), f_p
 
 
+def _body(arm: SpatialArm, i: int):
+    """Mass, centre of mass and rotational inertia about it of link i, the payload folded into the last."""
+    m, c, Ic = arm.mass[i], arm.com[i], arm.inertia[i]
+    if i < arm.dof - 1:
+        return m, c, Ic
+    m_p = arm.payload_mass
+    c_p = arm.tool_translation + _mv(arm.tool_rotation, arm.payload_com)  # in the last link's frame
+    total = m + m_p
+    c_new = (m * c + m_p * c_p) / total
+    shift = lambda mass, d: mass * (_dot(d, d) * jnp.eye(3, dtype=d.dtype) - d[:, None] * d[None, :])
+    return total, c_new, Ic + shift(m, c - c_new) + shift(m_p, c_p - c_new)
+
+
 def _body_force(arm: SpatialArm, i: int, w, v, dw, dv):
     """I_i a_i + v_i ×* I_i v_i: the force link i needs for its spatial velocity (w, v) and
     acceleration (dw, dv), at its frame's origin."""
-    m, c, Ic = arm.mass[i], _v(arm.com[i]), _m(arm.inertia[i])
+    m, c, Ic = _body(arm, i)
     # momentum at the origin: h = m (v + w × c), L = Ic w + c × h
     h = _scale(m, _add(v, _cross(w, c)))
     L = _add(_mv(Ic, w), _cross(c, h))
@@ -248,7 +293,7 @@ def _mass_rows(arm: SpatialArm, q):
     # rotational inertia about the frame's origin)
     comp = []
     for i in range(n):
-        m, c, Ic = arm.mass[i], _v(arm.com[i]), _m(arm.inertia[i])
+        m, c, Ic = _body(arm, i)
         eye = jnp.eye(3, dtype=arm.mass.dtype)
         J = Ic + m * (_dot(c, c) * eye - c[:, None] * c[None, :])
         comp.append([m, _scale(m, c), J])
@@ -290,16 +335,22 @@ def mass_matrix(arm: SpatialArm, q) -> Array:
     return jnp.stack([jnp.stack(r) for r in _mass_rows(arm, q)])
 
 
-def _solve_spd(A, b):
-    """x with A x = b for a symmetric positive definite A (rows of scalars): Cholesky, unrolled."""
-    n = len(b)
+def _cholesky(A, floor=None):
+    """Lower Cholesky factor of a symmetric positive definite A (rows of scalars), unrolled; with a
+    floor, pivots below it are raised to it (a positive semi-definite A gives a finite factor)."""
+    n = len(A)
     L = [[None] * n for _ in range(n)]
     for j in range(n):
         d = A[j][j] - sum(L[j][k] * L[j][k] for k in range(j))
-        L[j][j] = jnp.sqrt(d)
+        L[j][j] = jnp.sqrt(d if floor is None else jnp.maximum(d, floor))
         inv = 1.0 / L[j][j]
         for i in range(j + 1, n):
             L[i][j] = (A[i][j] - sum(L[i][k] * L[j][k] for k in range(j))) * inv
+    return L
+
+
+def _cholesky_solve(L, b):
+    n = len(b)
     y = []
     for i in range(n):
         y.append((b[i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i])
@@ -307,6 +358,42 @@ def _solve_spd(A, b):
     for i in reversed(range(n)):
         x[i] = (y[i] - sum(L[k][i] * x[k] for k in range(i + 1, n))) / L[i][i]
     return x
+
+
+def _solve_spd(A, b):
+    """x with A x = b for a symmetric positive definite A (rows of scalars): Cholesky, unrolled."""
+    return _cholesky_solve(_cholesky(A), b)
+
+
+def solve_spd(A: Array, B: Array) -> Array:
+    """A⁻¹ B for a symmetric positive definite A (n, n) and B (n,) or (n, k), without LAPACK (fuses
+    into a rollout's step)."""
+    rows = [[A[i, j] for j in range(A.shape[0])] for i in range(A.shape[0])]
+    L = _cholesky(rows)
+    return jnp.stack(_cholesky_solve(L, [B[i] for i in range(B.shape[0])]))  # rows of B: vectors or scalars
+
+
+def manipulability(arm: SpatialArm, q) -> Array:
+    """How far the tool is from a singular configuration, scale-free in [0, 1]: √det(A)/(tr(A)/6)³
+    for A = J̃ J̃ᵀ, J̃ the tool Jacobian with its angular rows scaled by the length L that gives them
+    the linear rows' mean square (L = √(tr J_v J_vᵀ / tr J_ω J_ωᵀ), so no unit is favoured). 1 when
+    every direction moves alike, about σ_min/σ_typical near a singularity: the planar arms' |det J|
+    analogue (Panda and UR5 at their ready poses: 0.22 and 0.18; the UR5's wrist singularity 1e-4).
+    Arms of fewer than 6 joints use their translational rows only."""
+    J = tool_jacobian(arm, q)
+    if arm.dof < 6:
+        J = J[:3]
+    else:
+        L = jnp.sqrt(jnp.sum(J[:3] ** 2) / jnp.sum(J[3:] ** 2))
+        J = jnp.concatenate([J[:3], L * J[3:]])
+    k = J.shape[0]
+    A = jnp.sum(J[:, None, :] * J[None, :, :], axis=2)
+    mean = jnp.trace(A) / k
+    L = _cholesky([[A[i, j] for j in range(k)] for i in range(k)], floor=mean * jnp.finfo(A.dtype).eps ** 2)
+    root_det = 1.0
+    for i in range(k):
+        root_det = root_det * L[i][i]
+    return root_det / mean ** (k / 2)
 
 
 def bias(arm: SpatialArm, q, dq) -> Array:
@@ -361,26 +448,5 @@ def kinetic_energy(arm: SpatialArm, q, dq) -> Array:
 def potential_energy(arm: SpatialArm, q) -> Array:
     """-Σ m_i g·c_i [J], the centres of mass in the world."""
     poses, _ = _poses(arm, q)
-    return -sum(arm.mass[i] * _dot(_v(arm.gravity), _add(p, _mv(R, _v(arm.com[i])))) for i, (R, p) in enumerate(poses))
-
-
-_RK4_NODES = (0.0, 0.5, 0.5, 1.0)
-_RK4_WEIGHTS = (1 / 6, 1 / 3, 1 / 3, 1 / 6)
-
-
-def rk4_step(field, q, dq, h):
-    """One classical RK4 step of (q̇, q̈) = field(q, q̇) over h, its four stages as one `lax.scan`.
-
-    A spatial arm's stage (CRBA, RNEA, Cholesky) is a large graph: the stages unrolled, a rollout
-    of the Panda compiled in 55 s; as a loop, in 5 s, running as fast (7.8 µs per step)."""
-    dtype = q.dtype
-
-    def stage(carry, coefficients):
-        kq, kv, sq, sv = carry
-        node, weight = coefficients
-        kq, kv = field(q + (h * node) * kq, dq + (h * node) * kv)
-        return (kq, kv, sq + weight * kq, sv + weight * kv), None
-    zero = jnp.zeros_like(q)
-    coefficients = (jnp.asarray(_RK4_NODES, dtype), jnp.asarray(_RK4_WEIGHTS, dtype))
-    (_, _, sq, sv), _ = jax.lax.scan(stage, (zero, zero, zero, zero), coefficients)
-    return q + h * sq, dq + h * sv
+    bodies = [_body(arm, i) for i in range(arm.dof)]
+    return -sum(m * _dot(_v(arm.gravity), _add(p, _mv(R, c))) for (m, c, _), (R, p) in zip(bodies, poses))

@@ -8,6 +8,7 @@ from diffforce.control.controllers import HybridGains, Model, StiffnessGains
 from diffforce.errors import InputError
 from diffforce.control.signals import Reference, signal
 from diffforce.physics import arms, contact as contact_lib, surfaces
+from diffforce.simulation import robots
 from diffforce.simulation.scenario import Plant, Scenario, steps_for
 
 
@@ -104,6 +105,7 @@ SCENARIOS = {
     "revolute_hybrid_slanted": (revolute_hybrid_slanted, "revolute two-link arm, hybrid control on the 45° line, v_d = 1 + 0.5 sin t, f_d = 1 - e^-t"),
     "revolute_hybrid_wall": (revolute_hybrid_wall, "revolute two-link arm, hybrid control on the wall x = 1.2 m, v_d = 0.3 + sin t, f_d = 1 - e^-t"),
     "revolute_stiffness_ellipse": (revolute_stiffness_ellipse, "revolute two-link arm, stiffness control inside the ellipse x²/1.5² + y²/0.75² = 1, point at 20°, 2 N"),
+    **robots.SCENARIOS,  # the Panda and the UR5 from URDF (docs/spec.md §12.5)
 }
 
 

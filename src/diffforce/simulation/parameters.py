@@ -88,7 +88,7 @@ def _put(node, path: tuple, value, dtype):
             return tuple(_put(old, rest, value, dtype) if i == step else old for i, old in enumerate(node))
         return node.at[step].set(_put(node[step], rest, value, dtype))  # one entry of an array
     new = _put(getattr(node, step), rest, value, dtype)
-    return node.replace(**{step: new}) if isinstance(node, Scenario) else node._replace(**{step: new})
+    return node.replace(**{step: new}) if dataclasses.is_dataclass(node) else node._replace(**{step: new})
 
 
 def _dtype(scn: Scenario, path: tuple):

@@ -19,6 +19,8 @@ from diffforce.control import controllers
 from diffforce.control.signals import knot_windows
 from diffforce.physics import arms, contact as contact_lib, surfaces
 from diffforce.physics.vec import Vec2, inverse2, matvec, solve2
+from diffforce.simulation import spatial_system
+from diffforce.simulation.integrators import INTEGRATOR_STEPS
 from diffforce.simulation.scenario import Scenario
 from diffforce.simulation.validation import SINGULAR, check, computable
 
@@ -94,32 +96,16 @@ def vector_field(scn: Scenario, held_tau, inv_mass):
     return field
 
 
-def _rk4(field, t, q, dq, h):
-    k1 = field(t, q, dq)
-    k2 = field(t + h / 2, q + h / 2 * k1[0], dq + h / 2 * k1[1])
-    k3 = field(t + h / 2, q + h / 2 * k2[0], dq + h / 2 * k2[1])
-    k4 = field(t + h, q + h * k3[0], dq + h * k3[1])
-    sixth = h * (1 / 6)  # a multiply: XLA keeps h / 6 a division, which splits the fused step
-    q = q + sixth * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-    dq = dq + sixth * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
-    return q, dq
-
-
-def _semi_implicit_euler(field, t, q, dq, h):
-    dq = dq + h * field(t, q, dq)[1]
-    return q + h * dq, dq
-
-
-INTEGRATOR_STEPS = {"rk4": _rk4, "semi_implicit_euler": _semi_implicit_euler}
-
-
 def advance(scn: Scenario, t, q, dq, held_tau, inv_mass):
-    """Integrate over one period dt in `substeps` steps."""
-    field = vector_field(scn, held_tau, inv_mass)
+    """Integrate a planar arm over one period dt in `substeps` steps."""
+    return _substeps(scn, vector_field(scn, held_tau, inv_mass), t, q, dq, as_loop=False)
+
+
+def _substeps(scn: Scenario, field, t, q, dq, as_loop: bool):
     step = INTEGRATOR_STEPS[scn.integrator]
     h = scn.dt * (1 / scn.substeps)
     for i in range(scn.substeps):  # static and small: unrolled
-        q, dq = step(field, t + i * h, q, dq, h)
+        q, dq = step(field, t + i * h, q, dq, h, as_loop)
     return q, dq
 
 
@@ -132,6 +118,48 @@ def _sample(scn: Scenario, t, q, dq, tau, f, desired) -> Sample:
     return sample
 
 
+class _Step(NamedTuple):
+    """What the rollout's loop needs from a kind of plant (planar or spatial), as functions of the
+    scenario: the controller's memory, its torque (unsaturated command, applied, the contact and
+    the desired values), one period of integration and the sample's columns."""
+
+    initial_state: Callable
+    control: Callable  # (t, q, dq, state) -> (state', command, contact, desired)
+    applied: Callable  # command -> what the actuators give
+    advance: Callable  # (t, q, dq, held_tau | None, state) -> (q, dq)
+    sample: Callable  # (t, q, dq, applied, command, contact, desired) -> Sample
+    state0: Callable  # scn -> (q0, dq0)
+
+
+def _planar_step(scn: Scenario) -> _Step:
+    inv_mass = inverse_mass(scn)
+
+    def control(s, t, q, dq, state):
+        tau, f, desired = controlled(s, t, q, dq)
+        return state, tau, f, desired
+    return _Step(lambda s: (), control, lambda s, tau: tau,
+                 lambda s, t, q, dq, held, state: advance(s, t, q, dq, held, inv_mass),
+                 lambda s, t, q, dq, tau, command, f, desired: _sample(s, t, q, dq, tau, f, desired),
+                 lambda s: (Vec2.of(s.q0), Vec2.of(s.dq0)))
+
+
+def _spatial_step(scn: Scenario) -> _Step:
+    def control(s, t, q, dq, state):
+        contact = spatial_system.measure(s, q, dq)
+        state = spatial_system.update_state(s, t, q, dq, contact, state)
+        tau, desired = spatial_system.commanded(s, t, q, dq, contact, state)
+        return state, tau, contact, desired
+
+    def advance_spatial(s, t, q, dq, held, state):
+        held = None if held is None else spatial_system.saturate(s, held)
+        return _substeps(s, spatial_system.field(s, held, state), t, q, dq, as_loop=True)
+
+    def sample(s, t, q, dq, tau, command, contact, desired):
+        return spatial_system.sample(s, t, q, dq, tau, command, contact, desired)
+    return _Step(spatial_system.initial_state, control, spatial_system.saturate, advance_spatial, sample,
+                 lambda s: (s.q0, s.dq0))
+
+
 def rollout(scn: Scenario, reducer: Reducer | None = None):
     """Simulate the scenario over [0, steps·dt]; pure and jittable.
 
@@ -140,44 +168,53 @@ def rollout(scn: Scenario, reducer: Reducer | None = None):
     """
     sampled = scn.control == "sampled"
     dtype = scn.q0.dtype
-    inv_mass = inverse_mass(scn)
+    kind = (_spatial_step if spatial_system.is_spatial(scn) else _planar_step)(scn)
 
-    def observe(s: Scenario, k, q, dq, pending):
+    def observe(s: Scenario, k, q, dq, pending, state):
+        """The controller's tick at t_k: its memory, the torque it applies over the period, the sample."""
         t = k.astype(dtype) * s.dt  # from the counter: no drift from summing dt
-        tau, f, desired = controlled(s, t, q, dq)
+        state, tau, f, desired = kind.control(s, t, q, dq, state)
         if sampled and s.delay:
-            applied, pending = pending[0], (*pending[1:], tau)
+            command, pending = pending[0], (*pending[1:], tau)
         else:
-            applied = tau
-        return t, applied, pending, _sample(s, t, q, dq, applied, f, desired)
+            command = tau
+        return t, command, pending, state, kind.sample(s, t, q, dq, kind.applied(s, command), command, f, desired)
 
     # B-spline references: each step gets the window of coefficients it can reach (control/signals.py).
     windows = {part: w for part in ("position", "force")
                if (w := knot_windows(getattr(scn.reference, part), scn.dt, scn.steps)) is not None}
 
+    # The first sample is observed before the loop; each step advances over one period with the
+    # torque observed last and observes the next sample: the controller and the sample's columns
+    # are traced twice, not three times (a spatial arm's compile time is mostly theirs).
     def step(carry, window):
-        k, q, dq, pending, acc = carry
+        k, q, dq, command, pending, state, acc = carry
         here = _windowed(scn, window)
-        t, applied, pending, sample = observe(here, k, q, dq, pending)
-        q, dq = advance(here, t, q, dq, applied if sampled else None, inv_mass)
+        t = k.astype(dtype) * here.dt
+        q, dq = kind.advance(here, t, q, dq, command if sampled else None, state)
+        _, command, pending, state, sample = observe(here, k + 1, q, dq, pending, state)
         if reducer is not None:
-            acc = reducer.update(acc, sample, scn.dt)
-        return (k + 1, q, dq, pending, acc), (sample if reducer is None else None)
+            acc = reducer.update(acc, sample, jnp.where(k + 1 < scn.steps, scn.dt, jnp.zeros((), dtype)))
+        return (k + 1, q, dq, command, pending, state, acc), (sample if reducer is None else None)
 
     k0 = jnp.zeros((), jnp.int32)
+    q0, dq0 = kind.state0(scn)
+    state0 = kind.initial_state(scn)
     # The delay line starts full of the torque the controller asks for at the initial state.
-    q0, dq0 = Vec2.of(scn.q0), Vec2.of(scn.dq0)
-    pending = (controlled(scn, jnp.zeros((), dtype), q0, dq0)[0],) * scn.delay
-    acc = None if reducer is None else reducer.init(observe(scn, k0, q0, dq0, pending)[3])
+    pending = (kind.control(scn, jnp.zeros((), dtype), q0, dq0, state0)[1],) * scn.delay
+    _, command, pending, state, first = observe(scn, k0, q0, dq0, pending, state0)
+    acc = None
+    if reducer is not None:
+        acc = reducer.init(first)
+        acc = reducer.update(acc, first, scn.dt)  # steps >= 1
     # Reverse mode recomputes each step from its carry instead of storing every intermediate: the
     # revolute arm's gradients 4-5x faster (and 3x quicker to compile), the Cartesian ones as fast.
-    (k, q, dq, pending, acc), stacked = jax.lax.scan(jax.checkpoint(step), (k0, q0, dq0, pending, acc), windows or None,
-                                                     length=scn.steps)
-    last = observe(scn, k, q, dq, pending)[3]
+    carry, stacked = jax.lax.scan(jax.checkpoint(step), (k0, q0, dq0, command, pending, state, acc), windows or None,
+                                  length=scn.steps)
     if reducer is None:
-        out = jax.tree.map(lambda xs, x: jnp.concatenate([xs, x[None]]), stacked, last)
+        out = jax.tree.map(lambda x, xs: jnp.concatenate([x[None], xs]), first, stacked)
     else:
-        out = reducer.finalize(reducer.update(acc, last, jnp.zeros((), dtype)))
+        out = reducer.finalize(carry[-1])
     return poisoned(out, computable(scn))
 
 

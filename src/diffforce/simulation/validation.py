@@ -8,7 +8,8 @@ from jax import Array
 from diffforce.control.controllers import HybridGains, StiffnessGains
 from diffforce.errors import InputError
 from diffforce.fields import POSITIVE
-from diffforce.physics import arms, contact as contact_lib, surfaces
+from diffforce.physics import arms, contact as contact_lib, spatial, surfaces
+from diffforce.physics.spatial import SpatialArm
 from diffforce.physics.vec import Vec2, inverse2, matvec
 from diffforce.simulation.parameters import table, value_of, vary
 from diffforce.simulation.scenario import CONTROL_TIMINGS, INTEGRATORS, Scenario
@@ -58,11 +59,20 @@ def _rules(scn: Scenario) -> list:
     return rows + [("dt", scn.dt, POSITIVE.ok, "> 0 s")]
 
 
+def _must_be_finite(scn: Scenario):
+    """(path, leaf) of every array of the scenario but the joint limits, which may be infinite (a
+    continuous joint, a URDF without <limit>)."""
+    for path, leaf in jax.tree_util.tree_flatten_with_path(scn)[0]:
+        name = jax.tree_util.keystr(path).lstrip(".")
+        if not name.endswith(("lower", "upper", "velocity_limit", "effort_limit")):
+            yield name, leaf
+
+
 def valid(scn: Scenario) -> Array:
     """True where every parameter obeys `check`'s rules (the step size and the start excepted);
     jittable, for traced values (vmap over plants, sweep rows), where `check` cannot see them."""
     ok = jnp.ones((), bool)
-    for leaf in jax.tree.leaves(scn):
+    for _, leaf in _must_be_finite(scn):
         ok = ok & jnp.all(jnp.isfinite(leaf))
     for _, value, rule, _ in _rules(scn):
         if value is not None:
@@ -96,30 +106,14 @@ def check(scn: Scenario, step_size: bool = True) -> Scenario:
     if type(scn.plant.arm) is not type(scn.model.arm):
         raise InputError(f"the controller's model arm is a {type(scn.model.arm).__name__}, the plant's a "
                          f"{type(scn.plant.arm).__name__}: a model differs from the plant in its parameters, not its kind")
+    if isinstance(scn.plant.arm, SpatialArm):
+        return _check_spatial(scn, step_size)
     for who, arm in (("plant", scn.plant.arm), ("model", scn.model.arm)):
         if len(arm.masses) != 2:
             raise InputError(f"the {who} arm has {len(arm.masses)} links: rollouts and controllers need two "
                              "(a planar task has two coordinates; redundant arms are not implemented)")
-    if scn.substeps > MAX_SUBSTEPS:
-        raise InputError(f"substeps={scn.substeps!r} is invalid: at most {MAX_SUBSTEPS} (each is unrolled into the compiled "
-                         "step, so compile time grows with them); use a smaller dt instead")
-    if not isinstance(scn.delay, int) or scn.delay < 0:
-        raise InputError(f"delay={scn.delay!r} is invalid: must be a non-negative integer number of periods")
-    if scn.delay > MAX_DELAY:
-        raise InputError(f"delay={scn.delay!r} is invalid: at most {MAX_DELAY} periods (the delay line is carried and "
-                         f"linearised as 2·delay states)")
-    if scn.delay and scn.control != "sampled":
-        raise InputError(f"delay={scn.delay!r} needs control='sampled', not {scn.control!r}")
-
-    rules = _rules(scn)
-    named = [(f.name, value_of(scn, f)) for f in table(scn).values()] + [("dt", scn.dt)]
-    for name, value in named:  # named by the parameter first, then every other leaf by its path
-        _require(name, value, np.isfinite, "finite")
-    for path, leaf in jax.tree_util.tree_flatten_with_path(scn)[0]:
-        _require(jax.tree_util.keystr(path).lstrip("."), leaf, np.isfinite, "finite")
-    values = {}
-    for name, value, ok, allowed in rules:
-        values[name] = _require(name, value, ok, allowed)
+    _check_static(scn)
+    values = _check_values(scn)
     dt = values["dt"]
     for who, surface in (("", scn.plant.surface), ("_model", scn.model.surface)):
         a, b = values.get(f"a{who}"), values.get(f"b{who}")
@@ -160,6 +154,72 @@ def check(scn: Scenario, step_size: bool = True) -> Scenario:
     return scn
 
 
+def _check_static(scn: Scenario) -> None:
+    if scn.substeps > MAX_SUBSTEPS:
+        raise InputError(f"substeps={scn.substeps!r} is invalid: at most {MAX_SUBSTEPS} (each is unrolled into the compiled "
+                         "step, so compile time grows with them); use a smaller dt instead")
+    if not isinstance(scn.delay, int) or scn.delay < 0:
+        raise InputError(f"delay={scn.delay!r} is invalid: must be a non-negative integer number of periods")
+    if scn.delay > MAX_DELAY:
+        raise InputError(f"delay={scn.delay!r} is invalid: at most {MAX_DELAY} periods (the delay line is carried and "
+                         f"linearised as 2·delay states)")
+    if scn.delay and scn.control != "sampled":
+        raise InputError(f"delay={scn.delay!r} needs control='sampled', not {scn.control!r}")
+
+
+def _check_values(scn: Scenario) -> dict:
+    """Every parameter finite and within its rule; returns the concrete values by name."""
+    named = [(f.name, value_of(scn, f)) for f in table(scn).values()] + [("dt", scn.dt)]
+    for name, value in named:  # named by the parameter first, then every other leaf by its path
+        _require(name, value, np.isfinite, "finite")
+    for path, leaf in _must_be_finite(scn):
+        _require(path, leaf, np.isfinite, "finite")
+    return {name: _require(name, value, ok, allowed) for name, value, ok, allowed in _rules(scn)}
+
+
+# How far inside the surface a spatial arm's tip may start [m] (k_e = 2·10⁴ N/m: 200 N).
+SPATIAL_START_DEPTH = 0.01
+
+
+def _check_spatial(scn: Scenario, step_size: bool) -> Scenario:
+    """check() for a spatial arm: sizes, parameter rules, the start (inside the surface, beyond a
+    joint limit, near a singular Jacobian) and the step size."""
+    from diffforce.control import operational
+    from diffforce.simulation import spatial_system
+    if scn.spring != "one_sided":
+        raise InputError(f"spring={scn.spring!r}: a spatial arm's tip contact is one-sided (a surface pushes, never pulls)")
+    if not isinstance(scn.gains, operational.SPATIAL_LAWS):
+        raise InputError(f"gains of type {type(scn.gains).__name__} are a planar law; a spatial arm takes one of "
+                         f"{', '.join(t.__name__ for t in operational.SPATIAL_LAWS)}")
+    n = scn.plant.arm.dof
+    for who, size in (("model arm", scn.model.arm.dof), ("q0", scn.q0.shape[-1]), ("dq0", scn.dq0.shape[-1]),
+                      ("reference posture", scn.reference.posture.shape[-1])):
+        if size != n:
+            raise InputError(f"{who} has {size} joints; the plant arm {scn.plant.arm.name!r} has {n}")
+    _check_static(scn)
+    values = _check_values(scn)
+    q0 = _concrete(scn.q0)
+    if q0 is not None and q0.ndim == 1:
+        arm = scn.plant.arm
+        lower, upper = np.asarray(arm.lower), np.asarray(arm.upper)
+        for i in np.flatnonzero((q0 < lower - 1e-12) | (q0 > upper + 1e-12)):
+            raise InputError(f"q0[{i}]={q0[i]:.6g} is beyond the limits [{lower[i]:.6g}, {upper[i]:.6g}] of joint "
+                             f"{arm.names[i]!r}")
+        contact = spatial_system.measure(scn, scn.q0, scn.dq0)
+        depth = float(contact.depth)
+        if depth > SPATIAL_START_DEPTH:
+            raise InputError(f"q0 starts the tool tip {depth:.4g} m inside the plant surface (an initial spring force of "
+                             f"{float(contact.normal_force):.4g} N): start on or outside it (at most {SPATIAL_START_DEPTH} m inside)")
+        for who, part in (("plant", scn.plant), ("model", scn.model)):
+            reach = float(spatial.manipulability(part.arm, scn.q0))
+            if not reach >= SINGULAR:
+                raise InputError(f"q0 is {reach:.3g} from a singular configuration of the {who} arm (manipulability, "
+                                 f"at least {SINGULAR} needed): start away from it")
+    if step_size:
+        _check_step_size(scn, values["dt"])
+    return scn
+
+
 def check_plants(scn: Scenario, plants: dict, model: str = "fixed", where: str = "plant", step_size: bool = True) -> None:
     """check() for each plant of a study: plants = {parameter: (n,) values}, zipped, varied by the
     rule of `vary`. The first plant that fails is named with its values."""
@@ -188,6 +248,8 @@ def step_rate(scn: Scenario) -> Array:
     k_e; Table 9.3.1 closes its loops at the gains times m, the force loop scaled by the model's k_e
     error.
     """
+    if isinstance(scn.plant.arm, SpatialArm):
+        return _spatial_step_rate(scn)
     k_e, b_e = scn.plant.contact.k_e, scn.plant.contact.damping
     b_e = jnp.zeros_like(k_e) if b_e is None else b_e
     m = smallest_task_mass(scn.plant.arm, Vec2.of(scn.q0))
@@ -199,6 +261,36 @@ def step_rate(scn: Scenario) -> Array:
         stiff = m * jnp.maximum(g.kTp, ratio * g.kNp) + k_e
         damp = m * jnp.maximum(g.kTv, ratio * g.kNv) + b_e
     return jnp.maximum(jnp.sqrt(stiff / m), damp / m) * scn.dt / scn.substeps
+
+
+def _spatial_step_rate(scn: Scenario) -> Array:
+    """step_rate of a spatial arm at its start: the contact spring (and the controller's own
+    stiffness along the normal) against the smallest mass the tool presents, 1/tr(J_v M⁻¹ J_vᵀ) (a
+    lower bound of the smallest eigenvalue of the task-space inertia, without an eigen-solver); the
+    joint-level rates of the gains, the joint damping against each joint's own inertia M_ii."""
+    from diffforce.control import operational as op
+    arm, g, q = scn.plant.arm, scn.gains, scn.q0
+    M = spatial.mass_matrix(arm, q)
+    J = spatial.tool_jacobian(arm, q)[:3]
+    m = 1.0 / jnp.sum(J * spatial.solve_spd(M, J.T).T)
+    M_ii = jnp.diagonal(M)
+    k_e, b_e = scn.plant.contact.k_e, scn.plant.contact.damping
+    stiff, damp = k_e, (jnp.zeros_like(k_e) if b_e is None else b_e)
+    rates = [jnp.max(arm.damping / M_ii)]
+    if isinstance(g, op.JointPDGains):
+        rates += [jnp.max(jnp.sqrt(g.kp / M_ii)), jnp.max(g.kd / M_ii)]
+    elif isinstance(g, op.SpatialStiffnessGains):
+        stiff, damp = stiff + jnp.max(g.kp_t), damp + jnp.max(g.kv_t)
+    elif isinstance(g, op.ImpedanceGains):
+        stiff = stiff + jnp.max(g.k_t)
+        rates += [2 * jnp.maximum(g.zeta_t, 1.0) * jnp.sqrt(jnp.max(g.k_t) / m)]
+    elif isinstance(g, op.OperationalHybridGains):
+        ratio = k_e / scn.model.contact.k_e
+        rates += [jnp.sqrt(jnp.maximum(jnp.maximum(g.kTp, g.kRp), ratio * g.kNp)), jnp.maximum(jnp.maximum(g.kTv, g.kRv), ratio * g.kNv)]
+    elif isinstance(g, op.AdmittanceGains):
+        rates += [2 * g.w_i]
+    rates += [jnp.sqrt(stiff / m), damp / m]
+    return jnp.max(jnp.stack(rates)) * scn.dt / scn.substeps
 
 
 def smallest_task_mass(arm, q) -> Array:
