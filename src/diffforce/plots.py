@@ -6,6 +6,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 
 
 def stamp(fig, dtype: str = "float64") -> None:
@@ -86,6 +87,63 @@ def plot_arm(ax, drawing: dict) -> None:
     ax.set_ylabel("y [m] (gravity along −y)")
     ax.set_title("arm and surface", fontsize=10)
     ax.grid(alpha=0.3)
+
+
+def plot_robot_response(traj, title: str, path, drawing: dict) -> None:
+    """A spatial arm's rollout: the arm in 3-D at a few instants with the surface (drawing: "links"
+    (frames, joints + 2, 3) base, joint origins and tool point [m], "times" [s], "surface" (4, 3)
+    corners of the surface patch drawn, "path" (k, 3) the tool point's path); beside it the joint
+    positions, the normal force and the tool's height and tangent error."""
+    fig = plt.figure(figsize=(13, 7.5))
+    grid = fig.add_gridspec(3, 2, width_ratios=(1.1, 1), hspace=0.35)
+    fig.suptitle(title, fontsize=11)
+    t = np.asarray(traj["t"])
+    n = sum(1 for k in traj if k.startswith("q") and k[1:].isdigit())
+    ax_q = fig.add_subplot(grid[0, 1])
+    for i in range(n):
+        ax_q.plot(t, np.asarray(traj[f"q{i + 1}"]), lw=1.2, label=f"$q_{i + 1}$")
+    ax_q.set_ylabel("joint position [rad]")
+    ax_q.legend(fontsize=7, ncol=4, loc="best")
+    ax_f = fig.add_subplot(grid[1, 1], sharex=ax_q)
+    ax_f.plot(t, np.asarray(traj["f_n"]), "C0", lw=1.5, label="$f_n$")
+    if np.any(np.asarray(traj["f_d"]) != 0):
+        ax_f.plot(t, np.asarray(traj["f_d"]), "C0--", lw=1, label="$f_d$")
+    ax_f.set_ylabel("normal force [N]")
+    ax_f.legend(fontsize=8, loc="best")
+    ax_h = fig.add_subplot(grid[2, 1], sharex=ax_q)
+    ax_h.plot(t, 1e3 * np.asarray(traj["h"]), "C2", lw=1.5, label="tip height above the surface $h$")
+    ax_h.plot(t, 1e3 * np.asarray(traj["e_t"]), "C3", lw=1.2, label="tangent error $e_t$")
+    ax_h.set_ylabel("[mm]")
+    ax_h.set_xlabel("time t [s]")
+    ax_h.legend(fontsize=8, loc="best")
+    for ax in (ax_q, ax_f, ax_h):
+        ax.grid(alpha=0.3)
+    saturated = [i + 1 for i in range(n) if np.any(np.asarray(traj[f"sat{i + 1}"]) > 0)]
+    if saturated:
+        seconds = ", ".join(f"{i}: {np.sum(np.asarray(traj[f'sat{i}'])) * (t[1] - t[0]):.3g} s" for i in saturated)
+        ax_q.set_title(f"effort limit reached on joints {seconds}", fontsize=8, color="C3")
+
+    ax3 = fig.add_subplot(grid[:, 0], projection="3d")
+    corners = np.asarray(drawing["surface"])
+    ax3.add_collection3d(Poly3DCollection([corners], facecolor="0.6", alpha=0.3, edgecolor="0.4"))
+    path_ = np.asarray(drawing["path"])
+    ax3.plot(path_[:, 0], path_[:, 1], path_[:, 2], color="C3", lw=1, label="tool path")
+    colors = plt.cm.viridis(np.linspace(0.0, 0.85, len(drawing["times"])))
+    for pts, when, c in zip(np.asarray(drawing["links"]), drawing["times"], colors):
+        ax3.plot(pts[:, 0], pts[:, 1], pts[:, 2], "-o", color=c, lw=2, ms=3, label=f"t = {when:g} s")
+    ax3.scatter([0], [0], [0], marker="^", color="k", s=40, label="base")
+    everything = np.concatenate([np.asarray(drawing["links"]).reshape(-1, 3), corners])
+    centre, radius = everything.mean(axis=0), 0.55 * np.max(np.ptp(everything, axis=0))
+    ax3.set_xlim(centre[0] - radius, centre[0] + radius)
+    ax3.set_ylim(centre[1] - radius, centre[1] + radius)
+    ax3.set_zlim(max(centre[2] - radius, everything[:, 2].min() - 0.05), centre[2] + radius)
+    ax3.set_box_aspect((1, 1, 1))
+    ax3.set_xlabel("x [m]")
+    ax3.set_ylabel("y [m]")
+    ax3.set_zlabel("z [m]")
+    ax3.set_title("arm (joint origins and tool point) and surface (grey)", fontsize=10)
+    ax3.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, 0.02), ncol=3)
+    save(fig, path)
 
 
 def plot_loss_history(history, task: str, path) -> None:

@@ -7,7 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from diffforce import _io, plots
-from diffforce.physics import surfaces
+from diffforce.physics import spatial, surfaces
+from diffforce.simulation.spatial_system import is_spatial
 from diffforce.physics.vec import Vec2
 from diffforce.analysis import metrics
 from diffforce.simulation.library import SCENARIOS, scenario
@@ -23,8 +24,16 @@ FIGURES = {  # scenario -> (file name, title)
     "revolute_hybrid_slanted": ("fig_revolute_hybrid_slanted.png", "Revolute two-link arm: hybrid control on the 45° line"),
     "revolute_hybrid_wall": ("fig_revolute_hybrid_wall.png", "Revolute two-link arm: hybrid control on the wall x = 1.2 m"),
     "revolute_stiffness_ellipse": ("fig_revolute_stiffness_ellipse.png", "Revolute two-link arm: stiffness control inside the ellipse"),
+    "panda_hold": ("fig_panda_hold.png", "Panda: joint PD + gravity compensation back to the ready pose (free motion)"),
+    "panda_touch_table": ("fig_panda_touch_table.png", "Panda: joint PD to a pose 2 cm below the table, resting on it"),
+    "panda_press_table": ("fig_panda_press_table.png", "Panda: Cartesian impedance + PI force loop, pressing the table with 10 N"),
+    "panda_wipe_table": ("fig_panda_wipe_table.png", "Panda: operational-space hybrid control, a 10 cm circle at 5 N"),
+    "ur5_hold": ("fig_ur5_hold.png", "UR5: joint PD + gravity compensation back to the ready pose (free motion)"),
+    "ur5_touch_table": ("fig_ur5_touch_table.png", "UR5: joint PD to a pose 2 cm below the table, resting on it"),
+    "ur5_push_wall": ("fig_ur5_push_wall.png", "UR5: admittance at 500 Hz, pushing a wall with 20 N"),
 }
 FRAMES = (0.0, 1.5, 3.0, 4.5, 10.0)  # instants at which the revolute arm is drawn [s]
+ROBOT_FRAMES = 4  # instants at which a spatial arm is drawn, evenly over its horizon
 
 
 def drawing(scn, traj) -> dict:
@@ -46,6 +55,32 @@ def drawing(scn, traj) -> dict:
     return {"links": np.asarray(points(jnp.asarray(q))), "times": np.asarray(FRAMES), "surface": line, "inside": inside}
 
 
+def robot_drawing(scn, traj) -> dict:
+    """What plots.plot_robot_response draws: the arm's joint origins and tool point at a few
+    instants, the tool's path, and a patch of the plane around it."""
+    arm = scn.plant.arm
+    n = arm.dof
+    t = np.asarray(traj["t"])
+    k = np.linspace(0, len(t) - 1, ROBOT_FRAMES).round().astype(int)
+    q = np.stack([np.asarray(traj[f"q{i + 1}"]) for i in range(n)], axis=1)
+
+    def points(qi):
+        poses, (_, tip) = spatial.forward_kinematics(arm, qi)
+        return jnp.stack([jnp.zeros(3)] + [p for _, p in poses] + [tip])
+    links = np.asarray(jax.vmap(points)(jnp.asarray(q[k])))
+    path = np.stack([np.asarray(traj[c]) for c in "xyz"], axis=1)
+    surface = scn.plant.surface
+    normal, offset = np.asarray(surface.normal), float(surface.offset)
+    centre = path.mean(axis=0)
+    centre = centre - (normal @ centre - offset) * normal  # onto the plane
+    u = np.cross(normal, [0.0, 0.0, 1.0] if abs(normal[2]) < 0.9 else [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    w = np.cross(normal, u)
+    half = 0.25
+    corners = np.array([centre + a * half * u + b * half * w for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
+    return {"links": links, "times": [float(x) for x in t[k]], "surface": corners, "path": path}
+
+
 def _fmt(value, settled=True, unit="s"):
     return f"{value:.3f} {unit}" if settled and math.isfinite(value) else "never"
 
@@ -53,7 +88,8 @@ def _fmt(value, settled=True, unit="s"):
 def summary_row(name: str, traj) -> dict:
     """The summary table's row of a named scenario's trajectory."""
     m = {ch: jax.tree.map(float, metrics.trajectory_metrics(traj, ch)) for ch in metrics.CHANNELS}
-    step = "stiffness" in name  # step settling is defined for set points, not for tracking
+    # step settling is defined for set points (a force to press with), not for tracking
+    step = "stiffness" in name or name in ("panda_press_table", "ur5_push_wall")
     return {
         "scenario": name,
         "f_n(T) [N]": f"{m['force']['final']:.6f}",
@@ -72,16 +108,20 @@ def markdown_table(rows) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run(out) -> str:
-    """Simulate every named scenario, draw its figure into out/ and write out/summary.md; returns the table."""
+def run(out, names=None) -> str:
+    """Simulate every named scenario (or those of `names`), draw its figure into out/ and write
+    out/summary.md; returns the table."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
-    for name in SCENARIOS:
+    for name in names or SCENARIOS:
         scn = scenario(name)
         traj = simulate(scn)
         file, title = FIGURES[name]
-        plots.plot_response(traj, title, out / file, drawing(scn, traj) if scn.plant.arm.can_be_singular else None)
+        if is_spatial(scn):
+            plots.plot_robot_response(traj, title, out / file, robot_drawing(scn, traj))
+        else:
+            plots.plot_response(traj, title, out / file, drawing(scn, traj) if scn.plant.arm.can_be_singular else None)
         rows.append(summary_row(name, traj))
         print(f"wrote {out / file}")
     table = markdown_table(rows)

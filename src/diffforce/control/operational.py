@@ -221,18 +221,27 @@ def _desired(ref: SpatialReference, t):
     return tuple(sig.derivatives(t) for sig in (ref.position, ref.lateral, ref.height, ref.force))
 
 
-def _inverse_task_inertia(model, q, J):
-    """(Λ⁻¹ = J M⁻¹ Jᵀ (6, 6), M⁻¹ Jᵀ (n, 6), M (n, n)) of the model's arm."""
-    M = spatial.mass_matrix(model.arm, q)
-    MiJt = spatial.solve_spd(M, J.T)
-    return jnp.sum(J[:, :, None] * MiJt[None, :, :], axis=1), MiJt, M
+class TaskInertia(NamedTuple):
+    """Λ⁻¹ = J M⁻¹ Jᵀ (6, 6) of the model's arm, with the Cholesky factors of M and of Λ⁻¹ (each
+    factorised once per evaluation: every solve of a law reuses them)."""
+
+    inverse: Array
+    mass_factor: list
+    factor: list
 
 
-def _null_torque(model, q, dq, J, Linv, M, posture, k_null, d_null):
+def task_inertia(model, q, J) -> TaskInertia:
+    M_factor = spatial.cholesky(spatial.mass_matrix(model.arm, q))
+    MiJt = spatial.solve(M_factor, J.T)
+    Linv = jnp.sum(J[:, :, None] * MiJt[None, :, :], axis=1)
+    return TaskInertia(Linv, M_factor, spatial.cholesky(Linv))
+
+
+def _null_torque(q, dq, J, inertia: TaskInertia, posture, k_null, d_null):
     """(I - Jᵀ Λ J M⁻¹) (k_null (q_r - q) - d_null q̇): a posture torque that leaves the tool alone."""
     tau0 = k_null * (posture - q) - d_null * dq
-    z = _mv(J, spatial.solve_spd(M, tau0))
-    return tau0 - _mtv(J, spatial.solve_spd(Linv, z))
+    z = _mv(J, spatial.solve(inertia.mass_factor, tau0))
+    return tau0 - _mtv(J, spatial.solve(inertia.factor, z))
 
 
 def _compensation(model, q, dq):
@@ -271,10 +280,10 @@ def _impedance(g: ImpedanceGains, model, ref, t, q, dq, contact, state):
     s = tool_state(model, ref, q, dq)
     (c1, *_), (c2, *_), (h_d, *_), (f_d, *_) = _desired(ref, t)
     E = ref.frame
-    Linv, _, M = _inverse_task_inertia(model, q, s.J)
+    inertia = task_inertia(model, q, s.J)
     E6 = jnp.zeros((6, 6), E.dtype).at[:3, :3].set(E).at[3:, 3:].set(E)
     # inertia along each task axis e_i: 1/(e_iᵀ Λ⁻¹ e_i)
-    mass = 1.0 / jnp.sum(E6 * jnp.sum(E6[:, None, :] * Linv[None, :, :], axis=2), axis=1)
+    mass = 1.0 / jnp.sum(E6 * jnp.sum(E6[:, None, :] * inertia.inverse[None, :, :], axis=2), axis=1)
     K = jnp.concatenate([g.k_t, g.k_r])
     zeta = jnp.concatenate([jnp.broadcast_to(g.zeta_t, (3,)), jnp.broadcast_to(g.zeta_r, (3,))])
     D = 2.0 * zeta * jnp.sqrt(K * mass)
@@ -284,7 +293,7 @@ def _impedance(g: ImpedanceGains, model, ref, t, q, dq, contact, state):
     w_task = (K * err - D * vel).at[2].add(-f_ff)  # the force loop presses along -n
     wrench = jnp.concatenate([_world(E, w_task[:3]), _world(E, w_task[3:])])
     tau = (_mtv(s.J, wrench) + _compensation(model, q, dq)
-           + _null_torque(model, q, dq, s.J, Linv, M, ref.posture, g.k_null, g.d_null))
+           + _null_torque(q, dq, s.J, inertia, ref.posture, g.k_null, g.d_null))
     return tau, {"c1_d": c1, "c2_d": c2, "h_d": h_d, "f_d": f_d}
 
 
@@ -300,10 +309,10 @@ def _hybrid(g: OperationalHybridGains, model, ref, t, q, dq, contact, state):
     dd_depth = (ddf_d + g.kNv * (df_d + k_e * s.dh) + g.kNp * f_err + g.kNi * state) / k_e
     alpha = g.kRp * orientation_error(ref.rotation, s.R) - g.kRv * s.omega
     a_star = jnp.concatenate([_world(E, jnp.stack([a1, a2, -dd_depth])), alpha])
-    Linv, _, M = _inverse_task_inertia(model, q, s.J)
+    inertia = task_inertia(model, q, s.J)
     jdqd = spatial.tool_jdot_qdot(model.arm, q, dq)
-    tau = (_mtv(s.J, spatial.solve_spd(Linv, a_star - jdqd)) + _compensation(model, q, dq) - _mtv(s.J[:3], contact.force)
-           + _null_torque(model, q, dq, s.J, Linv, M, ref.posture, g.k_null, g.d_null))
+    tau = (_mtv(s.J, spatial.solve(inertia.factor, a_star - jdqd)) + _compensation(model, q, dq) - _mtv(s.J[:3], contact.force)
+           + _null_torque(q, dq, s.J, inertia, ref.posture, g.k_null, g.d_null))
     return tau, {"c1_d": c1, "c2_d": c2, "f_d": f_d}
 
 

@@ -365,12 +365,20 @@ def _solve_spd(A, b):
     return _cholesky_solve(_cholesky(A), b)
 
 
+def cholesky(A: Array):
+    """The Cholesky factor of a symmetric positive definite A (n, n), as rows of scalars, without
+    LAPACK (it fuses into a rollout's step); `solve` uses it for any number of right-hand sides."""
+    return _cholesky([[A[i, j] for j in range(A.shape[0])] for i in range(A.shape[0])])
+
+
+def solve(L, B: Array) -> Array:
+    """A⁻¹ B from A's factor L = cholesky(A), for B (n,) or (n, k)."""
+    return jnp.stack(_cholesky_solve(L, [B[i] for i in range(B.shape[0])]))  # rows of B: scalars or vectors
+
+
 def solve_spd(A: Array, B: Array) -> Array:
-    """A⁻¹ B for a symmetric positive definite A (n, n) and B (n,) or (n, k), without LAPACK (fuses
-    into a rollout's step)."""
-    rows = [[A[i, j] for j in range(A.shape[0])] for i in range(A.shape[0])]
-    L = _cholesky(rows)
-    return jnp.stack(_cholesky_solve(L, [B[i] for i in range(B.shape[0])]))  # rows of B: vectors or scalars
+    """A⁻¹ B for a symmetric positive definite A (n, n) and B (n,) or (n, k)."""
+    return solve(cholesky(A), B)
 
 
 def manipulability(arm: SpatialArm, q) -> Array:
@@ -379,10 +387,11 @@ def manipulability(arm: SpatialArm, q) -> Array:
     the linear rows' mean square (L = √(tr J_v J_vᵀ / tr J_ω J_ωᵀ), so no unit is favoured). 1 when
     every direction moves alike, about σ_min/σ_typical near a singularity: the planar arms' |det J|
     analogue (Panda and UR5 at their ready poses: 0.22 and 0.18; the UR5's wrist singularity 1e-4).
-    Arms of fewer than 6 joints use their translational rows only."""
+    Arms of fewer than 6 joints use their translational rows only (and fewer than 3, the n × n
+    Gram matrix J_vᵀ J_v of the directions they can move in)."""
     J = tool_jacobian(arm, q)
     if arm.dof < 6:
-        J = J[:3]
+        J = J[:3] if arm.dof >= 3 else J[:3].T
     else:
         L = jnp.sqrt(jnp.sum(J[:3] ** 2) / jnp.sum(J[3:] ** 2))
         J = jnp.concatenate([J[:3], L * J[3:]])

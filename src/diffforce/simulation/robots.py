@@ -66,11 +66,18 @@ def _reference(arm, q_ready, frame, position=None, lateral=None, height=None, fo
 
 
 def _scenario(name, arm, surface, gains, reference, q0, duration, dt, **static) -> Scenario:
+    """A robot scenario; its controller sampled at the arm's rate (zero-order hold) unless told."""
+    static.setdefault("control", "sampled")
     plant = Plant(arm, surface, contact_lib.environment(K_E))
-    gains = type(gains)(*(jnp.asarray(g, float) for g in gains))
+    gains = as_arrays(gains)
     q0 = jnp.asarray(q0, float)
     return Scenario(plant=plant, gains=gains, model=Model(*plant), reference=reference, q0=q0, dq0=jnp.zeros_like(q0),
                     dt=jnp.asarray(dt, float), steps=steps_for(duration, dt), name=name, **static)
+
+
+def as_arrays(gains):
+    """Gains given as numbers or tuples (the module's defaults: no JAX arrays at import), as arrays."""
+    return type(gains)(*(jnp.asarray(g, float) for g in gains))
 
 
 def _table_below(arm, q_ready, clearance=CLEARANCE):
@@ -164,7 +171,6 @@ def ur5_push_wall(**static) -> Scenario:
     wall = solids.plane(x + jnp.array([WALL_GAP + arm.tip_radius, 0.0, 0.0]), (-1.0, 0.0, 0.0))
     frame = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, 0.0, 0.0]])  # t1 = y, t2 = z, n = -x
     ref = _reference(arm, UR5_READY, frame, height=signal(0.0), force=signal(rise=20.0, rate=4.0))
-    static.setdefault("control", "sampled")
     static.setdefault("substeps", 2)
     return _scenario("ur5_push_wall", arm, wall, UR5_ADMITTANCE, ref, UR5_READY, 4.0, 2e-3, **static)
 

@@ -1,0 +1,187 @@
+"""Spatial arms in rollouts and the controllers deployed on them (docs/spec.md §12.4-12.5), against
+closed forms and the planar arms built in: the seed's Cartesian arm and the revolute arm written
+as URDFs give the built-in trajectories; impedance control's equilibrium; the operational-space
+hybrid law's task accelerations; the start checks."""
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import diffforce as df
+from diffforce.control import operational as op
+from diffforce.control.signals import signal
+from diffforce.errors import InputError
+from diffforce.physics import solids, spatial, urdf
+from diffforce.simulation import robots, spatial_system
+
+pytest.importorskip("yourdfpy")
+pytest.importorskip("cmeel")  # example-robot-data's runtime: where it is missing, the robots are
+
+
+def _planar_urdf(kind: str, m1=1.0, m2=1.0, a1=1.0, a2=1.0) -> str:
+    """The seed's Cartesian arm (joint 2, along y, carries both masses; joint 1 moves m1 along x:
+    the chain is y then x) or the revolute two-link arm (point masses at the link ends), as URDF."""
+    def link(name, mass, at=(0.0, 0.0, 0.0)):
+        return (f'<link name="{name}"><inertial><origin xyz="{at[0]} {at[1]} {at[2]}"/><mass value="{mass}"/>'
+                '<inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link>')
+    if kind == "cartesian":
+        body = (link("base", 0.0) + link("slide_y", m2) + link("slide_x", m1)
+                + '<joint name="q2" type="prismatic"><parent link="base"/><child link="slide_y"/><axis xyz="0 1 0"/></joint>'
+                + '<joint name="q1" type="prismatic"><parent link="slide_y"/><child link="slide_x"/><axis xyz="1 0 0"/></joint>')
+    else:
+        body = (link("base", 0.0) + link("link1", m1, (a1, 0, 0)) + link("link2", m2, (a2, 0, 0)) + '<link name="tip"/>'
+                + '<joint name="q1" type="continuous"><parent link="base"/><child link="link1"/><axis xyz="0 0 1"/></joint>'
+                + f'<joint name="q2" type="continuous"><parent link="link1"/><child link="link2"/><origin xyz="{a1} 0 0"/>'
+                '<axis xyz="0 0 1"/></joint>'
+                + f'<joint name="tip" type="fixed"><parent link="link2"/><child link="tip"/><origin xyz="{a2} 0 0"/></joint>')
+    return f'<robot name="{kind}">{body}</robot>'
+
+
+def _as_spatial(planar: df.Scenario, arm: spatial.SpatialArm, order: list) -> df.Scenario:
+    """The planar stiffness scenario on a spatial arm: Table 9.2.1 in 6-D with the plane as a
+    half-space (n = -e_u, offset -u_e), the task frame (tangent, z, n) and the same gains."""
+    order = jnp.asarray(order)
+    c, s = (float(v) for v in planar.plant.surface.tangent)
+    n = jnp.array([-s, c, 0.0])
+    surface = solids.HalfSpace(n, -planar.plant.surface.offset)
+    frame = jnp.stack([jnp.array([c, s, 0.0]), jnp.array([0.0, 0.0, 1.0]), n])
+    g = planar.gains
+    gains = op.SpatialStiffnessGains(jnp.full(3, g.kp), jnp.full(3, g.kv), jnp.asarray(0.0), jnp.asarray(0.0))
+    ref = op.SpatialReference(planar.reference.position, signal(0.0), signal(0.0), planar.reference.force, jnp.zeros(3), frame,
+                              jnp.eye(3), planar.q0[order])
+    plant = df.Plant(arm, surface, planar.plant.contact)
+    return planar.replace(plant=plant, model=df.Model(*plant), gains=gains, reference=ref, q0=planar.q0[order],
+                          dq0=planar.dq0[order])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind, name, order", [("cartesian", "stiffness_slanted", [1, 0]),
+                                               ("revolute", "revolute_stiffness_slanted", [0, 1])])
+def test_planar_arms_written_as_urdf_give_the_built_in_trajectories(kind, name, order):
+    planar = df.scenario(name, duration=2.0)
+    arm = urdf.load(_planar_urdf(kind), gravity=(0.0, -9.81, 0.0))
+    ours = df.simulate(_as_spatial(planar, arm, order))
+    built_in = df.simulate(planar)
+    for i, j in enumerate(order):  # the URDF's joint i is the built-in arm's joint j
+        np.testing.assert_allclose(ours[f"q{i + 1}"], built_in[f"q{j + 1}"], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(ours[f"tau{i + 1}"], built_in[f"tau{j + 1}"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ours["f_n"], built_in["f_n"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ours["v"], built_in["v"], rtol=0, atol=1e-12)
+
+
+def test_orientation_error_is_the_rotation_vector_to_third_order():
+    rng = np.random.default_rng(3)
+    for angle in (1e-3, 1e-2, 0.1, 1.0):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        R_err = np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K  # Rodrigues
+        R = np.linalg.qr(rng.normal(size=(3, 3)))[0] * np.sign(np.linalg.det(np.linalg.qr(rng.normal(size=(3, 3)))[0]))
+        R = R if np.linalg.det(R) > 0 else -R
+        e = np.asarray(op.orientation_error(jnp.asarray(R_err @ R), jnp.asarray(R)))
+        np.testing.assert_allclose(e, 2 * math.sin(angle / 2) * axis, rtol=1e-12, atol=1e-15)  # exact form
+        assert np.linalg.norm(e - angle * axis) <= angle**3 / 24 * (1 + 1e-6)  # the rotation vector, to third order
+
+
+@pytest.fixture(scope="module")
+def press():
+    return df.scenario("panda_press_table")
+
+
+def test_hybrid_law_gives_the_commanded_task_acceleration(press):
+    """J q̈ + J̇ q̇ = a*, with an exact model, at random states in and out of contact, Panda and UR5:
+    the identity from which the error laws of Table 9.3.1 follow in every direction."""
+    rng = np.random.default_rng(0)
+    gains = op.OperationalHybridGains(*(jnp.asarray(v) for v in (400.0, 40.0, 300.0, 30.0, 200.0, 50.0, 20.0, 5.0, 2.0)))
+    for base, ready in ((press, robots.PANDA_READY), (df.scenario("ur5_push_wall"), robots.UR5_READY)):
+        scn = base.replace(gains=gains, reference=base.reference._replace(
+            position=signal(0.01, amplitude=0.02, omega=3.0), lateral=signal(-0.01), force=signal(4.0, rise=2.0, rate=3.0)))
+
+        @jax.jit
+        def residual(scn, q, dq, state, t):
+            contact = spatial_system.measure(scn, q, dq)
+            tau, _ = op.torque(scn.gains, scn.model, scn.reference, t, q, dq, contact, state)
+            arm = scn.plant.arm
+            J = spatial.tool_jacobian(arm, q)
+            ddq = spatial.forward_dynamics(arm, q, dq, tau + J[:3].T @ contact.force)
+            s = op.tool_state(scn.model, scn.reference, q, dq)
+            (c1, dc1, ddc1), (c2, dc2, ddc2), (f_d, df_d, ddf_d) = (scn.reference.position.derivatives(t),
+                                                                     scn.reference.lateral.derivatives(t),
+                                                                     scn.reference.force.derivatives(t))
+            E = scn.reference.frame
+            g, k_e = scn.gains, scn.model.contact.k_e
+            a1 = ddc1 + g.kTv * (dc1 - s.dc[0]) + g.kTp * (c1 - s.c[0])
+            a2 = ddc2 + g.kTv * (dc2 - s.dc[1]) + g.kTp * (c2 - s.c[1])
+            dd_depth = (ddf_d + g.kNv * (df_d + k_e * s.dh) + g.kNp * (f_d - contact.normal_force) + g.kNi * state) / k_e
+            alpha = g.kRp * op.orientation_error(scn.reference.rotation, s.R) - g.kRv * s.omega
+            a_star = jnp.concatenate([E.T @ jnp.stack([a1, a2, -dd_depth]), alpha])
+            return J @ ddq + spatial.tool_jdot_qdot(arm, q, dq) - a_star, a_star
+
+        for k in range(6):
+            q = jnp.asarray(ready) + rng.uniform(-0.05, 0.05, len(ready))
+            dq = jnp.asarray(rng.uniform(-0.3, 0.3, len(ready)))
+            # every other state with the surface 3 mm past the tip: in contact
+            surface = scn.plant.surface
+            depth = float(surface.depth(spatial.tool_pose(scn.plant.arm, q)[1]))
+            here = df.vary(scn, {"offset": float(surface.offset) + (0.003 - depth if k % 2 else 0.0)}, model="follows")
+            assert (float(spatial_system.measure(here, q, dq).normal_force) > 0) == bool(k % 2)
+            r, a = residual(here, q, dq, jnp.asarray(rng.normal()), jnp.asarray(0.1 * k))
+            assert float(jnp.max(jnp.abs(r))) <= 1e-9 * float(jnp.max(jnp.abs(a))), (k, np.asarray(r))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("robot", ["panda", "ur5"])
+def test_impedance_at_equilibrium_presses_with_f_equal_k_times_the_set_point_depth(robot):
+    """No force loop, the set point 2 cm inside the table: at rest f_n = k_n (h - h_d) = k_e (-h), so
+    f_n = k_n k_e (-h_d)/(k_n + k_e) (closed form), whatever the arm."""
+    if robot == "panda":
+        scn = df.scenario("panda_press_table", duration=6.0)
+    else:
+        wall = df.scenario("ur5_push_wall", duration=6.0)
+        scn = wall.replace(gains=robots.as_arrays(robots.PANDA_IMPEDANCE))
+    k_n, h_d = 600.0, -0.02
+    gains = scn.gains._replace(k_t=jnp.array([800.0, 800.0, k_n]), kf_p=jnp.asarray(0.0), kf_i=jnp.asarray(0.0))
+    scn = scn.replace(gains=gains, reference=scn.reference._replace(height=signal(h_d), force=signal(0.0)))
+    traj = df.simulate(scn)
+    k_e = float(scn.plant.contact.k_e)
+    f_n, h = float(traj["f_n"][-1]), float(traj["h"][-1])
+    # its slowest mode decays at about 2.5/s (a sagittal sway of the Panda in contact): 6 s to 1e-6
+    np.testing.assert_allclose(f_n, k_n * k_e * -h_d / (k_n + k_e), rtol=2e-6)
+    np.testing.assert_allclose(f_n, k_n * (h - h_d), rtol=2e-6)
+    assert abs(float(traj["c1"][-1])) < 1e-6 and abs(float(traj["c2"][-1])) < 1e-6  # no tangent error at rest
+
+
+@pytest.mark.slow
+def test_robot_scenarios_meet_their_acceptance_numbers():
+    """docs/spec.md §12.5: the press settles to 10 N, the wipe holds 5 N over its last second, the
+    admittance pushes the wall with 20 N (±3 %), with the controllers' models exact."""
+    press = df.simulate(df.scenario("panda_press_table"))
+    assert abs(float(press["f_n"][-1]) - 10.0) <= 0.3
+    wipe = df.simulate(df.scenario("panda_wipe_table"))
+    last = np.asarray(wipe["t"]) >= 7.0
+    assert abs(float(np.mean(np.asarray(wipe["f_n"])[last])) - 5.0) <= 0.15
+    assert float(np.max(np.asarray(wipe["e_t"])[last])) < 0.005  # on the circle within 5 mm
+    push = df.simulate(df.scenario("ur5_push_wall"))
+    assert abs(float(push["f_n"][-1]) - 20.0) <= 0.6
+
+
+def test_spatial_starts_are_checked(press):
+    arm = press.plant.arm
+    below = press.replace(q0=robots.pose_for(arm, robots.PANDA_READY, press.reference, press.plant.surface, -0.03))
+    with pytest.raises(InputError, match="inside the plant surface"):
+        df.check(below)
+    beyond = press.replace(q0=press.q0.at[3].set(0.1))  # joint 4's upper limit is -0.0698 rad
+    with pytest.raises(InputError, match="beyond the limits.*panda_joint4"):
+        df.check(beyond)
+    wall = df.scenario("ur5_push_wall")
+    wrist = wall.replace(q0=wall.q0.at[4].set(0.0))  # wrist 2 at zero: wrists 1 and 3 align
+    with pytest.raises(InputError, match="singular configuration"):
+        df.check(wrist)
+    with pytest.raises(InputError, match="kp_q3"):
+        df.check(df.with_params(df.scenario("panda_hold"), kp_q3=-1.0))
+    with pytest.raises(InputError, match="planar law"):
+        df.check(press.replace(gains=df.StiffnessGains(jnp.asarray(1.0), jnp.asarray(1.0))))
+    with pytest.raises(InputError, match="dt=.*too large"):
+        df.check(df.with_params(press, k_e=1e9))
