@@ -185,3 +185,37 @@ def test_spatial_starts_are_checked(press):
         df.check(press.replace(gains=df.StiffnessGains(jnp.asarray(1.0), jnp.asarray(1.0))))
     with pytest.raises(InputError, match="dt=.*too large"):
         df.check(df.with_params(press, k_e=1e9))
+
+
+@pytest.mark.slow
+def test_gradients_through_a_spatial_rollout_match_central_differences():
+    """The spatial time step (tool contact, 6-D stiffness law, CRBA/RNEA forward dynamics) is
+    differentiable in the gains, the surface's offset, k_e, a link mass and the payload: on the
+    seed's Cartesian arm written as URDF (the code path of any n; a 7-joint arm compiles the same
+    test for minutes), reverse and forward mode against central differences. The start is 1 cm off
+    the plane: on it, the loss has a kink in the offset (the start's contact switches)."""
+    from diffforce.analysis import losses
+    planar = df.scenario("stiffness_slanted", duration=1.0)
+    scn = _as_spatial(planar, urdf.load(_planar_urdf("cartesian"), gravity=(0.0, -9.81, 0.0)), [1, 0])
+    scn = df.with_params(scn, offset=float(df.get_param(scn, "offset")) - 0.01, payload=0.2)
+    names = ["kp_n", "kv_t1", "offset", "k_e", "mass_2", "payload"]
+    x0 = np.array([float(df.get_param(scn, n)) for n in names])
+    reducer = losses.time_average([losses.tracking("force", 1.0), losses.tracking("position", 1.0)], scn.duration)
+
+    def loss(x):
+        return df.rollout(df.vary(scn, dict(zip(names, x)), model="follows"), reducer)
+    value_and_grad = jax.jit(jax.value_and_grad(loss))
+    _, reverse = value_and_grad(jnp.asarray(x0))
+    forward = jax.jit(jax.jacfwd(loss))(jnp.asarray(x0))
+    f = jax.jit(loss)
+    for i, name in enumerate(names):
+        # the offset moves the instant of contact, where the loss's second derivative jumps: central
+        # differences err by O(h) there, so a smaller step (converged to 1e-8 at 1e-6)
+        h = (1e-6 if name == "offset" else 1e-5) * max(abs(x0[i]), 1e-2)
+        e = np.zeros_like(x0)
+        e[i] = h
+        fd = (float(f(jnp.asarray(x0 + e))) - float(f(jnp.asarray(x0 - e)))) / (2 * h)
+        np.testing.assert_allclose(reverse[i], fd, rtol=1e-5, atol=1e-9, err_msg=name)
+        np.testing.assert_allclose(forward[i], reverse[i], rtol=1e-10, atol=1e-14, err_msg=name)
+    # the payload sits on the last link (joint 2's, the x slide): it weighs as that link's mass
+    np.testing.assert_allclose(reverse[names.index("payload")], reverse[names.index("mass_2")], rtol=1e-10)

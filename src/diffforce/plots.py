@@ -121,7 +121,7 @@ def plot_robot_response(traj, title: str, path, drawing: dict) -> None:
     saturated = [i + 1 for i in range(n) if np.any(np.asarray(traj[f"sat{i + 1}"]) > 0)]
     if saturated:
         seconds = ", ".join(f"{i}: {np.sum(np.asarray(traj[f'sat{i}'])) * (t[1] - t[0]):.3g} s" for i in saturated)
-        ax_q.set_title(f"effort limit reached on joints {seconds}", fontsize=8, color="C3")
+        ax_q.set_title(f"effort limit reached (joint: time) {seconds}", fontsize=8, color="C3")
 
     ax3 = fig.add_subplot(grid[:, 0], projection="3d")
     corners = np.asarray(drawing["surface"])

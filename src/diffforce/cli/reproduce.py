@@ -11,6 +11,7 @@ from diffforce.physics import spatial, surfaces
 from diffforce.simulation.spatial_system import is_spatial
 from diffforce.physics.vec import Vec2
 from diffforce.analysis import metrics
+from diffforce.simulation import robots
 from diffforce.simulation.library import SCENARIOS, scenario
 from diffforce.simulation.rollout import simulate
 
@@ -114,7 +115,11 @@ def run(out, names=None) -> str:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
-    for name in names or SCENARIOS:
+    names = list(names or SCENARIOS)
+    if not robots.available() and any(n in robots.SCENARIOS for n in names):
+        names = [n for n in names if n not in robots.SCENARIOS]
+        print("the robot scenarios (Panda, UR5) need their descriptions: pip install 'diffforce[robots]'; skipped")
+    for name in names:
         scn = scenario(name)
         traj = simulate(scn)
         file, title = FIGURES[name]

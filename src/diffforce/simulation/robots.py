@@ -3,7 +3,7 @@ at 1 kHz) and the Universal Robots UR5 (6 joints, a position interface at 500 Hz
 of example-robot-data, each with a 0.10 m probe on its flange, above a table or beside a wall.
 
 - `panda_hold`, `ur5_hold`: joint PD with gravity compensation, from a pose 0.2 rad off the ready
-  pose back to it (free motion).
+  pose (Panda +0.2, UR5 −0.2 rad on joints 1, 2, 4) back to it (free motion).
 - `panda_touch_table`, `ur5_touch_table`: the same law, its set point the pose that puts the tip
   2 cm below the table: the arm comes down and rests on the table (contact without force control).
 - `panda_press_table`: Cartesian impedance with a PI force loop, from 5 cm above the table to a
@@ -34,6 +34,16 @@ TOOL_LENGTH = 0.10  # [m] the probe along the flange's z axis
 ARMATURE = 0.1  # [kg m²] reflected rotor inertia per joint (MuJoCo Menagerie's Panda and UR5e use 0.1)
 K_E = 2e4  # [N/m] the surfaces' stiffness
 CLEARANCE = 0.05  # [m] the table below the tip at the ready pose
+
+
+def available() -> bool:
+    """Whether the robot descriptions (the extra `robots`: example-robot-data) are installed."""
+    from importlib.metadata import PackageNotFoundError, distribution
+    try:
+        distribution("example-robot-data")
+    except PackageNotFoundError:
+        return False
+    return True
 
 
 @functools.cache
@@ -105,8 +115,8 @@ UR5_JOINT_PD = operational.JointPDGains(kp=(1500.0, 1500.0, 1000.0, 200.0, 200.0
 _OFF_READY = 0.2  # [rad] the hold scenarios start this far from the ready pose on joints 1, 2 and 4
 
 
-def _hold(name, arm, ready, gains, dt, **static):
-    q0 = np.asarray(ready) + _OFF_READY * np.isin(np.arange(len(ready)), (0, 1, 3))
+def _hold(name, arm, ready, gains, dt, off=_OFF_READY, **static):
+    q0 = np.asarray(ready) + off * np.isin(np.arange(len(ready)), (0, 1, 3))
     return _scenario(name, arm, _table_below(arm, ready), gains, _reference(arm, ready, _TABLE_FRAME), q0, 2.0, dt, **static)
 
 
@@ -122,7 +132,7 @@ def panda_hold(**static) -> Scenario:
 
 
 def ur5_hold(**static) -> Scenario:
-    return _hold("ur5_hold", ur5(), UR5_READY, UR5_JOINT_PD, 2e-3, **static)
+    return _hold("ur5_hold", ur5(), UR5_READY, UR5_JOINT_PD, 2e-3, off=-_OFF_READY, **static)  # + would dip into the table
 
 
 def panda_touch_table(**static) -> Scenario:
