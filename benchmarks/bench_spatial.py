@@ -112,22 +112,68 @@ def pinocchio_rollout():
     return best(run)
 
 
+def public_api_rollouts():
+    """The same rollout through the public API (a Scenario with joint PD, continuous control, the
+    table out of reach; the step also evaluates the tip contact and the sample's columns), one
+    lane and vmapped over LANES gains."""
+    import diffforce as df
+    from diffforce.analysis import losses
+    from diffforce.control import operational
+    from diffforce.simulation import robots
+    df.configure()
+    base = df.scenario("panda_hold", duration=STEPS * DT, control="continuous")
+    arm = base.plant.arm.replace(damping=0 * base.plant.arm.damping, friction=0 * base.plant.arm.friction,
+                                 tool_length=jnp.asarray(0.0), effort_limit=jnp.full(7, jnp.inf))  # as the anchor: no saturation
+    plant = base.plant._replace(arm=arm, surface=df.solids.table(-10.0))
+    gains = operational.JointPDGains(jnp.full(7, KP), jnp.full(7, KD))
+    scn = base.replace(plant=plant, model=df.Model(*plant), gains=gains, q0=jnp.asarray(START),
+                       reference=base.reference._replace(posture=jnp.asarray(READY)))
+    reducer = losses.time_average([losses.tracking("position", 1.0)], scn.duration)
+    one = jax.jit(lambda kp: df.rollout(df.with_params(scn, kp_q1=kp), reducer))
+    t0 = time.perf_counter()
+    jax.block_until_ready(one(KP))
+    compile_one = time.perf_counter() - t0
+    single, _ = best(lambda: jax.block_until_ready(one(KP)))
+    kps = jnp.linspace(80.0, 120.0, LANES)
+    many = jax.jit(jax.vmap(lambda kp: df.rollout(df.with_params(scn, kp_q1=kp), reducer)))
+    t0 = time.perf_counter()
+    jax.block_until_ready(many(kps))
+    compile_many = time.perf_counter() - t0
+    batched, _ = best(lambda: jax.block_until_ready(many(kps)))
+    traj_q = df.rollout(scn)  # the trajectory, to compare the end state with the anchor's
+    q_end = np.array([float(traj_q[f"q{i + 1}"][-1]) for i in range(7)])
+    del robots
+    return single, compile_one, batched, compile_many, q_end
+
+
+LANES = 64
+
+
 def main():
     ours, compile_s, q_ours = diffforce_rollout()
+    api_s, api_compile, batch_s, batch_compile, q_api = public_api_rollouts()
     pin_s, q_pin = pinocchio_rollout()
     mj_s, q_mj = mujoco_rollout()
     agree = float(np.max(np.abs(q_ours - q_pin)))
-    rows = {"diffforce.spatial (jit, lax.scan of integrators.rk4)": (ours, compile_s), "MuJoCo C RK4, controller in a Python loop": (mj_s, 0.0),
+    rows = {"hand-written fused JAX anchor (lax.scan of integrators.rk4)": (ours, compile_s),
+            "df.rollout of a Scenario (public API, contact and sample evaluated)": (api_s, api_compile),
+            "MuJoCo C RK4, controller in a Python loop": (mj_s, 0.0),
             "Pinocchio ABA, RK4 in NumPy": (pin_s, 0.0)}
     table = [[name, f"{1e6 * s / STEPS:.1f} µs", f"{c:.1f} s", f"{s / ours:.2f}×"] for name, (s, c) in rows.items()]
     print_table(f"Panda rollout, {STEPS} RK4 steps of 1 ms, joint PD + gravity compensation (best of {REPEATS})",
                 ["rollout", "per step", "compile", "time / diffforce"], table)
-    print(f"final joint positions: diffforce vs Pinocchio {agree:.1e} rad; vs MuJoCo (torque held per step) "
+    print(f"final joint positions: diffforce vs Pinocchio {agree:.1e} rad; public API vs anchor "
+          f"{float(np.max(np.abs(q_api - q_ours))):.1e} rad; vs MuJoCo (torque held per step) "
           f"{float(np.max(np.abs(q_ours - q_mj))):.1e} rad")
-    assert agree < 1e-8
+    rate_one, rate_many = STEPS / api_s, LANES * STEPS / batch_s
+    print(f"batched: vmap over {LANES} gains through df.rollout: {rate_many:.3g} steps/s in total "
+          f"(one lane {rate_one:.3g} steps/s; compile {batch_compile:.1f} s)")
+    assert agree < 1e-8 and float(np.max(np.abs(q_api - q_ours))) < 1e-10
     out = Path(__file__).parent / "results" / "spatial.json"
     out.write_text(json.dumps({"steps": STEPS, "dt": DT, "per_step_s": {k: v[0] / STEPS for k, v in rows.items()},
                                "compile_s": compile_s, "final_difference_pinocchio_rad": agree,
+                               "public_api": {"compile_s": api_compile, "batched_steps_per_s": rate_many, "lanes": LANES,
+                                              "single_steps_per_s": rate_one, "batched_compile_s": batch_compile},
                                "jax": jax.__version__}, indent=2) + "\n")
 
 

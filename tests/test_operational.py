@@ -90,6 +90,7 @@ def press():
     return df.scenario("panda_press_table")
 
 
+@pytest.mark.slow
 def test_hybrid_law_gives_the_commanded_task_acceleration(press):
     """J q̈ + J̇ q̇ = a*, with an exact model, at random states in and out of contact, Panda and UR5:
     the identity from which the error laws of Table 9.3.1 follow in every direction."""

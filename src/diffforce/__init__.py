@@ -4,7 +4,8 @@ The data flow, and where each step lives:
 
     physics/     the arm (any planar arm from its Lagrangian; spatial arms from URDF with
                  Featherstone's algorithms), the surfaces and the spring environment (the plant)
-    control/     desired signals and the control laws of Tables 9.2.1 and 9.3.1
+    control/     desired signals, the control laws of Tables 9.2.1 and 9.3.1, and the laws of
+                 spatial arms (joint PD, 6-D stiffness, impedance, operational-space hybrid, admittance)
     simulation/  the Scenario (plant + controller + reference), its parameters by name, its
                  validation, and the lax.scan rollout
     analysis/    what a rollout is scored by: metrics, losses, linear stability
@@ -25,6 +26,7 @@ from diffforce.analysis.stability import Margin, StabilityCurve  # noqa: E402
 from diffforce.control.controllers import HybridGains, Model, StiffnessGains  # noqa: E402
 from diffforce.control.signals import Reference, Signal, signal  # noqa: E402
 from diffforce.physics import arms, solids, spatial, urdf  # noqa: E402
+from diffforce.control import operational  # noqa: E402
 from diffforce.physics.arms import Arm, CartesianArm, RevoluteArm, arm, revolute_arm  # noqa: E402
 from diffforce.errors import InputError  # noqa: E402
 from diffforce.physics.contact import Contact, environment  # noqa: E402
@@ -46,7 +48,7 @@ __all__ = [
     "Arm", "CartesianArm", "Contact", "Ellipse", "HybridGains", "Model", "Plane", "Plant", "Reference", "RevoluteArm",
     "Signal", "StiffnessGains", "arm", "arms", "ellipse", "environment", "plane", "revolute_arm", "signal", "wall",
     # spatial arms from URDF (docs/spec.md §12): their dynamics, 3-D surfaces and tip contact
-    "solids", "spatial", "urdf",
+    "operational", "solids", "spatial", "urdf",
     # scenarios and rollouts
     "SCENARIOS", "Scenario", "Reducer", "check", "combine", "get_param", "parameter_names", "parameter_table", "rollout",
     "scenario", "simulate", "valid", "vary", "with_knots", "with_params",

@@ -12,7 +12,7 @@ from jax.nn import softplus
 
 from diffforce.analysis.metrics import CHANNELS
 from diffforce.errors import InputError
-from diffforce.physics import arms
+from diffforce.physics import arms, spatial
 from diffforce.physics.vec import Vec2
 from diffforce.simulation.rollout import Reducer, Sample
 
@@ -40,11 +40,22 @@ def tracking(channel: str, scale: float = 1.0, kind: str = "ise") -> Term:
     return term
 
 
+def _joints(s: Sample, prefix: str) -> list:
+    """The sample's per-joint columns q1, q2, ... (or tau1, ...) in order."""
+    out, i = [], 1
+    while f"{prefix}{i}" in s:
+        out.append(s[f"{prefix}{i}"])
+        i += 1
+    return out
+
+
 def effort(weight: float, arm) -> Term:
-    """weight·‖τ - G(q)‖², the control effort beyond gravity compensation (G of `arm`, the plant's)."""
+    """weight·‖τ - G(q)‖², the control effort beyond gravity compensation (G of `arm`, the plant's:
+    a planar arm or a spatial one, any number of joints)."""
     def term(s):
-        g1, g2 = arms.gravity(arm, Vec2(s["q1"], s["q2"]))
-        return weight * ((s["tau1"] - g1) ** 2 + (s["tau2"] - g2) ** 2)
+        q, tau = _joints(s, "q"), _joints(s, "tau")
+        g = spatial.gravity(arm, jnp.stack(q)) if isinstance(arm, spatial.SpatialArm) else arms.gravity(arm, Vec2(*q))
+        return weight * sum((t - g[i]) ** 2 for i, t in enumerate(tau))
     return term
 
 
@@ -54,7 +65,7 @@ def torque_limit(limit: float, weight: float = 1.0, softness: float = 0.1) -> Te
     if not limit > 0:
         raise InputError(f"limit={limit!r} is invalid: must be > 0 N")
     excess = lambda tau: hinge(jnp.abs(tau) - limit, softness)
-    return lambda s: weight * (excess(s["tau1"]) + excess(s["tau2"]))
+    return lambda s: weight * sum(excess(t) for t in _joints(s, "tau"))
 
 
 def hinge(excess, softness):

@@ -35,7 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "too, unless NAME_model is given); `diffforce parameters NAME` lists them")
     p.add_argument("--duration", type=float, help="horizon [s] (default 10)")
     p.add_argument("--dt", type=float, help="sample and control period [s] (default 0.001)")
-    p.add_argument("--control", choices=("continuous", "sampled"), default="continuous")
+    p.add_argument("--control", choices=("continuous", "sampled"),
+                   help="controller timing (default: the scenario's: continuous for the planar arms, sampled for robots)")
     p.add_argument("--out", required=True, help="CSV file to write")
     p.set_defaults(run=commands.simulate_command)
 

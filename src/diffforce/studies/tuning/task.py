@@ -112,7 +112,7 @@ def task_from_config(cfg: dict) -> tuple[Task, schema.TuneConfig]:
 
 def _expand(names: list, base: Scenario) -> list[str]:
     """The tuned parameters: gain names and knot names, where "f_d_knot_*" stands for all of them."""
-    allowed = [*type(base.gains)._fields, *knot_names(base)]
+    allowed = [*(f.name for f in base.gains.fields()), *knot_names(base)]
     out = []
     for g in names:
         if not isinstance(g, str):
