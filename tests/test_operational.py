@@ -144,7 +144,10 @@ def test_impedance_at_equilibrium_presses_with_f_equal_k_times_the_set_point_dep
         scn = wall.replace(gains=robots.as_arrays(robots.PANDA_IMPEDANCE))
     k_n, h_d = 600.0, -0.02
     gains = scn.gains._replace(k_t=jnp.array([800.0, 800.0, k_n]), kf_p=jnp.asarray(0.0), kf_i=jnp.asarray(0.0))
-    scn = scn.replace(gains=gains, reference=scn.reference._replace(height=signal(h_d), force=signal(0.0)))
+    # constant references, built as the press's are (a rise of 0): the Panda's rollout is the one the
+    # acceptance test compiles
+    scn = scn.replace(gains=gains, reference=scn.reference._replace(height=signal(h_d, rise=0.0, rate=6.0),
+                                                                    force=signal(0.0, rise=0.0, rate=6.0)))
     traj = df.simulate(scn)
     k_e = float(scn.plant.contact.k_e)
     f_n, h = float(traj["f_n"][-1]), float(traj["h"][-1])
@@ -158,8 +161,8 @@ def test_impedance_at_equilibrium_presses_with_f_equal_k_times_the_set_point_dep
 def test_robot_scenarios_meet_their_acceptance_numbers():
     """docs/spec.md §12.5: the press settles to 10 N, the wipe holds 5 N over its last second, the
     admittance pushes the wall with 20 N (±3 %), with the controllers' models exact."""
-    press = df.simulate(df.scenario("panda_press_table"))
-    assert abs(float(press["f_n"][-1]) - 10.0) <= 0.3
+    press = df.simulate(df.scenario("panda_press_table", duration=6.0))  # the impedance test's compile
+    assert abs(float(press["f_n"][3000]) - 10.0) <= 0.3  # at 3 s
     wipe = df.simulate(df.scenario("panda_wipe_table"))
     last = np.asarray(wipe["t"]) >= 7.0
     assert abs(float(np.mean(np.asarray(wipe["f_n"])[last])) - 5.0) <= 0.15
