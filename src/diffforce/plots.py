@@ -95,7 +95,7 @@ def plot_robot_response(traj, title: str, path, drawing: dict) -> None:
     corners of the surface patch drawn, "path" (k, 3) the tool point's path); beside it the joint
     positions, the normal force and the tool's height and tangent error."""
     fig = plt.figure(figsize=(13, 7.5))
-    grid = fig.add_gridspec(3, 2, width_ratios=(1.1, 1), hspace=0.35)
+    grid = fig.add_gridspec(3, 2, width_ratios=(1.1, 1), hspace=0.35, wspace=0.28)
     fig.suptitle(title, fontsize=11)
     t = np.asarray(traj["t"])
     n = sum(1 for k in traj if k.startswith("q") and k[1:].isdigit())
