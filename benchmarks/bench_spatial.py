@@ -119,7 +119,6 @@ def public_api_rollouts():
     import diffforce as df
     from diffforce.analysis import losses
     from diffforce.control import operational
-    from diffforce.simulation import robots
     df.configure()
     base = df.scenario("panda_hold", duration=STEPS * DT, control="continuous")
     arm = base.plant.arm.replace(damping=0 * base.plant.arm.damping, friction=0 * base.plant.arm.friction,
@@ -142,7 +141,6 @@ def public_api_rollouts():
     batched, _ = best(lambda: jax.block_until_ready(many(kps)))
     traj_q = df.rollout(scn)  # the trajectory, to compare the end state with the anchor's
     q_end = np.array([float(traj_q[f"q{i + 1}"][-1]) for i in range(7)])
-    del robots
     return single, compile_one, batched, compile_many, q_end
 
 

@@ -154,9 +154,7 @@ def _spatial_step(scn: Scenario) -> _Step:
         held = None if held is None else spatial_system.saturate(s, held)
         return _substeps(s, spatial_system.field(s, held, state), t, q, dq, as_loop=True)
 
-    def sample(s, t, q, dq, tau, command, contact, desired):
-        return spatial_system.sample(s, t, q, dq, tau, command, contact, desired)
-    return _Step(spatial_system.initial_state, control, spatial_system.saturate, advance_spatial, sample,
+    return _Step(spatial_system.initial_state, control, spatial_system.saturate, advance_spatial, spatial_system.sample,
                  lambda s: (s.q0, s.dq0))
 
 

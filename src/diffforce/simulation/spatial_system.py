@@ -17,13 +17,18 @@ def is_spatial(scn) -> bool:
     return isinstance(scn.plant.arm, spatial.SpatialArm)
 
 
+def _contact(scn, q, dq):
+    """(the tool point's translational Jacobian J_v (3, n), the contact at the plant's tool tip)."""
+    arm = scn.plant.arm
+    J_v = spatial.tool_jacobian(arm, q)[:3]
+    _, x = spatial.tool_pose(arm, q)
+    dx = jnp.sum(J_v * dq[None, :], axis=1)
+    return J_v, solids.tip_contact(scn.plant.surface, scn.plant.contact, x, dx, arm.tip_radius)
+
+
 def measure(scn, q, dq) -> solids.TipContact:
     """The contact at the plant's tool tip."""
-    arm = scn.plant.arm
-    J = spatial.tool_jacobian(arm, q)
-    _, x = spatial.tool_pose(arm, q)
-    dx = jnp.sum(J[:3] * dq[None, :], axis=1)
-    return solids.tip_contact(scn.plant.surface, scn.plant.contact, x, dx, arm.tip_radius)
+    return _contact(scn, q, dq)[1]
 
 
 def commanded(scn, t, q, dq, contact, state):
@@ -41,12 +46,9 @@ def field(scn, held_tau, state):
     arm = scn.plant.arm
 
     def f(t, q, dq):
-        J = spatial.tool_jacobian(arm, q)
-        _, x = spatial.tool_pose(arm, q)
-        dx = jnp.sum(J[:3] * dq[None, :], axis=1)
-        contact = solids.tip_contact(scn.plant.surface, scn.plant.contact, x, dx, arm.tip_radius)
+        J_v, contact = _contact(scn, q, dq)
         tau = held_tau if held_tau is not None else saturate(scn, commanded(scn, t, q, dq, contact, state)[0])
-        tau = tau + jnp.sum(J[:3] * contact.force[:, None], axis=0)
+        tau = tau + jnp.sum(J_v * contact.force[:, None], axis=0)
         return dq, spatial.forward_dynamics(arm, q, dq, tau)
     return f
 

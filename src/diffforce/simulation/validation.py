@@ -5,12 +5,14 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from diffforce.control import operational
 from diffforce.control.controllers import HybridGains, StiffnessGains
 from diffforce.errors import InputError
 from diffforce.fields import POSITIVE
 from diffforce.physics import arms, contact as contact_lib, spatial, surfaces
 from diffforce.physics.spatial import SpatialArm
 from diffforce.physics.vec import Vec2, inverse2, matvec
+from diffforce.simulation import spatial_system
 from diffforce.simulation.parameters import table, value_of, vary
 from diffforce.simulation.scenario import CONTROL_TIMINGS, INTEGRATORS, Scenario
 
@@ -184,8 +186,6 @@ SPATIAL_START_DEPTH = 0.01
 def _check_spatial(scn: Scenario, step_size: bool) -> Scenario:
     """check() for a spatial arm: sizes, parameter rules, the start (inside the surface, beyond a
     joint limit, near a singular Jacobian) and the step size."""
-    from diffforce.control import operational
-    from diffforce.simulation import spatial_system
     if scn.spring != "one_sided":
         raise InputError(f"spring={scn.spring!r}: a spatial arm's tip contact is one-sided (a surface pushes, never pulls)")
     if not isinstance(scn.gains, operational.SPATIAL_LAWS):
@@ -268,7 +268,6 @@ def _spatial_step_rate(scn: Scenario) -> Array:
     stiffness along the normal) against the smallest mass the tool presents, 1/tr(J_v M⁻¹ J_vᵀ) (a
     lower bound of the smallest eigenvalue of the task-space inertia, without an eigen-solver); the
     joint-level rates of the gains, the joint damping against each joint's own inertia M_ii."""
-    from diffforce.control import operational as op
     arm, g, q = scn.plant.arm, scn.gains, scn.q0
     M = spatial.mass_matrix(arm, q)
     J = spatial.tool_jacobian(arm, q)[:3]
@@ -277,17 +276,17 @@ def _spatial_step_rate(scn: Scenario) -> Array:
     k_e, b_e = scn.plant.contact.k_e, scn.plant.contact.damping
     stiff, damp = k_e, (jnp.zeros_like(k_e) if b_e is None else b_e)
     rates = [jnp.max(arm.damping / M_ii)]
-    if isinstance(g, op.JointPDGains):
+    if isinstance(g, operational.JointPDGains):
         rates += [jnp.max(jnp.sqrt(g.kp / M_ii)), jnp.max(g.kd / M_ii)]
-    elif isinstance(g, op.SpatialStiffnessGains):
+    elif isinstance(g, operational.SpatialStiffnessGains):
         stiff, damp = stiff + jnp.max(g.kp_t), damp + jnp.max(g.kv_t)
-    elif isinstance(g, op.ImpedanceGains):
+    elif isinstance(g, operational.ImpedanceGains):
         stiff = stiff + jnp.max(g.k_t)
         rates += [2 * jnp.maximum(g.zeta_t, 1.0) * jnp.sqrt(jnp.max(g.k_t) / m)]
-    elif isinstance(g, op.OperationalHybridGains):
+    elif isinstance(g, operational.OperationalHybridGains):
         ratio = k_e / scn.model.contact.k_e
         rates += [jnp.sqrt(jnp.maximum(jnp.maximum(g.kTp, g.kRp), ratio * g.kNp)), jnp.maximum(jnp.maximum(g.kTv, g.kRv), ratio * g.kNv)]
-    elif isinstance(g, op.AdmittanceGains):
+    elif isinstance(g, operational.AdmittanceGains):
         rates += [2 * g.w_i]
     rates += [jnp.sqrt(stiff / m), damp / m]
     return jnp.max(jnp.stack(rates)) * scn.dt / scn.substeps
