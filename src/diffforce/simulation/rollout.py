@@ -129,6 +129,10 @@ class _Step(NamedTuple):
     advance: Callable  # (t, q, dq, held_tau | None, state) -> (q, dq)
     sample: Callable  # (t, q, dq, applied, command, contact, desired) -> Sample
     state0: Callable  # scn -> (q0, dq0)
+    # Whether t_0 is observed before the loop (a second compiled copy of the controller and the
+    # sample) or by a first step that keeps the initial state (one copy, a select per step): small
+    # planar steps run 27 % faster peeled, a spatial arm's compile time is mostly those copies.
+    peel_first: bool
 
 
 def _planar_step(scn: Scenario) -> _Step:
@@ -140,7 +144,7 @@ def _planar_step(scn: Scenario) -> _Step:
     return _Step(lambda s: (), control, lambda s, tau: tau,
                  lambda s, t, q, dq, held, state: advance(s, t, q, dq, held, inv_mass),
                  lambda s, t, q, dq, tau, command, f, desired: _sample(s, t, q, dq, tau, f, desired),
-                 lambda s: (Vec2.of(s.q0), Vec2.of(s.dq0)))
+                 lambda s: (Vec2.of(s.q0), Vec2.of(s.dq0)), peel_first=True)
 
 
 def _spatial_step(scn: Scenario) -> _Step:
@@ -155,7 +159,7 @@ def _spatial_step(scn: Scenario) -> _Step:
         return _substeps(s, spatial_system.field(s, held, state), t, q, dq, as_loop=True)
 
     return _Step(spatial_system.initial_state, control, spatial_system.saturate, advance_spatial, spatial_system.sample,
-                 lambda s: (s.q0, s.dq0))
+                 lambda s: (s.q0, s.dq0), peel_first=False)
 
 
 def rollout(scn: Scenario, reducer: Reducer | None = None):
@@ -168,51 +172,64 @@ def rollout(scn: Scenario, reducer: Reducer | None = None):
     dtype = scn.q0.dtype
     kind = (_spatial_step if spatial_system.is_spatial(scn) else _planar_step)(scn)
 
-    def observe(s: Scenario, k, q, dq, pending, state):
+    delayed = sampled and scn.delay > 0
+    peel = kind.peel_first
+
+    def tick(s: Scenario, k, q, dq, pending, state, first):
         """The controller's tick at t_k: its memory, the torque it applies over the period, the sample."""
         t = k.astype(dtype) * s.dt  # from the counter: no drift from summing dt
         state, tau, f, desired = kind.control(s, t, q, dq, state)
-        if sampled and s.delay:
+        if delayed:  # the delay line starts full of the torque asked for at the initial state
+            full = (tau,) * scn.delay
+            pending = full if first is True else jax.tree.map(lambda p, x: jnp.where(first, x, p), pending, full)
             command, pending = pending[0], (*pending[1:], tau)
         else:
             command = tau
-        return t, command, pending, state, kind.sample(s, t, q, dq, kind.applied(s, command), command, f, desired)
+        return command, pending, state, kind.sample(s, t, q, dq, kind.applied(s, command), command, f, desired)
+
+    def reduce(acc, k, sample, first):
+        if not peel:
+            acc = jax.tree.map(lambda a, b: jnp.where(first, b, a), acc, reducer.init(sample))
+        return reducer.update(acc, sample, jnp.where(k < scn.steps, scn.dt, jnp.zeros((), dtype)))
 
     # B-spline references: each step gets the window of coefficients it can reach (control/signals.py).
     windows = {part: w for part in ("position", "force")
                if (w := knot_windows(getattr(scn.reference, part), scn.dt, scn.steps)) is not None}
 
-    # The first sample is observed before the loop; each step advances over one period with the
-    # torque observed last and observes the next sample: the controller and the sample's columns
-    # are traced twice, not three times (a spatial arm's compile time is mostly theirs).
+    # Step k integrates from t_(k-1) to t_k and observes t_k; t_0 is observed either before the
+    # loop or by a step 0 that keeps the initial state (peel_first).
     def step(carry, window):
         k, q, dq, command, pending, state, acc = carry
         here = _windowed(scn, window)
-        t = k.astype(dtype) * here.dt
-        q, dq = kind.advance(here, t, q, dq, command if sampled else None, state)
-        _, command, pending, state, sample = observe(here, k + 1, q, dq, pending, state)
+        first = k == 0
+        moved = kind.advance(here, (k - 1).astype(dtype) * here.dt, q, dq, command if sampled else None, state)
+        q, dq = moved if peel else jax.tree.map(lambda a, b: jnp.where(first, a, b), (q, dq), moved)
+        command, pending, state, sample = tick(here, k, q, dq, pending, state, first)
         if reducer is not None:
-            acc = reducer.update(acc, sample, jnp.where(k + 1 < scn.steps, scn.dt, jnp.zeros((), dtype)))
+            acc = reduce(acc, k, sample, first)
         return (k + 1, q, dq, command, pending, state, acc), (sample if reducer is None else None)
 
     k0 = jnp.zeros((), jnp.int32)
     q0, dq0 = kind.state0(scn)
     state0 = kind.initial_state(scn)
-    # The delay line starts full of the torque the controller asks for at the initial state.
-    pending = (kind.control(scn, jnp.zeros((), dtype), q0, dq0, state0)[1],) * scn.delay
-    _, command, pending, state, first = observe(scn, k0, q0, dq0, pending, state0)
-    acc = None
-    if reducer is not None:
-        acc = reducer.init(first)
-        acc = reducer.update(acc, first, scn.dt)  # steps >= 1
+    zeros = lambda tree: jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), tree)
+    # the shapes of the command and the sample from a trace of the tick alone (nothing compiled)
+    command, _, _, sample = jax.eval_shape(lambda: tick(scn, k0, q0, dq0, (), state0, True))
+    carry = (k0, q0, dq0, zeros(command), (zeros(command),) * scn.delay if delayed else (), state0,
+             None if reducer is None else zeros(jax.eval_shape(reducer.init, sample)))
+    if peel:
+        command, pending, state, first = tick(scn, k0, q0, dq0, (), state0, True)
+        acc = None if reducer is None else reducer.update(reducer.init(first), first, scn.dt)  # steps >= 1
+        carry = (k0 + 1, q0, dq0, command, pending, state, acc)
+    else:  # step 0 takes the first window again
+        windows = {part: jax.tree.map(lambda w: jnp.concatenate([w[:1], w]), w) for part, w in windows.items()}
     # Reverse mode recomputes each step from its carry instead of storing every intermediate: the
     # revolute arm's gradients 4-5x faster (and 3x quicker to compile), the Cartesian ones as fast.
-    carry, stacked = jax.lax.scan(jax.checkpoint(step), (k0, q0, dq0, command, pending, state, acc), windows or None,
-                                  length=scn.steps)
-    if reducer is None:
-        out = jax.tree.map(lambda x, xs: jnp.concatenate([x[None], xs]), first, stacked)
-    else:
+    carry, out = jax.lax.scan(jax.checkpoint(step), carry, windows or None, length=scn.steps + (not peel))
+    if reducer is not None:
         out = reducer.finalize(carry[-1])
+    elif peel:
+        out = jax.tree.map(lambda x, xs: jnp.concatenate([x[None], xs]), first, out)
     return poisoned(out, computable(scn))
 
 
