@@ -66,8 +66,8 @@ def robot_drawing(scn, traj) -> dict:
     q = np.stack([np.asarray(traj[f"q{i + 1}"]) for i in range(n)], axis=1)
 
     def points(qi):
-        poses, (_, tip) = spatial.forward_kinematics(arm, qi)
-        return jnp.stack([jnp.zeros(3)] + [p for _, p in poses] + [tip])
+        (_, origins), (_, tip) = spatial.forward_kinematics(arm, qi)
+        return jnp.concatenate([jnp.zeros((1, 3)), origins, tip[None]])
     links = np.asarray(jax.vmap(points)(jnp.asarray(q[k])))
     path = np.stack([np.asarray(traj[c]) for c in "xyz"], axis=1)
     surface = scn.plant.surface

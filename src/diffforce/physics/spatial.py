@@ -2,20 +2,25 @@
 
 A `SpatialArm` is a pytree of arrays (every physical parameter traced: link masses, centres of mass
 and inertias, the payload, the tool, joint armature and friction, gravity) plus static joint kinds
-and names. The algorithms are Featherstone's, written with 3-vectors in each link's own frame:
+and names.
 
-- `forward_kinematics`: the world pose of every joint frame and of the tool frame;
-- `rnea`: inverse dynamics τ = M(q) q̈ + C(q, q̇) q̇ + G(q) (the recursive Newton-Euler algorithm);
-- `mass_matrix`: M(q) from the composite-rigid-body algorithm, plus the armature;
+A joint i moves link i relative to link i-1 (link -1 is the fixed base): the child frame is the
+parent frame times the fixed placement (R_i, p_i) times the joint's motion about (or along) its
+unit axis a_i, expressed in the child frame.
+
+- `forward_kinematics`: the world pose of every link frame and of the tool frame;
+- `rnea`: inverse dynamics τ = M(q) q̈ + C(q, q̇) q̇ + G(q) (the recursive Newton-Euler algorithm,
+  its passes as `lax.scan`s over the links);
+- `mass_matrix`: M(q) from the composite-rigid-body algorithm in the world frame, plus the armature;
 - `bias`, `gravity`: C(q, q̇) q̇ + G(q) and G(q);
 - `forward_dynamics`: q̈ from τ, by a Cholesky solve of M;
 - `tool_jacobian`, `tool_jdot_qdot`: the tool point's geometric Jacobian (linear rows first, world
   axes) and J̇ q̇, by forward-mode autodiff of its velocity.
 
-Spatial motion vectors are (ω, v) and force vectors (n, f), both at the link frame's origin in its
-own axes. A joint i moves link i relative to link i-1 (link -1 is the fixed base): the child frame
-is the parent frame times the fixed placement (R_i, p_i) times the joint's motion about (or along)
-its unit axis a_i, expressed in the child frame.
+The graph does not grow with n where it need not: written joint by joint, RNEA and CRBA unrolled
+into a Panda impedance rollout of 26k HLO lines whose reverse-mode gradient took 6 minutes to
+compile. As scans over the links (RNEA) and sums over subtrees (CRBA) they compile 3-5x faster,
+run as fast or faster, and stay fast under vmap and forward-mode autodiff (docs/spec.md §12.2).
 """
 import dataclasses
 
@@ -113,92 +118,71 @@ class SpatialArm:
                 Field("g", ("gravity", 2), "m/s²", "gravitational acceleration along world z (-9.81: down)"))
 
 
-# 3-vectors and 3×3 matrices as arrays, but every product written as elementwise multiplies and
-# sums: XLA on CPU fuses those into the one kernel of a rollout's step, while each 3×3 matmul
-# (a dot) or LAPACK call would be a kernel of its own (measured 13× slower per step).
 
-def _v(x):
-    return x
-
-
-def _m(x):
-    return x
-
-
-def _add(a, b):
-    return a + b
-
-
-def _sub(a, b):
-    return a - b
-
-
-def _scale(s, a):
-    return s * a
-
-
-def _dot(a, b):
-    return jnp.sum(a * b)
-
-
-def _cross(a, b):
-    return jnp.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
-
+# Arrays of 3-vectors (..., 3) and 3×3 matrices (..., 3, 3); every product is written as
+# elementwise multiplies and sums, which XLA on CPU fuses into a rollout's step (each small dot or
+# LAPACK call would be a kernel of its own).
 
 def _mv(R, a):
-    return jnp.sum(R * a[None, :], axis=1)
+    return jnp.sum(R * a[..., None, :], axis=-1)
 
 
 def _mtv(R, a):
-    return jnp.sum(R * a[:, None], axis=0)
+    return jnp.sum(R * a[..., :, None], axis=-2)
 
 
 def _mm(A, B):
-    return jnp.sum(A[:, :, None] * B[None, :, :], axis=1)
+    return jnp.sum(A[..., :, :, None] * B[..., None, :, :], axis=-2)
 
 
-def _rotation(axis, angle):
-    """Rotation by `angle` about the unit `axis` (Rodrigues), as rows of scalars."""
-    x, y, z = axis[0], axis[1], axis[2]
+def _dot(a, b):
+    return jnp.sum(a * b, axis=-1)
+
+
+def _cross(a, b):
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return jnp.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+def _rotations(axis, angle):
+    """Rotations by `angle` (n,) about the unit axes (n, 3) (Rodrigues): (n, 3, 3)."""
+    x, y, z = axis[..., 0], axis[..., 1], axis[..., 2]
     c, s = jnp.cos(angle), jnp.sin(angle)
     t = 1.0 - c
-    return jnp.stack([jnp.stack([c + x * x * t, x * y * t - z * s, x * z * t + y * s]),
-                      jnp.stack([y * x * t + z * s, c + y * y * t, y * z * t - x * s]),
-                      jnp.stack([z * x * t - y * s, z * y * t + x * s, c + z * z * t])])
+    return jnp.stack([jnp.stack([c + x * x * t, x * y * t - z * s, x * z * t + y * s], -1),
+                      jnp.stack([y * x * t + z * s, c + y * y * t, y * z * t - x * s], -1),
+                      jnp.stack([z * x * t - y * s, z * y * t + x * s, c + z * z * t], -1)], -2)
 
 
-def _transforms(arm: SpatialArm, q) -> list:
-    """(R, p) of link i's frame in link i-1's frame for each joint, as tuples of scalars."""
-    out = []
+def _prismatic(arm: SpatialArm) -> Array:
+    return jnp.asarray(arm.prismatic, bool)
+
+
+def joint_transforms(arm: SpatialArm, q) -> tuple[Array, Array]:
+    """(R (n, 3, 3), p (n, 3)): link i's frame in link i-1's frame for each joint, at q (n,)."""
+    slides = _prismatic(arm)
+    R_f = arm.placement_rotation
+    R = _mm(R_f, _rotations(arm.axis, jnp.where(slides, 0.0, q)))
+    p = arm.placement_translation + _mv(R_f, arm.axis * jnp.where(slides, q, 0.0)[:, None])
+    return R, p
+
+
+def forward_kinematics(arm: SpatialArm, q) -> tuple[tuple[Array, Array], tuple[Array, Array]]:
+    """((R (n, 3, 3), p (n, 3)) world poses of the link frames, (R, p) of the tool frame) at q (n,).
+
+    The chain's product is the one sequential part (n small products)."""
+    R_rel, p_rel = joint_transforms(arm, q)
+    R, p = arm.base_rotation, arm.base_translation
+    Rs, ps = [], []
     for i in range(arm.dof):
-        R_f, p_f, a = _m(arm.placement_rotation[i]), _v(arm.placement_translation[i]), _v(arm.axis[i])
-        if arm.prismatic[i]:
-            out.append((R_f, _add(p_f, _mv(R_f, _scale(q[i], a)))))
-        else:
-            out.append((_mm(R_f, _rotation(a, q[i])), p_f))
-    return out
-
-
-def joint_transforms(arm: SpatialArm, q) -> list[tuple[Array, Array]]:
-    """(R, p) of link i's frame in link i-1's frame for each joint, at joint positions q (n,)."""
-    return _transforms(arm, q)
-
-
-def _poses(arm: SpatialArm, q):
-    R, p = _m(arm.base_rotation), _v(arm.base_translation)
-    poses = []
-    for R_i, p_i in _transforms(arm, q):
-        p = _add(p, _mv(R, p_i))
-        R = _mm(R, R_i)
-        poses.append((R, p))
-    R_tool = _mm(R, _m(arm.tool_rotation))
-    tool = (R_tool, _add(p, _add(_mv(R, _v(arm.tool_translation)), _scale(arm.tool_length, R_tool[:, 2]))))
-    return poses, tool
-
-
-def forward_kinematics(arm: SpatialArm, q) -> tuple[list[tuple[Array, Array]], tuple[Array, Array]]:
-    """(world pose (R, p) of every link frame, world pose of the tool frame) at q (n,)."""
-    return _poses(arm, q)
+        p = p + _mv(R, p_rel[i])
+        R = _mm(R, R_rel[i])
+        Rs.append(R)
+        ps.append(p)
+    R_tool = _mm(R, arm.tool_rotation)
+    tool = (R_tool, p + _mv(R, arm.tool_translation) + arm.tool_length * R_tool[:, 2])
+    return (jnp.stack(Rs), jnp.stack(ps)), tool
 
 
 def tool_pose(arm: SpatialArm, q) -> tuple[Array, Array]:
@@ -206,133 +190,114 @@ def tool_pose(arm: SpatialArm, q) -> tuple[Array, Array]:
     return forward_kinematics(arm, q)[1]
 
 
-def _motion(arm: SpatialArm, i: int, zero):
-    """Joint i's motion subspace S_i as (angular, linear) 3-vectors in its link's frame."""
-    a, z = arm.axis[i], jnp.zeros(3, arm.axis.dtype)
-    return (z, a) if arm.prismatic[i] else (a, z)
+def _shift(mass, d):
+    """The inertia of a point mass at offset d (..., 3) about the origin: m (|d|² I - d dᵀ)."""
+    eye = jnp.eye(3, dtype=d.dtype)
+    return mass[..., None, None] * (_dot(d, d)[..., None, None] * eye - d[..., :, None] * d[..., None, :])
 
 
-def _to_child(R, p, w, v):
-    """Motion (w, v) of the parent's frame, expressed at the child's frame (R, p in the parent)."""
-    return _mtv(R, w), _mtv(R, _add(v, _cross(w, p)))
-
-
-def _to_parent(R, p, n, f):
-    """Force (n, f) at the child's frame (R, p in the parent), expressed at the parent's frame."""
-    f_p = _mv(R, f)
-    return _add(_mv(R, n), _cross(p, f_p)), f_p
-
-
-def _body(arm: SpatialArm, i: int):
-    """Mass, centre of mass and rotational inertia about it of link i, the payload folded into the last."""
-    m, c, Ic = arm.mass[i], arm.com[i], arm.inertia[i]
-    if i < arm.dof - 1:
-        return m, c, Ic
+def bodies(arm: SpatialArm) -> tuple[Array, Array, Array]:
+    """(mass (n,), centre of mass (n, 3) in each link's frame, rotational inertia about it (n, 3, 3)),
+    the payload folded into the last link."""
+    m, c, Ic = arm.mass[-1], arm.com[-1], arm.inertia[-1]
     m_p = arm.payload_mass
     c_p = arm.tool_translation + _mv(arm.tool_rotation, arm.payload_com)  # in the last link's frame
     total = m + m_p
     c_new = (m * c + m_p * c_p) / total
-    shift = lambda mass, d: mass * (_dot(d, d) * jnp.eye(3, dtype=d.dtype) - d[:, None] * d[None, :])
-    return total, c_new, Ic + shift(m, c - c_new) + shift(m_p, c_p - c_new)
+    I_new = Ic + _shift(m, c - c_new) + _shift(m_p, c_p - c_new)
+    last = lambda x, value: jnp.concatenate([x[:-1], value[None]])  # not .at[].set: a scatter, slow in derivatives
+    return last(arm.mass, total), last(arm.com, c_new), last(arm.inertia, I_new)
 
 
-def _body_force(arm: SpatialArm, i: int, w, v, dw, dv):
-    """I_i a_i + v_i ×* I_i v_i: the force link i needs for its spatial velocity (w, v) and
-    acceleration (dw, dv), at its frame's origin."""
-    m, c, Ic = _body(arm, i)
-    # momentum at the origin: h = m (v + w × c), L = Ic w + c × h
-    h = _scale(m, _add(v, _cross(w, c)))
-    L = _add(_mv(Ic, w), _cross(c, h))
-    # rate of change of momentum for acceleration (dw, dv), plus the velocity-product terms
-    dh = _scale(m, _add(dv, _cross(dw, c)))
-    dL = _add(_mv(Ic, dw), _cross(c, dh))
-    return _add(_add(dL, _cross(w, L)), _cross(v, h)), _add(dh, _cross(w, h))
+def _columns(arm: SpatialArm, axes, origins, points):
+    """Geometric Jacobian columns of `points` (k, 3) as if every joint moved each of them: (k, n, 3)
+    linear and angular, with `axes`, `origins` (n, 3) the joints' world axes and origins."""
+    slides = _prismatic(arm)[None, :, None]
+    linear = jnp.where(slides, axes[None], _cross(axes[None], points[:, None] - origins[None]))
+    angular = jnp.where(slides, 0.0, axes[None])
+    return linear, angular
 
 
-def _rnea(arm: SpatialArm, q, dq, ddq, gravity: bool):
-    zero = jnp.zeros((), arm.mass.dtype)
-    z = jnp.zeros(3, arm.mass.dtype)
-    g_base = _mtv(arm.base_rotation, arm.gravity) if gravity else z
-    w, v, dw, dv = z, z, z, _scale(-1.0, g_base)  # gravity as an upward acceleration of the base
-    transforms = _transforms(arm, q)
-    forces = []
-    for i, (R, p) in enumerate(transforms):
-        s_w, s_v = _motion(arm, i, zero)
-        w, v = _to_child(R, p, w, v)
-        dw, dv = _to_child(R, p, dw, dv)
-        jw, jv = _scale(dq[i], s_w), _scale(dq[i], s_v)
-        w, v = _add(w, jw), _add(v, jv)
-        # a_i = X a_{i-1} + S q̈ + v_i ×m (S q̇)
-        dw = _add(_add(dw, _scale(ddq[i], s_w)), _cross(w, jw))
-        dv = _add(_add(_add(dv, _scale(ddq[i], s_v)), _cross(w, jv)), _cross(v, jw))
-        forces.append(_body_force(arm, i, w, v, dw, dv))
-    tau = [None] * arm.dof
-    carried = None
-    for i in reversed(range(arm.dof)):
-        n_i, f_i = forces[i]
-        if carried is not None:
-            n_i, f_i = _add(n_i, carried[0]), _add(f_i, carried[1])
-        s_w, s_v = _motion(arm, i, zero)
-        tau[i] = _dot(s_w, n_i) + _dot(s_v, f_i)
-        carried = _to_parent(*transforms[i], n_i, f_i)
-    return tau
+def _motion_axes(arm: SpatialArm):
+    """Each joint's motion subspace S_i (angular, linear) (n, 3) in its link's frame."""
+    slides = _prismatic(arm)[:, None]
+    return jnp.where(slides, 0.0, arm.axis), jnp.where(slides, arm.axis, 0.0)
 
 
 def rnea(arm: SpatialArm, q, dq, ddq, gravity: bool = True) -> Array:
     """Joint forces τ (n,) [N m or N] for accelerations ddq at (q, dq): M q̈ + C q̇ + G, without the
-    armature and the joint friction (see `inverse_dynamics`)."""
-    return jnp.stack(_rnea(arm, q, dq, ddq, gravity))
+    armature and the joint friction (see `inverse_dynamics`).
 
+    The recursive Newton-Euler algorithm with 3-vectors in each link's frame, its two passes as
+    `lax.scan`s over the links: the graph is one link's work whatever n."""
+    R, p = joint_transforms(arm, q)
+    s_w, s_v = _motion_axes(arm)
+    m, c, Ic = bodies(arm)
+    zero = jnp.zeros(3, q.dtype)
+    g = _mtv(arm.base_rotation, arm.gravity) if gravity else zero
 
-def _mass_rows(arm: SpatialArm, q):
-    """M(q) plus the armature, as rows of scalars (the composite-rigid-body algorithm)."""
-    n = arm.dof
-    zero = jnp.zeros((), arm.mass.dtype)
-    transforms = _transforms(arm, q)
-    # composite inertia of the subtree of each link at its frame: (mass, first moment m c,
-    # rotational inertia about the frame's origin)
-    comp = []
-    for i in range(n):
-        m, c, Ic = _body(arm, i)
-        eye = jnp.eye(3, dtype=arm.mass.dtype)
-        J = Ic + m * (_dot(c, c) * eye - c[:, None] * c[None, :])
-        comp.append([m, _scale(m, c), J])
-    for i in reversed(range(1, n)):  # add each subtree into its parent's frame
-        R, p = transforms[i]
-        m, mc, J = comp[i]
-        mc_p = _mv(R, mc)
-        J_rot = _mm(_mm(R, J), R.T)
-        eye = jnp.eye(3, dtype=arm.mass.dtype)
-        # parallel axis for a body whose first moment about the child origin is mc_p, shifted by p
-        J_p = (J_rot + m * (_dot(p, p) * eye - p[:, None] * p[None, :])
-               + 2 * _dot(p, mc_p) * eye - p[:, None] * mc_p[None, :] - mc_p[:, None] * p[None, :])
-        parent = comp[i - 1]
-        parent[0] = parent[0] + m
-        parent[1] = parent[1] + m * p + mc_p
-        parent[2] = parent[2] + J_p
-    rows = [[None] * n for _ in range(n)]
-    for i in range(n):
-        m, mc, J = comp[i]
-        s_w, s_v = _motion(arm, i, zero)
-        # force of the composite body for unit motion S_i: F = I^c S_i
-        n_f = _add(_mv(J, s_w), _cross(mc, s_v))
-        f_f = _sub(_scale(m, s_v), _cross(mc, s_w))
-        j = i
-        while True:
-            t_w, t_v = _motion(arm, j, zero)
-            rows[i][j] = rows[j][i] = _dot(t_w, n_f) + _dot(t_v, f_f)
-            if j == 0:
-                break
-            n_f, f_f = _to_parent(*transforms[j], n_f, f_f)
-            j -= 1
-    for i in range(n):
-        rows[i][i] = rows[i][i] + arm.armature[i]
-    return rows
+    def outward(carry, link):  # velocities and accelerations from the base to the tool
+        w, v, dw, dv = carry
+        R, p, s_w, s_v, qd, qdd, m, c, Ic = link
+        w, v = _mtv(R, w), _mtv(R, v + _cross(w, p))  # the parent's motion at this link's frame
+        dw, dv = _mtv(R, dw), _mtv(R, dv + _cross(dw, p))
+        jw, jv = qd * s_w, qd * s_v
+        w, v = w + jw, v + jv
+        dw = dw + qdd * s_w + _cross(w, jw)  # a_i = X a_(i-1) + S q̈ + v_i ×m (S q̇)
+        dv = dv + qdd * s_v + _cross(w, jv) + _cross(v, jw)
+        # the force the link needs, I a + v ×* I v, at its frame's origin: momentum h = m (v + w × c),
+        # L = Ic w + c × h, and their rates for the acceleration
+        h = m * (v + _cross(w, c))
+        L = _mv(Ic, w) + _cross(c, h)
+        dh = m * (dv + _cross(dw, c))
+        dL = _mv(Ic, dw) + _cross(c, dh)
+        return (w, v, dw, dv), (dL + _cross(w, L) + _cross(v, h), dh + _cross(w, h))
+
+    # gravity as an upward acceleration of the base
+    _, (n, f) = jax.lax.scan(outward, (zero, zero, zero, -g), (R, p, s_w, s_v, dq, ddq, m, c, Ic))
+
+    def inward(carry, link):  # forces from the tool to the base
+        n_child, f_child = carry
+        R, p, s_w, s_v, n, f = link
+        n, f = n + n_child, f + f_child
+        f_parent = _mv(R, f)
+        return (_mv(R, n) + _cross(p, f_parent), f_parent), jnp.sum(s_w * n) + jnp.sum(s_v * f)
+
+    _, tau = jax.lax.scan(inward, (zero, zero), (R, p, s_w, s_v, n, f), reverse=True)
+    return tau
 
 
 def mass_matrix(arm: SpatialArm, q) -> Array:
-    """M(q) (n, n) [kg m² or kg]: the composite-rigid-body algorithm, plus the armature."""
-    return jnp.stack([jnp.stack(r) for r in _mass_rows(arm, q)])
+    """M(q) (n, n) [kg m² or kg] plus the armature: the composite-rigid-body algorithm in the world
+    frame, where a subtree's composite inertia is a sum over its links (no recursion):
+    M_ij = S_jᵀ I^c_i S_i for j ≤ i, S the joints' motion axes at the world origin."""
+    n = arm.dof
+    (R, p), _ = forward_kinematics(arm, q)
+    m, c, Ic = bodies(arm)
+    c = p + _mv(R, c)
+    inertia = _mm(_mm(R, Ic), jnp.swapaxes(R, -1, -2)) + _shift(m, c)  # about the world origin
+    subtree = jnp.triu(jnp.ones((n, n), q.dtype))  # [i, k]: link k is in joint i's subtree
+    mass = jnp.sum(subtree * m[None], axis=1)
+    moment = jnp.sum(subtree[..., None] * (m[:, None] * c)[None], axis=1)  # Σ m c
+    rotational = jnp.sum(subtree[..., None, None] * inertia[None], axis=1)
+    axis = _mv(R, arm.axis)
+    slides = _prismatic(arm)[:, None]
+    s_w, s_v = jnp.where(slides, 0.0, axis), jnp.where(slides, axis, _cross(p, axis))
+    n_f = _mv(rotational, s_w) + _cross(moment, s_v)  # I^c_i S_i: the composite's force for unit q̇_i
+    f_f = mass[:, None] * s_v - _cross(moment, s_w)
+    M = jnp.sum(s_w[None] * n_f[:, None] + s_v[None] * f_f[:, None], axis=-1)  # [i, j] = S_j · I^c_i S_i
+    M = jnp.where(jnp.tril(jnp.ones((n, n), bool)), M, M.T)
+    return M + arm.armature[:, None] * jnp.eye(n, dtype=M.dtype)
+
+
+def bias(arm: SpatialArm, q, dq) -> Array:
+    """C(q, q̇) q̇ + G(q) (n,): Coriolis, centrifugal and gravity forces."""
+    return rnea(arm, q, dq, jnp.zeros_like(q))
+
+
+def gravity(arm: SpatialArm, q) -> Array:
+    """G(q) (n,)."""
+    return rnea(arm, q, jnp.zeros_like(q), jnp.zeros_like(q))
 
 
 def _cholesky(A, floor=None):
@@ -365,10 +330,12 @@ def _solve_spd(A, b):
     return _cholesky_solve(_cholesky(A), b)
 
 
-def cholesky(A: Array):
+def cholesky(A: Array, floor=None):
     """The Cholesky factor of a symmetric positive definite A (n, n), as rows of scalars, without
-    LAPACK (it fuses into a rollout's step); `solve` uses it for any number of right-hand sides."""
-    return _cholesky([[A[i, j] for j in range(A.shape[0])] for i in range(A.shape[0])])
+    LAPACK (it fuses into a rollout's step); `solve` uses it for any number of right-hand sides.
+    Scalars, unrolled: 6x faster per step than n rank-one updates of whole arrays, and the graph
+    stays small (n³/6 multiplies)."""
+    return _cholesky([[A[i, j] for j in range(A.shape[0])] for i in range(A.shape[0])], floor)
 
 
 def solve(L, B: Array) -> Array:
@@ -398,21 +365,11 @@ def manipulability(arm: SpatialArm, q) -> Array:
     k = J.shape[0]
     A = jnp.sum(J[:, None, :] * J[None, :, :], axis=2)
     mean = jnp.trace(A) / k
-    L = _cholesky([[A[i, j] for j in range(k)] for i in range(k)], floor=mean * jnp.finfo(A.dtype).eps ** 2)
+    factor = cholesky(A, floor=mean * jnp.finfo(A.dtype).eps ** 2)
     root_det = 1.0
     for i in range(k):
-        root_det = root_det * L[i][i]
+        root_det = root_det * factor[i][i]
     return root_det / mean ** (k / 2)
-
-
-def bias(arm: SpatialArm, q, dq) -> Array:
-    """C(q, q̇) q̇ + G(q) (n,): Coriolis, centrifugal and gravity forces."""
-    return rnea(arm, q, dq, jnp.zeros_like(q))
-
-
-def gravity(arm: SpatialArm, q) -> Array:
-    """G(q) (n,)."""
-    return rnea(arm, q, jnp.zeros_like(q), jnp.zeros_like(q))
 
 
 def joint_friction(arm: SpatialArm, dq) -> Array:
@@ -427,21 +384,14 @@ def inverse_dynamics(arm: SpatialArm, q, dq, ddq) -> Array:
 
 def forward_dynamics(arm: SpatialArm, q, dq, tau) -> Array:
     """q̈ (n,) from the joint forces τ: (M + armature) q̈ = τ - C q̇ - G - joint friction."""
-    h = _rnea(arm, q, dq, jnp.zeros_like(q), True)
-    friction = joint_friction(arm, dq)
-    rhs = [tau[i] - h[i] - friction[i] for i in range(arm.dof)]
-    return jnp.stack(_solve_spd(_mass_rows(arm, q), rhs))
+    return solve_spd(mass_matrix(arm, q), tau - bias(arm, q, dq) - joint_friction(arm, dq))
 
 
 def tool_jacobian(arm: SpatialArm, q) -> Array:
     """(6, n) geometric Jacobian of the tool point: linear velocity rows, then angular, world axes."""
-    poses, (_, p_tool) = _poses(arm, q)
-    cols = []
-    for i, (R, p) in enumerate(poses):
-        axis = _mv(R, _v(arm.axis[i]))  # joint i's axis in the world (the joint frame's axes are link i's)
-        zeros = jnp.zeros(3, arm.mass.dtype)
-        cols.append(jnp.concatenate([axis, zeros] if arm.prismatic[i] else [_cross(axis, p_tool - p), axis]))
-    return jnp.stack(cols, axis=1)
+    (R, p), (_, p_tool) = forward_kinematics(arm, q)
+    linear, angular = _columns(arm, _mv(R, arm.axis), p, p_tool[None])
+    return jnp.concatenate([linear[0].T, angular[0].T])
 
 
 def tool_jdot_qdot(arm: SpatialArm, q, dq) -> Array:
@@ -456,6 +406,6 @@ def kinetic_energy(arm: SpatialArm, q, dq) -> Array:
 
 def potential_energy(arm: SpatialArm, q) -> Array:
     """-Σ m_i g·c_i [J], the centres of mass in the world."""
-    poses, _ = _poses(arm, q)
-    bodies = [_body(arm, i) for i in range(arm.dof)]
-    return -sum(m * _dot(_v(arm.gravity), _add(p, _mv(R, c))) for (m, c, _), (R, p) in zip(bodies, poses))
+    (R, p), _ = forward_kinematics(arm, q)
+    m, c, _ = bodies(arm)
+    return -jnp.sum(m * _dot(arm.gravity, p + _mv(R, c)))
