@@ -223,3 +223,24 @@ def test_gradients_through_a_spatial_rollout_match_central_differences():
         np.testing.assert_allclose(forward[i], reverse[i], rtol=1e-10, atol=1e-14, err_msg=name)
     # the payload sits on the last link (joint 2's, the x slide): it weighs as that link's mass
     np.testing.assert_allclose(reverse[names.index("payload")], reverse[names.index("mass_2")], rtol=1e-10)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind, name, order, control, delay", [("cartesian", "stiffness_slanted", [1, 0], "sampled", 1),
+                                                               ("revolute", "revolute_stiffness_slanted", [0, 1], "continuous", 0)])
+def test_spatial_poles_are_the_planar_closed_forms(kind, name, order, control, delay):
+    """The spatial loop is linearised through its one-period map at a Newton fixed point of the
+    whole carried state; the planar code linearises the same loop at its equilibrium of q̈(q, 0) = 0,
+    from its own equations of motion (checked against python-control in test_stability.py). The
+    seed's arms written as URDF, under Table 9.2.1 in 6-D, sampled with one period of delay and
+    continuous: the same poles, and the same stiffness where stability is lost."""
+    from diffforce.analysis import stability
+    planar = df.scenario(name, duration=1.0, control=control, delay=delay)
+    ours = _as_spatial(planar, urdf.load(_planar_urdf(kind), gravity=(0.0, -9.81, 0.0)), [1, 0] if kind == "cartesian" else order)
+    expected = np.sort_complex(np.asarray(stability.poles(planar)))
+    got = np.sort_complex(np.asarray(jax.jit(stability.poles)(ours)))
+    np.testing.assert_allclose(got, expected, rtol=1e-8, atol=1e-8)
+    if control == "sampled":  # where it loses stability along k_e, solved exactly by both
+        k_e = np.geomspace(1e3, 1e6, 7)
+        boundary = lambda s: [b.value for b in stability.stability_curve(s, k_e, step_size=False).boundaries]
+        np.testing.assert_allclose(boundary(ours), boundary(planar), rtol=1e-8)

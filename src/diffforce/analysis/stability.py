@@ -12,6 +12,13 @@ the linearisation is taken on the branch of the equilibrium, in contact.
 Equilibria come from a Newton solve of q̈(q, 0) = 0 (not from simulating to steady state), with
 `jax.lax.custom_root`, so derivatives of the poles with respect to any parameter see the moving
 equilibrium through the implicit function theorem.
+
+Spatial arms (docs/spec.md §12.6): the state is everything the loop carries, x = (q, q̇, the delay
+line, the controller's memory: force integrals, the admittance's virtual mass and joint
+reference), and the loop is linearised through its one-period map Φ, continuous control
+included (its poles are then s = ln(λ)/dt). The fixed point Φ(x*) = x* is found by Newton's
+method from where the held loop is after the horizon (so a PI loop's integral is solved for too),
+again through `custom_root`; a map with no fixed point nearby gives NaN poles, never a margin.
 """
 import dataclasses
 import functools
@@ -22,12 +29,15 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from jax.flatten_util import ravel_pytree
+
 from diffforce.control.signals import Reference, signal
 from diffforce.fields import POSITIVE
 from diffforce.physics import surfaces
 from diffforce.physics.vec import Vec2, solve2
 from diffforce.simulation.parameters import table, vary
-from diffforce.simulation.rollout import advance, controlled, inverse_mass, vector_field
+from diffforce.simulation import spatial_system
+from diffforce.simulation.rollout import advance, controlled, inverse_mass, spatial_step, vector_field
 from diffforce.simulation.scenario import Scenario
 from diffforce.simulation.validation import check_plants
 
@@ -39,6 +49,9 @@ def held(scn: Scenario, at=None) -> Scenario:
     end of the horizon)."""
     t = scn.dt * scn.steps if at is None else jnp.asarray(at, scn.dt.dtype)
     ref = scn.reference
+    if spatial_system.is_spatial(scn):
+        return scn.replace(reference=ref._replace(**{part: signal(offset=getattr(ref, part)(t))
+                                                     for part in ("position", "lateral", "height", "force")}))
     return scn.replace(reference=Reference(signal(offset=ref.position(t)), signal(offset=ref.force(t))))
 
 
@@ -106,9 +119,74 @@ def sampled_matrix(scn: Scenario) -> Array:
     return jax.jacfwd(period)(jnp.concatenate([q_star, zero, *([tau_star] * d)]))
 
 
+def period_map(scn: Scenario):
+    """(x0, Φ) of a spatial arm's held loop: its state at t = 0, flattened, and the map x_k -> x_(k+1)
+    over one control period (the rollout's own tick and integration)."""
+    kind = spatial_step(scn)
+    t = scn.dt * scn.steps
+    sampled = scn.control == "sampled"
+    d = scn.delay if sampled else 0
+    memory = kind.initial_state(scn)
+    tau = kind.control(scn, t, scn.q0, scn.dq0, memory)[1]
+    x0, unravel = ravel_pytree((scn.q0, scn.dq0, (tau,) * d, memory))
+
+    def period(x):
+        q, dq, line, memory = unravel(x)
+        memory, tau, _, _ = kind.control(scn, t, q, dq, memory)
+        applied = line[0] if d else tau
+        q, dq = kind.advance(scn, t, q, dq, applied if sampled else None, memory)
+        return ravel_pytree((q, dq, (*line[1:], tau) if d else (), memory))[0]
+    return x0, period
+
+
+
+
+DAMPING = tuple(2.0 ** -i for i in range(8))  # the fractions of a Newton step tried
+
+
+def spatial_fixed_point(scn: Scenario) -> tuple[Array, Array]:
+    """(x*, whether it is one): the held spatial loop's fixed point Φ(x*) = x*, by Newton's method
+    from the state the loop reaches over the scenario's horizon."""
+    x0, period = period_map(scn)
+    guess = jax.lax.scan(lambda x, _: (period(x), None), x0, length=scn.steps)[0]
+    residual = lambda x: period(x) - x
+
+    # least squares: a state that does not act (an integral whose gain is 0) makes ∂Φ/∂x - I singular
+    lstsq = lambda A, b: jnp.linalg.lstsq(A, b)[0]
+
+    def newton(f, x):
+        def step(x, _):  # damped: of the step's fractions, the one that leaves the least residual
+            candidates = x[None] - jnp.asarray(DAMPING, x.dtype)[:, None] * lstsq(jax.jacfwd(f)(x), f(x))[None]
+            size = jnp.sum(jax.vmap(f)(candidates) ** 2, axis=1)
+            return candidates[jnp.argmin(jnp.where(jnp.isnan(size), jnp.inf, size))], None
+        return jax.lax.scan(step, x, length=NEWTON_STEPS)[0]
+
+    tangent_solve = lambda g, y: lstsq(jax.jacfwd(g)(y), y)
+    x = jax.lax.custom_root(residual, guess, newton, tangent_solve)
+    # Newton's converged residual is at round-off (1e-15 in float64); √eps leaves room and still
+    # rejects the state the horizon ended in (a slowly settling loop: 1e-5 and more)
+    found = jnp.linalg.norm(residual(x)) <= jnp.sqrt(jnp.finfo(x.dtype).eps) * (1.0 + jnp.linalg.norm(x))
+    return x, found
+
+
+def _spatial_poles(scn: Scenario) -> Array:
+    x, found = spatial_fixed_point(scn)
+    A = jax.jacfwd(period_map(scn)[1])(x)
+    # A state that nothing depends on and that keeps its value (an integral whose gain is 0) is a
+    # block of its own with eigenvalue 1 that says nothing about the loop: its pole is moved to 0.
+    eye = jnp.eye(A.shape[0], dtype=A.dtype)
+    idle = jnp.all(A == eye, axis=0)
+    lam = jnp.linalg.eigvals(jnp.where(idle[None, :] | idle[:, None], 0.0, A))
+    if scn.control != "sampled":  # the poles s of the continuous loop, from λ = exp(s dt)
+        lam = jnp.log(lam.astype(jnp.result_type(lam, 1j))) / scn.dt
+    return jnp.where(found, lam, jnp.nan)
+
+
 def poles(scn: Scenario) -> Array:
     """Eigenvalues of the held loop's linearisation: of A (continuous) or of the one-period map (sampled)."""
     scn = held(scn)
+    if spatial_system.is_spatial(scn):
+        return _spatial_poles(scn)
     matrix = sampled_matrix(scn) if scn.control == "sampled" else continuous_matrix(scn)
     return jnp.linalg.eigvals(matrix)
 

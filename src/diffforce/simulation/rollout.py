@@ -147,7 +147,7 @@ def _planar_step(scn: Scenario) -> _Step:
                  lambda s: (Vec2.of(s.q0), Vec2.of(s.dq0)), peel_first=True)
 
 
-def _spatial_step(scn: Scenario) -> _Step:
+def spatial_step(scn: Scenario) -> _Step:
     def control(s, t, q, dq, state):
         contact = spatial_system.measure(s, q, dq)
         state = spatial_system.update_state(s, t, q, dq, contact, state)
@@ -170,7 +170,7 @@ def rollout(scn: Scenario, reducer: Reducer | None = None):
     """
     sampled = scn.control == "sampled"
     dtype = scn.q0.dtype
-    kind = (_spatial_step if spatial_system.is_spatial(scn) else _planar_step)(scn)
+    kind = (spatial_step if spatial_system.is_spatial(scn) else _planar_step)(scn)
 
     delayed = sampled and scn.delay > 0
     peel = kind.peel_first
