@@ -10,8 +10,13 @@ All three start from the same state and must end at the same joint positions (to
 controller holds its torque over each step on MuJoCo's side, so there the hold differs (O(dt)).
 The user's work is counted: steps of the rollout.
 
+And the gradients a tuner needs (`gradients`): value, reverse- and forward-mode gradient of a
+0.6 s Panda impedance press loss (force and tangent tracking) in 7 gains, each compiled afresh.
+
 Run: python benchmarks/bench_spatial.py   (writes benchmarks/results/spatial.json)
+     python benchmarks/bench_spatial.py gradients   (writes benchmarks/results/spatial_gradients.json)
 """
+import sys
 import json
 import re
 import time
@@ -145,6 +150,33 @@ def public_api_rollouts():
 
 
 LANES = 64
+GAINS = ["k_t1", "k_t2", "k_n", "zeta_t", "kf_p", "kf_i", "k_null"]
+
+
+def gradients() -> dict:
+    """Compile time and run time of the loss, its reverse-mode and its forward-mode gradient."""
+    import diffforce as df
+    from diffforce.analysis import losses
+    df.configure()
+    scn = df.scenario("panda_press_table", duration=0.6)
+    reducer = losses.time_average([losses.tracking("force", 1.0), losses.tracking("position", 0.001)], scn.duration)
+    x0 = jnp.asarray([float(df.get_param(scn, g)) for g in GAINS])
+    loss = lambda x: df.rollout(df.with_params(scn, **dict(zip(GAINS, x))), reducer)
+    out = {}
+    for name, fn in (("loss", loss), ("value and reverse-mode gradient", jax.value_and_grad(loss)),
+                     ("value and forward-mode gradient", lambda x: (loss(x), jax.jacfwd(loss)(x)))):
+        t0 = time.perf_counter()
+        compiled = jax.jit(fn).lower(x0).compile()
+        compile_s = time.perf_counter() - t0
+        run_s, _ = best(lambda: jax.block_until_ready(compiled(x0)))
+        out[name] = {"compile_s": compile_s, "run_s": run_s}
+    base = out["loss"]["run_s"]
+    print_table(f"Panda impedance press, 0.6 s at 1 kHz, {len(GAINS)} gains, float64 (best of {REPEATS})",
+                ["function", "compile", "run", "/ loss"],
+                [[k, f"{v['compile_s']:.1f} s", f"{1e3 * v['run_s']:.1f} ms", f"{v['run_s'] / base:.1f}×"] for k, v in out.items()])
+    (Path(__file__).parent / "results" / "spatial_gradients.json").write_text(
+        json.dumps({"gains": GAINS, "steps": scn.steps, **out, "jax": jax.__version__}, indent=2) + "\n")
+    return out
 
 
 def main():
@@ -176,4 +208,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    gradients() if sys.argv[1:] == ["gradients"] else main()

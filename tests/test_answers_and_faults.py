@@ -67,9 +67,10 @@ def test_a_start_inside_the_surface_is_refused():
 # Tuned gains come with their margins
 
 @pytest.mark.slow
-def test_tuned_gains_report_where_they_lose_stability():
+def test_tuned_gains_report_where_they_lose_stability(tmp_path):
+    import yaml
     from scipy.optimize import brentq
-    result = df.tune(TUNING / "hybrid_slanted_robust.toml", progress=False)
+    result = df.tune(TUNING / "hybrid_slanted_robust.toml", tmp_path / "run", progress=False)
     report = result.stability
     assert [p["k_e"] for p in report["plants"]] == [500.0, 1000.0, 2000.0] and all(p["stable"] for p in report["plants"])
     low, high = report["ranges"]["k_e"]["stable"]
@@ -78,6 +79,13 @@ def test_tuned_gains_report_where_they_lose_stability():
     np.testing.assert_allclose(high, brentq(radius, 2000.0, 1e4, xtol=1e-9), rtol=1e-8)
     assert low is None and 2000.0 < high < 2500.0  # stability lost just beyond the stiffest training plant
     assert any("loses stability at k_e = 2143" in w for w in result.warnings)
+    # gains.yaml: the gains in their units, the model's k_e, the margins and the warning, as deployed
+    saved = yaml.safe_load((tmp_path / "run" / "gains.yaml").read_text())
+    fields = df.parameter_table(tuned)
+    assert {k: v["value"] for k, v in saved["gains"].items()} == result.final.gains
+    assert all(v["unit"] == fields[k].unit for k, v in saved["gains"].items())
+    assert saved["controller"] == "HybridGains" and saved["model"] == {"k_e_model": 1000.0}
+    assert saved["stability"]["stable_ranges"]["k_e"]["stable"][1] == high and saved["warnings"] == result.warnings
     # with a margin term the same task stays stable far beyond it, for a few per cent more J
     margin = df.tune(TUNING / "hybrid_slanted_robust_margin.toml", progress=False)
     assert margin.stability["ranges"]["k_e"]["stable"][1] > 5 * 2000.0 and not margin.warnings

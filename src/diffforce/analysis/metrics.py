@@ -199,6 +199,14 @@ def least(key: str) -> Reducer:
     return Reducer(lambda s0: s0[key], lambda acc, s, w: jnp.fmin(acc, s[key]), lambda acc: acc)
 
 
+def saturation_time(joints: int) -> Reducer:
+    """Reducer returning the time [s] during which any joint's command was beyond its effort limit
+    (the samples' sat_i flags of a spatial arm)."""
+    return Reducer(lambda s0: jnp.zeros_like(s0["t"]),
+                   lambda acc, s, w: acc + w * jnp.max(jnp.stack([s[f"sat{i + 1}"] for i in range(joints)])),
+                   lambda acc: acc)
+
+
 def final_values(scn: Scenario, channels) -> dict[str, Array]:
     """{channel: y(T)}, the last sample of each channel, from one rollout: what a band "around the
     last sample" (docs/spec.md §6) needs before the rollout that measures against it, so such

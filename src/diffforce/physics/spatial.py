@@ -88,6 +88,8 @@ class SpatialArm:
     links: tuple = dataclasses.field(metadata=dict(static=True))
     name: str = dataclasses.field(default="arm", metadata=dict(static=True))
 
+    can_be_singular = True  # the tool Jacobian loses rank (stretched out, wrist aligned)
+
     @property
     def dof(self) -> int:
         return len(self.prismatic)

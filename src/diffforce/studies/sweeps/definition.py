@@ -18,6 +18,7 @@ import numpy as np
 
 from diffforce.analysis import metrics, stability as stability_lib
 from diffforce.simulation.parameters import parameter_names, vary
+from diffforce.simulation import spatial_system
 from diffforce.simulation.rollout import combine, rollout
 from diffforce.simulation.scenario import Scenario
 from diffforce.simulation.validation import SINGULAR, STABLE_STEP, check, computable, step_rate, valid
@@ -100,7 +101,9 @@ class Sweep:
     def columns(self) -> list[str]:
         metric_columns = [f"{c}_{m}" for c in metrics.CHANNELS for m in self.metrics]
         singular = ["singular"] if self.base.plant.arm.can_be_singular else []
-        return ["row", *self.names, *metric_columns, "stable", *self.margin_columns, "dt_ok", "valid", *singular]
+        saturated = ["saturated_s"] if spatial_system.is_spatial(self.base) else []
+        return ["row", *self.names, *metric_columns, "stable", *self.margin_columns, "dt_ok", "valid", *singular,
+                *saturated]
 
     def row_margin(self, values) -> dict:
         """The linearisation's verdict on one row (stability.margin), next to the simulation's;
@@ -155,6 +158,8 @@ class Sweep:
         singular = scn.plant.arm.can_be_singular
         if singular:  # how close the arm came to a singular J_p
             reducers["reach"] = metrics.least("manipulability")
+        if spatial_system.is_spatial(scn):  # how long any joint's command was beyond its effort limit
+            reducers["saturated"] = metrics.saturation_time(scn.plant.arm.dof)
         result = rollout(scn, combine(**reducers))
         # Rows are checked one by one (the axes' combinations included): an invalid row, or one
         # whose step the integrator cannot take stably, gets NaN metrics and valid = 0; a row whose
@@ -168,6 +173,8 @@ class Sweep:
         out["valid"] = ok
         if singular:
             out["singular"] = near
+        if "saturated" in result:
+            out["saturated_s"] = jnp.where(ok, result["saturated"], jnp.nan)
         return out
 
 @partial(jax.jit, static_argnums=2)  # compiled once per chunk shape, not re-traced every chunk

@@ -16,7 +16,8 @@ import optax
 from tqdm import tqdm
 
 from diffforce.errors import ConfigError, InputError
-from diffforce.simulation.parameters import knot_names
+from diffforce import _io
+from diffforce.simulation.parameters import get_param, knot_names, table
 from diffforce.simulation.validation import check_plants
 from diffforce.studies import runs
 from diffforce.studies.config import reader, schema
@@ -195,6 +196,31 @@ class TuneResult:
         }
 
 
+    def to_yaml(self) -> str:
+        """gains.yaml: the tuned controller's parameters in its own units, what the model assumed,
+        and where the gains stay stable: what a deployment needs, nothing of the search."""
+        import msgspec
+        task = self.task
+        fields = table(task.base)
+        gain = lambda name, value: {"value": float(value), "unit": fields[name].unit, "meaning": fields[name].help}
+        doc = {"controller": type(task.base.gains).__name__, "scenario": task.base.name, "task": task.name,
+               "gains": {name: gain(name, v) for name, v in self.final.gains.items()},
+               # what the controller's model assumes for each parameter the training plants vary
+               "model": {f"{name}_model": float(get_param(task.base, f"{name}_model")) for name in task.batch
+                         if f"{name}_model" in fields},
+               "training_plants": [dict(zip(task.batch, (float(v[i]) for v in task.batch.values())))
+                                   for i in range(task.n_plants)] if task.batch else [],
+               "loss": {"initial": self.initial.loss, "final": self.final.loss}}
+        if self.stability is not None:
+            rep = self.stability
+            doc["stability"] = {"margin": rep["margin"], "stable_below": rep["level"],
+                                "plants": rep["plants"],
+                                "stable_ranges": {k: {"training": r["training"], "stable": r["stable"]}
+                                                  for k, r in rep["ranges"].items()}}
+        doc["warnings"] = self.warnings
+        return msgspec.yaml.encode(doc).decode()
+
+
 def tune(cfg: dict | str | Path, out=None, steps: int | None = None, resume: bool = False, progress: bool = True,
          stability: bool = True) -> TuneResult:
     """Run the tuning task of a config (a parsed TOML dict, or the path of a .toml file).
@@ -220,7 +246,7 @@ def tune(cfg: dict | str | Path, out=None, steps: int | None = None, resume: boo
         return _tune(task, settings, digest, folder, resume, progress, stability)
 
 
-CHECKPOINT, RESULT = "checkpoint.json", "result.json"
+CHECKPOINT, RESULT, GAINS = "checkpoint.json", "result.json", "gains.yaml"
 
 
 def _tune(task: Task, settings: dict, digest: str, folder: runs.RunFolder | None, resume: bool, progress: bool,
@@ -288,6 +314,7 @@ def _tune(task: Task, settings: dict, digest: str, folder: runs.RunFolder | None
         warnings=_final_checks(task, best_values) + (margins.warnings_of(report) if report else []))
     if folder is not None:
         folder.write_json(RESULT, result.to_json())
+        _io.atomic_write_text(folder / GAINS, result.to_yaml())
     return result
 
 

@@ -12,7 +12,7 @@ import numpy as np
 
 from diffforce.analysis import stability
 from diffforce.simulation.parameters import get_param, table
-from diffforce.fields import POSITIVE
+from diffforce.fields import NON_NEGATIVE, POSITIVE
 
 SEARCH = 100.0  # positive parameters are searched from training min / SEARCH to max · SEARCH
 POINTS = 41  # grid points of the search, before each boundary is solved exactly
@@ -23,7 +23,8 @@ def _grid(scn, parameter: str, lo: float, hi: float) -> tuple[np.ndarray, bool]:
     if table(scn)[parameter].rule is POSITIVE and lo > 0:
         return np.geomspace(lo / SEARCH, hi * SEARCH, POINTS), True
     span = max(hi - lo, abs(hi), abs(lo), 1.0)
-    return np.linspace(lo - span, hi + span, POINTS), False
+    low = max(lo - span, 0.0) if table(scn)[parameter].rule is NON_NEGATIVE else lo - span
+    return np.linspace(low, hi + span, POINTS), False
 
 
 def report(task, values) -> dict:
@@ -62,7 +63,7 @@ def report(task, values) -> dict:
             stable = [float("nan"), float("nan")]
         else:
             stable = [None if low <= grid[0] else float(low), None if high >= grid[-1] else float(high)]
-        ranges[parameter] = {"training": [lo, hi], "stable": stable, "searched": searched}
+        ranges[parameter] = {"training": [lo, hi], "stable": stable, "searched": searched, "log": log}
     return {"margin": kind.name, "level": kind.level, "plants": rows, "ranges": ranges}
 
 
@@ -79,10 +80,12 @@ def warnings_of(rep: dict) -> list[str]:
         if a is not None and np.isnan(a):
             out.append(f"the tuned controller loses stability inside the training range of {p}")
             continue
-        if b is not None and b < NEAR * hi:
-            out.append(f"the tuned controller loses stability at {p} = {b:.6g}, only {100 * (b / hi - 1):.3g} % "
-                       f"beyond the largest training value {hi:g}")
-        if a is not None and a > lo / NEAR:
+        # near: within NEAR of the range as a ratio (positive parameters), else within NEAR - 1 of its width
+        width = (NEAR - 1) * (hi - lo)
+        if b is not None and (b < NEAR * hi if r.get("log", True) else b - hi < width):
+            beyond = f"only {100 * (b / hi - 1):.3g} %" if r.get("log", True) else f"only {b - hi:.3g}"
+            out.append(f"the tuned controller loses stability at {p} = {b:.6g}, {beyond} beyond the largest training value {hi:g}")
+        if a is not None and (a > lo / NEAR if r.get("log", True) else lo - a < width):
             out.append(f"the tuned controller loses stability at {p} = {a:.6g}, just below the smallest training value {lo:g}")
     return out
 
