@@ -82,7 +82,8 @@ def test_tuned_gains_report_where_they_lose_stability(tmp_path):
     # gains.yaml: the gains in their units, the model's k_e, the margins and the warning, as deployed
     saved = yaml.safe_load((tmp_path / "run" / "gains.yaml").read_text())
     fields = df.parameter_table(tuned)
-    assert {k: v["value"] for k, v in saved["gains"].items()} == result.final.gains
+    assert {k: v["value"] for k, v in saved["gains"].items() if v["tuned"]} == result.final.gains
+    assert all(v["tuned"] for v in saved["gains"].values())  # the planar hybrid law has just these four
     assert all(v["unit"] == fields[k].unit for k, v in saved["gains"].items())
     assert saved["controller"] == "HybridGains" and saved["model"] == {"k_e_model": 1000.0}
     assert saved["stability"]["stable_ranges"]["k_e"]["stable"][1] == high and saved["warnings"] == result.warnings

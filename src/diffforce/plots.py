@@ -442,3 +442,23 @@ def plot_margin(curve, path) -> None:
         a.grid(alpha=0.3, which="both")
     fig.suptitle(f"Stability margin against plant stiffness\n{_held_note(scn)}", fontsize=9)
     save(fig, path)
+
+
+def plot_stiffness_limits(scn, limits, k_e, path) -> None:
+    """The largest plant stiffness the sampled loop touches stably against its delay (periods)."""
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    found = [(r.delay, r.k_e) for r in limits if r.k_e is not None and np.isfinite(r.k_e)]
+    beyond = [r.delay for r in limits if r.k_e is None]
+    if found:
+        ax.semilogy(*zip(*found), "C0o-", label="largest stable $k_e$ (boundary solved exactly)")
+    if beyond:
+        ax.semilogy(beyond, [k_e[-1]] * len(beyond), "C2^", ls="none", label=f"stable over the whole search (to {k_e[-1]:g} N/m)")
+    ax.axhline(float(scn.plant.contact.k_e), color="C7", lw=0.8, ls="--", label=f"the scenario's k_e = {float(scn.plant.contact.k_e):g} N/m")
+    ax.set_xlabel(f"delay [periods of {1e3 * float(scn.dt):g} ms]")
+    ax.set_ylabel("largest stable plant stiffness $k_e$ [N/m]")
+    ax.set_xticks([r.delay for r in limits])
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    ax.set_title(f"{scn.name} ({type(scn.gains).__name__}): the stiffest surface touched stably\n"
+                 "against the controller's delay (references held at their final values)", fontsize=9)
+    save(fig, path)

@@ -35,7 +35,7 @@ from diffforce.control.signals import Reference, signal
 from diffforce.fields import POSITIVE
 from diffforce.physics import surfaces
 from diffforce.physics.vec import Vec2, solve2
-from diffforce.simulation.parameters import table, vary
+from diffforce.simulation.parameters import get_param, table, vary, with_params
 from diffforce.simulation import spatial_system
 from diffforce.simulation.rollout import advance, controlled, inverse_mass, spatial_step, vector_field
 from diffforce.simulation.scenario import Scenario
@@ -392,3 +392,56 @@ def boundaries(scn: Scenario, model: str, parameter: str, values: np.ndarray, m:
             raise RuntimeError(f"the stability boundary in {parameter} between {values[i]:g} and {values[i + 1]:g} did not converge")
         out.append(Boundary(float(from_x(root)), bool(g[i] < 0), BOUNDARY_TOL))
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# The stiffest surface a sampled controller touches stably, against its delay
+
+class StiffnessLimit(NamedTuple):
+    """The largest plant k_e [N/m] at which the loop is stable with `delay` periods of delay (None:
+    stable over all the values searched; nan: not found, `note` says why), and its derivative with
+    respect to each gain named in `gains` (implicit function theorem on margin(k_e, θ) = level)."""
+
+    delay: int
+    k_e: float | None
+    derivative: dict
+    note: str = ""
+
+
+def stiffness_limits(scn: Scenario, k_e, delays, gains, model: str = "fixed") -> list[StiffnessLimit]:
+    """For each delay (whole periods of the sampled controller), where stability is first lost as the
+    plant's k_e grows over the values `k_e` (each `boundaries` solves it exactly), and its derivative
+    with respect to each gain: dk*/dθ = -(∂ρ/∂θ)/(∂ρ/∂k_e) at the boundary."""
+    values = np.asarray(k_e, float)
+    out = []
+    for d in delays:
+        s = scn.replace(control="sampled", delay=int(d))
+        check_plants(s, {"k_e": values}, model, "--ke", step_size=False)
+        m = jax.tree.map(np.asarray, margins_at(s, jnp.asarray(values), "k_e", model))
+        if not m.stable[0]:
+            out.append(StiffnessLimit(int(d), float("nan"), {}, f"unstable at the smallest k_e = {values[0]:g} N/m"))
+            continue
+        # a value without a margin (no fixed point, or beyond the integrator) ends the search: the
+        # stable range is never extended over it
+        unknown = np.flatnonzero(np.isnan(m.value))
+        end = unknown[0] if unknown.size else len(values)
+        lost = [b.value for b in boundaries(s, model, "k_e", values[:end], jax.tree.map(lambda v: v[:end], m), True)
+                if b.lost] if end > 1 else []
+        if not lost:
+            note = f"no margin at k_e = {values[end]:g} N/m: stable up to {values[end - 1]:g} at least" if end < len(values) else ""
+            out.append(StiffnessLimit(int(d), float("nan") if note else None, {}, note))
+            continue
+        k_star = lost[0]
+        x = jnp.asarray([k_star] + [float(get_param(s, g)) for g in gains])
+        slopes = np.asarray(_margin_slopes(s, x, tuple(gains), model))
+        out.append(StiffnessLimit(int(d), k_star, {g: float(-slopes[1 + i] / slopes[0]) for i, g in enumerate(gains)}))
+    return out
+
+
+@functools.partial(jax.jit, static_argnames=("gains", "model"))
+def _margin_slopes(scn: Scenario, x, gains: tuple, model: str):
+    """∂ρ/∂(k_e, gains...) at x = (k_e, gain values): forward mode, one tangent per entry."""
+    def radius(x):
+        s = vary(scn, {"k_e": x[0]}, model)
+        return margin(with_params(s, **dict(zip(gains, x[1:])))).value
+    return jax.jacfwd(radius)(x)

@@ -70,9 +70,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("name", choices=list(SCENARIOS), metavar="NAME")
     p.add_argument("--gains")
     p.add_argument("--set", help="e.g. k_e_model=1000 (the controller keeps it while the plant's k_e varies)")
-    p.add_argument("--control", choices=("continuous", "sampled"), default="continuous")
-    p.add_argument("--delay", type=int, default=0, help="periods of delay of the sampled controller")
+    p.add_argument("--control", choices=("continuous", "sampled"), help="default: the scenario's own")
+    p.add_argument("--delay", type=int, help="periods of delay of the sampled controller (default: the scenario's)")
     p.add_argument("--ke", help="plant stiffness values: lo:hi:n (log-spaced) or a comma list [N/m] (default: the scenario's)")
+    p.add_argument("--duration", type=float, help="the horizon [s] whose end the references are held at (and over "
+                   "which a spatial loop approaches its fixed point); default: the scenario's")
+    p.add_argument("--delays", help="e.g. 0,1,2,3,4: for each delay of the sampled controller, the largest k_e over --ke "
+                   "at which the loop is stable, and its derivatives with respect to the gains")
     p.add_argument("--model", choices=MODEL_RULES, default="fixed", help="while the plant's k_e varies, the controller "
                    "keeps its model's k_e (fixed, default) or knows each plant's (follows)")
     p.add_argument("--out", required=True)

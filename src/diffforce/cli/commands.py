@@ -192,6 +192,8 @@ def stability_command(args) -> None:
     scn = check(configured(args, control=args.control, delay=args.delay))
     k_e = parse_ke(args.ke) if args.ke else np.array([float(get_param(scn, "k_e"))])
     _io.output_folder(args.out, create=False)
+    if args.delays:
+        return _stiffness_limits(args, scn, k_e)
     curve = stability.stability_curve(scn, k_e, args.model, where="--ke")  # checks every plant first
     out = _io.output_folder(args.out)
     poles, margins = curve.tables()
@@ -206,6 +208,30 @@ def stability_command(args) -> None:
     print(f"{args.name}, {args.control} control{held}: {m.kind.name} from {m.value.min():.4g} to {m.value.max():.4g} over "
           f"k_e = {k_e[0]:g}..{k_e[-1]:g} N/m; " + (changes or "no change of stability"))
     print(f"wrote {out / 'poles.csv'}, {out / 'stability.csv'}, stability_poles.png, stability_margin.png")
+
+
+def _stiffness_limits(args, scn, k_e) -> None:
+    try:
+        delays = [int(d) for d in args.delays.split(",")]
+    except ValueError:
+        raise UsageError(f"--delays {args.delays!r}: expected whole periods such as 0,1,2") from None
+    if any(d < 0 for d in delays) or len(k_e) < 2:
+        raise UsageError(f"--delays {args.delays!r} needs delays >= 0 and --ke at least two values to search between")
+    gains = [f.name for f in scn.gains.fields()]
+    limits = stability.stiffness_limits(scn, k_e, delays, gains, args.model)
+    out = _io.output_folder(args.out)
+    columns = {"delay": np.array([r.delay for r in limits]),
+               "k_e_max": np.array([np.inf if r.k_e is None else r.k_e for r in limits])}
+    columns |= {f"dk_e_max_d{g}": np.array([r.derivative.get(g, np.nan) for r in limits]) for g in gains}
+    _io.write_csv(out / "stiffness_limits.csv", columns)
+    plots.plot_stiffness_limits(scn, limits, k_e, out / "stiffness_limits.png")
+    for r in limits:
+        what = (f"stable up to k_e = {r.k_e:.6g} N/m" if r.k_e is not None and np.isfinite(r.k_e)
+                else r.note or f"stable over all k_e searched (to {k_e[-1]:g} N/m)")
+        top = sorted(r.derivative.items(), key=lambda kv: -abs(kv[1]))[:3]
+        print(f"{args.name}, {r.delay} period(s) of delay: {what}"
+              + ("; most sensitive to " + ", ".join(f"{g} ({v:+.3g} per unit)" for g, v in top) if top else ""))
+    print(f"wrote {out / 'stiffness_limits.csv'}, {out / 'stiffness_limits.png'}")
 
 
 def sweep(args) -> None:

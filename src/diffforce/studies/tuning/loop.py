@@ -202,9 +202,14 @@ class TuneResult:
         import msgspec
         task = self.task
         fields = table(task.base)
-        gain = lambda name, value: {"value": float(value), "unit": fields[name].unit, "meaning": fields[name].help}
+        tuned = self.final.gains
+
+        def gain(name):  # every gain of the controller, tuned or kept at the scenario's value
+            value = tuned[name] if name in tuned else get_param(task.base, name)
+            return {"value": float(value), "unit": fields[name].unit, "meaning": fields[name].help, "tuned": name in tuned}
+        names = [f.name for f in task.base.gains.fields()]
         doc = {"controller": type(task.base.gains).__name__, "scenario": task.base.name, "task": task.name,
-               "gains": {name: gain(name, v) for name, v in self.final.gains.items()},
+               "gains": {name: gain(name) for name in names + [n for n in tuned if n not in names]},
                # what the controller's model assumes for each parameter the training plants vary
                "model": {f"{name}_model": float(get_param(task.base, f"{name}_model")) for name in task.batch
                          if f"{name}_model" in fields},
