@@ -112,6 +112,8 @@ def test_the_tuning_config_is_checked_for_bounds_and_names():
 @pytest.mark.parametrize("argv,message", [
     (["stability", "stiffness_slanted", "--ke", "1:10:100000", "--out", "s"], "at most 10,000"),
     (["stability", "stiffness_slanted", "--control", "sampled", "--delay", "5000", "--out", "s"], "delay=5000 is invalid: at most 1000"),
+    (["stability", "stiffness_slanted", "--delays", "1,x", "--ke", "1e4:1e6:5", "--out", "s"], "--delays '1,x': expected whole periods"),
+    (["stability", "stiffness_slanted", "--delays", "0,-1", "--ke", "1e4:1e6:5", "--out", "s"], "needs delays >= 0"),
 ])
 def test_sizes_are_bounded_before_any_work(tmp_path, capsys, monkeypatch, argv, message):
     monkeypatch.chdir(tmp_path)

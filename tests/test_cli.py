@@ -40,3 +40,13 @@ def test_simulate_sampled_hybrid(tmp_path):
     data = read_csv(out)
     assert "u_d" not in data and len(data["t"]) == 101
     np.testing.assert_allclose(data["u"], data["q1"])  # the wall's task coordinates are q
+
+
+def test_stability_with_delays_writes_the_largest_stable_stiffness(tmp_path, capsys):
+    out = tmp_path / "limits"
+    assert cli.main(["stability", "stiffness_slanted", "--control", "sampled", "--delays", "0,4", "--ke", "1e4:1e6:9",
+                     "--out", str(out)]) == 0
+    data = read_csv(out / "stiffness_limits.csv")
+    assert list(data["delay"]) == [0, 4] and data["k_e_max"][0] == np.inf and 1e4 < data["k_e_max"][1] < 1e6
+    assert {"dk_e_max_dkp", "dk_e_max_dkv"} <= set(data) and (out / "stiffness_limits.png").exists()
+    assert "4 period(s) of delay: stable up to k_e = " in capsys.readouterr().out

@@ -194,3 +194,21 @@ def test_the_sampled_boundary_is_solved_exactly_and_does_not_move_with_the_grid(
     # and RK4's period map against the exact exponential: they differ at O((ω dt)^4) in the radius
     np.testing.assert_allclose(found[0], exact, rtol=2e-5)
     assert abs(found[0] - 1.1684e4) < 1.0
+
+
+def test_stiffness_limits_and_their_gain_derivatives_match_re_solved_boundaries():
+    """The largest stable k_e with 4 periods of delay (stiffness control, 1 ms), and its derivative in
+    kv by the implicit function theorem against central differences of boundaries re-solved at
+    kv ± h; no delay is stable over the whole search."""
+    scn = df.scenario("stiffness_slanted")
+    k_e = np.geomspace(1e4, 1e6, 9)
+    limits = df.stability.stiffness_limits(scn, k_e, [0, 4], ["kp", "kv"])
+    assert limits[0].k_e is None and limits[1].delay == 4
+    k_star = limits[1].k_e
+    direct = [b.value for b in df.stability.stability_curve(scn.replace(control="sampled", delay=4), k_e,
+                                                            step_size=False).boundaries if b.lost]
+    np.testing.assert_allclose(k_star, direct[0], rtol=1e-9)
+    h = 1e-4 * float(scn.gains.kv)
+    again = lambda kv: df.stability.stiffness_limits(df.with_params(scn, kv=kv), k_e, [4], ["kv"])[0].k_e
+    fd = (again(float(scn.gains.kv) + h) - again(float(scn.gains.kv) - h)) / (2 * h)
+    np.testing.assert_allclose(limits[1].derivative["kv"], fd, rtol=1e-5)
