@@ -267,7 +267,8 @@ def test_the_committed_sweep_configs_parse():
     root = Path(__file__).resolve().parents[1] / "sweeps"
     for path in sorted(root.glob("*.toml")):
         s = sweep.sweep_from_config(config.load(path))
-        assert s.n_rows >= 64 * 64 and s.figures, path
+        # studies, not toys: the planar arms' sweeps run thousands of rows, a robot's hundreds (3 s each)
+        assert s.n_rows >= (256 if s.base.plant.arm.dof > 2 else 64 * 64) and s.figures, path
 
 
 @pytest.mark.slow

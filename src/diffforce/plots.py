@@ -449,8 +449,12 @@ def plot_stiffness_limits(scn, limits, k_e, path) -> None:
     fig, ax = plt.subplots(figsize=(6.5, 4))
     found = [(r.delay, r.k_e) for r in limits if r.k_e is not None and np.isfinite(r.k_e)]
     beyond = [r.delay for r in limits if r.k_e is None]
+    at_least = [(r.delay, r.at_least) for r in limits if r.at_least is not None]
     if found:
         ax.semilogy(*zip(*found), "C0o-", label="largest stable $k_e$ (boundary solved exactly)")
+    if at_least:
+        ax.semilogy(*zip(*at_least), "C1^", mfc="none", ls="none",
+                    label="stable at least up to here; no fixed point found at the next value searched")
     if beyond:
         ax.semilogy(beyond, [k_e[-1]] * len(beyond), "C2^", ls="none", label=f"stable over the whole search (to {k_e[-1]:g} N/m)")
     ax.axhline(float(scn.plant.contact.k_e), color="C7", lw=0.8, ls="--", label=f"the scenario's k_e = {float(scn.plant.contact.k_e):g} N/m")

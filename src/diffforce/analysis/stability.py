@@ -399,13 +399,15 @@ def boundaries(scn: Scenario, model: str, parameter: str, values: np.ndarray, m:
 
 class StiffnessLimit(NamedTuple):
     """The largest plant k_e [N/m] at which the loop is stable with `delay` periods of delay (None:
-    stable over all the values searched; nan: not found, `note` says why), and its derivative with
-    respect to each gain named in `gains` (implicit function theorem on margin(k_e, θ) = level)."""
+    stable over all the values searched; nan: not found, `note` says why, and `at_least` is the
+    largest value searched up to which it is stable, if any), and its derivative with respect to
+    each gain named in `gains` (implicit function theorem on margin(k_e, θ) = level)."""
 
     delay: int
     k_e: float | None
     derivative: dict
     note: str = ""
+    at_least: float | None = None
 
 
 def stiffness_limits(scn: Scenario, k_e, delays, gains, model: str = "fixed") -> list[StiffnessLimit]:
@@ -428,8 +430,11 @@ def stiffness_limits(scn: Scenario, k_e, delays, gains, model: str = "fixed") ->
         lost = [b.value for b in boundaries(s, model, "k_e", values[:end], jax.tree.map(lambda v: v[:end], m), True)
                 if b.lost] if end > 1 else []
         if not lost:
-            note = f"no margin at k_e = {values[end]:g} N/m: stable up to {values[end - 1]:g} at least" if end < len(values) else ""
-            out.append(StiffnessLimit(int(d), float("nan") if note else None, {}, note))
+            if end == len(values):
+                out.append(StiffnessLimit(int(d), None, {}))
+            else:
+                out.append(StiffnessLimit(int(d), float("nan"), {}, f"no fixed point found at k_e = {values[end]:g} N/m: "
+                                          f"stable up to {values[end - 1]:g} at least", float(values[end - 1])))
             continue
         k_star = lost[0]
         x = jnp.asarray([k_star] + [float(get_param(s, g)) for g in gains])

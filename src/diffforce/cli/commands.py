@@ -221,7 +221,8 @@ def _stiffness_limits(args, scn, k_e) -> None:
     limits = stability.stiffness_limits(scn, k_e, delays, gains, args.model)
     out = _io.output_folder(args.out)
     columns = {"delay": np.array([r.delay for r in limits]),
-               "k_e_max": np.array([np.inf if r.k_e is None else r.k_e for r in limits])}
+               "k_e_max": np.array([np.inf if r.k_e is None else r.k_e for r in limits]),
+               "k_e_stable_at_least": np.array([np.nan if r.at_least is None else r.at_least for r in limits])}
     columns |= {f"dk_e_max_d{g}": np.array([r.derivative.get(g, np.nan) for r in limits]) for g in gains}
     _io.write_csv(out / "stiffness_limits.csv", columns)
     plots.plot_stiffness_limits(scn, limits, k_e, out / "stiffness_limits.png")
