@@ -120,8 +120,9 @@ def sampled_matrix(scn: Scenario) -> Array:
 
 
 def period_map(scn: Scenario):
-    """(x0, Φ) of a spatial arm's held loop: its state at t = 0, flattened, and the map x_k -> x_(k+1)
-    over one control period (the rollout's own tick and integration)."""
+    """(x0, Φ, pack) of a spatial arm's held loop: its state at t = 0, flattened, the map
+    x_k -> x_(k+1) over one control period (the rollout's own tick and integration), and
+    pack(q, q̇, memory) -> x with the delay line full of the command at that state."""
     kind = spatial_step(scn)
     t = scn.dt * scn.steps
     sampled = scn.control == "sampled"
@@ -136,9 +137,10 @@ def period_map(scn: Scenario):
         applied = line[0] if d else tau
         q, dq = kind.advance(scn, t, q, dq, applied if sampled else None, memory)
         return ravel_pytree((q, dq, (*line[1:], tau) if d else (), memory))[0]
-    return x0, period
 
-
+    def pack(q, dq, memory):
+        return ravel_pytree((q, dq, (kind.control(scn, t, q, dq, memory)[1],) * d, memory))[0]
+    return x0, period, pack
 
 
 DAMPING = tuple(2.0 ** -i for i in range(8))  # the fractions of a Newton step tried
@@ -147,8 +149,15 @@ DAMPING = tuple(2.0 ** -i for i in range(8))  # the fractions of a Newton step t
 def spatial_fixed_point(scn: Scenario) -> tuple[Array, Array]:
     """(x*, whether it is one): the held spatial loop's fixed point Φ(x*) = x*, by Newton's method
     from the state the loop reaches over the scenario's horizon."""
-    x0, period = period_map(scn)
-    guess = jax.lax.scan(lambda x, _: (period(x), None), x0, length=scn.steps)[0]
+    x0, period, pack = period_map(scn)
+    # The fixed point does not depend on the delay (the line holds the constant command): approach
+    # it without delay, where the loop is stable at stiffer surfaces, then fill the line.
+    free = scn.replace(delay=0)
+    y0, free_period, _ = period_map(free)
+    y = jax.lax.scan(lambda y, _: (free_period(y), None), y0, length=scn.steps)[0]
+    n = scn.q0.shape[0]
+    memory = ravel_pytree(spatial_step(free).initial_state(free))[1](y[2 * n:])
+    guess = pack(y[:n], y[n:2 * n], memory)
     residual = lambda x: period(x) - x
 
     # least squares: a state that does not act (an integral whose gain is 0) makes ∂Φ/∂x - I singular
