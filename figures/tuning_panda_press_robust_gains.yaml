@@ -6,42 +6,62 @@ gains:
     value: 809.3329955282575
     unit: N/m
     meaning: translational stiffness, along t1
+    tuned: true
   k_t2:
     value: 799.944456340074
     unit: N/m
     meaning: translational stiffness, along t2
+    tuned: true
   k_n:
     value: 987.8474942081989
     unit: N/m
     meaning: translational stiffness, along n
+    tuned: true
   k_r_t1:
     value: 39.992317761566696
     unit: N m/rad
     meaning: rotational stiffness, along t1
+    tuned: true
   k_r_t2:
     value: 39.43293767055984
     unit: N m/rad
     meaning: rotational stiffness, along t2
+    tuned: true
   k_r_n:
     value: 39.99997113663217
     unit: N m/rad
     meaning: rotational stiffness, along n
+    tuned: true
   zeta_t:
     value: 1.250888410459748
     unit: ''
     meaning: damping ratio of the translational axes
+    tuned: true
   zeta_r:
     value: 0.9894104171158411
     unit: ''
     meaning: damping ratio of the rotational axes
+    tuned: true
+  k_null:
+    value: 5.0
+    unit: N m/rad
+    meaning: null-space stiffness toward the posture
+    tuned: false
+  d_null:
+    value: 2.0
+    unit: N m s/rad
+    meaning: null-space damping
+    tuned: false
   kf_p:
     value: 0.5997439760150355
     unit: ''
     meaning: force loop, proportional
+    tuned: true
   kf_i:
     value: 10.639577365932526
     unit: 1/s
     meaning: force loop, integral
+    tuned: true
 model:
   k_e_model: 20000.0
   offset_model: 0.4402820523028393
