@@ -152,12 +152,15 @@ def spatial_fixed_point(scn: Scenario) -> tuple[Array, Array]:
     x0, period, pack = period_map(scn)
     # The fixed point does not depend on the delay (the line holds the constant command): approach
     # it without delay, where the loop is stable at stiffer surfaces, then fill the line.
+    delayed = scn.control == "sampled" and scn.delay > 0
     free = scn.replace(delay=0)
-    y0, free_period, _ = period_map(free)
+    y0, free_period, _ = period_map(free) if delayed else (x0, period, pack)
     y = jax.lax.scan(lambda y, _: (free_period(y), None), y0, length=scn.steps)[0]
-    n = scn.q0.shape[0]
-    memory = ravel_pytree(spatial_step(free).initial_state(free))[1](y[2 * n:])
-    guess = pack(y[:n], y[n:2 * n], memory)
+    if delayed:
+        n = scn.q0.shape[0]
+        memory = ravel_pytree(spatial_step(free).initial_state(free))[1](y[2 * n:])
+        y = pack(y[:n], y[n:2 * n], memory)
+    guess = y
     residual = lambda x: period(x) - x
 
     # least squares: a state that does not act (an integral whose gain is 0) makes ∂Φ/∂x - I singular

@@ -215,8 +215,11 @@ def _stiffness_limits(args, scn, k_e) -> None:
         delays = [int(d) for d in args.delays.split(",")]
     except ValueError:
         raise UsageError(f"--delays {args.delays!r}: expected whole periods such as 0,1,2") from None
-    if any(d < 0 for d in delays) or len(k_e) < 2:
-        raise UsageError(f"--delays {args.delays!r} needs delays >= 0 and --ke at least two values to search between")
+    if any(d < 0 for d in delays):
+        raise UsageError(f"--delays {args.delays!r} needs delays >= 0 (whole periods)")
+    if len(k_e) < 2:
+        raise UsageError(f"--delays needs --ke to give at least two values to search between, not {args.ke!r}")
+    check(scn.replace(control="sampled", delay=max(delays)))  # a delay too long is named as such
     gains = [f.name for f in scn.gains.fields()]
     limits = stability.stiffness_limits(scn, k_e, delays, gains, args.model)
     out = _io.output_folder(args.out)
