@@ -13,6 +13,12 @@ The user's work is counted: steps of the rollout.
 And the gradients a tuner needs (`gradients`): value, reverse- and forward-mode gradient of a
 0.6 s Panda impedance press loss (force and tangent tracking) in 7 gains, each compiled afresh.
 
+And the batched rates (a vmap of the public API over 64 gains; MuJoCo's own C batch,
+`mujoco.rollout`, on open-loop torques with 2 threads; MJX, MuJoCo in JAX, under the same PD in a
+`lax.scan`). XLA's options are per process, so each JAX configuration runs in a subprocess of its own:
+the XLA options diffforce sets, and the same with XLA's fusion emitters off (`--xla_cpu_use_fusion_emitters=false`,
+without which MJX is two orders of magnitude slower on jaxlib 0.10's CPU backend).
+
 Run: python benchmarks/bench_spatial.py   (writes benchmarks/results/spatial.json)
      python benchmarks/bench_spatial.py gradients   (writes benchmarks/results/spatial_gradients.json)
 """
@@ -71,12 +77,7 @@ def diffforce_rollout():
 
 def mujoco_rollout():
     import mujoco
-    text = re.sub(r"<(visual|collision)>.*?</\1>", "", PATH.read_text(), flags=re.S)
-    model = mujoco.MjModel.from_xml_string(text)
-    model.opt.timestep, model.opt.integrator = DT, mujoco.mjtIntegrator.mjINT_RK4
-    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
-    model.dof_armature[:7] = 0.1
-    model.dof_damping[:] = 0.0
+    model = mujoco_model()
     data = mujoco.MjData(model)
     n = model.nv  # the fingers are joints of MuJoCo's model too: held at zero by a stiff PD
 
@@ -150,6 +151,14 @@ def public_api_rollouts():
 
 
 LANES = 64
+FUSION_EMITTERS_OFF = "--xla_cpu_use_fusion_emitters=false"
+# `diffforce sweep`'s options (multi-output fusion) are left out: compiling this 64-lane batch with
+# them exhausted the machine's 24 GiB and was killed (measured once, 2026-12-16).
+CONFIGS = {"df.rollout, vmap (XLA options of diffforce)": ("public", ""),
+           "df.rollout, vmap, fusion emitters off": ("public", FUSION_EMITTERS_OFF),
+           "MJX float64, fusion emitters off": ("mjx-float64", FUSION_EMITTERS_OFF),
+           "MJX float32, fusion emitters off": ("mjx-float32", FUSION_EMITTERS_OFF),
+           "MJX float64, default": ("mjx-float64-short", "")}
 GAINS = ["k_t1", "k_t2", "k_n", "zeta_t", "kf_p", "kf_i", "k_null"]
 
 
@@ -179,9 +188,93 @@ def gradients() -> dict:
     return out
 
 
+def mujoco_model():
+    import mujoco
+    text = re.sub(r"<(visual|collision)>.*?</\1>", "", PATH.read_text(), flags=re.S)
+    model = mujoco.MjModel.from_xml_string(text)
+    model.opt.timestep, model.opt.integrator = DT, mujoco.mjtIntegrator.mjINT_RK4
+    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+    model.dof_armature[:7] = 0.1
+    model.dof_damping[:] = 0.0
+    return model
+
+
+def mujoco_batch() -> float:
+    """Steps per second of `mujoco.rollout`, LANES open-loop torque sequences on 2 threads."""
+    import mujoco
+    from mujoco import rollout
+    model = mujoco_model()
+    datas = [mujoco.MjData(model) for _ in range(2)]
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    state = np.zeros(mujoco.mj_stateSize(model, spec))
+    data = mujoco.MjData(model)
+    data.qpos[:7] = START
+    mujoco.mj_getState(model, data, state, spec)
+    rng = np.random.default_rng(0)
+    torques = rng.normal(0.0, 1.0, (LANES, STEPS, model.nv))
+    control_spec = mujoco.mjtState.mjSTATE_QFRC_APPLIED
+    run = lambda: rollout.rollout(model, datas, np.tile(state, (LANES, 1)), torques, control_spec=control_spec,
+                                  persistent_pool=True)
+    seconds, _ = best(run)
+    return LANES * STEPS / seconds
+
+
+def mjx_rollouts(dtype: str, steps: int, single_only: bool = False) -> dict:
+    """MJX under the anchor's PD + gravity compensation in a lax.scan: one lane and LANES lanes."""
+    import mujoco
+    from mujoco import mjx
+    jax.config.update("jax_enable_x64", dtype == "float64")
+    model = mujoco_model()
+    m = mjx.put_model(model)
+    n = model.nv
+    gain = jnp.where(jnp.arange(n) < 7, KP, 1e3)
+    target = jnp.concatenate([jnp.asarray(READY), jnp.zeros(n - 7)])
+
+    def step(d, _):
+        d = mjx.forward(m, d)
+        d = d.replace(qfrc_applied=gain * (target - d.qpos) - KD * d.qvel + d.qfrc_bias)
+        return mjx.step(m, d), None
+
+    def run(kp):
+        d = mjx.make_data(m)
+        d = d.replace(qpos=d.qpos.at[:7].set(jnp.asarray(START)).at[0].add(0 * kp))
+        return jax.lax.scan(step, d, length=steps)[0].qpos[:7]
+    out = {"steps": steps}
+    lanes = (("single", jax.jit(run), jnp.asarray(KP)), ("batched", jax.jit(jax.vmap(run)), jnp.full(LANES, KP)))
+    for name, fn, arg in lanes[:1] if single_only else lanes:
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(arg))
+        out[name + "_compile_s"] = time.perf_counter() - t0
+        seconds, q = best(lambda: jax.block_until_ready(fn(arg)))
+        out[name + "_steps_per_s"] = (LANES if name == "batched" else 1) * steps / seconds
+        if name == "single":
+            out["q_end"] = np.asarray(q).tolist()
+    return out
+
+
+def in_subprocess(part: str, flags: str) -> dict:
+    import os
+    import subprocess
+    env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {flags}".strip()}
+    done = subprocess.run([sys.executable, __file__, part], env=env, capture_output=True, text=True, check=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def part(name: str) -> dict:
+    if name.startswith("public"):
+        single, compile_one, batched, compile_many, q_end = public_api_rollouts()
+        return {"single_steps_per_s": STEPS / single, "single_compile_s": compile_one,
+                "batched_steps_per_s": LANES * STEPS / batched, "batched_compile_s": compile_many,
+                "per_step_s": single / STEPS, "q_end": q_end.tolist()}
+    short = name.endswith("-short")
+    return mjx_rollouts(name.split("-")[1], 10 if short else STEPS, single_only=short)
+
+
 def main():
     ours, compile_s, q_ours = diffforce_rollout()
-    api_s, api_compile, batch_s, batch_compile, q_api = public_api_rollouts()
+    batches = {label: in_subprocess(*config) for label, config in CONFIGS.items()}
+    public = batches["df.rollout, vmap (XLA options of diffforce)"]
+    api_s, api_compile, q_api = public["per_step_s"] * STEPS, public["single_compile_s"], np.asarray(public["q_end"])
     pin_s, q_pin = pinocchio_rollout()
     mj_s, q_mj = mujoco_rollout()
     agree = float(np.max(np.abs(q_ours - q_pin)))
@@ -195,17 +288,27 @@ def main():
     print(f"final joint positions: diffforce vs Pinocchio {agree:.1e} rad; public API vs anchor "
           f"{float(np.max(np.abs(q_api - q_ours))):.1e} rad; vs MuJoCo (torque held per step) "
           f"{float(np.max(np.abs(q_ours - q_mj))):.1e} rad")
-    rate_one, rate_many = STEPS / api_s, LANES * STEPS / batch_s
-    print(f"batched: vmap over {LANES} gains through df.rollout: {rate_many:.3g} steps/s in total "
-          f"(one lane {rate_one:.3g} steps/s; compile {batch_compile:.1f} s)")
+    mj_batch = mujoco_batch()
+    print_table(f"Steps per second, one lane and {LANES} lanes (vmap; mujoco.rollout: {LANES} open-loop torque "
+                "sequences on 2 threads)", ["configuration", "one lane", f"{LANES} lanes", "compile (batched)"],
+                [[label, f"{b['single_steps_per_s']:.3g}", f"{b.get('batched_steps_per_s', float('nan')):.3g}",
+                  f"{b.get('batched_compile_s', float('nan')):.1f} s"]
+                 for label, b in batches.items()] + [["mujoco.rollout (C, open loop)", "", f"{mj_batch:.3g}", ""]])
+    mjx_gap = float(np.max(np.abs(np.asarray(batches["MJX float64, fusion emitters off"]["q_end"]) - q_mj)))
+    print(f"MJX float64 end state vs MuJoCo C: {mjx_gap:.1e} rad")
     assert agree < 1e-8 and float(np.max(np.abs(q_api - q_ours))) < 1e-10
     out = Path(__file__).parent / "results" / "spatial.json"
     out.write_text(json.dumps({"steps": STEPS, "dt": DT, "per_step_s": {k: v[0] / STEPS for k, v in rows.items()},
                                "compile_s": compile_s, "final_difference_pinocchio_rad": agree,
-                               "public_api": {"compile_s": api_compile, "batched_steps_per_s": rate_many, "lanes": LANES,
-                                              "single_steps_per_s": rate_one, "batched_compile_s": batch_compile},
+                               "lanes": LANES, "batched": batches, "mujoco_rollout_steps_per_s": mj_batch,
+                               "mjx_vs_mujoco_rad": mjx_gap,
                                "jax": jax.__version__}, indent=2) + "\n")
 
 
 if __name__ == "__main__":
-    gradients() if sys.argv[1:] == ["gradients"] else main()
+    if sys.argv[1:] == ["gradients"]:
+        gradients()
+    elif sys.argv[1:]:
+        print(json.dumps(part(sys.argv[1])))
+    else:
+        main()

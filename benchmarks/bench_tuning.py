@@ -7,6 +7,7 @@ both costs timed here. Also: the cost of value and gradient in forward and rever
 loss, and the peak memory of a gradient through a 10⁵-step rollout.
 
 Run: python benchmarks/bench_tuning.py   (writes benchmarks/results/tuning.json)
+     python benchmarks/bench_tuning.py robot   (the Panda wipe: writes benchmarks/results/robot_tuning.json)
 """
 import json
 import tempfile
@@ -28,6 +29,7 @@ from diffforce.studies.tuning import loop as tuning  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 TASKS = {"hybrid_slanted_robust": 0.03, "stiffness_impact": 6.40}  # config -> target J
 SEEDS = (1, 2, 3)
+ROBOT_TASK, ROBOT_TARGET, ROBOT_BUDGET = "panda_wipe_robust", None, 1500  # target: set from a first tuning run
 
 
 def median_time(fn, x, repeats=10):
@@ -69,7 +71,9 @@ def run_black_box(method, f, x0, lo, hi):
     return f
 
 
-def bench_task(name: str, target: float) -> dict:
+def bench_task(name: str, target: float, budget: int | None = None, seeds=SEEDS, everything: bool = True) -> dict:
+    """Every method on one task's loss. budget: loss-equivalents each black box may spend (default
+    2000, 4000 above 8 parameters); everything: also Adam, Nelder-Mead and CMA-ES on the tuner's budget."""
     cfg = config.load(ROOT / "tuning" / f"{name}.toml")
     task, settings = tuning.task_and_settings(cfg)
     x0 = task.encode(task.initial)
@@ -82,7 +86,7 @@ def bench_task(name: str, target: float) -> dict:
     t_fwd = median_time(tuning.value_and_grad(task.loss, "forward"), jnp.asarray(x0), 5)
     t_rev = median_time(tuning.value_and_grad(task.loss, "reverse"), jnp.asarray(x0), 5)
     ratio = (t_fwd if mode == "forward" else t_rev) / t_loss
-    budget = 4000 if len(x0) > 8 else 2000
+    budget = budget or (4000 if len(x0) > 8 else 2000)
     rows = {}
 
     def row(label, loss_calls, vg_calls, hit, best, wall):
@@ -92,9 +96,9 @@ def bench_task(name: str, target: float) -> dict:
                        "to_target": None if hit is None else {"loss_calls": hit[0], "value_and_grad_calls": hit[1],
                                                               "loss_equivalents": hit[0] + ratio * hit[1], "wall_s": hit[2]}}
 
-    for label, overrides in ((f"diffforce tune (default: L-BFGS, {mode} mode)", {}),
-                             ("diffforce tune, Adam (lr 0.1)", {"optimizer": "adam", "learning_rate": 0.1, "rtol": 0.0,
-                                                               "patience": 100, "steps": 1500})):
+    adam = ("diffforce tune, Adam (lr 0.1)", {"optimizer": "adam", "learning_rate": 0.1, "rtol": 0.0, "patience": 100,
+                                              "steps": 1500})
+    for label, overrides in ((f"diffforce tune (default: L-BFGS, {mode} mode)", {}), *([adam] if everything else [])):
         c = json.loads(json.dumps(cfg))
         c["tune"] = {k: v for k, v in c["tune"].items() if k not in ("rtol",)} | overrides
         with tempfile.TemporaryDirectory() as tmp:
@@ -114,7 +118,7 @@ def bench_task(name: str, target: float) -> dict:
         time.perf_counter() - t0)
 
     cma_runs = []
-    for seed in SEEDS:
+    for seed in seeds:
         f = Counted(loss, target, budget)
         t0 = time.perf_counter()
         run_black_box(lambda f, x0, lo, hi: cma.fmin(f, x0, 1.0 if len(x0) < 8 else 0.5,
@@ -123,11 +127,16 @@ def bench_task(name: str, target: float) -> dict:
         cma_runs.append((f, time.perf_counter() - t0))
     hits = [f.hit[0] if f.hit else np.inf for f, _ in cma_runs]
     median = float(np.median(hits))
-    mid = sorted(range(len(SEEDS)), key=lambda i: hits[i])[len(SEEDS) // 2]
+    mid = sorted(range(len(seeds)), key=lambda i: hits[i])[len(seeds) // 2]
     f, wall = cma_runs[mid]
-    row(f"CMA-ES (cma), median of seeds {SEEDS}", f.n, 0, None if not np.isfinite(median) else (median, 0, f.hit[1]),
+    label = f"CMA-ES (cma), median of seeds {seeds}" if len(seeds) > 1 else f"CMA-ES (cma), seed {seeds[0]}"
+    row(label, f.n, 0, None if not np.isfinite(median) else (median, 0, f.hit[1]),
         float(np.median([g.best for g, _ in cma_runs])), wall)
-    rows[f"CMA-ES (cma), median of seeds {SEEDS}"]["per_seed_to_target"] = [None if not np.isfinite(h) else h for h in hits]
+    rows[label]["per_seed_to_target"] = [None if not np.isfinite(h) else h for h in hits]
+    result = {"parameters": len(x0), "target": target, "loss_s": t_loss, "value_and_grad_forward_x": t_fwd / t_loss,
+              "value_and_grad_reverse_x": t_rev / t_loss, "mode": mode, "budget": budget, "methods": rows}
+    if not everything:
+        return result
 
     f = Counted(loss, target, budget)
     t0 = time.perf_counter()
@@ -144,9 +153,8 @@ def bench_task(name: str, target: float) -> dict:
                                                      options={"maxfevals": int(spent), "verbose": -9, "seed": seed,
                                                               "bounds": [list(lo), list(hi)]}), f, x0, lo, hi)
         same.append(f.best)
-    return {"parameters": len(x0), "target": target, "loss_s": t_loss, "value_and_grad_forward_x": t_fwd / t_loss,
-            "value_and_grad_reverse_x": t_rev / t_loss, "mode": mode, "methods": rows,
-            "cma_same_budget_best": {"budget_loss_equivalents": spent, "median_best": float(np.median(same)), "per_seed": same}}
+    return result | {"cma_same_budget_best": {"budget_loss_equivalents": spent, "median_best": float(np.median(same)),
+                                              "per_seed": same}}
 
 
 MEMORY = """
@@ -173,24 +181,29 @@ def gradient_memory() -> dict:
     return {"before_mib": float(out[-2]), "peak_mib": float(out[-1])}
 
 
+def print_task(name, r):
+    print(f"\n{name}: {r['parameters']} parameters, target J <= {r['target']}; loss {r['loss_s'] * 1e3:.2f} ms, "
+          f"value and gradient {r['value_and_grad_forward_x']:.1f}x the loss in forward mode, "
+          f"{r['value_and_grad_reverse_x']:.1f}x in reverse mode (default: {r['mode']}); budget {r['budget']} calls")
+    print("| method | loss calls to target | value-and-grad calls to target | loss-equivalents to target | "
+          "wall to target | best J | loss-equivalents in all | wall in all |")
+    print("|---|---|---|---|---|---|---|---|")
+    for label, m in r["methods"].items():
+        t = m["to_target"]
+        hit = ("not reached", "-", "-", "-") if t is None else (
+            f"{t['loss_calls']:.0f}", f"{t['value_and_grad_calls']}", f"{t['loss_equivalents']:.0f}", f"{t['wall_s']:.2f} s")
+        print(f"| {label} | {' | '.join(hit)} | {m['best']:.4f} | {m['loss_equivalents']:.0f} | {m['wall_s']:.2f} s |")
+    if "cma_same_budget_best" in r:
+        c = r["cma_same_budget_best"]
+        print(f"CMA-ES with the default tuner's whole budget ({c['budget_loss_equivalents']:.0f} loss-equivalents): "
+              f"median best J = {c['median_best']:.4f} (seeds: {', '.join(f'{v:.4f}' for v in c['per_seed'])})")
+
+
 def main():
     results = {name: bench_task(name, target) for name, target in TASKS.items()}
     memory = gradient_memory()
     for name, r in results.items():
-        print(f"\n{name}: {r['parameters']} parameters, target J <= {r['target']}; loss {r['loss_s'] * 1e3:.2f} ms, "
-              f"value and gradient {r['value_and_grad_forward_x']:.1f}x the loss in forward mode, "
-              f"{r['value_and_grad_reverse_x']:.1f}x in reverse mode (default: {r['mode']})")
-        print("| method | loss calls to target | value-and-grad calls to target | loss-equivalents to target | "
-              "wall to target | best J | loss-equivalents in all | wall in all |")
-        print("|---|---|---|---|---|---|---|---|")
-        for label, m in r["methods"].items():
-            t = m["to_target"]
-            hit = ("not reached", "-", "-", "-") if t is None else (
-                f"{t['loss_calls']:.0f}", f"{t['value_and_grad_calls']}", f"{t['loss_equivalents']:.0f}", f"{t['wall_s']:.2f} s")
-            print(f"| {label} | {' | '.join(hit)} | {m['best']:.4f} | {m['loss_equivalents']:.0f} | {m['wall_s']:.2f} s |")
-        c = r["cma_same_budget_best"]
-        print(f"CMA-ES with the default tuner's whole budget ({c['budget_loss_equivalents']:.0f} loss-equivalents): "
-              f"median best J = {c['median_best']:.4f} (seeds: {', '.join(f'{v:.4f}' for v in c['per_seed'])})")
+        print_task(name, r)
     print(f"\nreverse-mode gradient of one 10⁵-step rollout: peak RSS {memory['peak_mib']:.0f} MiB "
           f"(before: {memory['before_mib']:.0f} MiB)")
     out = ROOT / "benchmarks" / "results" / "tuning.json"
@@ -198,5 +211,15 @@ def main():
     out.write_text(json.dumps({"tasks": results, "gradient_memory": memory, "versions": config.versions()}, indent=2))
 
 
+def robot():
+    """The Panda wipe (docs/spec.md §12.7): each rollout costs ~10⁴ times the planar one, so one CMA-ES
+    seed and a budget of ROBOT_BUDGET loss-equivalents."""
+    r = bench_task(ROBOT_TASK, ROBOT_TARGET, budget=ROBOT_BUDGET, seeds=(1,), everything=False)
+    print_task(ROBOT_TASK, r)
+    out = ROOT / "benchmarks" / "results" / "robot_tuning.json"
+    out.write_text(json.dumps({"tasks": {ROBOT_TASK: r}, "versions": config.versions()}, indent=2))
+
+
 if __name__ == "__main__":
-    main()
+    import sys
+    robot() if sys.argv[1:] == ["robot"] else main()

@@ -158,3 +158,37 @@ def test_metric_terms_equal_their_definitions():
                            (over, 0.001 * np.logaddexp(0.0, float(metrics.response_metrics(scn, "force")["overshoot"]) - 100.0) ** 2)):
         task = single_plant_task([term])
         np.testing.assert_allclose(float(task.loss(jnp.log(jnp.asarray(task.initial)))), expected, rtol=1e-10)
+
+
+@pytest.mark.slow
+def test_saturation_and_lateral_terms_equal_their_numpy_evaluation():
+    """On a spatial arm whose effort limits are lowered to 3 N m: the saturation term integrates the
+    command before the clip (the sample's tau_cmd, whose clip is the applied tau), and the lateral
+    channel is the second tangent coordinate."""
+    import msgspec
+    from diffforce.analysis import terms as T
+    base = df.scenario("panda_wipe_impedance", duration=0.3)
+    limit = 3.0
+    scn = base.replace(plant=base.plant._replace(arm=base.plant.arm.replace(effort_limit=jnp.full(7, limit))))
+    tr = {k: np.asarray(v) for k, v in df.simulate(scn).items()}
+    cmd, tau = (np.stack([tr[f"{p}{i + 1}"] for i in range(7)]) for p in ("tau_cmd", "tau"))
+    assert np.mean(np.abs(cmd) > limit) > 0.05  # it saturates
+    np.testing.assert_array_equal(tau, np.clip(cmd, -limit, limit))
+    w, soft = 2.0, 0.05
+    hinge = (soft * np.logaddexp(0.0, (np.abs(cmd) / limit - 1.0) / soft)) ** 2
+    expected = {"saturation": w * np.mean(np.sum(hinge, axis=0)[:-1]),
+                "lateral": np.mean(((tr["c2_d"] - tr["c2"]) / 1e-3)[:-1] ** 2)}
+    for kind, term in (("saturation", {"kind": "saturation", "weight": w, "softness": soft}),
+                       ("lateral", {"kind": "ise", "channel": "lateral", "scale": 1e-3})):
+        got = float(T.plant_loss([msgspec.convert(term, T.AnyTerm)], scn))
+        np.testing.assert_allclose(got, expected[kind], rtol=1e-10)
+    assert expected["lateral"] > 1.0  # the tip leaves the circle's start: a term that can fail
+
+
+def test_saturation_and_lateral_terms_refuse_planar_arms():
+    from diffforce.analysis import losses
+    scn = df.scenario("stiffness_slanted", duration=0.01)
+    with pytest.raises(df.InputError, match="saturation term needs an arm with effort limits"):
+        losses.saturation(scn.plant.arm)
+    with pytest.raises(df.InputError, match="channel='lateral' needs the sample column 'c2'"):
+        df.rollout(scn, losses.time_average([losses.tracking("lateral")], scn.duration))

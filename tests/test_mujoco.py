@@ -22,16 +22,22 @@ mujoco = pytest.importorskip("mujoco")
 DT = 1e-3
 
 
-@pytest.fixture(scope="module")
-def ur5():
-    path = urdf.robot_description("ur_description/urdf/ur5_robot.urdf")
-    text = path.read_text()  # MuJoCo reads the URDF once its meshes (.dae, which it cannot load) are stripped
+UR5 = "ur_description/urdf/ur5_robot.urdf"
+
+
+def mujoco_ur5():
+    text = urdf.robot_description(UR5).read_text()  # MuJoCo reads the URDF once its meshes (.dae, which it cannot load) are stripped
     text = re.sub(r"<(visual|collision)>.*?</\1>", "", text, flags=re.S)
     model = mujoco.MjModel.from_xml_string(text)
     model.opt.timestep = DT
     model.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
     model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT  # no joint-limit forces: free dynamics
-    return model, urdf.load(path, end_link="wrist_3_link")  # MuJoCo fuses tool0 into wrist_3_link
+    return model
+
+
+@pytest.fixture(scope="module")
+def ur5():
+    return mujoco_ur5(), urdf.load(urdf.robot_description(UR5), end_link="wrist_3_link")  # MuJoCo fuses tool0 into wrist_3_link
 
 
 @pytest.mark.slow
@@ -127,3 +133,105 @@ def test_a_contact_case_fed_with_mujocos_states_matches(ur5):
         theirs.append(data.qpos.copy())
     assert max(forces) > 20.0  # it touched and pressed
     np.testing.assert_allclose(ours, np.array(theirs), rtol=0, atol=1e-9)
+
+
+def _impedance_on_mujoco(model, data, body, gains, ref, table_z, env, steps):
+    """Cartesian impedance with its PI force loop, written again here in NumPy on MuJoCo's M, bias
+    forces, Jacobians, body pose and quaternions, sampled once per step and held over MuJoCo's
+    forward dynamics in each RK4 stage, where the contact spring acts (as in the project's sampled
+    rollout: the controller holds its torque over the period, the surface pushes continuously; the
+    force integral takes the sample's error before the command is formed)."""
+    n = model.nv
+    E = np.asarray(ref.frame)
+    E6 = np.block([[E, np.zeros((3, 3))], [np.zeros((3, 3)), E]])
+    origin, posture = np.asarray(ref.origin), np.asarray(ref.posture)
+    K = np.concatenate([gains.k_t, gains.k_r])
+    zeta = np.concatenate([np.full(3, gains.zeta_t), np.full(3, gains.zeta_r)])
+
+    def kinematics(q, v):
+        data.qpos[:], data.qvel[:] = q, v
+        mujoco.mj_forward(model, data)
+        jacp, jacr = np.zeros((3, n)), np.zeros((3, n))
+        mujoco.mj_jac(model, data, jacp, jacr, data.xpos[body], body)
+        return np.vstack([jacp, jacr]), data.xpos[body].copy(), data.xmat[body].reshape(3, 3).copy()
+
+    def contact(x, dx):
+        depth, rate = table_z - x[2], -dx[2]
+        f_n = max(env.k_e * depth + env.damping * rate, 0.0) if depth > 0 else 0.0
+        return np.array([0.0, 0.0, f_n])
+
+    def control(t, q, v, f_n, integral):
+        J, x, R = kinematics(q, v)
+        M = np.zeros((n, n))
+        mujoco.mj_fullM(model, data, M)
+        bias = data.qfrc_bias.copy()
+        Minv_Jt = np.linalg.solve(M, J.T)
+        Lam_inv = J @ Minv_Jt
+        mass = 1.0 / np.einsum("ij,jk,ik->i", E6, Lam_inv, E6)
+        D = 2.0 * zeta * np.sqrt(K * mass)
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, (np.asarray(ref.rotation) @ R.T).ravel())
+        e_o = 2.0 * np.sign(quat[0]) * quat[1:]
+        vel = J @ v
+        c1_d, c2_d, h_d, f_d = (float(sig.derivatives(t)[0]) for sig in (ref.position, ref.lateral, ref.height, ref.force))
+        err = np.concatenate([[c1_d - E[0] @ (x - origin), c2_d - E[1] @ (x - origin), h_d - (x[2] - table_z)], E @ e_o])
+        w = K * err - D * np.concatenate([E @ vel[:3], E @ vel[3:]])
+        w[2] -= f_d + gains.kf_p * (f_d - f_n) + gains.kf_i * integral
+        tau0 = gains.k_null * (posture - q) - gains.d_null * v
+        null = tau0 - J.T @ np.linalg.solve(Lam_inv, J @ np.linalg.solve(M, tau0))
+        return J.T @ np.concatenate([E.T @ w[:3], E.T @ w[3:]]) + bias + null
+
+    def field(q, v, tau):
+        J, x, _ = kinematics(q, v)
+        data.qfrc_applied[:] = tau + J[:3].T @ contact(x, J[:3] @ v)
+        mujoco.mj_forward(model, data)
+        return v.copy(), data.qacc.copy()
+
+    q, v, integral, out = READY.copy(), np.zeros(n), 0.0, [READY.copy()]
+    for k in range(steps):
+        t = k * DT
+        J, x, _ = kinematics(q, v)
+        f_n = contact(x, J[:3] @ v)[2]
+        f_d = float(ref.force.derivatives(t)[0])
+        integral += (f_d - f_n) * DT if f_n > 0 else 0.0  # the sample's error is in its own command
+        tau = control(t, q, v, f_n, integral)
+        k1 = field(q, v, tau)
+        k2 = field(q + DT / 2 * k1[0], v + DT / 2 * k1[1], tau)
+        k3 = field(q + DT / 2 * k2[0], v + DT / 2 * k2[1], tau)
+        k4 = field(q + DT * k3[0], v + DT * k3[1], tau)
+        q = q + DT / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+        v = v + DT / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+        out.append(q.copy())
+    return np.array(out)
+
+
+@pytest.mark.slow
+def test_impedance_control_on_mujocos_dynamics_gives_the_same_closed_loop(ur5):
+    """The UR5 under Cartesian impedance with a PI force loop, from 2 cm above a table to a 15 N
+    press while sliding 2 cm along x: the project's sampled rollout against the law written again on
+    MuJoCo's dynamics, same hold (torque held per period, the spring in every stage)."""
+    from diffforce.control import operational as op
+    from diffforce.control.signals import signal
+    model, arm = mujoco_ur5(), ur5[1]
+    arm = arm.replace(damping=0 * arm.damping, friction=0 * arm.friction)  # MuJoCo's bias has no friction
+    model.dof_damping[:], model.dof_frictionloss[:] = 0.0, 0.0
+    data = mujoco.MjData(model)
+    R0, x0 = (np.asarray(a) for a in spatial.tool_pose(arm, jnp.asarray(READY)))
+    table_z = float(x0[2]) - 0.02
+    env = df.environment(2e4, damping=20.0)
+    frame = np.eye(3)
+    ref = op.SpatialReference(signal(0.0, amplitude=0.02, omega=4.0), signal(0.0), signal(0.02, rise=-0.02, rate=8.0),
+                              signal(rise=15.0, rate=8.0), jnp.asarray(x0), jnp.asarray(frame), jnp.asarray(R0),
+                              jnp.asarray(READY))
+    gains = op.ImpedanceGains(*(jnp.asarray(g, float) for g in ((600.0, 600.0, 300.0), (30.0, 30.0, 30.0), 0.8, 1.0,
+                                                                  2.0, 1.0, 0.5, 10.0)))
+    plant = df.Plant(arm, solids.table(table_z), env)
+    steps = 600
+    scn = df.Scenario(plant=plant, gains=gains, model=df.Model(*plant), reference=ref, q0=jnp.asarray(READY),
+                      dq0=jnp.zeros(6), dt=jnp.asarray(DT), steps=steps, control="sampled")
+    traj = df.rollout(scn)
+    ours = np.stack([np.asarray(traj[f"q{i + 1}"]) for i in range(6)], axis=1)
+    theirs = _impedance_on_mujoco(model, data, model.body("wrist_3_link").id, jax.tree.map(np.asarray, gains), ref,
+                                  table_z, env, steps)
+    assert float(np.asarray(traj["f_n"]).max()) > 10.0  # it came down and pressed
+    np.testing.assert_allclose(ours, theirs[: len(ours)], rtol=0, atol=1e-12)  # measured 1e-15

@@ -159,7 +159,7 @@ def test_impedance_at_equilibrium_presses_with_f_equal_k_times_the_set_point_dep
 
 @pytest.mark.slow
 def test_robot_scenarios_meet_their_acceptance_numbers():
-    """docs/spec.md §12.5: the press settles to 10 N, the wipe holds 5 N over its last second, the
+    """docs/spec.md §12.5: the press settles to 10 N, both wipes hold 5 N over their last second, the
     admittance pushes the wall with 20 N (±3 %), with the controllers' models exact."""
     press = df.simulate(df.scenario("panda_press_table", duration=6.0))  # the impedance test's compile
     assert abs(float(press["f_n"][3000]) - 10.0) <= 0.3  # at 3 s
@@ -167,6 +167,8 @@ def test_robot_scenarios_meet_their_acceptance_numbers():
     last = np.asarray(wipe["t"]) >= 7.0
     assert abs(float(np.mean(np.asarray(wipe["f_n"])[last])) - 5.0) <= 0.15
     assert float(np.max(np.asarray(wipe["e_t"])[last])) < 0.005  # on the circle within 5 mm
+    wipe = df.simulate(df.scenario("panda_wipe_impedance"))
+    assert abs(float(np.mean(np.asarray(wipe["f_n"])[last])) - 5.0) <= 0.15
     push = df.simulate(df.scenario("ur5_push_wall"))
     assert abs(float(push["f_n"][-1]) - 20.0) <= 0.6
 

@@ -17,6 +17,9 @@ from diffforce.physics.vec import Vec2
 from diffforce.simulation.rollout import Reducer, Sample
 
 Term = Callable[[Sample], Array]
+# the channels a tracking term can follow: the metrics' channels and a spatial arm's second tangent
+# coordinate ("position" and "lateral" together are the whole path in the surface's plane)
+TRACKED = {**CHANNELS, "lateral": ("c2", "c2_d")}
 ERRORS = ("ise", "iae", "itae")
 
 
@@ -25,15 +28,18 @@ def tracking(channel: str, scale: float = 1.0, kind: str = "ise") -> Term:
 
     kind: "ise" (e²), "iae" (|e|) or "itae" (t·|e|).
     """
-    if channel not in CHANNELS:
-        raise InputError(f"channel={channel!r} is not one of {tuple(CHANNELS)}")
+    if channel not in TRACKED:
+        raise InputError(f"channel={channel!r} is not one of {tuple(TRACKED)}")
     if kind not in ERRORS:
         raise InputError(f"kind={kind!r} is not one of {ERRORS}")
     if not scale > 0:
         raise InputError(f"scale={scale!r} is invalid: must be > 0")
-    key, ref = CHANNELS[channel]
+    key, ref = TRACKED[channel]
 
     def term(s: Sample) -> Array:
+        if key not in s:
+            raise InputError(f"channel={channel!r} needs the sample column {key!r}, which this scenario does not "
+                             "produce (the lateral channel is a spatial arm's second tangent coordinate)")
         e = (s[ref] - s[key]) / scale
         return {"ise": e**2, "iae": jnp.abs(e), "itae": s["t"] * jnp.abs(e)}[kind]
 
@@ -66,6 +72,24 @@ def torque_limit(limit: float, weight: float = 1.0, softness: float = 0.1) -> Te
         raise InputError(f"limit={limit!r} is invalid: must be > 0 N")
     excess = lambda tau: hinge(jnp.abs(tau) - limit, softness)
     return lambda s: weight * sum(excess(t) for t in _joints(s, "tau"))
+
+
+def saturation(arm, weight: float = 1.0, softness: float = 0.01) -> Term:
+    """weight·Σ_i hinge(|τ_cmd,i|/τ_max,i - 1, softness): the squared relative excess of each joint's
+    commanded torque over its effort limit (τ_max from the URDF), smooth over `softness` (a fraction
+    of the limit). The applied torque is already clipped, so the command is what the term sees."""
+    if not isinstance(arm, spatial.SpatialArm):
+        raise InputError("the saturation term needs an arm with effort limits (a spatial arm from URDF); "
+                         "for a planar arm use torque_limit")
+    if not softness > 0:
+        raise InputError(f"softness={softness!r} is invalid: must be > 0 (a fraction of the effort limit)")
+    finite = jnp.isfinite(arm.effort_limit)
+    limit = jnp.where(finite, arm.effort_limit, 1.0)
+
+    def term(s):
+        tau = jnp.stack(_joints(s, "tau_cmd"))
+        return weight * jnp.sum(jnp.where(finite, hinge(jnp.abs(tau) / limit - 1.0, softness), 0.0))
+    return term
 
 
 def hinge(excess, softness):

@@ -18,6 +18,7 @@ from diffforce.simulation.rollout import combine, rollout
 Positive = Annotated[float, Meta(gt=0)]
 NonNegative = Annotated[float, Meta(ge=0)]
 Channel = Literal["position", "force"]
+Tracked = Literal["position", "force", "lateral"]  # losses.TRACKED
 
 
 class Term(Struct, forbid_unknown_fields=True, tag_field="kind", kw_only=True):
@@ -47,7 +48,7 @@ class Term(Struct, forbid_unknown_fields=True, tag_field="kind", kw_only=True):
 class Tracking(Term, kw_only=True):
     """A tracking error of a channel, (reference - response)/scale, integrated over time."""
 
-    channel: Channel
+    channel: Tracked
     scale: Positive = 1.0
 
     def integrand(self, scn):
@@ -84,6 +85,16 @@ class TorqueLimit(Term, tag="torque_limit", kw_only=True):
 
     def integrand(self, scn):
         return losses.torque_limit(self.limit, self.weight, self.softness)
+
+
+class Saturation(Term, tag="saturation", kw_only=True):
+    """The squared relative excess of each joint's commanded torque over its URDF effort limit,
+    smoothed over `softness` (a fraction of the limit), integrated over time (spatial arms)."""
+
+    softness: Positive = 0.01
+
+    def integrand(self, scn):
+        return losses.saturation(scn.plant.arm, self.weight, self.softness)
 
 
 class Peak(Term, tag="peak", kw_only=True):
@@ -151,8 +162,8 @@ class PoleLimit(Term, tag="pole_limit", kw_only=True):
         return self.weight * losses.hinge(stability.margin(scn).value - self.limit, self.softness)
 
 
-TERMS = (Ise, Iae, Itae, Effort, TorqueLimit, Peak, Settling, Overshoot, PoleLimit)
-AnyTerm = Ise | Iae | Itae | Effort | TorqueLimit | Peak | Settling | Overshoot | PoleLimit
+TERMS = (Ise, Iae, Itae, Effort, TorqueLimit, Saturation, Peak, Settling, Overshoot, PoleLimit)
+AnyTerm = Ise | Iae | Itae | Effort | TorqueLimit | Saturation | Peak | Settling | Overshoot | PoleLimit
 
 
 def plant_loss(terms, scn):

@@ -10,6 +10,8 @@ of example-robot-data, each with a 0.10 m probe on its flange, above a table or 
   10 N press.
 - `panda_wipe_table`: operational-space hybrid control, the tip on the table tracing a 10 cm-radius
   circle at 0.25 Hz while pressing with 5 N.
+- `panda_wipe_impedance`: the same circle and force under the press's Cartesian impedance and PI
+  force loop (what the Panda's example controllers ship; the robust tuning task of §12.7).
 - `ur5_push_wall`: admittance at 500 Hz around the UR5's joint servo, pushing a wall 4 cm ahead of
   the tip (its normal -x) with 20 N.
 """
@@ -161,14 +163,23 @@ WIPE_RADIUS = 0.10  # [m]
 WIPE_HZ = 0.25
 
 
-def panda_wipe_table(**static) -> Scenario:
+def _wipe(name, gains, **static) -> Scenario:
     arm = panda()
     table = _table_below(arm, PANDA_READY, clearance=0.0)  # the tip starts on the table
     w = 2 * math.pi * WIPE_HZ
     ref = _reference(arm, PANDA_READY, _TABLE_FRAME,
                      position=signal(-WIPE_RADIUS, amplitude=WIPE_RADIUS, omega=w, phase=math.pi / 2),  # r (cos ωt - 1)
                      lateral=signal(0.0, amplitude=WIPE_RADIUS, omega=w), force=signal(rise=5.0, rate=5.0))
-    return _scenario("panda_wipe_table", arm, table, PANDA_HYBRID, ref, PANDA_READY, 8.0, 1e-3, **static)
+    return _scenario(name, arm, table, gains, ref, PANDA_READY, 8.0, 1e-3, **static)
+
+
+def panda_wipe_table(**static) -> Scenario:
+    return _wipe("panda_wipe_table", PANDA_HYBRID, **static)
+
+
+def panda_wipe_impedance(**static) -> Scenario:
+    # h_d = 0, the table's surface: the force loop's feedforward and PI press the tip into it
+    return _wipe("panda_wipe_impedance", PANDA_IMPEDANCE, **static)
 
 
 UR5_ADMITTANCE = operational.AdmittanceGains(m_a=5.0, d_a=400.0, k_a=0.0, w_i=60.0)
@@ -190,6 +201,7 @@ SCENARIOS = {
     "panda_touch_table": (panda_touch_table, "Panda, joint PD + gravity compensation to a pose 2 cm below the table: comes to rest on it"),
     "panda_press_table": (panda_press_table, "Panda, Cartesian impedance + PI force loop, from 5 cm above the table to 10 N"),
     "panda_wipe_table": (panda_wipe_table, "Panda, operational-space hybrid control: a 10 cm circle at 0.25 Hz on the table at 5 N"),
+    "panda_wipe_impedance": (panda_wipe_impedance, "Panda, Cartesian impedance + PI force loop: the same circle at 5 N"),
     "ur5_hold": (ur5_hold, "UR5, joint PD + gravity compensation, back to the ready pose from 0.2 rad off (free motion)"),
     "ur5_touch_table": (ur5_touch_table, "UR5, joint PD + gravity compensation to a pose 2 cm below the table: comes to rest on it"),
     "ur5_push_wall": (ur5_push_wall, "UR5, admittance at 500 Hz around its joint servo, pushing a wall 4 cm ahead with 20 N"),

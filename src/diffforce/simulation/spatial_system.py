@@ -63,7 +63,7 @@ def update_state(scn, t, q, dq, contact, state):
 
 def sample(scn, t, q, dq, tau, command, contact: solids.TipContact, desired) -> dict:
     """The columns of one sample: joints, the tool in the world and in the task frame, the contact,
-    the desired values, the manipulability and which joints saturate."""
+    the desired values, the manipulability, the commanded torques and which joints saturate."""
     ref = scn.reference
     state = operational.tool_state(scn.plant, ref, q, dq)  # the true tool, against the plant's surface
     out = {"t": t}
@@ -84,4 +84,5 @@ def sample(scn, t, q, dq, tau, command, contact: solids.TipContact, desired) -> 
     out["manipulability"] = spatial.manipulability(scn.plant.arm, q)
     limit = scn.plant.arm.effort_limit
     out.update({f"sat{i + 1}": (jnp.abs(command[i]) > limit[i]).astype(t.dtype) for i in range(n)})
+    out.update({f"tau_cmd{i + 1}": command[i] for i in range(n)})  # before saturation: a loss's saturation term
     return out
