@@ -29,7 +29,7 @@ from diffforce.studies.tuning import loop as tuning  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 TASKS = {"hybrid_slanted_robust": 0.03, "stiffness_impact": 6.40}  # config -> target J
 SEEDS = (1, 2, 3)
-ROBOT_TASK, ROBOT_TARGET, ROBOT_BUDGET = "panda_wipe_robust", None, 1500  # target: set from a first tuning run
+ROBOT_TASK, ROBOT_TARGET, ROBOT_BUDGET = "panda_wipe_robust", 45.0, 1500  # diffforce tune: J 418 -> 42.7 in 7 evaluations
 
 
 def median_time(fn, x, repeats=10):
@@ -83,9 +83,11 @@ def bench_task(name: str, target: float, budget: int | None = None, seeds=SEEDS,
     loss = jax.jit(task.loss)
     vg = tuning.value_and_grad(task.loss, mode)
     t_loss = median_time(loss, jnp.asarray(x0))
-    t_fwd = median_time(tuning.value_and_grad(task.loss, "forward"), jnp.asarray(x0), 5)
-    t_rev = median_time(tuning.value_and_grad(task.loss, "reverse"), jnp.asarray(x0), 5)
-    ratio = (t_fwd if mode == "forward" else t_rev) / t_loss
+    # both modes timed for the planar tasks; for a robot only the one the tuner uses (each compile: minutes)
+    timed = ("forward", "reverse") if everything else (mode,)
+    t_mode = {m: median_time(vg if m == mode else tuning.value_and_grad(task.loss, m), jnp.asarray(x0), 5) for m in timed}
+    t_fwd, t_rev = t_mode.get("forward", np.nan), t_mode.get("reverse", np.nan)
+    ratio = t_mode[mode] / t_loss
     budget = budget or (4000 if len(x0) > 8 else 2000)
     rows = {}
 
@@ -102,7 +104,7 @@ def bench_task(name: str, target: float, budget: int | None = None, seeds=SEEDS,
         c = json.loads(json.dumps(cfg))
         c["tune"] = {k: v for k, v in c["tune"].items() if k not in ("rtol",)} | overrides
         with tempfile.TemporaryDirectory() as tmp:
-            result = tuning.tune(c, tmp, progress=False)
+            result = tuning.tune(c, tmp, progress=False, stability=False)  # counted: the search, not the report
         hist = result.history
         hit = next((h for h in hist if h["loss"] <= target), None)
         per_eval = result.wall_s / len(hist)
@@ -213,7 +215,10 @@ def main():
 
 def robot():
     """The Panda wipe (docs/spec.md §12.7): each rollout costs ~10⁴ times the planar one, so one CMA-ES
-    seed and a budget of ROBOT_BUDGET loss-equivalents."""
+    seed and a budget of ROBOT_BUDGET calls; compiled programs come from the CLI's cache when there."""
+    from diffforce.cli import compilation_cache_dir
+    if (cache := compilation_cache_dir()) is not None:
+        jax.config.update("jax_compilation_cache_dir", str(cache))
     r = bench_task(ROBOT_TASK, ROBOT_TARGET, budget=ROBOT_BUDGET, seeds=(1,), everything=False)
     print_task(ROBOT_TASK, r)
     out = ROOT / "benchmarks" / "results" / "robot_tuning.json"

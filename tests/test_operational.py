@@ -246,3 +246,19 @@ def test_spatial_poles_are_the_planar_closed_forms(kind, name, order, control, d
         k_e = np.geomspace(1e3, 1e6, 7)
         boundary = lambda s: [b.value for b in stability.stability_curve(s, k_e, step_size=False).boundaries]
         np.testing.assert_allclose(boundary(ours), boundary(planar), rtol=1e-8)
+
+
+@pytest.mark.slow
+def test_a_pi_force_loop_is_linearised_in_contact_where_it_holds_the_asked_force():
+    """The impedance wipe's PI force loop integrates only in contact, so it also rests hovering
+    above the table with its integral frozen. Its linearisation must be at the fixed point the
+    rollout runs into: in contact, where the integral makes f_n equal the held f_d exactly."""
+    from diffforce.analysis import stability
+    scn = df.scenario("panda_wipe_impedance", duration=1.5)
+    held = stability.held(scn)
+    x, found = jax.jit(stability.spatial_fixed_point)(held, scn)
+    n = scn.q0.shape[0]
+    contact = spatial_system.measure(held, x[:n], x[n:2 * n])
+    assert bool(found)
+    np.testing.assert_allclose(float(contact.normal_force), float(held.reference.force(0.0)), rtol=1e-9)
+    assert float(np.max(np.abs(np.asarray(stability.poles(scn))))) < 1.0

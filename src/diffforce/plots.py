@@ -173,10 +173,14 @@ def plot_loss_history(history, task: str, path) -> None:
 
 def plot_tuning_responses(task, initial_gains, final_gains, before, after, path) -> None:
     """Responses before and after tuning (`Task.trajectories` of the initial and final values), one
-    panel pair per plant of the batch (three per row)."""
+    panel pair per plant of the batch (three per row): the tangent position, or for a path in the
+    surface's plane (a spatial arm's lateral reference moves) the tool's path seen from above, and
+    the normal force."""
     n = task.n_plants
     cols, rows = min(n, 3), -(-n // 3)
-    fig, axes = plt.subplots(2 * rows, cols, figsize=(4.2 * cols, 2.9 * 2 * rows), sharex=True, squeeze=False)
+    from_above = "c2_d" in before and float(np.ptp(np.asarray(before["c2_d"]))) > 0
+    fig, axes = plt.subplots(2 * rows, cols, figsize=(4.2 * cols, 2.9 * 2 * rows) if not from_above
+                             else (4.2 * cols, 3.6 * 2 * rows), sharex=not from_above, squeeze=False)
     log = task.log_scaled
 
     def fmt(g):
@@ -191,9 +195,17 @@ def plot_tuning_responses(task, initial_gains, final_gains, before, after, path)
         ax_v, ax_f = axes[2 * (i // 3), i % 3], axes[2 * (i // 3) + 1, i % 3]
         t = np.asarray(before["t"][i])
         for traj, style, name in ((before, dict(color="C3", lw=1.2), "before"), (after, dict(color="C0", lw=1.6), "after")):
-            ax_v.plot(t, np.asarray(traj["v"][i]), label=name, **style)
+            if from_above:
+                ax_v.plot(1e3 * np.asarray(traj["c1"][i]), 1e3 * np.asarray(traj["c2"][i]), label=name, **style)
+            else:
+                ax_v.plot(t, np.asarray(traj["v"][i]), label=name, **style)
             ax_f.plot(t, np.asarray(traj["f_n"][i]), label=name, **style)
-        ax_v.plot(t, np.asarray(before["v_d"][i]), "k--", lw=1, label="desired")
+        if from_above:
+            ax_v.plot(1e3 * np.asarray(before["c1_d"][i]), 1e3 * np.asarray(before["c2_d"][i]), "k--", lw=1, label="desired")
+            ax_v.set_aspect("equal", adjustable="datalim")
+            ax_v.set_xlabel("$c_1$ [mm]", fontsize=8)
+        else:
+            ax_v.plot(t, np.asarray(before["v_d"][i]), "k--", lw=1, label="desired")
         ax_f.plot(t, np.asarray(before["f_d"][i]), "k--", lw=1, label="desired" + (" before" if shaped else ""))
         if shaped:
             ax_f.plot(t, np.asarray(after["f_d"][i]), ":", color="C2", lw=1.4, label="desired after (shaped)")
@@ -203,7 +215,7 @@ def plot_tuning_responses(task, initial_gains, final_gains, before, after, path)
     for ax in axes[-1]:
         ax.set_xlabel("time t [s]")
     for r in range(rows):
-        axes[2 * r, 0].set_ylabel("tangent position v [m]")
+        axes[2 * r, 0].set_ylabel("tool path from above, $c_2$ [mm]" if from_above else "tangent position v [m]")
         axes[2 * r + 1, 0].set_ylabel("normal force $f_n$ [N]")
     for j in range(n, rows * cols):  # empty cells of the last row
         axes[2 * (j // 3), j % 3].set_visible(False)

@@ -42,6 +42,7 @@ from diffforce.simulation.scenario import Scenario
 from diffforce.simulation.validation import check_plants
 
 NEWTON_STEPS = 30
+POLISH_STEPS = 3
 
 
 def held(scn: Scenario, at=None) -> Scenario:
@@ -146,21 +147,41 @@ def period_map(scn: Scenario):
 DAMPING = tuple(2.0 ** -i for i in range(8))  # the fractions of a Newton step tried
 
 
-def spatial_fixed_point(scn: Scenario) -> tuple[Array, Array]:
+def _approach(scn: Scenario):
+    """(q, q̇, memory) where the loop is at the end of its horizon, its references moving as in the
+    rollout, without delay."""
+    free = scn.replace(delay=0)
+    kind = spatial_step(free)
+    sampled = free.control == "sampled"
+
+    def step(carry, k):
+        q, dq, memory = carry
+        t = k.astype(free.dt.dtype) * free.dt
+        memory, tau, _, _ = kind.control(free, t, q, dq, memory)
+        return (*kind.advance(free, t, q, dq, tau if sampled else None, memory), memory), None
+    return jax.lax.scan(step, (free.q0, free.dq0, kind.initial_state(free)), jnp.arange(free.steps))[0]
+
+
+def spatial_fixed_point(scn: Scenario, moving: Scenario | None = None) -> tuple[Array, Array]:
     """(x*, whether it is one): the held spatial loop's fixed point Φ(x*) = x*, by Newton's method
-    from the state the loop reaches over the scenario's horizon."""
+    from where the loop is at the end of the horizon, rolled out with the references of `moving`
+    (the scenario before its references were held; default `scn`).
+
+    The guess matters: a law whose force integral runs only in contact also rests hovering above
+    the surface, its integral frozen after a bounce (one more fixed point, with λ = 1). Approached
+    from a start with the references held at their end values, the wipe's tip jumps toward a
+    point centimetres away, bounces and finds that one; the rollout's own path ends in contact."""
     x0, period, pack = period_map(scn)
     # The fixed point does not depend on the delay (the line holds the constant command): approach
-    # it without delay, where the loop is stable at stiffer surfaces, then fill the line.
-    delayed = scn.control == "sampled" and scn.delay > 0
+    # it without delay, where the loop is stable at stiffer surfaces, first along the rollout's
+    # path, then as long again held (the moving tip comes to rest), and fill the line.
     free = scn.replace(delay=0)
-    y0, free_period, _ = period_map(free) if delayed else (x0, period, pack)
-    y = jax.lax.scan(lambda y, _: (free_period(y), None), y0, length=scn.steps)[0]
-    if delayed:
-        n = scn.q0.shape[0]
-        memory = ravel_pytree(spatial_step(free).initial_state(free))[1](y[2 * n:])
-        y = pack(y[:n], y[n:2 * n], memory)
-    guess = y
+    _, free_period, free_pack = period_map(free)
+    y = jax.lax.scan(lambda y, _: (free_period(y), None), free_pack(*_approach(scn if moving is None else moving)),
+                     length=scn.steps)[0]
+    n = scn.q0.shape[0]
+    memory = ravel_pytree(spatial_step(free).initial_state(free))[1](y[2 * n:])
+    guess = pack(y[:n], y[n:2 * n], memory)
     residual = lambda x: period(x) - x
 
     # least squares: a state that does not act (an integral whose gain is 0) makes ∂Φ/∂x - I singular
@@ -171,7 +192,15 @@ def spatial_fixed_point(scn: Scenario) -> tuple[Array, Array]:
             candidates = x[None] - jnp.asarray(DAMPING, x.dtype)[:, None] * lstsq(jax.jacfwd(f)(x), f(x))[None]
             size = jnp.sum(jax.vmap(f)(candidates) ** 2, axis=1)
             return candidates[jnp.argmin(jnp.where(jnp.isnan(size), jnp.inf, size))], None
-        return jax.lax.scan(step, x, length=NEWTON_STEPS)[0]
+
+        def polish(x, _):  # full steps, each kept only where it lowers the residual: the damped steps
+            # can stall near a kink of the map (measured: the delayed impedance wipe at 3e-5, where two
+            # full steps reach 5e-13)
+            y = x - lstsq(jax.jacfwd(f)(x), f(x))
+            better = jnp.sum(f(y) ** 2) < jnp.sum(f(x) ** 2)
+            return jnp.where(better, y, x), None
+        x = jax.lax.scan(step, x, length=NEWTON_STEPS)[0]
+        return jax.lax.scan(polish, x, length=POLISH_STEPS)[0]
 
     tangent_solve = lambda g, y: lstsq(jax.jacfwd(g)(y), y)
     x = jax.lax.custom_root(residual, guess, newton, tangent_solve)
@@ -181,8 +210,8 @@ def spatial_fixed_point(scn: Scenario) -> tuple[Array, Array]:
     return x, found
 
 
-def _spatial_poles(scn: Scenario) -> Array:
-    x, found = spatial_fixed_point(scn)
+def _spatial_poles(scn: Scenario, moving: Scenario) -> Array:
+    x, found = spatial_fixed_point(scn, moving)
     A = jax.jacfwd(period_map(scn)[1])(x)
     # A state that nothing depends on and that keeps its value (an integral whose gain is 0) is a
     # block of its own with eigenvalue 1 that says nothing about the loop: its pole is moved to 0.
@@ -196,9 +225,9 @@ def _spatial_poles(scn: Scenario) -> Array:
 
 def poles(scn: Scenario) -> Array:
     """Eigenvalues of the held loop's linearisation: of A (continuous) or of the one-period map (sampled)."""
-    scn = held(scn)
+    moving, scn = scn, held(scn)
     if spatial_system.is_spatial(scn):
-        return _spatial_poles(scn)
+        return _spatial_poles(scn, moving)
     matrix = sampled_matrix(scn) if scn.control == "sampled" else continuous_matrix(scn)
     return jnp.linalg.eigvals(matrix)
 

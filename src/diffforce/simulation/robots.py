@@ -163,13 +163,13 @@ WIPE_RADIUS = 0.10  # [m]
 WIPE_HZ = 0.25
 
 
-def _wipe(name, gains, **static) -> Scenario:
+def _wipe(name, gains, height=None, **static) -> Scenario:
     arm = panda()
     table = _table_below(arm, PANDA_READY, clearance=0.0)  # the tip starts on the table
     w = 2 * math.pi * WIPE_HZ
     ref = _reference(arm, PANDA_READY, _TABLE_FRAME,
                      position=signal(-WIPE_RADIUS, amplitude=WIPE_RADIUS, omega=w, phase=math.pi / 2),  # r (cos ωt - 1)
-                     lateral=signal(0.0, amplitude=WIPE_RADIUS, omega=w), force=signal(rise=5.0, rate=5.0))
+                     lateral=signal(0.0, amplitude=WIPE_RADIUS, omega=w), height=height, force=signal(rise=5.0, rate=5.0))
     return _scenario(name, arm, table, gains, ref, PANDA_READY, 8.0, 1e-3, **static)
 
 
@@ -177,9 +177,14 @@ def panda_wipe_table(**static) -> Scenario:
     return _wipe("panda_wipe_table", PANDA_HYBRID, **static)
 
 
+WIPE_SET_POINT = -0.02  # [m] h_d of the impedance wipe: inside the model's table
+
+
 def panda_wipe_impedance(**static) -> Scenario:
-    # h_d = 0, the table's surface: the force loop's feedforward and PI press the tip into it
-    return _wipe("panda_wipe_impedance", PANDA_IMPEDANCE, **static)
+    # The force integral runs in contact only, so the set point must reach a table lower than the
+    # model's: with h_d = 0 and a table 1 cm lower the tip hovers above it for good (measured); the
+    # integral takes out the set point's extra push once in contact.
+    return _wipe("panda_wipe_impedance", PANDA_IMPEDANCE, height=signal(WIPE_SET_POINT), **static)
 
 
 UR5_ADMITTANCE = operational.AdmittanceGains(m_a=5.0, d_a=400.0, k_a=0.0, w_i=60.0)
