@@ -171,7 +171,7 @@ def spatial_fixed_point(scn: Scenario, moving: Scenario | None = None) -> tuple[
     the surface, its integral frozen after a bounce (one more fixed point, with λ = 1). Approached
     from a start with the references held at their end values, the wipe's tip jumps toward a
     point centimetres away, bounces and finds that one; the rollout's own path ends in contact."""
-    x0, period, pack = period_map(scn)
+    _, period, pack = period_map(scn)
     # The fixed point does not depend on the delay (the line holds the constant command): approach
     # it without delay, where the loop is stable at stiffer surfaces, first along the rollout's
     # path, then as long again held (the moving tip comes to rest), and fill the line.
