@@ -82,6 +82,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.set_defaults(run=commands.stability_command)
 
+    p = sub.add_parser("explore", help="an interactive tuner in the browser: sliders for the gains and the plant, live "
+                       "responses, metrics and poles")
+    p.add_argument("name", choices=list(SCENARIOS), metavar="NAME", help=f"one of: {', '.join(SCENARIOS)}")
+    p.add_argument("--gains", help="where the gain sliders start, e.g. kp=25,kv=7")
+    p.add_argument("--set", help="where the plant and model start, e.g. k_e=3000,k_e_model=1000")
+    p.add_argument("--plant", help="plant parameters that get sliders (each with its model twin), e.g. k_e,offset,payload "
+                   "(default: k_e and the surface's offset, and the payload of a robot)")
+    p.add_argument("--family", help="plants drawn beside the current one: NAME=lo:hi[:n] (default: k_e from a tenth to ten "
+                   "times the scenario's, 8 plants)")
+    p.add_argument("--duration", type=float, help="horizon [s] (default: the scenario's)")
+    p.add_argument("--dt", type=float, help="sample and control period [s] (default: the scenario's)")
+    p.add_argument("--port", type=int, default=5006, help="port to serve on (default 5006; 0: any free port)")
+    p.add_argument("--address", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this machine only)")
+    p.set_defaults(run=commands.explore)
+
     p = sub.add_parser("sweep", help="metrics over a grid or random sample of parameters, sharded over all devices")
     p.add_argument("config", metavar="CONFIG.toml")
     p.add_argument("--out", required=True, help="output folder (sweep.csv, sweep.json, figures)")
@@ -117,7 +132,7 @@ def _start_jax(command: str) -> None:
     # (tests, scripts), the devices and options stay as that program set them, without a warning.
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        runtime.configure(float64=True, cpu_devices="cores" if command == "sweep" else None)
+        runtime.configure(float64=True, cpu_devices="cores" if command in ("sweep", "explore") else None)
         if command == "sweep":  # takes no gradients: multi-output fusion computes each batched step once
             _xla.configure(_xla.NO_GRADIENT_OPTIONS)
     cache = compilation_cache_dir()
@@ -133,8 +148,28 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     with warnings.catch_warnings():  # the caller's warning display is restored afterwards
         # warnings about results (a singular configuration, a divergence): one line each
-        warnings.showwarning = lambda message, *_: print(f"diffforce {args.command}: warning: {message}", file=sys.stderr)
+        warnings.showwarning = _one_line_warnings(args.command)
         return _run(args)
+
+
+CACHE_WRITE = "Error writing persistent compilation cache entry"
+
+
+def _one_line_warnings(command: str):
+    """Warnings as one line each; JAX's failures to write its compilation cache once only (a damaged
+    or shared cache folder makes every compile say so; results are unaffected)."""
+    said = set()
+
+    def show(message, *_):
+        text = str(message)
+        if text.startswith(CACHE_WRITE):
+            if CACHE_WRITE in said:
+                return
+            said.add(CACHE_WRITE)
+            text += (f" (said once; results are unaffected, compiles are just not kept: remove {compilation_cache_dir()} "
+                     f"or set {CACHE_SWITCH}=0)")
+        print(f"diffforce {command}: warning: {text}", file=sys.stderr)
+    return show
 
 
 def _run(args) -> int:

@@ -259,3 +259,13 @@ def sweep(args) -> None:
           f"{summary['resumed_at_row']}) in {summary['wall_s']:.1f} s (+ {summary['compile_s']:.1f} s compile) on {len(summary['devices'])} device(s)"
           + (f", {rate:.3g} rollout-steps/s" if rate else "") + f"; {summary['unstable_rows']} rows diverged")
     print(f"wrote {Path(args.out) / 'sweep.csv'}" + "".join(f", {f}" for f in files))
+
+
+def explore(args) -> None:
+    from diffforce.studies.explore import Explorer, family_of
+    from diffforce.web.explore import serve
+    if not 0 <= args.port <= 65535:
+        raise UsageError(f"--port={args.port}: must be 0 (any free port) to 65535")
+    scn = check(configured(args))
+    plant = None if args.plant is None else tuple(filter(None, (p.strip() for p in args.plant.split(","))))
+    serve(Explorer(scn, plant, family_of(scn, args.family)), port=args.port, address=args.address)

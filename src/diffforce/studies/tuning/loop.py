@@ -202,14 +202,8 @@ class TuneResult:
         import msgspec
         task = self.task
         fields = table(task.base)
-        tuned = self.final.gains
-
-        def gain(name):  # every gain of the controller, tuned or kept at the scenario's value
-            value = tuned[name] if name in tuned else get_param(task.base, name)
-            return {"value": float(value), "unit": fields[name].unit, "meaning": fields[name].help, "tuned": name in tuned}
-        names = [f.name for f in task.base.gains.fields()]
         doc = {"controller": type(task.base.gains).__name__, "scenario": task.base.name, "task": task.name,
-               "gains": {name: gain(name) for name in names + [n for n in tuned if n not in names]},
+               "gains": gains_document(task.base, self.final.gains),
                # what the controller's model assumes for each parameter the training plants vary
                "model": {f"{name}_model": float(get_param(task.base, f"{name}_model")) for name in task.batch
                          if f"{name}_model" in fields},
@@ -226,8 +220,21 @@ class TuneResult:
         return msgspec.yaml.encode(doc).decode()
 
 
+def gains_document(base, values: dict) -> dict:
+    """{name: {value, unit, meaning, tuned}} of every gain of the controller (and of every other
+    parameter in `values`, e.g. reference coefficients): tuned where `values` gives it, else at the
+    scenario's value. What gains.yaml lists, and what `diffforce explore` exports."""
+    fields = table(base)
+    names = [f.name for f in base.gains.fields()]
+
+    def entry(name):
+        value = values[name] if name in values else get_param(base, name)
+        return {"value": float(value), "unit": fields[name].unit, "meaning": fields[name].help, "tuned": name in values}
+    return {name: entry(name) for name in names + [n for n in values if n not in names]}
+
+
 def tune(cfg: dict | str | Path, out=None, steps: int | None = None, resume: bool = False, progress: bool = True,
-         stability: bool = True) -> TuneResult:
+         stability: bool = True, on_evaluation=None) -> TuneResult:
     """Run the tuning task of a config (a parsed TOML dict, or the path of a .toml file).
 
     Returns the `TuneResult`: initial and final (best) parameters and losses, why it stopped,
@@ -237,6 +244,8 @@ def tune(cfg: dict | str | Path, out=None, steps: int | None = None, resume: boo
     `steps` caps the evaluations of value and gradient (each iteration of a first-order optimiser
     is one; L-BFGS spends one per line-search trial). stability=False leaves out the stability
     report of the tuned gains (`result.stability` is then None), for loops of many short runs.
+    on_evaluation(entry, best), called after each evaluation with its history entry and the best
+    so far, may return True to stop there (stopped: "caller").
     """
     cfg = reader.load(cfg) if isinstance(cfg, str | Path) else cfg
     task, settings = task_and_settings(cfg)
@@ -246,16 +255,16 @@ def tune(cfg: dict | str | Path, out=None, steps: int | None = None, resume: boo
         settings["steps"] = steps
     digest = runs.digest({**cfg, "_settings": {k: v for k, v in settings.items() if k != "steps"}})
     if out is None:
-        return _tune(task, settings, digest, None, False, progress, stability)
+        return _tune(task, settings, digest, None, False, progress, stability, on_evaluation)
     with runs.RunFolder(out, "tuning run", digest).owned() as folder:
-        return _tune(task, settings, digest, folder, resume, progress, stability)
+        return _tune(task, settings, digest, folder, resume, progress, stability, on_evaluation)
 
 
 CHECKPOINT, RESULT, GAINS = "checkpoint.json", "result.json", "gains.yaml"
 
 
 def _tune(task: Task, settings: dict, digest: str, folder: runs.RunFolder | None, resume: bool, progress: bool,
-          stability: bool) -> TuneResult:
+          stability: bool, on_evaluation=None) -> TuneResult:
     box = np.array([settings["bounds"].get(g, DEFAULT_BOUNDS[bool(log)]) for g, log in zip(task.gains, task.log_scaled)])
     lo, hi = task.encode(box[:, 0]), task.encode(box[:, 1])
     opt = _optimizer(settings, lo, hi)
@@ -294,6 +303,8 @@ def _tune(task: Task, settings: dict, digest: str, folder: runs.RunFolder | None
         elif best is None or value < best["loss"]:
             best = history[-1]
         stop_reason = _should_stop(history, state, opt, settings)
+        if on_evaluation is not None and on_evaluation(history[-1], best) and stop_reason is None:
+            stop_reason = "caller"
         bar.update(1)
         bar.set_postfix(loss=f"{float(value):.5g}", best=f"{best['loss']:.5g}")
         if folder is not None and (len(history) % settings["checkpoint_every"] == 0 or stop_reason

@@ -1,0 +1,1 @@
+"""The browser front ends: `diffforce explore` (explore.py)."""

@@ -1,0 +1,660 @@
+"""`diffforce explore`: the interactive tuner in the browser (docs/spec.md §13).
+
+A Bokeh server on this machine (127.0.0.1 by default) serves one page per browser tab, with
+BokehJS from the server itself: nothing is fetched from the internet. Each page holds the knobs'
+values; a change runs `Explorer.responses` in a worker thread (the compiled program, never a new
+compile) and then `Explorer.stability`, and draws what they return. Changes that arrive while a
+run is under way are folded into the next run, so a dragged slider never queues up stale work.
+
+What the page measures of itself (for benchmarks/bench_explore.py and the browser tests) lives in
+`window.diffforce`: the time from each knob change to the frame after the redraw that shows it.
+"""
+import base64
+import concurrent.futures
+import dataclasses
+import math
+import threading
+import time
+import tomllib
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from diffforce.errors import InputError, UsageError
+from diffforce.studies.explore import FRAMES, Explorer, Responses, Stability
+
+# One thread runs the responses, one the poles: a slow linearisation never holds up the responses.
+WORKER = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="diffforce-responses")
+POLES = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="diffforce-poles")
+POLES_AFTER_S = 0.25
+COLORS = {"position": "#1f77b4", "force": "#d62728"}
+CHANNEL_KEYS = {"position": ("v", "v_d", "tangent position v [m]"), "force": ("f_n", "f_d", "normal force f_n [N]")}
+METRICS = (("settling", "settling time", "s"), ("overshoot", "overshoot", "%"), ("peak", "peak", None),
+           ("peak_time", "peak at", "s"), ("final", "final value", None))
+
+# Run in the browser: stamp each change, and time the frame after the redraw the server sends.
+STAMP_JS = "window.diffforce.t0 = performance.now();"
+REDRAW_JS = """
+const df = window.diffforce;
+df.redraws += 1;
+const t0 = df.t0;
+// Bokeh paints in animation-frame callbacks it asked for before this one; the timeout runs after
+// that frame is on screen.
+requestAnimationFrame(() => setTimeout(() => {
+  if (t0 !== null) { df.latencies.push(performance.now() - t0); df.t0 = null; }
+  df.shown = df.redraws;
+  mark.tags = [df.redraws];  // tells the server the responses are on screen: the poles come next
+}, 0));
+"""
+SETUP_JS = "window.diffforce = window.diffforce || {t0: null, latencies: [], redraws: 0, shown: 0};"
+
+
+@dataclasses.dataclass
+class Compiled:
+    """The server's one compile of each program, shared by every page, with its progress."""
+
+    explorer: Explorer
+    stage: str = "starting"
+    started: float = dataclasses.field(default_factory=time.perf_counter)
+    seconds: dict = dataclasses.field(default_factory=dict)
+    error: str | None = None
+    responses_ready: threading.Event = dataclasses.field(default_factory=threading.Event)
+    stability_ready: threading.Event = dataclasses.field(default_factory=threading.Event)
+
+    def compile(self) -> None:
+        """Compile (and run once) both programs at the knobs' start: the pages wait for this."""
+        try:
+            values = self.explorer.initial()
+            for name, program, ready in (("responses", self.explorer.responses, self.responses_ready),
+                                         ("stability", self.explorer.stability, self.stability_ready)):
+                self.stage, t0 = name, time.perf_counter()
+                program(values)
+                self.seconds[name] = time.perf_counter() - t0
+                ready.set()
+            self.stage = "ready"
+        except Exception as err:  # shown on the page; the server keeps running
+            self.error = f"{type(err).__name__}: {err}"
+            self.responses_ready.set()
+            self.stability_ready.set()
+
+
+class Compiles:
+    """Counts XLA compilations in this process (jax.monitoring), shown on the page: moving a knob
+    must not add any."""
+
+    EVENT = "/jax/core/compile/backend_compile_duration"
+
+    def __init__(self):
+        self.count = 0
+        jax.monitoring.register_event_duration_secs_listener(self._heard)
+
+    def _heard(self, event, duration, **_):
+        if event == self.EVENT:
+            self.count += 1
+
+
+def shipped_configs(scenario_name: str, folders=None) -> dict[str, Path]:
+    """The tuning configs whose scenario is this one, from ./tuning and the source checkout's tuning/."""
+    folders = folders or [Path.cwd() / "tuning", Path(__file__).resolve().parents[3] / "tuning"]
+    found = {}
+    for folder in folders:
+        for path in sorted(folder.glob("*.toml")) if folder.is_dir() else []:
+            try:
+                cfg = tomllib.loads(path.read_text())
+            except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError):
+                continue
+            if cfg.get("scenario") == scenario_name:
+                found.setdefault(path.name, path)
+    return found
+
+
+SOURCES = {"lines": [f"{c}{part}_{xy}" for c in CHANNEL_KEYS for part in ("_ref", "") for xy in "ty"],  # current plant
+           "family": [f"{c}_{xy}" for c in CHANNEL_KEYS for xy in "ty"],  # the family's lines, NaN between them
+           "frames": ["x", "y"], "arm": ["x", "y"], "surface": ["x", "y"]}  # the arm's poses over time, the one drawn
+
+
+def _joined(lines: np.ndarray) -> np.ndarray:
+    """(p, k) lines as one array with NaN between them: one line glyph, one buffer to send."""
+    return np.concatenate([lines, np.full((len(lines), 1), np.nan)], axis=1).ravel()
+
+
+def _fmt(value, digits=4) -> str:
+    return f"{value:.{digits}g}" if math.isfinite(value) else ("never" if value > 0 else "-inf")
+
+
+class Page:
+    """One browser tab: its widgets, its knob values and its runs."""
+
+    def __init__(self, doc, compiled: Compiled, compiles: Compiles, configs: dict[str, Path]):
+        from bokeh.models import Div
+        self.doc, self.compiled, self.compiles, self.configs = doc, compiled, compiles, configs
+        self.ex = compiled.explorer
+        self.values = self.ex.initial()
+        self.shown_values = None  # the values whose results are on screen
+        self.running, self.dirty, self.quiet, self.missed_stability = False, False, False, False
+        self.poles_busy = False
+        self.tuning = None
+        self.status = Div(text="", css_classes=["df-status"], sizing_mode="stretch_width")
+        self._build()
+        # the first run starts once the browser shows the page: its redraw is then one the page sees
+        from bokeh.events import DocumentReady
+        self.status.text = "<b>starting</b>"
+        self._poll = None
+        doc.on_event(DocumentReady, lambda event: self._start())
+
+    def _start(self):
+        if self._poll is None:
+            self._poll = self.doc.add_periodic_callback(self._wait_for_compile, 250)
+
+    # -- layout ---------------------------------------------------------------------------------
+    def _build(self):
+        from bokeh.layouts import column, row
+        from bokeh.models import CustomJS, Div, TabPanel, Tabs
+        self.setup = CustomJS(code=SETUP_JS)
+        self.doc.js_on_event("document_ready", self.setup)
+        self.knob_rows = {k.name: self._knob_row(k) for k in self.ex.knobs}
+        groups = [("gain", "Gains"), ("plant", "Plant (the real system)"), ("model", "Model (what the controller assumes)")]
+        panels = [TabPanel(title=title, child=column([self.knob_rows[k.name]["row"] for k in self.ex.knobs if k.group == g]))
+                  for g, title in groups if any(k.group == g for k in self.ex.knobs)]
+        knobs = column(Tabs(tabs=panels), self._export_panel(), width=470)
+        self._figures()
+        self.redraw_mark = Div(text="0", styles={"display": "none"}, css_classes=["df-redraw"])
+        self.redraw_mark.js_on_change("text", CustomJS(args={"mark": self.redraw_mark}, code=SETUP_JS + REDRAW_JS))
+        self.redraw_mark.on_change("tags", lambda attr, old, new: self._painted())
+        fam = self.ex.family
+        title = Div(text=f"<h2 style='margin:4px 0'>diffforce explore: {self.ex.base.name}</h2>"
+                    f"<div>{type(self.ex.base.gains).__name__}, {self.ex.base.control} control, horizon "
+                    f"{self.ex.base.duration:g} s; family: {len(fam.values)} plants, {fam.name} "
+                    f"{fam.values[0]:.4g} to {fam.values[-1]:.4g} (the model kept)</div>", sizing_mode="stretch_width")
+        plots = column(row(self.fig["position"], self.fig["force"]), row(self.metrics, self.fig["poles"], self.fig["margin"]),
+                       row(column(self.fig["arm"], self.scrub), self._tune_panel()))
+        self.doc.add_root(column(title, self.status, row(knobs, plots), self.redraw_mark))
+        self.doc.title = f"diffforce explore: {self.ex.base.name}"
+
+    def _knob_row(self, knob):
+        from bokeh.layouts import row
+        from bokeh.models import CustomJS, CustomJSTickFormatter, Div, Slider, TextInput
+        unit = f" [{knob.field.unit}]" if knob.field.unit else ""
+        if knob.log:
+            slider = Slider(start=math.log10(knob.lo), end=math.log10(knob.hi), value=math.log10(knob.value),
+                            step=(math.log10(knob.hi) - math.log10(knob.lo)) / 400, title=f"{knob.name}{unit} (log)",
+                            format=CustomJSTickFormatter(code="return Number(Math.pow(10, tick).toPrecision(4)).toString();"),
+                            width=250, css_classes=[f"df-slider-{knob.name}"])
+        else:
+            slider = Slider(start=knob.lo, end=knob.hi, value=knob.value, step=(knob.hi - knob.lo) / 400,
+                            title=f"{knob.name}{unit}", format="0[.]0000", width=250, css_classes=[f"df-slider-{knob.name}"])
+        box = TextInput(value=f"{knob.value:.6g}", width=95, css_classes=[f"df-box-{knob.name}"], description=knob.field.help)
+        note = Div(text="", width=110, css_classes=[f"df-note-{knob.name}"], styles={"color": "#b00", "font-size": "11px"})
+        stamp = CustomJS(code=SETUP_JS + STAMP_JS)
+        slider.js_on_change("value", stamp)
+        box.js_on_change("value", stamp)
+        slider.on_change("value", lambda attr, old, new, k=knob: self._slid(k, new))
+        box.on_change("value", lambda attr, old, new, k=knob: self._typed(k, new))
+        return {"row": row(slider, box, note), "slider": slider, "box": box, "note": note, "knob": knob}
+
+    def _figures(self):
+        from bokeh.models import ColumnDataSource, CustomJS, Div, Slider
+        from bokeh.plotting import figure
+        self.fig = {}
+        # A source per length (a line glyph draws only part of a column padded with NaN), not per
+        # line: each source is a message the browser applies and draws apart, 15-30 ms apiece
+        self.src = {name: ColumnDataSource({c: [] for c in columns}) for name, columns in SOURCES.items()}
+        fam = self.ex.family
+        for channel, (key, ref, label) in CHANNEL_KEYS.items():
+            f = figure(width=520, height=300, x_axis_label="time t [s]", y_axis_label=label, title=f"{channel} response",
+                       tools="pan,wheel_zoom,box_zoom,reset,save")
+            lines = self.src["lines"]
+            f.line(f"{channel}_t", f"{channel}_y", source=self.src["family"], color="#999999", alpha=0.55, line_width=1,
+                   legend_label=f"family ({fam.name})")
+            f.line(f"{channel}_ref_t", f"{channel}_ref_y", source=lines, color="black", line_dash="dashed", line_width=1.2,
+                   legend_label="desired")
+            f.line(f"{channel}_t", f"{channel}_y", source=lines, color=COLORS[channel], line_width=2.2,
+                   legend_label="current plant")
+            f.legend.location = "bottom_right"
+            f.legend.label_text_font_size = "9pt"
+            self.fig[channel] = f
+        self.metrics = Div(text="", width=360, css_classes=["df-metrics"])
+        kind = "sampled" if self.ex.base.control == "sampled" else "continuous"
+        f = figure(width=300, height=300, title="poles of the held loop (current plant)", match_aspect=True,
+                   x_axis_label="Re z" if kind == "sampled" else "Re s [1/s]",
+                   y_axis_label="Im z" if kind == "sampled" else "Im s [1/s]", tools="pan,wheel_zoom,box_zoom,reset,save")
+        if kind == "sampled":
+            phi = np.linspace(0, 2 * np.pi, 361)
+            f.line(np.cos(phi), np.sin(phi), color="black", line_dash="dashed", legend_label="|z| = 1 (boundary)")
+        else:
+            from bokeh.models import Span
+            f.add_layout(Span(location=0, dimension="height", line_color="black", line_dash="dashed"))
+        self.src["poles"] = ColumnDataSource({"re": [], "im": []})
+        self.src["poles"].js_on_change("data", CustomJS(code=SETUP_JS + "window.diffforce.poles = (window.diffforce.poles || 0) + 1;"))
+        f.scatter("re", "im", source=self.src["poles"], marker="x", size=9, color="#9467bd", line_width=2)
+        self.fig["poles"] = f
+        log_x = bool(np.all(fam.values > 0) and fam.values[-1] / fam.values[0] > 20)
+        f = figure(width=300, height=300, x_axis_type="log" if log_x else "linear", title="stability margin over the family",
+                   x_axis_label=f"plant {fam.name}", y_axis_label="max |z| [-]" if kind == "sampled" else "max Re s [1/s]",
+                   tools="pan,wheel_zoom,box_zoom,reset,save")
+        from bokeh.models import Span
+        f.add_layout(Span(location=1.0 if kind == "sampled" else 0.0, dimension="width", line_color="black", line_dash="dashed"))
+        self.src["margin"] = ColumnDataSource({"x": [], "y": []})
+        self.src["margin_now"] = ColumnDataSource({"x": [], "y": []})
+        f.line("x", "y", source=self.src["margin"], color="#555555")
+        f.scatter("x", "y", source=self.src["margin"], size=6, color="#555555", legend_label="family")
+        f.scatter("x", "y", source=self.src["margin_now"], marker="star", size=14, color="#ff7f0e", legend_label="current plant")
+        f.legend.location = "top_left"
+        f.legend.label_text_font_size = "8pt"
+        self.fig["margin"] = f
+        spatial = self.ex.view.across is not None
+        f = figure(width=420, height=330, match_aspect=True, title="arm and surface" + (" (side view)" if spatial else ""),
+                   x_axis_label="horizontal, base to tool [m]" if spatial else "x [m]",
+                   y_axis_label="z [m]" if spatial else "y [m]", tools="pan,wheel_zoom,box_zoom,reset,save")
+        f.line("x", "y", source=self.src["surface"], color="#666666", line_width=4, legend_label="surface (plant)")
+        f.line("x", "y", source=self.src["arm"], color="#2ca02c", line_width=3)
+        f.scatter("x", "y", source=self.src["arm"], size=7, color="#2ca02c", legend_label="arm")
+        f.legend.location = "top_left"
+        f.legend.label_text_font_size = "8pt"
+        self.fig["arm"] = f
+        self.scrub = Slider(start=0, end=self.ex.base.duration, value=self.ex.base.duration, step=self.ex.base.duration / 120,
+                            title="time of the drawing [s]", width=420, css_classes=["df-scrub"])
+        # scrubbing redraws from the poses already sent: no server round trip
+        self.scrub.js_on_change("value", CustomJS(args={"frames": self.src["frames"], "arm": self.src["arm"], "n": FRAMES,
+                                                         "T": self.ex.base.duration, "points": self.ex.points_per_frame}, code="""
+            const d = frames.data; if (!d.x || d.x.length < n * points) return;
+            const i = Math.max(0, Math.min(n - 1, Math.floor(cb_obj.value / T * (n - 1) + 1e-9)));
+            arm.data = {x: Array.from(d.x.slice(i * points, (i + 1) * points)),
+                        y: Array.from(d.y.slice(i * points, (i + 1) * points))};"""))
+
+    def _export_panel(self):
+        from bokeh.layouts import column, row
+        from bokeh.models import Button, PreText
+        self.export_text = PreText(text="", width=460, height=160, css_classes=["df-export"])
+        buttons = [Button(label=label, width=140, css_classes=[f"df-export-{kind}"]) for kind, label in
+                   (("gains", "--gains text"), ("toml", "TOML snippet"), ("yaml", "result YAML"))]
+        for b, kind in zip(buttons, ("gains", "toml", "yaml")):
+            b.on_click(lambda kind=kind: self._export(kind))
+        return column(row(*buttons), self.export_text)
+
+    def _tune_panel(self):
+        from bokeh.layouts import column, row
+        from bokeh.models import Button, ColumnDataSource, Div, FileInput, Select, Spinner
+        from bokeh.plotting import figure
+        options = list(self.configs)
+        self.config_select = Select(title="tuning config (shipped, same scenario)", options=options or ["(none shipped)"],
+                                    value=(options or ["(none shipped)"])[0], width=300)
+        self.upload = FileInput(accept=".toml", title="or upload a config", width=300)
+        self.tune_steps = Spinner(title="evaluations", low=1, high=10000, step=1, value=30, width=100)
+        self.tune_button = Button(label="tune from these gains", button_type="primary", width=180, css_classes=["df-tune"])
+        self.tune_button.on_click(self._start_tune)
+        self.use_button = Button(label="use the tuned gains", width=180, disabled=True)
+        self.use_button.on_click(self._use_tuned)
+        self.tune_status = Div(text="", width=420, css_classes=["df-tune-status"])
+        f = figure(width=420, height=200, title="tuning loss", x_axis_label="evaluation", y_axis_label="loss J",
+                   y_axis_type="log", tools="pan,wheel_zoom,box_zoom,reset,save")
+        self.src["loss"] = ColumnDataSource({"n": [], "loss": [], "best": []})
+        f.scatter("n", "loss", source=self.src["loss"], size=4, color="#999999", legend_label="each evaluation")
+        f.line("n", "best", source=self.src["loss"], color="#1f77b4", line_width=2, legend_label="best so far")
+        f.legend.label_text_font_size = "8pt"
+        self.fig["loss"] = f
+        return column(self.config_select, self.upload, row(self.tune_steps, self.tune_button), self.use_button, f,
+                      self.tune_status)
+
+    # -- knob changes ---------------------------------------------------------------------------
+    def _slid(self, knob, position):
+        if self.quiet:
+            return
+        value = 10.0 ** position if knob.log else float(position)
+        value = float(f"{value:.6g}")  # what the box shows is what runs
+        widgets = self.knob_rows[knob.name]
+        self.quiet = True
+        widgets["box"].value = f"{value:.6g}"
+        self.quiet = False
+        widgets["note"].text = ""
+        self._set(knob.name, value)
+
+    def _typed(self, knob, text):
+        if self.quiet:
+            return
+        widgets = self.knob_rows[knob.name]
+        problem = knob.problem(text.strip())
+        if problem is not None:  # the message beside the box; the last valid result stays
+            widgets["note"].text = problem
+            return
+        widgets["note"].text = ""
+        value = float(text)
+        self._move_slider(knob, value)
+        self._set(knob.name, value)
+
+    def _move_slider(self, knob, value):
+        s = self.knob_rows[knob.name]["slider"]
+        position = math.log10(value) if knob.log and value > 0 else value
+        if knob.log and value <= 0:
+            return
+        self.quiet = True
+        s.start, s.end = min(s.start, position), max(s.end, position)
+        s.value = position
+        self.quiet = False
+
+    def _set(self, name, value):
+        self.values[name] = value
+        self._request()
+
+    def set_values(self, values: dict) -> None:
+        """Move knobs to values (the tuner's result), boxes and sliders with them, then run once."""
+        for name, value in values.items():
+            if name in self.knob_rows:
+                knob = self.knob_rows[name]["knob"]
+                self.quiet = True
+                self.knob_rows[name]["box"].value = f"{value:.6g}"
+                self.quiet = False
+                self._move_slider(knob, float(value))
+                self.values[name] = float(f"{value:.6g}")
+        self._request()
+
+    # -- runs -----------------------------------------------------------------------------------
+    def _wait_for_compile(self):
+        c = self.compiled
+        if c.error:
+            self.status.text = f"<b style='color:#b00'>could not compile: {c.error}</b>"
+        elif not c.responses_ready.is_set():
+            self.status.text = (f"<b>compiling the responses of {len(c.explorer.family.values) + 1} plants "
+                                f"({time.perf_counter() - c.started:.0f} s so far)</b>; this happens once per scenario "
+                                "structure, every change afterwards re-runs the compiled program")
+            return
+        elif not c.stability_ready.is_set():
+            self.fig["poles"].title.text = f"poles: compiling the linearisation ({time.perf_counter() - c.started:.0f} s)"
+        if c.error:
+            self.doc.remove_periodic_callback(self._poll)
+            return
+        if self.shown_values is None and not self.running:
+            self._request()  # the first result, as soon as the responses can run
+        elif c.stability_ready.is_set():
+            self.doc.remove_periodic_callback(self._poll)  # the poles compiled: one more run draws them
+            if self.missed_stability and self.shown_values is not None:
+                self._poles_if_quiet(self.shown_values)
+
+    def _request(self):
+        if not self.compiled.responses_ready.is_set() or self.compiled.error:
+            return
+        if self.running:
+            self.dirty = True  # folded into the run after this one
+            return
+        self.running, self.dirty = True, False
+        WORKER.submit(self._work, dict(self.values))
+
+    def _work(self, values):
+        """In the worker thread: the responses, and why they cannot be shown if they cannot. The
+        result goes to the page in a callback of its own, so the browser gets it at once."""
+        try:
+            result = self.ex.responses(values)
+            problem = None
+            if not (result.valid[0] and result.start_depth[0] <= self._start_limit()):
+                problem = self.ex.diagnose(values)
+        except Exception as err:  # shown on the page; the server keeps running
+            self.doc.add_next_tick_callback(lambda: self._failed(f"internal error: {type(err).__name__}: {err}"))
+            return
+        self.doc.add_next_tick_callback(lambda: self._show(values, result, problem))
+
+    def _show(self, values, result, problem):
+        self.running = False
+        if problem is None:
+            self.doc.hold("combine")  # one message to the browser for the whole redraw
+            try:
+                self._draw(values, result)
+            finally:
+                self.doc.unhold()
+        else:
+            self.status.text = f"<b style='color:#b00'>{problem}</b>; the last valid result stays on screen"
+        if self.dirty:  # newer values arrived meanwhile: run those
+            self._request()
+
+    def _painted(self):
+        """The browser shows the responses: the poles follow once the knobs rest for POLES_AFTER_S
+        (they cost a linearisation per plant, and must not hold up the next responses)."""
+        self.missed_stability = not self.compiled.stability_ready.is_set()
+        values = self.shown_values
+        if values is not None and not self.missed_stability:
+            self.doc.add_timeout_callback(lambda: self._poles_if_quiet(values), int(1000 * POLES_AFTER_S))
+
+    def _poles_if_quiet(self, values):
+        if values is not self.shown_values or self.running or self.poles_busy:
+            return  # newer values are (or will be) on screen; their own paint asks again
+        self.poles_busy = True
+        POLES.submit(self._work_stability, values)
+
+    def _work_stability(self, values):
+        try:
+            stab = self.ex.stability(values)
+        except Exception as err:
+            self.doc.add_next_tick_callback(lambda: self._failed(f"poles: {type(err).__name__}: {err}"))
+            return
+        self.doc.add_next_tick_callback(lambda: self._show_stability(values, stab))
+
+    def _show_stability(self, values, stab):
+        self.poles_busy = False
+        if values is self.shown_values:
+            self._draw_stability(stab)
+        elif self.shown_values is not None:
+            self._poles_if_quiet(self.shown_values)
+
+    def _failed(self, message):
+        self.status.text = f"<b style='color:#b00'>{message}</b>"
+        self.running = self.poles_busy = False
+
+    def _start_limit(self):
+        from diffforce.simulation import spatial_system, validation
+        return validation.SPATIAL_START_DEPTH if spatial_system.is_spatial(self.ex.base) else validation.START_DEPTH
+
+    # -- drawing --------------------------------------------------------------------------------
+    def _draw(self, values, r: Responses):
+        self.shown_values = values
+        fam = self.ex.family
+        lines, family = {}, {}
+        for channel, (key, ref, _) in CHANNEL_KEYS.items():
+            t, y = r.lines[key]
+            tr, yr = r.lines[ref]
+            family |= {f"{channel}_t": _joined(t[1:]), f"{channel}_y": _joined(y[1:])}
+            lines |= {f"{channel}_ref_t": tr[0], f"{channel}_ref_y": yr[0], f"{channel}_t": t[0], f"{channel}_y": y[0]}
+        self.src["lines"].data, self.src["family"].data = lines, family
+        self.metrics.text = self._metrics_html(r)
+        frames = r.frames
+        self.src["frames"].data = {"x": frames[:, :, 0].ravel(), "y": frames[:, :, 1].ravel()}
+        self.src["surface"].data = {"x": r.surface[:, 0], "y": r.surface[:, 1]}
+        i = min(len(frames) - 1, max(0, int(self.scrub.value / self.ex.base.duration * (len(frames) - 1) + 1e-9)))
+        self.src["arm"].data = {"x": frames[i][:, 0], "y": frames[i][:, 1]}
+        notes = []
+        if not r.step_ok[0]:
+            notes.append("<b style='color:#a60'>the step-size rule is broken for the current plant: dt is too long for its "
+                         "stiffest mode, so `diffforce simulate` would refuse these values</b>")
+        if r.diverged_at[0] <= r.frame_times[0]:
+            notes.append("<b style='color:#b00'>no solution to draw: the step is beyond the integrator's own stability "
+                         "bound for these values</b>")
+        elif math.isfinite(r.diverged_at[0]):
+            notes.append(f"<b style='color:#b00'>the current plant's rollout diverges at t = {r.diverged_at[0]:.4g} s</b> "
+                         "(drawn up to there)")
+        n_div = int(np.sum(np.isfinite(r.diverged_at[1:])))
+        if n_div:
+            notes.append(f"<b style='color:#b00'>{n_div} of {len(fam.values)} family plants diverge</b>")
+        seconds = self.compiled.seconds
+        compiled = (f"compiled once at start (responses {seconds.get('responses', 0):.1f} s, "
+                    + (f"poles {seconds['stability']:.1f} s" if "stability" in seconds else "poles still compiling")
+                    + f"); <span data-compiles='{self.compiles.count}'>{self.compiles.count} XLA compilations</span> in all")
+        self.status.text = "; ".join(notes + [compiled])
+        self.redraw_mark.text = str(int(self.redraw_mark.text) + 1)  # last: the browser times the redraw from it
+
+    def _metrics_html(self, r: Responses) -> str:
+        rows = []
+        for channel in ("position", "force"):
+            m = {k: float(v[0]) for k, v in r.metrics[channel].items()}
+            unit = "m" if channel == "position" else "N"
+            settling = m[self.ex.settling_metric]
+            step = abs(m["final"] - float(r.lines[CHANNEL_KEYS[channel][0]][1][0][0]))
+            cells = {"settling": f"{_fmt(settling)} s" if math.isfinite(settling) else "never",
+                     "overshoot": f"{m['overshoot']:.3g} %" if step > 0.01 else "n/a (no step)",
+                     "peak": f"{m['peak']:.4g} {unit}", "peak_time": f"{m['peak_time']:.4g} s",
+                     "final": f"{m['final']:.4g} {unit}"}
+            keys = {"settling": self.ex.settling_metric}
+            rows.append(f"<tr><th colspan=2 style='text-align:left;color:{COLORS[channel]}'>{channel}</th></tr>")
+            for key, label, _ in METRICS:
+                rows.append(f"<tr><td>{label}</td><td data-key='{channel}.{keys.get(key, key)}'>{cells[key]}</td></tr>")
+        fam_ts = r.metrics["position"][self.ex.settling_metric][1:]
+        done = fam_ts[np.isfinite(fam_ts)]
+        spread = (f"family position settling: {done.min():.3g} to {done.max():.3g} s" if done.size else
+                  "no family plant settles") + (f" ({len(fam_ts) - done.size} never)" if done.size < len(fam_ts) else "")
+        band = "2 % band" if self.ex.settling_metric == "settling_time" else "|error| < 0.01"
+        return (f"<b>current plant</b> (settling: {band}, as <code>diffforce settling</code>)"
+                f"<table style='font-size:12px'>{''.join(rows)}</table><div style='font-size:11px'>{spread}</div>")
+
+    def _draw_stability(self, s: Stability):
+        lam = s.poles
+        self.src["poles"].data = {"re": np.real(lam), "im": np.imag(lam)}
+        self.src["margin"].data = {"x": self.ex.family.values, "y": s.family_margins}
+        now = float(self.values.get(self.ex.family.name, np.nan))
+        self.src["margin_now"].data = {"x": [now], "y": [s.margin]}
+        verdict = "stable" if s.margin < s.level else "UNSTABLE"
+        self.fig["poles"].title.text = f"poles (current plant): {s.kind} {s.margin:.5g}, {verdict}"
+
+    # -- export and tuning ----------------------------------------------------------------------
+    def _export(self, kind):
+        from diffforce.studies.tuning.loop import gains_document
+        import msgspec
+        v = self.shown_values or self.values
+        if kind == "gains":
+            self.export_text.text = f"--gains {self.ex.gains_text(v)}"
+            moved = self.ex.moved_plant(v)
+            if moved:
+                self.export_text.text += "\n--set " + ",".join(f"{n}={x:.6g}" for n, x in moved.items())
+        elif kind == "toml":
+            self.export_text.text = self.ex.toml_snippet(v)
+        else:
+            gains = {k.name: v[k.name] for k in self.ex.knobs if k.group == "gain" and v[k.name] != k.value}
+            doc = {"controller": type(self.ex.base.gains).__name__, "scenario": self.ex.base.name,
+                   "gains": gains_document(self.ex.base, gains),
+                   "plant": {k.name: v[k.name] for k in self.ex.knobs if k.group == "plant"},
+                   "model": {k.name: v[k.name] for k in self.ex.knobs if k.group == "model"}}
+            self.export_text.text = msgspec.yaml.encode(doc).decode()
+
+    def _config(self) -> dict:
+        if self.upload.value:
+            try:
+                return tomllib.loads(base64.b64decode(self.upload.value).decode())
+            except (tomllib.TOMLDecodeError, UnicodeDecodeError, ValueError) as err:
+                raise InputError(f"the uploaded config {self.upload.filename!r} is not valid TOML: {err}") from None
+        if self.config_select.value not in self.configs:
+            raise InputError(f"no tuning config for {self.ex.base.name} is shipped: upload one")
+        return tomllib.loads(self.configs[self.config_select.value].read_text())
+
+    def _start_tune(self):
+        from diffforce.studies.tuning import loop as tuning
+        if self.tuning is not None and self.tuning.is_alive():
+            self.tune_status.text = "a tuning run is under way"
+            return
+        try:
+            cfg = self._config()
+            if cfg.get("scenario") != self.ex.base.name:
+                raise InputError(f"the config tunes scenario {cfg.get('scenario')!r}, this page shows {self.ex.base.name!r}")
+            tuned = cfg.get("tune", {}).get("gains", [])
+            cfg.setdefault("tune", {})["initial"] = {g: self.values[g] for g in tuned if g in self.values}
+        except InputError as err:
+            self.tune_status.text = f"<span style='color:#b00'>{err}</span>"
+            return
+        self.src["loss"].data = {"n": [], "loss": [], "best": []}
+        self.tune_button.disabled, self.use_button.disabled = True, True
+        history, steps = [], int(self.tune_steps.value)
+        self.tune_status.text = "compiling the tuning loss (once per config)..."
+        doc = self.doc
+
+        def heard(entry, best):
+            history.append((entry["evaluation"], entry["loss"], best["loss"] if best else entry["loss"]))
+            doc.add_next_tick_callback(lambda: self._tune_progress(list(history), steps))
+
+        def run():
+            try:
+                result = tuning.tune(cfg, steps=steps, progress=False, stability=False, on_evaluation=heard)
+                doc.add_next_tick_callback(lambda: self._tune_done(result))
+            except Exception as err:
+                message = str(err) if isinstance(err, InputError) else f"{type(err).__name__}: {err}"
+                doc.add_next_tick_callback(lambda: self._tune_failed(message))
+        self.tuning = threading.Thread(target=run, daemon=True, name="diffforce-tune")
+        self.tuning.start()
+
+    def _tune_progress(self, history, steps):
+        n, loss, best = zip(*history)
+        self.src["loss"].data = {"n": list(n), "loss": list(loss), "best": list(best)}
+        self.tune_status.text = f"evaluation {n[-1]} of at most {steps}: J = {loss[-1]:.5g}, best {best[-1]:.5g}"
+
+    def _tune_done(self, result):
+        self.tuned = result.final.gains
+        self.tune_button.disabled, self.use_button.disabled = False, False
+        gains = ", ".join(f"{k}={v:.4g}" for k, v in result.final.gains.items())
+        self.tune_status.text = (f"J {result.initial.loss:.5g} → {result.final.loss:.5g} in {result.evaluations} evaluations "
+                                 f"({result.stopped}); {gains}. The margins over its training plants: "
+                                 "<code>diffforce tune</code> reports them")
+
+    def _tune_failed(self, message):
+        self.tune_button.disabled = False
+        self.tune_status.text = f"<span style='color:#b00'>{message}</span>"
+
+    def _use_tuned(self):
+        self.set_values(self.tuned)
+
+
+def _no_delay_on_websockets() -> None:
+    """Send each websocket frame at once (TCP_NODELAY). Bokeh sends a change as several frames
+    (header, metadata, content, buffers); with Nagle's algorithm each small frame waited for the
+    browser's delayed acknowledgement, 40 ms apiece on Linux: measured, 120 ms of a 200 ms redraw."""
+    from bokeh.server.views.ws import WSHandler
+    if getattr(WSHandler.open, "_diffforce_no_delay", False):
+        return
+    opened = WSHandler.open
+
+    def open_without_delay(self, *args, **kwargs):
+        self.set_nodelay(True)
+        return opened(self, *args, **kwargs)
+    open_without_delay._diffforce_no_delay = True
+    WSHandler.open = open_without_delay
+
+
+def serve(explorer: Explorer, port: int = 5006, address: str = "127.0.0.1", ready=None) -> None:
+    """Serve the page until interrupted; print its address. ready(url), if given, is called once
+    the server listens (tests use it)."""
+    import logging
+    import os
+    os.environ.setdefault("BOKEH_RESOURCES", "server")  # BokehJS from this server, never a CDN
+    logging.basicConfig(level=logging.WARNING, format="diffforce explore: %(levelname)s: %(message)s")  # callbacks' errors
+    from bokeh.application import Application
+    from bokeh.application.handlers.function import FunctionHandler
+    from bokeh.server.server import Server
+    if port == 0:  # a free port, known before the server starts: the page's origin must be named
+        import socket
+        with socket.socket() as probe:
+            probe.bind((address, 0))
+            port = probe.getsockname()[1]
+    _no_delay_on_websockets()
+    compiled, compiles = Compiled(explorer), Compiles()
+    configs = shipped_configs(explorer.base.name)
+    def page(doc):
+        try:
+            Page(doc, compiled, compiles, configs)
+        except Exception:  # said where the user started the server, not only as the browser's 500
+            import traceback
+            traceback.print_exc()
+            raise
+    app = Application(FunctionHandler(page))
+    origins = [f"{host}:{port}" for host in ("127.0.0.1", "localhost", address)]
+    try:
+        server = Server({"/": app}, port=port, address=address, allow_websocket_origin=origins, num_procs=1)
+    except OSError as err:
+        raise UsageError(f"--port={port} --address={address}: cannot listen there ({err.strerror}); choose another "
+                         "port, or 0 for any free one") from None
+    server.start()
+    url = f"http://{'127.0.0.1' if address in ('127.0.0.1', '0.0.0.0') else address}:{port}/"
+    threading.Thread(target=compiled.compile, daemon=True, name="diffforce-compile").start()
+    print(f"diffforce explore: serving {explorer.base.name} at {url} (compiling; the page shows progress); "
+          "Ctrl-C stops", flush=True)
+    if ready is not None:
+        ready(url)
+    try:
+        server.io_loop.start()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.stop()
