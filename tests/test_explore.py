@@ -154,3 +154,19 @@ def test_a_spatial_arm_is_drawn_from_the_side_with_its_table():
     np.testing.assert_allclose(r.surface[:, 1], float(ex.base.plant.surface.offset))  # the table, flat at its height
     tool = r.frames[0, -1]
     assert tool[1] - float(ex.base.plant.surface.offset) == pytest.approx(0.05, abs=1e-6)  # 5 cm above it at t = 0
+
+
+def test_the_tuner_reports_each_evaluation_and_stops_when_asked():
+    from diffforce.studies.tuning import loop
+    heard = []
+
+    def listen(entry, best):
+        heard.append((entry["evaluation"], entry["loss"], best["loss"]))
+        return len(heard) == 3  # the page's "stop" would say this
+    cfg = {"task": "hook", "scenario": "stiffness_slanted", "duration": 1.0,
+           "loss": {"terms": [{"kind": "ise", "channel": "position"}]},
+           "tune": {"gains": ["kp", "kv"], "optimizer": "adam", "steps": 10, "initial": {"kp": 20.0, "kv": 5.0}}}
+    result = loop.tune(cfg, progress=False, stability=False, on_evaluation=listen)
+    assert result.stopped == "caller" and result.evaluations == 3
+    assert [h[1] for h in heard] == [h["loss"] for h in result.history]
+    assert all(b == min(h[1] for h in heard[:i + 1]) for i, (_, _, b) in enumerate(heard))

@@ -188,3 +188,26 @@ def test_a_panda_page_opens_and_redraws(browser, tmp_path):
         assert page.errors == [] and page.foreign == []
     finally:
         server.stop()
+
+
+def test_tuning_from_the_page_draws_its_loss_and_hands_back_its_gains(browser):
+    server = Server("stiffness_slanted", "--duration", DURATION)
+    try:
+        page = open_page(browser, server.url)
+        page.wait_for_function("window.diffforce && window.diffforce.shown >= 1", timeout=120_000)
+        page.locator(".df-config select").select_option("stiffness_robust.toml")
+        steps = page.locator(".df-steps input")
+        steps.fill("4")
+        steps.press("Enter")
+        page.locator(".df-tune button").click()
+        done = wait_for_text(page, ".df-tune-status", "→", timeout=240)
+        found = re.search(r"in (\d+) evaluations.*; kp=([-+\d.e]*\d), kv=([-+\d.e]*\d)", done)
+        assert found and int(found.group(1)) <= 4, done
+        n = shown(page)
+        page.locator(".df-use-tuned button").click()
+        wait_for_redraw(page, n)
+        for name, value in zip(("kp", "kv"), found.groups()[1:]):
+            assert float(page.locator(f".df-box-{name} input").input_value()) == pytest.approx(float(value), rel=1e-3)
+        assert page.errors == [] and page.foreign == []
+    finally:
+        server.stop()

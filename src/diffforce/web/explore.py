@@ -36,6 +36,7 @@ METRICS = (("settling", "settling time", "s"), ("overshoot", "overshoot", "%"), 
 # Run in the browser: stamp each change, and time the frame after the redraw the server sends.
 STAMP_JS = "window.diffforce.t0 = performance.now();"
 REDRAW_JS = """
+if (!cb_obj.text.includes("data-redraw")) return;  // a message, not a redraw
 const df = window.diffforce;
 df.redraws += 1;
 const t0 = df.t0;
@@ -159,9 +160,11 @@ class Page:
                   for g, title in groups if any(k.group == g for k in self.ex.knobs)]
         knobs = column(Tabs(tabs=panels), self._export_panel(), width=470)
         self._figures()
-        self.redraw_mark = Div(text="0", styles={"display": "none"}, css_classes=["df-redraw"])
-        self.redraw_mark.js_on_change("text", CustomJS(args={"mark": self.redraw_mark}, code=SETUP_JS + REDRAW_JS))
-        self.redraw_mark.on_change("tags", lambda attr, old, new: self._painted())
+        # the status line changes last in every redraw (it carries the redraw's number): the browser
+        # times the redraw from it, and tells the server when it is on screen (its tags)
+        self.redraws = 0
+        self.status.js_on_change("text", CustomJS(args={"mark": self.status}, code=SETUP_JS + REDRAW_JS))
+        self.status.on_change("tags", lambda attr, old, new: self._painted())
         fam = self.ex.family
         title = Div(text=f"<h2 style='margin:4px 0'>diffforce explore: {self.ex.base.name}</h2>"
                     f"<div>{type(self.ex.base.gains).__name__}, {self.ex.base.control} control, horizon "
@@ -169,7 +172,7 @@ class Page:
                     f"{fam.values[0]:.4g} to {fam.values[-1]:.4g} (the model kept)</div>", sizing_mode="stretch_width")
         plots = column(row(self.fig["position"], self.fig["force"]), row(self.metrics, self.fig["poles"], self.fig["margin"]),
                        row(column(self.fig["arm"], self.scrub), self._tune_panel()))
-        self.doc.add_root(column(title, self.status, row(knobs, plots), self.redraw_mark))
+        self.doc.add_root(column(title, self.status, row(knobs, plots)))
         self.doc.title = f"diffforce explore: {self.ex.base.name}"
 
     def _knob_row(self, knob):
@@ -256,12 +259,18 @@ class Page:
         self.scrub = Slider(start=0, end=self.ex.base.duration, value=self.ex.base.duration, step=self.ex.base.duration / 120,
                             title="time of the drawing [s]", width=420, css_classes=["df-scrub"])
         # scrubbing redraws from the poses already sent: no server round trip
-        self.scrub.js_on_change("value", CustomJS(args={"frames": self.src["frames"], "arm": self.src["arm"], "n": FRAMES,
-                                                         "T": self.ex.base.duration, "points": self.ex.points_per_frame}, code="""
+        # frames holds FRAMES poses of `points` points, then the surface's line: the browser cuts out the
+        # pose at the scrubbed time and the surface itself (one message from the server, not three)
+        pose = CustomJS(args={"frames": self.src["frames"], "arm": self.src["arm"], "surface": self.src["surface"],
+                              "scrub": self.scrub, "n": FRAMES, "T": self.ex.base.duration,
+                              "points": self.ex.points_per_frame}, code="""
             const d = frames.data; if (!d.x || d.x.length < n * points) return;
-            const i = Math.max(0, Math.min(n - 1, Math.floor(cb_obj.value / T * (n - 1) + 1e-9)));
+            const i = Math.max(0, Math.min(n - 1, Math.floor(scrub.value / T * (n - 1) + 1e-9)));
             arm.data = {x: Array.from(d.x.slice(i * points, (i + 1) * points)),
-                        y: Array.from(d.y.slice(i * points, (i + 1) * points))};"""))
+                        y: Array.from(d.y.slice(i * points, (i + 1) * points))};
+            if (cb_obj === frames) surface.data = {x: Array.from(d.x.slice(n * points)), y: Array.from(d.y.slice(n * points))};""")
+        self.scrub.js_on_change("value", pose)
+        self.src["frames"].js_on_change("data", pose)
 
     def _export_panel(self):
         from bokeh.layouts import column, row
@@ -279,12 +288,14 @@ class Page:
         from bokeh.plotting import figure
         options = list(self.configs)
         self.config_select = Select(title="tuning config (shipped, same scenario)", options=options or ["(none shipped)"],
-                                    value=(options or ["(none shipped)"])[0], width=300)
+                                    value=(options or ["(none shipped)"])[0], width=300, css_classes=["df-config"])
         self.upload = FileInput(accept=".toml", title="or upload a config", width=300)
-        self.tune_steps = Spinner(title="evaluations", low=1, high=10000, step=1, value=30, width=100)
+        self.uploaded = None  # (file name, base64 content) once the user picks a file
+        self.upload.on_change("value", lambda attr, old, new: setattr(self, "uploaded", (self.upload.filename, new)))
+        self.tune_steps = Spinner(title="evaluations", low=1, high=10000, step=1, value=30, width=100, css_classes=["df-steps"])
         self.tune_button = Button(label="tune from these gains", button_type="primary", width=180, css_classes=["df-tune"])
         self.tune_button.on_click(self._start_tune)
-        self.use_button = Button(label="use the tuned gains", width=180, disabled=True)
+        self.use_button = Button(label="use the tuned gains", width=180, disabled=True, css_classes=["df-use-tuned"])
         self.use_button.on_click(self._use_tuned)
         self.tune_status = Div(text="", width=420, css_classes=["df-tune-status"])
         f = figure(width=420, height=200, title="tuning loss", x_axis_label="evaluation", y_axis_label="loss J",
@@ -456,10 +467,8 @@ class Page:
         self.src["lines"].data, self.src["family"].data = lines, family
         self.metrics.text = self._metrics_html(r)
         frames = r.frames
-        self.src["frames"].data = {"x": frames[:, :, 0].ravel(), "y": frames[:, :, 1].ravel()}
-        self.src["surface"].data = {"x": r.surface[:, 0], "y": r.surface[:, 1]}
-        i = min(len(frames) - 1, max(0, int(self.scrub.value / self.ex.base.duration * (len(frames) - 1) + 1e-9)))
-        self.src["arm"].data = {"x": frames[i][:, 0], "y": frames[i][:, 1]}
+        self.src["frames"].data = {"x": np.concatenate([frames[:, :, 0].ravel(), r.surface[:, 0]]),
+                                   "y": np.concatenate([frames[:, :, 1].ravel(), r.surface[:, 1]])}
         notes = []
         if not r.step_ok[0]:
             notes.append("<b style='color:#a60'>the step-size rule is broken for the current plant: dt is too long for its "
@@ -477,8 +486,8 @@ class Page:
         compiled = (f"compiled once at start (responses {seconds.get('responses', 0):.1f} s, "
                     + (f"poles {seconds['stability']:.1f} s" if "stability" in seconds else "poles still compiling")
                     + f"); <span data-compiles='{self.compiles.count}'>{self.compiles.count} XLA compilations</span> in all")
-        self.status.text = "; ".join(notes + [compiled])
-        self.redraw_mark.text = str(int(self.redraw_mark.text) + 1)  # last: the browser times the redraw from it
+        self.redraws += 1
+        self.status.text = "; ".join(notes + [compiled]) + f"<span data-redraw='{self.redraws}'></span>"  # last
 
     def _metrics_html(self, r: Responses) -> str:
         rows = []
@@ -533,11 +542,12 @@ class Page:
             self.export_text.text = msgspec.yaml.encode(doc).decode()
 
     def _config(self) -> dict:
-        if self.upload.value:
+        if self.uploaded is not None:
+            name, content = self.uploaded
             try:
-                return tomllib.loads(base64.b64decode(self.upload.value).decode())
+                return tomllib.loads(base64.b64decode(content).decode())
             except (tomllib.TOMLDecodeError, UnicodeDecodeError, ValueError) as err:
-                raise InputError(f"the uploaded config {self.upload.filename!r} is not valid TOML: {err}") from None
+                raise InputError(f"the uploaded config {name!r} is not valid TOML: {err}") from None
         if self.config_select.value not in self.configs:
             raise InputError(f"no tuning config for {self.ex.base.name} is shipped: upload one")
         return tomllib.loads(self.configs[self.config_select.value].read_text())
