@@ -9,7 +9,8 @@ costs without a browser (`Explorer.responses`, current plant + family, in this p
 a user did before: one `diffforce simulate` command per change (a new process; JAX's compilation
 cache warm).
 
-Run: python benchmarks/bench_explore.py [moves]   (writes benchmarks/results/explore.json)
+Run: python benchmarks/bench_explore.py [moves]   (writes benchmarks/results/explore.json and the
+     screenshots figures/explore_stiffness_slanted.png, figures/explore_panda_press_table.png)
 """
 import json
 import re
@@ -24,6 +25,7 @@ import numpy as np
 
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
          "--disable-component-update", "--disable-sync"]
+FIGURES = Path(__file__).resolve().parents[1] / "figures"  # the README's screenshots, taken after the last move
 CASES = (("stiffness_slanted", "kp", 100.0), ("panda_press_table", "k_n", 250.0))  # scenario, knob, target median [ms]
 
 
@@ -37,7 +39,7 @@ def serve(name):
     raise RuntimeError(f"diffforce explore {name} did not start")
 
 
-def browser_latencies(browser, url, knob, moves):
+def browser_latencies(browser, name, url, knob, moves):
     page = browser.new_page(viewport={"width": 1500, "height": 1150})
     page.goto(url)
     page.wait_for_function("window.diffforce && window.diffforce.shown >= 1 && window.diffforce.poles >= 1", timeout=600_000)
@@ -47,6 +49,7 @@ def browser_latencies(browser, url, knob, moves):
         page.keyboard.press("ArrowRight" if i % 4 < 2 else "ArrowLeft")
         page.wait_for_function(f"window.diffforce.shown > {shown} && window.diffforce.poles > {poles}", timeout=60_000)
     latencies = page.evaluate("window.diffforce.latencies")
+    page.screenshot(path=str(FIGURES / f"explore_{name}.png"), full_page=True)
     status = page.locator(".df-status").first.evaluate("e => (e.shadowRoot || e).textContent")
     page.close()
     compiled = re.search(r"responses ([\d.]+) s, poles ([\d.]+) s", status)
@@ -96,7 +99,7 @@ def main(moves=30):
         for name, knob, target in CASES:
             process, url = serve(name)
             try:
-                lat, compiled = browser_latencies(browser, url, knob, moves)
+                lat, compiled = browser_latencies(browser, name, url, knob, moves)
             finally:
                 process.terminate()
                 process.wait(10)

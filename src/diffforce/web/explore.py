@@ -136,7 +136,8 @@ class Page:
         self.running, self.dirty, self.quiet, self.missed_stability = False, False, False, False
         self.poles_busy = False
         self.tuning = None
-        self.status = Div(text="", css_classes=["df-status"], sizing_mode="stretch_width")
+        # fixed sizes: a text change then redraws the Div alone, not the page's layout
+        self.status = Div(text="", css_classes=["df-status"], width=1400, height=38)
         self._build()
         # the first run starts once the browser shows the page: its redraw is then one the page sees
         from bokeh.events import DocumentReady
@@ -217,7 +218,7 @@ class Page:
             f.legend.location = "bottom_right"
             f.legend.label_text_font_size = "9pt"
             self.fig[channel] = f
-        self.metrics = Div(text="", width=360, css_classes=["df-metrics"])
+        self.metrics = Div(text="", width=360, height=290, css_classes=["df-metrics"])
         kind = "sampled" if self.ex.base.control == "sampled" else "continuous"
         f = figure(width=300, height=300, title="poles of the held loop (current plant)", match_aspect=True,
                    x_axis_label="Re z" if kind == "sampled" else "Re s [1/s]",
@@ -519,7 +520,7 @@ class Page:
         now = float(self.values.get(self.ex.family.name, np.nan))
         self.src["margin_now"].data = {"x": [now], "y": [s.margin]}
         verdict = "stable" if s.margin < s.level else "UNSTABLE"
-        self.fig["poles"].title.text = f"poles (current plant): {s.kind} {s.margin:.5g}, {verdict}"
+        self.fig["poles"].title.text = f"poles: {'max |z|' if s.kind == 'spectral_radius' else 'max Re s'} {s.margin:.5g}, {verdict}"
 
     # -- export and tuning ----------------------------------------------------------------------
     def _export(self, kind):
@@ -649,7 +650,12 @@ def serve(explorer: Explorer, port: int = 5006, address: str = "127.0.0.1", read
             traceback.print_exc()
             raise
     app = Application(FunctionHandler(page))
-    origins = [f"{host}:{port}" for host in ("127.0.0.1", "localhost", address)]
+    hosts = {"127.0.0.1", "localhost", address}
+    if address in ("0.0.0.0", "::"):  # every interface: the pages come from this machine's names
+        import socket
+        name = socket.gethostname()
+        hosts |= {name, *socket.gethostbyname_ex(name)[2]}
+    origins = [f"{host}:{port}" for host in sorted(hosts)]
     try:
         server = Server({"/": app}, port=port, address=address, allow_websocket_origin=origins, num_procs=1)
     except OSError as err:
