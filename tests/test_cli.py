@@ -50,3 +50,22 @@ def test_stability_with_delays_writes_the_largest_stable_stiffness(tmp_path, cap
     assert list(data["delay"]) == [0, 4] and data["k_e_max"][0] == np.inf and 1e4 < data["k_e_max"][1] < 1e6
     assert {"dk_e_max_dkp", "dk_e_max_dkv"} <= set(data) and (out / "stiffness_limits.png").exists()
     assert "4 period(s) of delay: stable up to k_e = " in capsys.readouterr().out
+
+
+def test_explore_refuses_bad_options_before_serving(capsys):
+    for args, said in ((["--port", "70000"], "--port=70000: must be 0 (any free port) to 65535"),
+                       (["--plant", "kp"], "--plant: 'kp' is not a plant parameter of stiffness_slanted"),
+                       (["--family", "k_e=5:1"], "--family 'k_e=5:1': expected NAME=lo:hi"),
+                       (["--gains", "kp=-3"], "kp=-3.0 is invalid: must be > 0")):
+        assert cli.main(["explore", "stiffness_slanted", *args]) == 2
+        assert said in capsys.readouterr().err
+
+
+def test_a_compilation_cache_that_cannot_be_written_is_said_once(capsys):
+    from diffforce.cli import CACHE_WRITE, _one_line_warnings
+    show = _one_line_warnings("explore")
+    for entry in ("jit_a", "jit_b", "jit_c"):
+        show(f"{CACHE_WRITE} for {entry!r}: FileNotFoundError")
+    show("something else")
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 2 and "said once; results are unaffected" in err[0] and err[1].endswith("something else")

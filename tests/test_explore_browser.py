@@ -190,6 +190,7 @@ def test_a_panda_page_opens_and_redraws(browser, tmp_path):
         server.stop()
 
 
+@pytest.mark.slow
 def test_tuning_from_the_page_draws_its_loss_and_hands_back_its_gains(browser):
     server = Server("stiffness_slanted", "--duration", DURATION)
     try:

@@ -38,6 +38,7 @@ from diffforce.simulation.parameters import table as parameter_table  # noqa: E4
 from diffforce.simulation.rollout import Reducer, combine, rollout, simulate  # noqa: E402
 from diffforce.simulation.scenario import Plant, Scenario  # noqa: E402
 from diffforce.simulation.validation import check, valid  # noqa: E402
+from diffforce.studies.explore import Explorer  # noqa: E402
 from diffforce.studies.settling import SettlingCurve, settling_curve  # noqa: E402
 from diffforce.studies.sweeps.run import SweepResult, run as sweep  # noqa: E402
 from diffforce.studies.tuning.loop import TuneResult, tune  # noqa: E402
@@ -53,7 +54,7 @@ __all__ = [
     "SCENARIOS", "Scenario", "Reducer", "check", "combine", "get_param", "parameter_names", "parameter_table", "rollout",
     "scenario", "simulate", "valid", "vary", "with_knots", "with_params",
     # scoring and studies, and their results
-    "Margin", "SettlingCurve", "StabilityCurve", "SweepResult", "Task", "TuneResult", "losses", "metrics",
+    "Explorer", "Margin", "SettlingCurve", "StabilityCurve", "SweepResult", "Task", "TuneResult", "losses", "metrics",
     "settling_curve", "stability", "sweep", "terms", "tune",
     # errors and process settings
     "InputError", "configure",

@@ -401,7 +401,8 @@ class Page:
             if not (result.valid[0] and result.start_depth[0] <= self._start_limit()):
                 problem = self.ex.diagnose(values)
         except Exception as err:  # shown on the page; the server keeps running
-            self.doc.add_next_tick_callback(lambda: self._failed(f"internal error: {type(err).__name__}: {err}"))
+            message = f"internal error: {type(err).__name__}: {err}"
+            self.doc.add_next_tick_callback(lambda: self._failed(message))
             return
         self.doc.add_next_tick_callback(lambda: self._show(values, result, problem))
 
@@ -436,7 +437,8 @@ class Page:
         try:
             stab = self.ex.stability(values)
         except Exception as err:
-            self.doc.add_next_tick_callback(lambda: self._failed(f"poles: {type(err).__name__}: {err}"))
+            message = f"poles: {type(err).__name__}: {err}"
+            self.doc.add_next_tick_callback(lambda: self._failed(message))
             return
         self.doc.add_next_tick_callback(lambda: self._show_stability(values, stab))
 
