@@ -12,17 +12,33 @@ What the page measures of itself (for benchmarks/bench_explore.py and the browse
 import base64
 import concurrent.futures
 import dataclasses
+import logging
 import math
+import os
+import socket
 import threading
 import time
 import tomllib
 from pathlib import Path
 
-import jax
-import numpy as np
+os.environ.setdefault("BOKEH_RESOURCES", "server")  # BokehJS from this server, never a CDN (before bokeh loads)
 
-from diffforce.errors import InputError, UsageError
-from diffforce.studies.explore import FRAMES, Explorer, Responses, Stability
+import jax  # noqa: E402
+import msgspec  # noqa: E402
+import numpy as np  # noqa: E402
+from bokeh.application import Application  # noqa: E402
+from bokeh.application.handlers.function import FunctionHandler  # noqa: E402
+from bokeh.events import DocumentReady  # noqa: E402
+from bokeh.layouts import column, row  # noqa: E402
+from bokeh.models import (Button, ColumnDataSource, CustomJS, CustomJSTickFormatter, Div, FileInput, PreText,  # noqa: E402
+                          Select, Slider, Span, Spinner, TabPanel, Tabs, TextInput)
+from bokeh.plotting import figure  # noqa: E402
+from bokeh.server.server import Server  # noqa: E402
+
+from diffforce.errors import InputError, UsageError  # noqa: E402
+from diffforce.simulation import spatial_system, validation  # noqa: E402
+from diffforce.studies.explore import FRAMES, Explorer, Responses, Stability  # noqa: E402
+from diffforce.studies.tuning import loop as tuning  # noqa: E402
 
 # One thread runs the responses, one the poles: a slow linearisation never holds up the responses.
 WORKER = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="diffforce-responses")
@@ -128,7 +144,6 @@ class Page:
     """One browser tab: its widgets, its knob values and its runs."""
 
     def __init__(self, doc, compiled: Compiled, compiles: Compiles, configs: dict[str, Path]):
-        from bokeh.models import Div
         self.doc, self.compiled, self.compiles, self.configs = doc, compiled, compiles, configs
         self.ex = compiled.explorer
         self.values = self.ex.initial()
@@ -140,7 +155,6 @@ class Page:
         self.status = Div(text="", css_classes=["df-status"], width=1400, height=38)
         self._build()
         # the first run starts once the browser shows the page: its redraw is then one the page sees
-        from bokeh.events import DocumentReady
         self.status.text = "<b>starting</b>"
         self._poll = None
         doc.on_event(DocumentReady, lambda event: self._start())
@@ -151,8 +165,6 @@ class Page:
 
     # -- layout ---------------------------------------------------------------------------------
     def _build(self):
-        from bokeh.layouts import column, row
-        from bokeh.models import CustomJS, Div, TabPanel, Tabs
         self.setup = CustomJS(code=SETUP_JS)
         self.doc.js_on_event("document_ready", self.setup)
         self.knob_rows = {k.name: self._knob_row(k) for k in self.ex.knobs}
@@ -177,8 +189,6 @@ class Page:
         self.doc.title = f"diffforce explore: {self.ex.base.name}"
 
     def _knob_row(self, knob):
-        from bokeh.layouts import row
-        from bokeh.models import CustomJS, CustomJSTickFormatter, Div, Slider, TextInput
         unit = f" [{knob.field.unit}]" if knob.field.unit else ""
         if knob.log:
             slider = Slider(start=math.log10(knob.lo), end=math.log10(knob.hi), value=math.log10(knob.value),
@@ -198,8 +208,6 @@ class Page:
         return {"row": row(slider, box, note), "slider": slider, "box": box, "note": note, "knob": knob}
 
     def _figures(self):
-        from bokeh.models import ColumnDataSource, CustomJS, Div, Slider
-        from bokeh.plotting import figure
         self.fig = {}
         # A source per length (a line glyph draws only part of a column padded with NaN), not per
         # line: each source is a message the browser applies and draws apart, 15-30 ms apiece
@@ -227,7 +235,6 @@ class Page:
             phi = np.linspace(0, 2 * np.pi, 361)
             f.line(np.cos(phi), np.sin(phi), color="black", line_dash="dashed", legend_label="|z| = 1 (boundary)")
         else:
-            from bokeh.models import Span
             f.add_layout(Span(location=0, dimension="height", line_color="black", line_dash="dashed"))
         self.src["poles"] = ColumnDataSource({"re": [], "im": []})
         self.src["poles"].js_on_change("data", CustomJS(code=SETUP_JS + "window.diffforce.poles = (window.diffforce.poles || 0) + 1;"))
@@ -237,7 +244,6 @@ class Page:
         f = figure(width=300, height=300, x_axis_type="log" if log_x else "linear", title="stability margin over the family",
                    x_axis_label=f"plant {fam.name}", y_axis_label="max |z| [-]" if kind == "sampled" else "max Re s [1/s]",
                    tools="pan,wheel_zoom,box_zoom,reset,save")
-        from bokeh.models import Span
         f.add_layout(Span(location=1.0 if kind == "sampled" else 0.0, dimension="width", line_color="black", line_dash="dashed"))
         self.src["margin"] = ColumnDataSource({"x": [], "y": []})
         self.src["margin_now"] = ColumnDataSource({"x": [], "y": []})
@@ -274,8 +280,6 @@ class Page:
         self.src["frames"].js_on_change("data", pose)
 
     def _export_panel(self):
-        from bokeh.layouts import column, row
-        from bokeh.models import Button, PreText
         self.export_text = PreText(text="", width=460, height=160, css_classes=["df-export"])
         buttons = [Button(label=label, width=140, css_classes=[f"df-export-{kind}"]) for kind, label in
                    (("gains", "--gains text"), ("toml", "TOML snippet"), ("yaml", "result YAML"))]
@@ -284,9 +288,6 @@ class Page:
         return column(row(*buttons), self.export_text)
 
     def _tune_panel(self):
-        from bokeh.layouts import column, row
-        from bokeh.models import Button, ColumnDataSource, Div, FileInput, Select, Spinner
-        from bokeh.plotting import figure
         options = list(self.configs)
         self.config_select = Select(title="tuning config (shipped, same scenario)", options=options or ["(none shipped)"],
                                     value=(options or ["(none shipped)"])[0], width=300, css_classes=["df-config"])
@@ -454,7 +455,6 @@ class Page:
         self.running = self.poles_busy = False
 
     def _start_limit(self):
-        from diffforce.simulation import spatial_system, validation
         return validation.SPATIAL_START_DEPTH if spatial_system.is_spatial(self.ex.base) else validation.START_DEPTH
 
     # -- drawing --------------------------------------------------------------------------------
@@ -526,8 +526,6 @@ class Page:
 
     # -- export and tuning ----------------------------------------------------------------------
     def _export(self, kind):
-        from diffforce.studies.tuning.loop import gains_document
-        import msgspec
         v = self.shown_values or self.values
         if kind == "gains":
             self.export_text.text = f"--gains {self.ex.gains_text(v)}"
@@ -539,7 +537,7 @@ class Page:
         else:
             gains = {k.name: v[k.name] for k in self.ex.knobs if k.group == "gain" and v[k.name] != k.value}
             doc = {"controller": type(self.ex.base.gains).__name__, "scenario": self.ex.base.name,
-                   "gains": gains_document(self.ex.base, gains),
+                   "gains": tuning.gains_document(self.ex.base, gains),
                    "plant": {k.name: v[k.name] for k in self.ex.knobs if k.group == "plant"},
                    "model": {k.name: v[k.name] for k in self.ex.knobs if k.group == "model"}}
             self.export_text.text = msgspec.yaml.encode(doc).decode()
@@ -556,7 +554,6 @@ class Page:
         return tomllib.loads(self.configs[self.config_select.value].read_text())
 
     def _start_tune(self):
-        from diffforce.studies.tuning import loop as tuning
         if self.tuning is not None and self.tuning.is_alive():
             self.tune_status.text = "a tuning run is under way"
             return
@@ -610,38 +607,14 @@ class Page:
         self.set_values(self.tuned)
 
 
-def _no_delay_on_websockets() -> None:
-    """Send each websocket frame at once (TCP_NODELAY). Bokeh sends a change as several frames
-    (header, metadata, content, buffers); with Nagle's algorithm each small frame waited for the
-    browser's delayed acknowledgement, 40 ms apiece on Linux: measured, 120 ms of a 200 ms redraw."""
-    from bokeh.server.views.ws import WSHandler
-    if getattr(WSHandler.open, "_diffforce_no_delay", False):
-        return
-    opened = WSHandler.open
-
-    def open_without_delay(self, *args, **kwargs):
-        self.set_nodelay(True)
-        return opened(self, *args, **kwargs)
-    open_without_delay._diffforce_no_delay = True
-    WSHandler.open = open_without_delay
-
-
 def serve(explorer: Explorer, port: int = 5006, address: str = "127.0.0.1", ready=None) -> None:
     """Serve the page until interrupted; print its address. ready(url), if given, is called once
     the server listens (tests use it)."""
-    import logging
-    import os
-    os.environ.setdefault("BOKEH_RESOURCES", "server")  # BokehJS from this server, never a CDN
     logging.basicConfig(level=logging.WARNING, format="diffforce explore: %(levelname)s: %(message)s")  # callbacks' errors
-    from bokeh.application import Application
-    from bokeh.application.handlers.function import FunctionHandler
-    from bokeh.server.server import Server
     if port == 0:  # a free port, known before the server starts: the page's origin must be named
-        import socket
         with socket.socket() as probe:
             probe.bind((address, 0))
             port = probe.getsockname()[1]
-    _no_delay_on_websockets()
     compiled, compiles = Compiled(explorer), Compiles()
     configs = shipped_configs(explorer.base.name)
     def page(doc):
@@ -654,7 +627,6 @@ def serve(explorer: Explorer, port: int = 5006, address: str = "127.0.0.1", read
     app = Application(FunctionHandler(page))
     hosts = {"127.0.0.1", "localhost", address}
     if address in ("0.0.0.0", "::"):  # every interface: the pages come from this machine's names
-        import socket
         name = socket.gethostname()
         hosts |= {name, *socket.gethostbyname_ex(name)[2]}
     origins = [f"{host}:{port}" for host in sorted(hosts)]
