@@ -561,6 +561,8 @@ class Page:
             cfg = self._config()
             if cfg.get("scenario") != self.ex.base.name:
                 raise InputError(f"the config tunes scenario {cfg.get('scenario')!r}, this page shows {self.ex.base.name!r}")
+            if not isinstance(self.tune_steps.value, int) or self.tune_steps.value < 1:
+                raise InputError(f"evaluations = {self.tune_steps.value!r}: give a whole number >= 1")
             tuned = cfg.get("tune", {}).get("gains", [])
             cfg.setdefault("tune", {})["initial"] = {g: self.values[g] for g in tuned if g in self.values}
         except InputError as err:
@@ -570,19 +572,25 @@ class Page:
         self.tune_button.disabled, self.use_button.disabled = True, True
         history, steps = [], int(self.tune_steps.value)
         self.tune_status.text = "compiling the tuning loss (once per config)..."
-        doc = self.doc
+        def post(callback) -> bool:
+            """Hand callback to the page; False once its tab is closed (the tuning then stops)."""
+            try:
+                self.doc.add_next_tick_callback(callback)
+                return True
+            except Exception:
+                return False
 
         def heard(entry, best):
             history.append((entry["evaluation"], entry["loss"], best["loss"] if best else entry["loss"]))
-            doc.add_next_tick_callback(lambda: self._tune_progress(list(history), steps))
+            return not post(lambda: self._tune_progress(list(history), steps))
 
         def run():
             try:
                 result = tuning.tune(cfg, steps=steps, progress=False, stability=False, on_evaluation=heard)
-                doc.add_next_tick_callback(lambda: self._tune_done(result))
+                post(lambda: self._tune_done(result))
             except Exception as err:
                 message = str(err) if isinstance(err, InputError) else f"{type(err).__name__}: {err}"
-                doc.add_next_tick_callback(lambda: self._tune_failed(message))
+                post(lambda: self._tune_failed(message))
         self.tuning = threading.Thread(target=run, daemon=True, name="diffforce-tune")
         self.tuning.start()
 
