@@ -23,6 +23,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.optimize import minimize  # noqa: E402
 
+from diffforce.studies import runs  # noqa: E402
 from diffforce.studies.config import reader as config  # noqa: E402
 from diffforce.studies.tuning import loop as tuning  # noqa: E402
 
@@ -210,7 +211,7 @@ def main():
           f"(before: {memory['before_mib']:.0f} MiB)")
     out = ROOT / "benchmarks" / "results" / "tuning.json"
     out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps({"tasks": results, "gradient_memory": memory, "versions": config.versions()}, indent=2))
+    out.write_text(json.dumps({"tasks": results, "gradient_memory": memory, "versions": runs.versions()}, indent=2))
 
 
 def robot():
@@ -220,9 +221,9 @@ def robot():
     if (cache := compilation_cache_dir()) is not None:
         jax.config.update("jax_compilation_cache_dir", str(cache))
     r = bench_task(ROBOT_TASK, ROBOT_TARGET, budget=ROBOT_BUDGET, seeds=(1,), everything=False)
-    print_task(ROBOT_TASK, r)
     out = ROOT / "benchmarks" / "results" / "robot_tuning.json"
-    out.write_text(json.dumps({"tasks": {ROBOT_TASK: r}, "versions": config.versions()}, indent=2))
+    out.write_text(json.dumps({"tasks": {ROBOT_TASK: r}, "versions": runs.versions()}, indent=2))  # first: 40 min of work
+    print_task(ROBOT_TASK, r)
 
 
 if __name__ == "__main__":
