@@ -73,11 +73,9 @@ def _knob(scn: Scenario, field: Field, group: str) -> Knob:
     positive = field.rule is not None and field.rule.text in ("> 0", ">= 0")
     if positive and value > 0:
         return Knob(field, group, value, value / SPAN, value * SPAN, True)
-    if positive:  # a gain that starts at 0 (an integral switched off): a linear slider from 0
+    if positive:  # starts at 0 (an integral switched off, no payload): a linear slider from 0
         return Knob(field, group, value, 0.0, 10.0, False)
     span = 0.1 if field.unit == "m" and spatial_system.is_spatial(scn) else max(0.5, 0.25 * abs(value))
-    if field.name.startswith("payload") and field.name.count("_") <= 1:
-        return Knob(field, group, value, 0.0, max(5.0, 3 * value), False)
     return Knob(field, group, value, value - span, value + span, False)
 
 
