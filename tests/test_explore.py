@@ -116,7 +116,7 @@ def test_bad_values_are_named_with_what_is_allowed(explorer):
     # a start inside the surface: the compiled program flags it, `check` says why
     values = {**explorer.initial(), "offset": 1.0}
     r = explorer.responses(values)
-    assert r.start_depth[0] > 0.1
+    assert r.start_depth[0] > 0.1 and explorer.flagged(r) and not explorer.flagged(explorer.responses(explorer.initial()))
     assert "inside the plant surface" in explorer.diagnose(values)
 
 

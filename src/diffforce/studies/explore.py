@@ -29,7 +29,7 @@ from diffforce.simulation import spatial_system
 from diffforce.simulation.parameters import MODEL_SUFFIX, table, value_of, vary
 from diffforce.simulation.rollout import rollout
 from diffforce.simulation.scenario import Scenario
-from diffforce.simulation.validation import STABLE_STEP, check, step_rate, valid
+from diffforce.simulation.validation import SPATIAL_START_DEPTH, STABLE_STEP, START_DEPTH, check, step_rate, valid
 
 FAMILY_SIZE = 8
 BUCKETS = 260  # per drawn line (2 samples each, about a pixel of a plot's width): its smallest and largest, so no peak is lost
@@ -300,6 +300,12 @@ class Explorer:
         except InputError as err:
             return str(err)
         return None
+
+    def flagged(self, r: Responses) -> bool:
+        """Whether the compiled program saw the current plant break a rule (a parameter's, or the
+        start too deep inside the surface): then `diagnose` says which."""
+        limit = SPATIAL_START_DEPTH if spatial_system.is_spatial(self.base) else START_DEPTH
+        return not (bool(r.valid[0]) and r.start_depth[0] <= limit)
 
     def _vector(self, values: dict):
         missing = [n for n in self.names if n not in values]

@@ -36,7 +36,6 @@ from bokeh.plotting import figure  # noqa: E402
 from bokeh.server.server import Server  # noqa: E402
 
 from diffforce.errors import InputError, UsageError  # noqa: E402
-from diffforce.simulation import spatial_system, validation  # noqa: E402
 from diffforce.studies.explore import FRAMES, Explorer, Responses, Stability  # noqa: E402
 from diffforce.studies.tuning import loop as tuning  # noqa: E402
 
@@ -398,9 +397,7 @@ class Page:
         result goes to the page in a callback of its own, so the browser gets it at once."""
         try:
             result = self.ex.responses(values)
-            problem = None
-            if not (result.valid[0] and result.start_depth[0] <= self._start_limit()):
-                problem = self.ex.diagnose(values)
+            problem = self.ex.diagnose(values) if self.ex.flagged(result) else None
         except Exception as err:  # shown on the page; the server keeps running
             message = f"internal error: {type(err).__name__}: {err}"
             self.doc.add_next_tick_callback(lambda: self._failed(message))
@@ -453,9 +450,6 @@ class Page:
     def _failed(self, message):
         self.status.text = f"<b style='color:#b00'>{message}</b>"
         self.running = self.poles_busy = False
-
-    def _start_limit(self):
-        return validation.SPATIAL_START_DEPTH if spatial_system.is_spatial(self.ex.base) else validation.START_DEPTH
 
     # -- drawing --------------------------------------------------------------------------------
     def _draw(self, values, r: Responses):
