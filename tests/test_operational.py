@@ -163,6 +163,8 @@ def test_robot_scenarios_meet_their_acceptance_numbers():
     admittance pushes the wall with 20 N (±3 %), with the controllers' models exact."""
     press = df.simulate(df.scenario("panda_press_table", duration=6.0))  # the impedance test's compile
     assert abs(float(press["f_n"][3000]) - 10.0) <= 0.3  # at 3 s
+    shaped = df.simulate(df.scenario("panda_press_shaped"))
+    assert abs(float(shaped["f_n"][-1]) - 10.0) <= 0.3  # at 3 s
     wipe = df.simulate(df.scenario("panda_wipe_table"))
     last = np.asarray(wipe["t"]) >= 7.0
     assert abs(float(np.mean(np.asarray(wipe["f_n"])[last])) - 5.0) <= 0.15
@@ -262,3 +264,83 @@ def test_a_pi_force_loop_is_linearised_in_contact_where_it_holds_the_asked_force
     assert bool(found)
     np.testing.assert_allclose(float(contact.normal_force), float(held.reference.force(0.0)), rtol=1e-9)
     assert float(np.max(np.abs(np.asarray(stability.poles(scn))))) < 1.0
+
+
+def _shaped(scn, zeta=0.7):
+    """The scenario's impedance with inertia shaping: distinct stiffness and inertia per axis."""
+    g = scn.gains
+    gains = op.ShapedImpedanceGains(jnp.array([800.0, 500.0, 300.0]), jnp.array([40.0, 30.0, 20.0]), jnp.asarray(zeta),
+                                    jnp.asarray(zeta), g.k_null, g.d_null, jnp.asarray(0.5), jnp.asarray(10.0),
+                                    jnp.array([6.0, 4.0, 5.0]), jnp.array([0.3, 0.2, 0.25]))
+    return scn.replace(gains=gains)
+
+
+@pytest.mark.parametrize("robot", ["panda", pytest.param("ur5", marks=pytest.mark.slow)])
+def test_shaped_impedance_gives_each_task_axis_the_shaped_inertia(robot):
+    """J q̈ + J̇ q̇ = Eᵀ Λ_d⁻¹ (K ξ - D ẋ - n f_ff + E F) with D = 2 ζ √(K Λ_d), the measured contact
+    force F fed back, an exact model: at random states in and out of contact (the law's identity,
+    written here from its definition)."""
+    base = df.scenario("panda_press_table") if robot == "panda" else df.scenario("ur5_push_wall").replace(
+        gains=robots.as_arrays(robots.PANDA_IMPEDANCE))
+    scn = _shaped(base)
+    ready = robots.PANDA_READY if robot == "panda" else robots.UR5_READY
+    rng = np.random.default_rng(1)
+
+    @jax.jit
+    def residual(scn, q, dq, state, t):
+        contact = spatial_system.measure(scn, q, dq)
+        tau, _ = op.torque(scn.gains, scn.model, scn.reference, t, q, dq, contact, state)
+        arm, g, ref = scn.plant.arm, scn.gains, scn.reference
+        J = spatial.tool_jacobian(arm, q)
+        ddq = spatial.forward_dynamics(arm, q, dq, tau + J[:3].T @ contact.force)
+        s = op.tool_state(scn.model, ref, q, dq)
+        E = ref.frame
+        K, m = jnp.concatenate([g.k_t, g.k_r]), jnp.concatenate([g.m_t, g.m_r])
+        D = 2 * jnp.concatenate([jnp.full(3, g.zeta_t), jnp.full(3, g.zeta_r)]) * jnp.sqrt(K * m)
+        f_d = ref.force(t)
+        xi = jnp.concatenate([jnp.stack([ref.position(t) - s.c[0], ref.lateral(t) - s.c[1], ref.height(t) - s.h]),
+                              E @ op.orientation_error(ref.rotation, s.R)])
+        rate = jnp.concatenate([jnp.stack([s.dc[0], s.dc[1], s.dh]), E @ s.omega])
+        push = jnp.zeros(6).at[2].set(f_d + g.kf_p * (f_d - contact.normal_force) + g.kf_i * state)
+        a_task = (K * xi - D * rate - push + jnp.concatenate([E @ contact.force, jnp.zeros(3)])) / m
+        a_star = jnp.concatenate([E.T @ a_task[:3], E.T @ a_task[3:]])
+        return J @ ddq + spatial.tool_jdot_qdot(arm, q, dq) - a_star, a_star
+
+    surface = scn.plant.surface
+    for k in range(4):
+        q = jnp.asarray(ready) + rng.uniform(-0.05, 0.05, len(ready))
+        dq = jnp.asarray(rng.uniform(-0.3, 0.3, len(ready)))
+        depth = float(surface.depth(spatial.tool_pose(scn.plant.arm, q)[1]))
+        here = df.vary(scn, {"offset": float(surface.offset) + (0.003 - depth if k % 2 else 0.0)}, model="follows")
+        assert (float(spatial_system.measure(here, q, dq).normal_force) > 0) == bool(k % 2)
+        r, a = residual(here, q, dq, jnp.asarray(rng.normal()), jnp.asarray(0.1 * k))
+        assert float(jnp.max(jnp.abs(r))) <= 1e-9 * float(jnp.max(jnp.abs(a))), (k, np.asarray(r))
+
+
+@pytest.mark.slow
+def test_shaped_impedance_steps_like_the_damped_oscillator_on_every_axis_and_the_plain_law_does_not():
+    """Free space, a step of the set point on all three axes from rest, continuous control, exact
+    model: each error follows e0 e^(-ζωt) (cos ω_d t + ζω/ω_d sin ω_d t), ω = √(K/m_d) (closed form).
+    The same gains without shaping miss it (the arm's own Λ(q) couples the axes)."""
+    press = df.scenario("panda_press_table", duration=1.0, control="continuous")
+    free = df.vary(press, {"offset": float(press.plant.surface.offset) - 0.5}, model="follows")  # the table 0.5 m lower
+    h0 = float(op.tool_state(free.model, free.reference, free.q0, free.dq0).h)
+    step = np.array([0.02, -0.01, 0.015])
+    ref = free.reference._replace(position=signal(step[0]), lateral=signal(step[1]), height=signal(h0 + step[2]),
+                                  force=signal(0.0))
+    shaped = _shaped(free.replace(reference=ref), zeta=0.7)
+    traj = df.simulate(shaped)
+    t = np.asarray(traj["t"])
+    g = shaped.gains
+    zeta = 0.7
+    for axis, (key, offset) in enumerate((("c1", 0.0), ("c2", 0.0), ("h", h0))):
+        w = math.sqrt(float(g.k_t[axis]) / float(g.m_t[axis]))
+        wd = w * math.sqrt(1 - zeta**2)
+        e = step[axis] * np.exp(-zeta * w * t) * (np.cos(wd * t) + zeta * w / wd * np.sin(wd * t))
+        np.testing.assert_allclose(offset + step[axis] - np.asarray(traj[key]), e, rtol=0, atol=1e-8 * abs(step[axis]))
+    plain = shaped.replace(gains=op.ImpedanceGains(*g[:8]))
+    traj = df.simulate(plain)
+    w = math.sqrt(float(g.k_t[0]) / float(g.m_t[0]))
+    wd = w * math.sqrt(1 - zeta**2)
+    e = step[0] * np.exp(-zeta * w * t) * (np.cos(wd * t) + zeta * w / wd * np.sin(wd * t))
+    assert np.max(np.abs(step[0] - np.asarray(traj["c1"]) - e)) > 0.05 * step[0]

@@ -109,6 +109,34 @@ class ImpedanceGains(NamedTuple):
                 Field("kf_i", ("kf_i",), "1/s", "force loop, integral", NON_NEGATIVE))
 
 
+class ShapedImpedanceGains(NamedTuple):
+    """Cartesian impedance with inertia shaping: the tool answers as a mass Λ_d = diag(m_t, m_r) on
+    each task axis, whatever the arm's own Λ(q). With the measured contact wrench F (the tip's force
+    at the tool point) and an exact model, every task axis i obeys, decoupled,
+    Λ_d,i ẍ_i = K_i ξ_i - D_i ẋ_i (- f_ff along n) + F_i, by
+    τ = Jᵀ (Λ (Eᵀ Λ_d⁻¹ (w + E F) - J̇ q̇) - F) + C q̇ + G + N τ_null,
+    w = K ξ - D ẋ - n f_ff the impedance's wrench of `ImpedanceGains` in the task frame E, with
+    D_i = 2 ζ √(K_i Λ_d,i): ζ is then each axis's damping ratio exactly. The measured force is fed
+    back with the gain Λ Λ_d⁻¹, the known price of shaping (it shows in the stability margin).
+    """
+
+    k_t: Array  # (3,) [N/m]
+    k_r: Array  # (3,) [N m/rad]
+    zeta_t: Array
+    zeta_r: Array
+    k_null: Array  # [N m/rad]
+    d_null: Array  # [N m s/rad]
+    kf_p: Array  # [-]
+    kf_i: Array  # [1/s]
+    m_t: Array  # (3,) [kg]
+    m_r: Array  # (3,) [kg m²]
+
+    def fields(self) -> tuple[Field, ...]:
+        return (*ImpedanceGains.fields(self),
+                *_per_axis("m", ("m_t",), "kg", "shaped translational inertia", POSITIVE),
+                *_per_axis("m_r", ("m_r",), "kg m²", "shaped rotational inertia", POSITIVE))
+
+
 class OperationalHybridGains(NamedTuple):
     """Operational-space hybrid force/motion (Khatib; Table 9.3.1 generalised):
     τ = Jᵀ Λ (a* - J̇ q̇) + C q̇ + G - J_vᵀ f + N τ_null, which makes J q̈ + J̇ q̇ = a* for an exact model.
@@ -155,8 +183,11 @@ class AdmittanceGains(NamedTuple):
                 Field("w_i", ("w_i",), "rad/s", "bandwidth of the inner joint position servo", POSITIVE))
 
 
-SpatialGains = JointPDGains | SpatialStiffnessGains | ImpedanceGains | OperationalHybridGains | AdmittanceGains
-SPATIAL_LAWS = (JointPDGains, SpatialStiffnessGains, ImpedanceGains, OperationalHybridGains, AdmittanceGains)
+SpatialGains = (JointPDGains | SpatialStiffnessGains | ImpedanceGains | ShapedImpedanceGains | OperationalHybridGains
+                | AdmittanceGains)
+SPATIAL_LAWS = (JointPDGains, SpatialStiffnessGains, ImpedanceGains, ShapedImpedanceGains, OperationalHybridGains,
+                AdmittanceGains)
+FORCE_INTEGRAL = (ImpedanceGains, ShapedImpedanceGains, OperationalHybridGains)  # laws whose state is ∫(f_d - f_n) dt
 
 # Damped least squares of the admittance's IK: λ [m] keeps its step bounded near singularities.
 IK_DAMPING = 1e-3
@@ -276,14 +307,17 @@ def _stiffness(g: SpatialStiffnessGains, model, ref, t, q, dq, contact, state):
     return tau, {"c1_d": c1, "c2_d": c2, "f_d": f_d}
 
 
-def _impedance(g: ImpedanceGains, model, ref, t, q, dq, contact, state):
+def _impedance(g: ImpedanceGains | ShapedImpedanceGains, model, ref, t, q, dq, contact, state):
     s = tool_state(model, ref, q, dq)
     (c1, *_), (c2, *_), (h_d, *_), (f_d, *_) = _desired(ref, t)
     E = ref.frame
     inertia = task_inertia(model, q, s.J)
     E6 = jnp.zeros((6, 6), E.dtype).at[:3, :3].set(E).at[3:, 3:].set(E)
-    # inertia along each task axis e_i: 1/(e_iᵀ Λ⁻¹ e_i)
-    mass = 1.0 / jnp.sum(E6 * jnp.sum(E6[:, None, :] * inertia.inverse[None, :, :], axis=2), axis=1)
+    shaped = isinstance(g, ShapedImpedanceGains)
+    if shaped:
+        mass = jnp.concatenate([g.m_t, g.m_r])
+    else:  # the arm's own inertia along each task axis e_i: 1/(e_iᵀ Λ⁻¹ e_i)
+        mass = 1.0 / jnp.sum(E6 * jnp.sum(E6[:, None, :] * inertia.inverse[None, :, :], axis=2), axis=1)
     K = jnp.concatenate([g.k_t, g.k_r])
     zeta = jnp.concatenate([jnp.broadcast_to(g.zeta_t, (3,)), jnp.broadcast_to(g.zeta_r, (3,))])
     D = 2.0 * zeta * jnp.sqrt(K * mass)
@@ -291,7 +325,13 @@ def _impedance(g: ImpedanceGains, model, ref, t, q, dq, contact, state):
     err = jnp.concatenate([jnp.stack([c1 - s.c[0], c2 - s.c[1], h_d - s.h]), _task(E, orientation_error(ref.rotation, s.R))])
     vel = jnp.concatenate([jnp.stack([s.dc[0], s.dc[1], s.dh]), _task(E, s.omega)])
     w_task = (K * err - D * vel).at[2].add(-f_ff)  # the force loop presses along -n
-    wrench = jnp.concatenate([_world(E, w_task[:3]), _world(E, w_task[3:])])
+    if shaped:  # the acceleration the shaped inertia would have, made by the arm's own Λ
+        F = jnp.concatenate([contact.force, jnp.zeros(3, contact.force.dtype)])
+        a_task = (w_task + jnp.concatenate([_task(E, F[:3]), jnp.zeros(3, F.dtype)])) / mass
+        a = jnp.concatenate([_world(E, a_task[:3]), _world(E, a_task[3:])])
+        wrench = spatial.solve(inertia.factor, a - spatial.tool_jdot_qdot(model.arm, q, dq)) - F
+    else:
+        wrench = jnp.concatenate([_world(E, w_task[:3]), _world(E, w_task[3:])])
     tau = (_mtv(s.J, wrench) + _compensation(model, q, dq)
            + _null_torque(q, dq, s.J, inertia, ref.posture, g.k_null, g.d_null))
     return tau, {"c1_d": c1, "c2_d": c2, "h_d": h_d, "f_d": f_d}
@@ -342,7 +382,7 @@ def _ik_step(model, ref, q_c, target):
     return q_c + _mtv(J, spatial.solve_spd(A, e))
 
 
-LAWS = {JointPDGains: _joint_pd, SpatialStiffnessGains: _stiffness, ImpedanceGains: _impedance,
+LAWS = {JointPDGains: _joint_pd, SpatialStiffnessGains: _stiffness, ImpedanceGains: _impedance, ShapedImpedanceGains: _impedance,
         OperationalHybridGains: _hybrid, AdmittanceGains: _admittance}
 
 
@@ -357,7 +397,7 @@ def torque(gains: SpatialGains, model, ref: SpatialReference, t, q, dq, contact:
 def initial_state(gains: SpatialGains, model, ref: SpatialReference, q0, dq0):
     """The state at t = 0: a zero force integral; the admittance at rest at the arm's pose."""
     dtype = q0.dtype
-    if isinstance(gains, (ImpedanceGains, OperationalHybridGains)):
+    if isinstance(gains, FORCE_INTEGRAL):
         return jnp.zeros((), dtype)
     if isinstance(gains, AdmittanceGains):
         s = tool_state(model, ref, q0, dq0)
@@ -367,7 +407,7 @@ def initial_state(gains: SpatialGains, model, ref: SpatialReference, q0, dq0):
 
 def update_state(gains: SpatialGains, model, ref: SpatialReference, t, q, dq, contact: TipContact, state, dt):
     """The state for the period starting at t + dt, from the measurements at t."""
-    if isinstance(gains, (ImpedanceGains, OperationalHybridGains)):
+    if isinstance(gains, FORCE_INTEGRAL):
         f_err = ref.force(t) - contact.normal_force
         return state + jnp.where(contact.normal_force > 0, f_err * dt, 0.0)  # integrate in contact only
     if isinstance(gains, AdmittanceGains):

@@ -8,6 +8,8 @@ of example-robot-data, each with a 0.10 m probe on its flange, above a table or 
   2 cm below the table: the arm comes down and rests on the table (contact without force control).
 - `panda_press_table`: Cartesian impedance with a PI force loop, from 5 cm above the table to a
   10 N press.
+- `panda_press_shaped`: the same press and gains with inertia shaping: the tool answers as 6 kg
+  and 0.25 kg m² on every task axis (it feeds the measured contact force back).
 - `panda_wipe_table`: operational-space hybrid control, the tip on the table tracing a 10 cm-radius
   circle at 0.25 Hz while pressing with 5 N.
 - `panda_wipe_impedance`: the same circle and force under the press's Cartesian impedance and PI
@@ -157,6 +159,15 @@ def panda_press_table(**static) -> Scenario:
     return _scenario("panda_press_table", arm, table, PANDA_IMPEDANCE, ref, PANDA_READY, 3.0, 1e-3, **static)
 
 
+# the press's impedance with the tool shaped to 6 kg on every axis (the ready pose's own Λ: 5.1-12.9
+# kg) and 0.25 kg m² in rotation (0.09-0.67): one response along every axis, whatever the pose
+PANDA_SHAPED = operational.ShapedImpedanceGains(*PANDA_IMPEDANCE, m_t=(6.0, 6.0, 6.0), m_r=(0.25, 0.25, 0.25))
+
+
+def panda_press_shaped(**static) -> Scenario:
+    return panda_press_table(**static).replace(name="panda_press_shaped", gains=as_arrays(PANDA_SHAPED))
+
+
 PANDA_HYBRID = operational.OperationalHybridGains(kTp=400.0, kTv=40.0, kRp=400.0, kRv=40.0, kNp=400.0, kNi=0.0, kNv=40.0,
                                                   k_null=5.0, d_null=2.0)
 WIPE_RADIUS = 0.10  # [m]
@@ -205,6 +216,7 @@ SCENARIOS = {
     "panda_hold": (panda_hold, "Panda, joint PD + gravity compensation, back to the ready pose from 0.2 rad off (free motion)"),
     "panda_touch_table": (panda_touch_table, "Panda, joint PD + gravity compensation to a pose 2 cm below the table: comes to rest on it"),
     "panda_press_table": (panda_press_table, "Panda, Cartesian impedance + PI force loop, from 5 cm above the table to 10 N"),
+    "panda_press_shaped": (panda_press_shaped, "Panda, the press's impedance with inertia shaping (6 kg, 0.25 kg m² on every task axis), to 10 N"),
     "panda_wipe_table": (panda_wipe_table, "Panda, operational-space hybrid control: a 10 cm circle at 0.25 Hz on the table at 5 N"),
     "panda_wipe_impedance": (panda_wipe_impedance, "Panda, Cartesian impedance + PI force loop: the same circle at 5 N"),
     "ur5_hold": (ur5_hold, "UR5, joint PD + gravity compensation, back to the ready pose from 0.2 rad off (free motion)"),

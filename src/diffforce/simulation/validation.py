@@ -283,6 +283,10 @@ def _spatial_step_rate(scn: Scenario) -> Array:
     elif isinstance(g, operational.ImpedanceGains):
         stiff = stiff + jnp.max(g.k_t)
         rates += [2 * jnp.maximum(g.zeta_t, 1.0) * jnp.sqrt(jnp.max(g.k_t) / m)]
+    elif isinstance(g, operational.ShapedImpedanceGains):  # the tool moves as the shaped inertia
+        m_t, m_r = jnp.min(g.m_t), jnp.min(g.m_r)
+        rates += [2 * jnp.maximum(g.zeta_t, 1.0) * jnp.sqrt(jnp.max(g.k_t) / m_t),
+                  2 * jnp.maximum(g.zeta_r, 1.0) * jnp.sqrt(jnp.max(g.k_r) / m_r), jnp.sqrt((k_e + jnp.max(g.k_t)) / m_t)]
     elif isinstance(g, operational.OperationalHybridGains):
         ratio = k_e / scn.model.contact.k_e
         rates += [jnp.sqrt(jnp.maximum(jnp.maximum(g.kTp, g.kRp), ratio * g.kNp)), jnp.maximum(jnp.maximum(g.kTv, g.kRv), ratio * g.kNv)]

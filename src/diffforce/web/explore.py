@@ -50,8 +50,28 @@ METRICS = (("settling", "settling time", "s"), ("overshoot", "overshoot", "%"), 
 
 # Run in the browser: stamp each change, and time the frame after the redraw the server sends.
 STAMP_JS = "window.diffforce.t0 = performance.now();"
+# A redraw comes as one message, the tags of a model drawn nowhere: every array in one buffer, cut
+# out here, and two texts. Measured in Chromium here, each thing Bokeh would otherwise do costs a
+# frame: a message per source (it paints between messages, 25-40 ms apiece), an array received
+# (compared and walked element by element, ~2 us each: base64 text is one string), and a Div's
+# new text (it lays out the whole page again, 20-30 ms: the text goes into the Div's element, the
+# sizes being fixed). The parts are set locally (sync: false): the server has no use for them.
 REDRAW_JS = """
-if (!cb_obj.text.includes("data-redraw")) return;  // a message, not a redraw
+const [packed, layout, metrics_html, status_html] = cb_obj.tags;
+if (typeof packed !== "string") return;
+const bytes = Uint8Array.from(atob(packed), c => c.charCodeAt(0));
+const flat = new Float64Array(bytes.buffer);
+const data = {};
+for (const [name, column, start, stop] of layout)
+  (data[name] = data[name] || {})[column] = flat.subarray(start, stop);
+for (const name in data) sources[name].setv({data: data[name]}, {sync: false, check_eq: false});
+for (const [div, html] of [[metrics, metrics_html], [status, status_html]]) {
+  const view = Bokeh.index.find_one(div);
+  if (view != null && view.markup_el != null) {
+    div.setv({text: html}, {silent: true});
+    view.markup_el.innerHTML = html;
+  } else div.setv({text: html}, {sync: false});  // a full layout, but shown all the same
+}
 const df = window.diffforce;
 df.redraws += 1;
 const t0 = df.t0;
@@ -60,7 +80,7 @@ const t0 = df.t0;
 requestAnimationFrame(() => setTimeout(() => {
   if (t0 !== null) { df.latencies.push(performance.now() - t0); df.t0 = null; }
   df.shown = df.redraws;
-  mark.tags = [df.redraws];  // tells the server the responses are on screen: the poles come next
+  painted.tags = [df.redraws];  // tells the server the responses are on screen: the poles come next
 }, 0));
 """
 SETUP_JS = "window.diffforce = window.diffforce || {t0: null, latencies: [], redraws: 0, shown: 0};"
@@ -135,6 +155,18 @@ def _joined(lines: np.ndarray) -> np.ndarray:
     return np.concatenate([lines, np.full((len(lines), 1), np.nan)], axis=1).ravel()
 
 
+def _packed(arrays: dict[str, dict[str, np.ndarray]]) -> tuple[str, list]:
+    """{source: {column: array}} as one float64 buffer (base64) and its layout [source, column, start, stop]."""
+    parts, layout, start = [], [], 0
+    for name, columns in arrays.items():
+        for column, values in columns.items():
+            values = np.asarray(values, dtype=np.float64).ravel()
+            parts.append(values)
+            layout.append([name, column, start, start + values.size])
+            start += values.size
+    return base64.b64encode(np.concatenate(parts).astype("<f8").tobytes()).decode("ascii"), layout
+
+
 def _fmt(value, digits=4) -> str:
     return f"{value:.{digits}g}" if math.isfinite(value) else ("never" if value > 0 else "-inf")
 
@@ -154,7 +186,8 @@ class Page:
         self.status = Div(text="", css_classes=["df-status"], width=1400, height=38)
         self._build()
         # the first run starts once the browser shows the page: its redraw is then one the page sees
-        self.status.text = "<b>starting</b>"
+        self.said = 0
+        self._say("<b>starting</b>")
         self._poll = None
         doc.on_event(DocumentReady, lambda event: self._start())
 
@@ -172,11 +205,7 @@ class Page:
                   for g, title in groups if any(k.group == g for k in self.ex.knobs)]
         knobs = column(Tabs(tabs=panels), self._export_panel(), width=470)
         self._figures()
-        # the status line changes last in every redraw (it carries the redraw's number): the browser
-        # times the redraw from it, and tells the server when it is on screen (its tags)
         self.redraws = 0
-        self.status.js_on_change("text", CustomJS(args={"mark": self.status}, code=SETUP_JS + REDRAW_JS))
-        self.status.on_change("tags", lambda attr, old, new: self._painted())
         fam = self.ex.family
         title = Div(text=f"<h2 style='margin:4px 0'>diffforce explore: {self.ex.base.name}</h2>"
                     f"<div>{type(self.ex.base.gains).__name__}, {self.ex.base.control} control, horizon "
@@ -185,6 +214,7 @@ class Page:
         plots = column(row(self.fig["position"], self.fig["force"]), row(self.metrics, self.fig["poles"], self.fig["margin"]),
                        row(column(self.fig["arm"], self.scrub), self._tune_panel()))
         self.doc.add_root(column(title, self.status, row(knobs, plots)))
+        self.doc.add_root(self.redraw)
         self.doc.title = f"diffforce explore: {self.ex.base.name}"
 
     def _knob_row(self, knob):
@@ -208,9 +238,17 @@ class Page:
 
     def _figures(self):
         self.fig = {}
+        self.metrics = Div(text="", width=360, height=290, css_classes=["df-metrics"])
         # A source per length (a line glyph draws only part of a column padded with NaN), not per
         # line: each source is a message the browser applies and draws apart, 15-30 ms apiece
         self.src = {name: ColumnDataSource({c: [] for c in columns}) for name, columns in SOURCES.items()}
+        # a redraw travels in the tags of a model drawn nowhere (REDRAW_JS); the browser answers in
+        # another's once it is on screen
+        self.redraw, self.painted = ColumnDataSource(name="redraw"), ColumnDataSource(name="painted")
+        self.redraw.js_on_change("tags", CustomJS(
+            args={"sources": {n: self.src[n] for n in ("lines", "family", "frames")}, "metrics": self.metrics,
+                  "status": self.status, "painted": self.painted}, code=SETUP_JS + REDRAW_JS))
+        self.painted.on_change("tags", lambda attr, old, new: self._painted())
         fam = self.ex.family
         for channel, (key, ref, label) in CHANNEL_KEYS.items():
             f = figure(width=520, height=300, x_axis_label="time t [s]", y_axis_label=label, title=f"{channel} response",
@@ -225,7 +263,6 @@ class Page:
             f.legend.location = "bottom_right"
             f.legend.label_text_font_size = "9pt"
             self.fig[channel] = f
-        self.metrics = Div(text="", width=360, height=290, css_classes=["df-metrics"])
         kind = "sampled" if self.ex.base.control == "sampled" else "continuous"
         f = figure(width=300, height=300, title="poles of the held loop (current plant)", match_aspect=True,
                    x_axis_label="Re z" if kind == "sampled" else "Re s [1/s]",
@@ -272,9 +309,10 @@ class Page:
                               "points": self.ex.points_per_frame}, code="""
             const d = frames.data; if (!d.x || d.x.length < n * points) return;
             const i = Math.max(0, Math.min(n - 1, Math.floor(scrub.value / T * (n - 1) + 1e-9)));
-            arm.data = {x: Array.from(d.x.slice(i * points, (i + 1) * points)),
-                        y: Array.from(d.y.slice(i * points, (i + 1) * points))};
-            if (cb_obj === frames) surface.data = {x: Array.from(d.x.slice(n * points)), y: Array.from(d.y.slice(n * points))};""")
+            arm.setv({data: {x: d.x.slice(i * points, (i + 1) * points), y: d.y.slice(i * points, (i + 1) * points)}},
+                     {sync: false});
+            if (cb_obj === frames)
+              surface.setv({data: {x: d.x.slice(n * points), y: d.y.slice(n * points)}}, {sync: false});""")
         self.scrub.js_on_change("value", pose)
         self.src["frames"].js_on_change("data", pose)
 
@@ -365,11 +403,11 @@ class Page:
     def _wait_for_compile(self):
         c = self.compiled
         if c.error:
-            self.status.text = f"<b style='color:#b00'>could not compile: {c.error}</b>"
+            self._say(f"<b style='color:#b00'>could not compile: {c.error}</b>")
         elif not c.responses_ready.is_set():
-            self.status.text = (f"<b>compiling the responses of {len(c.explorer.family.values) + 1} plants "
-                                f"({time.perf_counter() - c.started:.0f} s so far)</b>; this happens once per scenario "
-                                "structure, every change afterwards re-runs the compiled program")
+            self._say(f"<b>compiling the responses of {len(c.explorer.family.values) + 1} plants "
+                      f"({time.perf_counter() - c.started:.0f} s so far)</b>; this happens once per scenario "
+                      "structure, every change afterwards re-runs the compiled program")
             return
         elif not c.stability_ready.is_set():
             self.fig["poles"].title.text = f"poles: compiling the linearisation ({time.perf_counter() - c.started:.0f} s)"
@@ -396,24 +434,22 @@ class Page:
         """In the worker thread: the responses, and why they cannot be shown if they cannot. The
         result goes to the page in a callback of its own, so the browser gets it at once."""
         try:
+            t0 = time.perf_counter()
             result = self.ex.responses(values)
+            seconds = time.perf_counter() - t0
             problem = self.ex.diagnose(values) if self.ex.flagged(result) else None
         except Exception as err:  # shown on the page; the server keeps running
             message = f"internal error: {type(err).__name__}: {err}"
             self.doc.add_next_tick_callback(lambda: self._failed(message))
             return
-        self.doc.add_next_tick_callback(lambda: self._show(values, result, problem))
+        self.doc.add_next_tick_callback(lambda: self._show(values, result, problem, seconds))
 
-    def _show(self, values, result, problem):
+    def _show(self, values, result, problem, seconds):
         self.running = False
         if problem is None:
-            self.doc.hold("combine")  # one message to the browser for the whole redraw
-            try:
-                self._draw(values, result)
-            finally:
-                self.doc.unhold()
+            self._draw(values, result, seconds)
         else:
-            self.status.text = f"<b style='color:#b00'>{problem}</b>; the last valid result stays on screen"
+            self._say(f"<b style='color:#b00'>{problem}</b>; the last valid result stays on screen")
         if self.dirty:  # newer values arrived meanwhile: run those
             self._request()
 
@@ -448,11 +484,11 @@ class Page:
             self._poles_if_quiet(self.shown_values)
 
     def _failed(self, message):
-        self.status.text = f"<b style='color:#b00'>{message}</b>"
+        self._say(f"<b style='color:#b00'>{message}</b>")
         self.running = self.poles_busy = False
 
     # -- drawing --------------------------------------------------------------------------------
-    def _draw(self, values, r: Responses):
+    def _draw(self, values, r: Responses, seconds: float):
         self.shown_values = values
         fam = self.ex.family
         lines, family = {}, {}
@@ -461,11 +497,10 @@ class Page:
             tr, yr = r.lines[ref]
             family |= {f"{channel}_t": _joined(t[1:]), f"{channel}_y": _joined(y[1:])}
             lines |= {f"{channel}_ref_t": tr[0], f"{channel}_ref_y": yr[0], f"{channel}_t": t[0], f"{channel}_y": y[0]}
-        self.src["lines"].data, self.src["family"].data = lines, family
-        self.metrics.text = self._metrics_html(r)
         frames = r.frames
-        self.src["frames"].data = {"x": np.concatenate([frames[:, :, 0].ravel(), r.surface[:, 0]]),
-                                   "y": np.concatenate([frames[:, :, 1].ravel(), r.surface[:, 1]])}
+        arrays = {"lines": lines, "family": family,
+                  "frames": {"x": np.concatenate([frames[:, :, 0].ravel(), r.surface[:, 0]]),
+                             "y": np.concatenate([frames[:, :, 1].ravel(), r.surface[:, 1]])}}
         notes = []
         if not r.step_ok[0]:
             notes.append("<b style='color:#a60'>the step-size rule is broken for the current plant: dt is too long for its "
@@ -479,12 +514,21 @@ class Page:
         n_div = int(np.sum(np.isfinite(r.diverged_at[1:])))
         if n_div:
             notes.append(f"<b style='color:#b00'>{n_div} of {len(fam.values)} family plants diverge</b>")
+        ms = 1e3 * seconds
         seconds = self.compiled.seconds
         compiled = (f"compiled once at start (responses {seconds.get('responses', 0):.1f} s, "
                     + (f"poles {seconds['stability']:.1f} s" if "stability" in seconds else "poles still compiling")
-                    + f"); <span data-compiles='{self.compiles.count}'>{self.compiles.count} XLA compilations</span> in all")
+                    + f"); <span data-compiles='{self.compiles.count}'>{self.compiles.count} XLA compilations</span> in all; "
+                    f"this answer computed in <span data-computed-ms='{ms:.1f}'>{ms:.0f} ms</span>")
         self.redraws += 1
-        self.status.text = "; ".join(notes + [compiled]) + f"<span data-redraw='{self.redraws}'></span>"  # last
+        status = "; ".join(notes + [compiled]) + f"<span data-redraw='{self.redraws}'></span>"
+        self.redraw.tags = [*_packed(arrays), self._metrics_html(r), status]
+
+    def _say(self, html: str) -> None:
+        """A status message from the server. The browser sets the text of each redraw itself, so
+        a message is made to differ from the last one the server sent (Bokeh sends changes only)."""
+        self.said += 1
+        self.status.text = f"{html}<span data-said='{self.said}'></span>"
 
     def _metrics_html(self, r: Responses) -> str:
         rows = []
