@@ -2,6 +2,7 @@
 import csv
 
 import numpy as np
+import pytest
 
 from diffforce import cli
 
@@ -69,3 +70,20 @@ def test_a_compilation_cache_that_cannot_be_written_is_said_once(capsys):
     show("something else")
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 2 and "said once; results are unaffected" in err[0] and err[1].endswith("something else")
+
+
+def test_an_entry_a_killed_process_left_without_its_time_is_removed_and_the_cache_writes_again(tmp_path):
+    """JAX's own cache (its LRU eviction on): an entry without its -atime makes every later write
+    fail; the repair removes only such entries."""
+    from jax._src.lru_cache import LRUCache
+
+    from diffforce.cli import repair_compilation_cache
+    cache = LRUCache(str(tmp_path), max_size=2**20)
+    cache.put("kept", b"x" * 10)
+    (tmp_path / "cut-cache").write_bytes(b"y" * 5)  # written, then killed before its time
+    with pytest.raises(FileNotFoundError):
+        cache.put("new", b"z")
+    assert repair_compilation_cache(tmp_path) == 1
+    cache.put("new", b"z")
+    assert cache.get("kept") == b"x" * 10 and cache.get("new") == b"z" and cache.get("cut") is None
+    assert repair_compilation_cache(tmp_path / "missing") == 0

@@ -251,17 +251,23 @@ def test_spatial_poles_are_the_planar_closed_forms(kind, name, order, control, d
 
 
 @pytest.mark.slow
-def test_a_pi_force_loop_is_linearised_in_contact_where_it_holds_the_asked_force():
+@pytest.mark.parametrize("delay, k_e", [(0, None), (1, 2.2e4)])
+def test_a_pi_force_loop_is_linearised_in_contact_where_it_holds_the_asked_force(delay, k_e):
     """The impedance wipe's PI force loop integrates only in contact, so it also rests hovering
     above the table with its integral frozen. Its linearisation must be at the fixed point the
-    rollout runs into: in contact, where the integral makes f_n equal the held f_d exactly."""
+    rollout runs into: in contact, where the integral makes f_n equal the held f_d exactly. With
+    one period of delay at 2.2e4 N/m, where Newton on the delayed map found no fixed point: the
+    point is one of the delayed loop's own period map, its delay line full of its command."""
     from diffforce.analysis import stability
-    scn = df.scenario("panda_wipe_impedance", duration=1.5)
+    scn = df.scenario("panda_wipe_impedance", duration=1.5, delay=delay)
+    scn = scn if k_e is None else df.vary(scn, {"k_e": k_e}, model="fixed")
     held = stability.held(scn)
     x, found = jax.jit(stability.spatial_fixed_point)(held, scn)
     n = scn.q0.shape[0]
     contact = spatial_system.measure(held, x[:n], x[n:2 * n])
     assert bool(found)
+    _, period, pack = stability.period_map(held)
+    np.testing.assert_allclose(np.asarray(period(x)), np.asarray(x), rtol=0, atol=1e-10 * (1 + float(jnp.max(jnp.abs(x)))))
     np.testing.assert_allclose(float(contact.normal_force), float(held.reference.force(0.0)), rtol=1e-9)
     assert float(np.max(np.abs(np.asarray(stability.poles(scn))))) < 1.0
 

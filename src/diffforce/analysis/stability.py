@@ -172,17 +172,19 @@ def spatial_fixed_point(scn: Scenario, moving: Scenario | None = None) -> tuple[
     from a start with the references held at their end values, the wipe's tip jumps toward a
     point centimetres away, bounces and finds that one; the rollout's own path ends in contact."""
     _, period, pack = period_map(scn)
-    # The fixed point does not depend on the delay (the line holds the constant command): approach
-    # it without delay, where the loop is stable at stiffer surfaces, first along the rollout's
-    # path, then as long again held (the moving tip comes to rest), and fill the line.
+    # The fixed point does not depend on the delay: the line holds the constant command, so x* is
+    # the undelayed loop's fixed point with the line filled. It is solved there: approached first
+    # along the rollout's path, then as long again held (the moving tip comes to rest), where the
+    # loop is stable at stiffer surfaces; Newton then works on a smaller state without the delay
+    # line's shifts (on the delayed map it failed where this one converges: the impedance wipe at
+    # 2.2e4 N/m with one period of delay).
     free = scn.replace(delay=0)
     _, free_period, free_pack = period_map(free)
-    y = jax.lax.scan(lambda y, _: (free_period(y), None), free_pack(*_approach(scn if moving is None else moving)),
-                     length=scn.steps)[0]
+    guess = jax.lax.scan(lambda y, _: (free_period(y), None), free_pack(*_approach(scn if moving is None else moving)),
+                         length=scn.steps)[0]
     n = scn.q0.shape[0]
-    memory = ravel_pytree(spatial_step(free).initial_state(free))[1](y[2 * n:])
-    guess = pack(y[:n], y[n:2 * n], memory)
-    residual = lambda x: period(x) - x
+    unravel_memory = ravel_pytree(spatial_step(free).initial_state(free))[1]
+    residual = lambda y: free_period(y) - y
 
     # least squares: a state that does not act (an integral whose gain is 0) makes ∂Φ/∂x - I singular
     lstsq = lambda A, b: jnp.linalg.lstsq(A, b)[0]
@@ -203,10 +205,12 @@ def spatial_fixed_point(scn: Scenario, moving: Scenario | None = None) -> tuple[
         return jax.lax.scan(polish, x, length=POLISH_STEPS)[0]
 
     tangent_solve = lambda g, y: lstsq(jax.jacfwd(g)(y), y)
-    x = jax.lax.custom_root(residual, guess, newton, tangent_solve)
+    y = jax.lax.custom_root(residual, guess, newton, tangent_solve)
+    x = pack(y[:n], y[n:2 * n], unravel_memory(y[2 * n:]))
     # Newton's converged residual is at round-off (1e-15 in float64); √eps leaves room and still
-    # rejects the state the horizon ended in (a slowly settling loop: 1e-5 and more)
-    found = jnp.linalg.norm(residual(x)) <= jnp.sqrt(jnp.finfo(x.dtype).eps) * (1.0 + jnp.linalg.norm(x))
+    # rejects the state the horizon ended in (a slowly settling loop: 1e-5 and more). Checked on
+    # the delayed map itself.
+    found = jnp.linalg.norm(period(x) - x) <= jnp.sqrt(jnp.finfo(x.dtype).eps) * (1.0 + jnp.linalg.norm(x))
     return x, found
 
 

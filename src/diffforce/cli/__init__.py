@@ -124,6 +124,29 @@ def compilation_cache_dir() -> Path | None:
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "diffforce" / "jax"
 
 
+def repair_compilation_cache(folder: Path) -> int:
+    """Remove the entries that a process stopped while writing them left behind; their number.
+
+    JAX writes an entry (KEY-cache) and then its access time (KEY-atime). A process killed between
+    the two leaves an entry without its time, possibly cut short, and from then on every write to
+    the cache fails (eviction reads every entry's time): a cache that only ever misses. Done under
+    JAX's own lock on the folder, so no entry being written by another process is touched."""
+    import filelock  # what JAX's eviction locks the folder with
+
+    if not folder.is_dir():
+        return 0
+    removed = 0
+    try:
+        with filelock.FileLock(folder / ".lockfile", timeout=10):
+            for entry in folder.glob("*-cache"):
+                if not (folder / (entry.name.removesuffix("-cache") + "-atime")).exists():
+                    entry.unlink(missing_ok=True)
+                    removed += 1
+    except (OSError, filelock.Timeout):  # a cache that cannot be repaired is only a slower start
+        pass
+    return removed
+
+
 def _start_jax(command: str) -> None:
     """Configure JAX for a command before its backend starts: float64, devices, XLA options, the
     compilation cache."""
@@ -137,6 +160,7 @@ def _start_jax(command: str) -> None:
             _xla.configure(_xla.NO_GRADIENT_OPTIONS)
     cache = compilation_cache_dir()
     if cache is not None and jax.config.jax_compilation_cache_dir is None:
+        repair_compilation_cache(cache)
         jax.config.update("jax_compilation_cache_dir", str(cache))
         # every compile, however short: a command compiles a few programs of 0.1-1 s each
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)

@@ -28,6 +28,7 @@ FIGURES = {  # scenario -> (file name, title)
     "panda_hold": ("fig_panda_hold.png", "Panda: joint PD + gravity compensation back to the ready pose (free motion)"),
     "panda_touch_table": ("fig_panda_touch_table.png", "Panda: joint PD to a pose 2 cm below the table, resting on it"),
     "panda_press_table": ("fig_panda_press_table.png", "Panda: Cartesian impedance + PI force loop, pressing the table with 10 N"),
+    "panda_press_shaped": ("fig_panda_press_shaped.png", "Panda: the same press with inertia shaping (6 kg, 0.25 kg m² per task axis)"),
     "panda_wipe_table": ("fig_panda_wipe_table.png", "Panda: operational-space hybrid control, a 10 cm circle at 5 N"),
     "ur5_hold": ("fig_ur5_hold.png", "UR5: joint PD + gravity compensation back to the ready pose (free motion)"),
     "ur5_touch_table": ("fig_ur5_touch_table.png", "UR5: joint PD to a pose 2 cm below the table, resting on it"),
@@ -90,7 +91,7 @@ def summary_row(name: str, traj) -> dict:
     """The summary table's row of a named scenario's trajectory."""
     m = {ch: jax.tree.map(float, metrics.trajectory_metrics(traj, ch)) for ch in metrics.CHANNELS}
     # step settling is defined for set points (a force to press with), not for tracking
-    step = "stiffness" in name or name in ("panda_press_table", "ur5_push_wall")
+    step = "stiffness" in name or name in ("panda_press_table", "panda_press_shaped", "ur5_push_wall")
     return {
         "scenario": name,
         "f_n(T) [N]": f"{m['force']['final']:.6f}",
