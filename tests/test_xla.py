@@ -21,8 +21,11 @@ import jax.numpy as jnp
 scn = df.scenario("stiffness_slanted")
 ise = df.Reducer(lambda s0: jnp.zeros(()), lambda acc, s, w: acc + w * (s["f_d"] - s["f_n"]) ** 2, lambda acc: acc)
 text = jax.jit(lambda s: df.rollout(s, ise)).lower(scn).compile().as_text()
+# 64 lanes of 7 chained 3x3 products, as the spatial dynamics write them
+mm = lambda A, B: jnp.sum(A[..., :, :, None] * B[..., None, :, :], axis=-2)
+batched = jax.jit(lambda R: mm(mm(R, R), jnp.swapaxes(R, -1, -2))).lower(jnp.ones((64, 7, 3, 3))).compile().as_text()
 print(json.dumps({{"one_kernel": "xla_cpu_small_call" in text, "flags": __import__("os").environ.get("XLA_FLAGS", ""),
-                  "warnings": [str(w.message) for w in caught]}}))
+                  "library_calls": "ynn_fusion" in batched, "warnings": [str(w.message) for w in caught]}}))
 """
 
 
@@ -41,13 +44,32 @@ def test_importing_diffforce_makes_the_rollout_loop_one_kernel():
 def test_the_off_switch_leaves_xla_alone():
     result = compiled({_xla.OFF_SWITCH: "0"})
     assert not result["one_kernel"] and "xla_backend_extra_options" not in result["flags"]
+    assert "ynn" not in result["flags"]
+
+
+def test_small_batched_products_stay_fused_code_not_library_calls():
+    """jaxlib 0.10 hands a batch of 3x3 products to YNNPACK (6x slower per lane, measured); the
+    flag diffforce sets keeps them in XLA's fused code. Where the jaxlib has no such flag there is
+    nothing to turn off."""
+    if _xla._jaxlib_version() < _xla.LIBRARY_FLAGS["--xla_cpu_experimental_ynn_fusion_type"][1]:
+        pytest.skip("this jaxlib predates YNNPACK fusions")
+    assert compiled({_xla.OFF_SWITCH: "0"})["library_calls"]  # what XLA does by itself
+    result = compiled()
+    assert not result["library_calls"] and "--xla_cpu_experimental_ynn_fusion_type=" in result["flags"].split()
+
+
+def test_library_flags_respect_the_users_and_the_jaxlib_version():
+    assert _xla.library_flags("", jaxlib=(0, 10)) == ["--xla_cpu_experimental_ynn_fusion_type="]
+    assert _xla.library_flags("--xla_cpu_experimental_ynn_fusion_type=LIBRARY_FUSION_TYPE_DOT", jaxlib=(0, 10)) == []
+    assert _xla.library_flags("", jaxlib=(0, 9)) == []
 
 
 def test_the_users_flags_and_values_are_kept():
     user = "--xla_cpu_enable_fast_math=false --xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1"
     result = compiled({"XLA_FLAGS": user})
     assert "--xla_cpu_enable_fast_math=false" in result["flags"]
-    assert "xla_cpu_small_while_loop_byte_threshold=1" in result["flags"].split("=", 2)[-1].split(",")
+    extra = next(t for t in result["flags"].split() if t.startswith(_xla.EXTRA + "="))
+    assert _xla._parse(extra.split("=", 1)[1])["xla_cpu_small_while_loop_byte_threshold"] == "1"
     assert not result["one_kernel"]  # the user's threshold (1 byte) wins over ours
 
 

@@ -11,6 +11,12 @@ Multi-output fusion computes a batched RK4 step once for all carried arrays inst
 array; it makes reverse-mode gradients about 265x slower, so only processes that take no gradients
 (`diffforce sweep`) ask for it.
 
+XLA on CPU (jaxlib 0.10) hands reductions and products whose arrays are large enough to YNNPACK
+as library calls. A robot's dynamics are made of 3x3 and 7x7 ones: batched over 64 lanes, those
+calls made the Panda's mass matrix 6x slower per lane than a single lane's fused code (5.1-6.5
+against 1.15 us per lane with them off, measured), so the flag that turns them off is set too
+(`LIBRARY_FLAGS`; only for jaxlib versions known to have it: an unknown flag stops XLA).
+
 Set DIFFFORCE_XLA_FLAGS=0 to leave XLA_FLAGS exactly as it is.
 """
 import os
@@ -21,7 +27,25 @@ EXTRA = "--xla_backend_extra_options"
 LOOP_OPTIONS = {"xla_cpu_small_while_loop_byte_threshold": "1000000000"}
 NO_GRADIENT_OPTIONS = {**LOOP_OPTIONS, "xla_cpu_use_multi_output_fusion": None}
 
+# flags of XLA's own (not backend options), with the jaxlib version from which each exists
+LIBRARY_FLAGS = {"--xla_cpu_experimental_ynn_fusion_type": ("", (0, 10))}
+
 _warned = False
+
+
+def _jaxlib_version() -> tuple[int, ...]:
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return tuple(int(p) for p in version("jaxlib").split(".")[:2])
+    except (PackageNotFoundError, ValueError):
+        return (0, 0)
+
+
+def library_flags(flags: str, jaxlib=None) -> list[str]:
+    """The LIBRARY_FLAGS this jaxlib knows that `flags` does not set, as XLA_FLAGS tokens."""
+    jaxlib = _jaxlib_version() if jaxlib is None else jaxlib
+    present = {token.split("=", 1)[0] for token in flags.split()}
+    return [f"{name}={value}" for name, (value, since) in LIBRARY_FLAGS.items() if jaxlib >= since and name not in present]
 
 
 def _parse(value: str) -> dict[str, str | None]:
@@ -80,17 +104,18 @@ def configure(options: dict[str, str | None] = LOOP_OPTIONS) -> bool:
     global _warned
     if os.environ.get(OFF_SWITCH, "1").strip().lower() in ("0", "false", "no", "off"):
         return False
-    todo = missing(options)
-    if not todo:
+    flags = os.environ.get("XLA_FLAGS", "")
+    todo, extra = missing(options), library_flags(flags)
+    if not todo and not extra:
         return True
     if backend_started():
         if not _warned:
             _warned = True
             warnings.warn(
                 "diffforce: JAX's backend started before diffforce could configure XLA, so rollouts run several "
-                f"times slower on CPU. Set XLA_FLAGS='{merged(os.environ.get('XLA_FLAGS', ''), todo)}' before "
+                f"times slower on CPU. Set XLA_FLAGS='{' '.join([merged(flags, todo), *extra])}' before "
                 f"starting Python, or import diffforce before using JAX (set {OFF_SWITCH}=0 to silence this).",
                 RuntimeWarning, stacklevel=3)
         return False
-    os.environ["XLA_FLAGS"] = merged(os.environ.get("XLA_FLAGS", ""), todo)
+    os.environ["XLA_FLAGS"] = " ".join([merged(flags, todo) if todo else flags, *extra]).strip()
     return True
