@@ -16,8 +16,10 @@ And the gradients a tuner needs (`gradients`): value, reverse- and forward-mode 
 And the batched rates (a vmap of the public API over 64 gains; MuJoCo's own C batch,
 `mujoco.rollout`, on open-loop torques with 2 threads; MJX, MuJoCo in JAX, under the same PD in a
 `lax.scan`). XLA's options are per process, so each JAX configuration runs in a subprocess of its own:
-the XLA options diffforce sets, and the same with XLA's fusion emitters off (`--xla_cpu_use_fusion_emitters=false`,
-without which MJX is two orders of magnitude slower on jaxlib 0.10's CPU backend).
+the XLA options diffforce sets (YNNPACK library fusions off among them), the same with jaxlib's
+YNNPACK fusions as XLA makes them by itself, and with XLA's fusion emitters off
+(`--xla_cpu_use_fusion_emitters=false`, without which MJX was two orders of magnitude slower on jaxlib
+0.10's CPU backend).
 
 Run: python benchmarks/bench_spatial.py   (writes benchmarks/results/spatial.json)
      python benchmarks/bench_spatial.py gradients   (writes benchmarks/results/spatial_gradients.json)
@@ -154,11 +156,14 @@ LANES = 64
 FUSION_EMITTERS_OFF = "--xla_cpu_use_fusion_emitters=false"
 # `diffforce sweep`'s options (multi-output fusion) are left out: compiling this 64-lane batch with
 # them exhausted the machine's 24 GiB and was killed (measured once, 2026-12-16).
+# jaxlib's YNNPACK library fusions as XLA makes them by itself: diffforce's other options only
+YNN_ON = {"DIFFFORCE_XLA_FLAGS": "0", "XLA_FLAGS": "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000"}
 CONFIGS = {"df.rollout, vmap (XLA options of diffforce)": ("public", ""),
+           "df.rollout, vmap, YNNPACK library fusions on (jaxlib's default)": ("public", YNN_ON),
            "df.rollout, vmap, fusion emitters off": ("public", FUSION_EMITTERS_OFF),
            "MJX float64, fusion emitters off": ("mjx-float64", FUSION_EMITTERS_OFF),
            "MJX float32, fusion emitters off": ("mjx-float32", FUSION_EMITTERS_OFF),
-           "MJX float64, default": ("mjx-float64-short", "")}
+           "MJX float64, fusion emitters on (XLA's default)": ("mjx-float64-short", "")}
 GAINS = ["k_t1", "k_t2", "k_n", "zeta_t", "kf_p", "kf_i", "k_null"]
 
 
@@ -252,11 +257,31 @@ def mjx_rollouts(dtype: str, steps: int, single_only: bool = False) -> dict:
     return out
 
 
-def in_subprocess(part: str, flags: str) -> dict:
+def in_subprocess(part: str, flags: str | dict) -> dict:
+    """One configuration in a process of its own: XLA flags added to diffforce's, or the environment
+    given (a dict)."""
     import os
     import subprocess
-    env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {flags}".strip()}
+    env = ({**os.environ, **flags} if isinstance(flags, dict)
+           else {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {flags}".strip()})
     done = subprocess.run([sys.executable, __file__, part], env=env, capture_output=True, text=True, check=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def adam_rollout() -> dict | None:
+    """The anchor's rollout on adam-robotics (bench_spatial_adam.py), in the interpreter that
+    $DIFFFORCE_ADAM_PYTHON names (adam needs jax 0.6); None without one."""
+    import os
+    import subprocess
+    python = os.environ.get("DIFFFORCE_ADAM_PYTHON")
+    if not python:
+        print("adam-robotics: not measured (set DIFFFORCE_ADAM_PYTHON to an interpreter with adam-robotics[jax])")
+        return None
+    settings = {"urdf": str(PATH), "g": -9.81, "ready": READY.tolist(), "start": START.tolist(), "kp": KP, "kd": KD,
+                "dt": DT, "armature": 0.1, "steps": STEPS, "repeats": REPEATS}
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}  # its own jaxlib: XLA's defaults
+    done = subprocess.run([python, str(Path(__file__).parent / "bench_spatial_adam.py"), json.dumps(settings)],
+                          capture_output=True, text=True, check=True, env=env)
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
@@ -277,11 +302,16 @@ def main():
     api_s, api_compile, q_api = public["per_step_s"] * STEPS, public["single_compile_s"], np.asarray(public["q_end"])
     pin_s, q_pin = pinocchio_rollout()
     mj_s, q_mj = mujoco_rollout()
+    adam = adam_rollout()
     agree = float(np.max(np.abs(q_ours - q_pin)))
     rows = {"hand-written fused JAX anchor (lax.scan of integrators.rk4)": (ours, compile_s),
             "df.rollout of a Scenario (public API, contact and sample evaluated)": (api_s, api_compile),
             "MuJoCo C RK4, controller in a Python loop": (mj_s, 0.0),
             "Pinocchio ABA, RK4 in NumPy": (pin_s, 0.0)}
+    if adam is not None:
+        rows[f"adam-robotics (JAX {adam['jax']}), lax.scan of RK4"] = (adam["per_step_s"] * STEPS, adam["compile_s"])
+        adam["vs_anchor_rad"] = float(np.max(np.abs(np.asarray(adam["q_end"]) - q_ours)))
+        print(f"adam-robotics end state vs the anchor: {adam['vs_anchor_rad']:.1e} rad")
     table = [[name, f"{1e6 * s / STEPS:.1f} µs", f"{c:.1f} s", f"{s / ours:.2f}×"] for name, (s, c) in rows.items()]
     print_table(f"Panda rollout, {STEPS} RK4 steps of 1 ms, joint PD + gravity compensation (best of {REPEATS})",
                 ["rollout", "per step", "compile", "time / diffforce"], table)
@@ -301,7 +331,7 @@ def main():
     out.write_text(json.dumps({"steps": STEPS, "dt": DT, "per_step_s": {k: v[0] / STEPS for k, v in rows.items()},
                                "compile_s": compile_s, "final_difference_pinocchio_rad": agree,
                                "lanes": LANES, "batched": batches, "mujoco_rollout_steps_per_s": mj_batch,
-                               "mjx_vs_mujoco_rad": mjx_gap,
+                               "mjx_vs_mujoco_rad": mjx_gap, "adam": adam,
                                "jax": jax.__version__}, indent=2) + "\n")
 
 
