@@ -87,3 +87,13 @@ def test_an_entry_a_killed_process_left_without_its_time_is_removed_and_the_cach
     cache.put("new", b"z")
     assert cache.get("kept") == b"x" * 10 and cache.get("new") == b"z" and cache.get("cut") is None
     assert repair_compilation_cache(tmp_path / "missing") == 0
+
+
+def test_reproduce_has_a_figure_for_every_scenario():
+    """`diffforce reproduce` draws every named scenario: a scenario without its figure stopped it
+    (panda_wipe_impedance, until this test)."""
+    from diffforce.cli.reproduce import FIGURES
+    from diffforce.simulation.library import SCENARIOS
+    assert set(FIGURES) == set(SCENARIOS)
+    files = [file for file, _ in FIGURES.values()]
+    assert len(set(files)) == len(files)

@@ -30,6 +30,7 @@ FIGURES = {  # scenario -> (file name, title)
     "panda_press_table": ("fig_panda_press_table.png", "Panda: Cartesian impedance + PI force loop, pressing the table with 10 N"),
     "panda_press_shaped": ("fig_panda_press_shaped.png", "Panda: the same press with inertia shaping (6 kg, 0.25 kg m² per task axis)"),
     "panda_wipe_table": ("fig_panda_wipe_table.png", "Panda: operational-space hybrid control, a 10 cm circle at 5 N"),
+    "panda_wipe_impedance": ("fig_panda_wipe_impedance.png", "Panda: Cartesian impedance + PI force loop, the same circle at 5 N"),
     "ur5_hold": ("fig_ur5_hold.png", "UR5: joint PD + gravity compensation back to the ready pose (free motion)"),
     "ur5_touch_table": ("fig_ur5_touch_table.png", "UR5: joint PD to a pose 2 cm below the table, resting on it"),
     "ur5_push_wall": ("fig_ur5_push_wall.png", "UR5: admittance at 500 Hz, pushing a wall with 20 N"),
