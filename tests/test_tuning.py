@@ -210,6 +210,7 @@ def test_a_non_finite_initial_loss_is_an_error(opt):
     ({"gains": []}, r"key tune.gains = \[\]: Expected `array` of length >= 1"),
     ({"bounds": {"kTp": ["a", 2.0]}}, r"key tune.bounds.kTp\[0\] = 'a': Expected `float`, got `str`"),
     ({"optimizer_args": {"memory": 0}}, "key 'memory' = 0 must be a positive integer"),
+    ({"optimizer_args": {"max_step": 0.0}}, "key 'max_step' = 0.0 must be a positive finite number"),
 ])
 def test_tuner_settings_are_checked(tmp_path, change, message):
     cfg = small_cfg(tmp_path, "lbfgs")
@@ -318,3 +319,34 @@ def test_tuned_gains_beyond_the_step_size_rule_are_reported_with_the_result():
     warnings = tuning._final_checks(task, values)  # what tune() records under "warnings"
     assert len(warnings) == 1 and "[batch] k_e=500: dt=0.001 s is too large" in warnings[0]
     assert tuning.tune(config.load(CANONICAL), steps=1, progress=False).warnings == []
+
+
+def test_lbfgs_steps_are_capped_and_never_ask_a_rejected_point_again():
+    """A quasi-Newton model built across active bounds can ask for steps of 1e10; projected onto the
+    box they land on one corner whatever the backtracking does (the Panda wipe spent 29 evaluations
+    on one point so). Every step moves a variable by at most max_step, and no point is asked twice."""
+    lo, hi = np.full(3, -5.0), np.full(3, 5.0)
+    opt = optimize.Lbfgs(lo, hi)
+    state, _ = opt.tell(opt.init(np.zeros(3)), *quadratic(np.zeros(3)))
+    state["s"], state["y"] = [np.full(3, 1e-3)], [np.full(3, 1e-13)]  # curvature 1e-10: a step of ~1e10
+    state = opt._next_search(state)
+    assert np.max(np.abs(opt.ask(state) - state["x"])) <= opt.max_step + 1e-12
+    cliff = lambda x: (quadratic(x)[0] + 1e9 * float(np.sum(np.maximum(np.abs(x) - 0.01, 0.0) ** 2)),
+                       quadratic(x)[1] + 2e9 * np.sign(x) * np.maximum(np.abs(x) - 0.01, 0.0))
+    asked = []
+    for _ in range(25):
+        asked.append(opt.ask(state).copy())
+        state, _ = opt.tell(state, *cliff(asked[-1]))
+        if opt.converged(state):
+            break
+    assert len({tuple(a) for a in asked}) == len(asked), "a point was evaluated twice"
+    # a step out through the bound near which the search stands: the first shortened steps still
+    # project onto the bound, the point just rejected
+    near = lambda x: (float(1e4 * np.sum((x - 4.92) ** 2)), 2e4 * (x - 4.92))
+    state, _ = opt.tell(opt.init(np.full(3, 4.85)), *near(np.full(3, 4.85)))
+    asked = []
+    while len(asked) < 10 and not (asked and np.allclose(opt.current(state)[0], 4.92, atol=1e-9, rtol=0)):
+        asked.append(opt.ask(state).copy())
+        state, _ = opt.tell(state, *near(asked[-1]))
+    assert len({tuple(a) for a in asked}) == len(asked), "a point was evaluated twice"
+    np.testing.assert_allclose(opt.current(state)[0], 4.92, atol=1e-6)

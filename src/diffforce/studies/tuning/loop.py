@@ -78,7 +78,7 @@ def settings_from_config(c: schema.TuneConfig, task: Task) -> dict:
 def _check_optimizer_args(optimizer: str, args: dict) -> None:
     import inspect
     if optimizer == "lbfgs":
-        allowed = {"memory": int, "c1": float, "max_backtracks": int}
+        allowed = {"memory": int, "c1": float, "max_backtracks": int, "max_step": "positive"}
     else:
         params = inspect.signature(getattr(optax, optimizer)).parameters
         allowed = {k: object for k in params if k != "learning_rate"}
@@ -88,6 +88,9 @@ def _check_optimizer_args(optimizer: str, args: dict) -> None:
             raise ConfigError(f"[tune.optimizer_args]: key {key!r} = {value!r} must be a positive integer")
         if allowed[key] is float and not (isinstance(value, int | float) and 0 < value < 1):
             raise ConfigError(f"[tune.optimizer_args]: key {key!r} = {value!r} must be a number in (0, 1)")
+        if allowed[key] == "positive" and not (isinstance(value, int | float) and not isinstance(value, bool)
+                                               and 0 < value < float("inf")):
+            raise ConfigError(f"[tune.optimizer_args]: key {key!r} = {value!r} must be a positive finite number")
 
 
 def gradient_mode(mode: str, n_parameters: int) -> str:

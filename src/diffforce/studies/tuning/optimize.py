@@ -46,6 +46,7 @@ class Lbfgs:
     memory: int = 10  # curvature pairs kept
     c1: float = 1e-4  # Armijo sufficient-decrease constant
     max_backtracks: int = 30
+    max_step: float = 2.0  # the largest move of any decision variable in one step (log-gain: a factor e²)
 
     def init(self, x0) -> dict:
         return {"phase": "start", "trial": project(np.asarray(x0, float), self.lo, self.hi), "x": None, "f": None,
@@ -75,6 +76,11 @@ class Lbfgs:
         curvature = value - f - slope * alpha
         new = -slope * alpha**2 / (2 * curvature) if np.isfinite(value) and curvature > 0 else 0.5 * alpha
         st["alpha"], st["backtracks"] = float(min(max(new, 0.1 * alpha), 0.5 * alpha)), st["backtracks"] + 1
+        # The projection can map a shorter step onto the rejected point itself: shorten until it does
+        # not, so no evaluation is spent on a point already known.
+        while np.array_equal(project(x + st["alpha"] * st["direction"], self.lo, self.hi), trial) \
+                and st["backtracks"] <= self.max_backtracks:
+            st["alpha"], st["backtracks"] = 0.5 * st["alpha"], st["backtracks"] + 1
         if st["backtracks"] > self.max_backtracks:
             if st["s"]:  # the quasi-Newton model misled: forget it and try steepest descent
                 st.update(s=[], y=[], backtracks=0)
@@ -91,8 +97,11 @@ class Lbfgs:
         if not d @ g < 0:  # not a descent direction: drop the memory
             st["s"], st["y"], d = [], [], np.where(free, -g, 0.0)
         # Without curvature information the first step moves the largest component by at most 1
-        # (a factor e in a gain); afterwards the quasi-Newton step of length 1 is tried first.
-        st["alpha"] = 1.0 if st["s"] else min(1.0, 1.0 / max(float(np.max(np.abs(d))), 1e-300))
+        # (a factor e in a gain); afterwards the quasi-Newton step of length 1 is tried first, cut to
+        # max_step: a model built across active bounds can ask for steps of 1e10 that the projection
+        # would flatten onto a corner of the box (measured on the Panda wipe: 29 evaluations of one point).
+        longest = max(float(np.max(np.abs(d))), 1e-300)
+        st["alpha"] = min(1.0, (self.max_step if st["s"] else 1.0) / longest)
         st["direction"], st["trial"] = d, project(x + st["alpha"] * d, self.lo, self.hi)
         return st
 
