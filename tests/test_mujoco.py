@@ -193,7 +193,8 @@ def _impedance_on_mujoco(model, data, body, gains, ref, table_z, env, steps):
         J, x, _ = kinematics(q, v)
         f_n = contact(x, J[:3] @ v)[2]
         f_d = float(ref.force.derivatives(t)[0])
-        integral += (f_d - f_n) * DT if f_n > 0 else 0.0  # the sample's error is in its own command
+        # the sample's error is in its own command; off the table the integral only returns to zero from below
+        integral = integral + (f_d - f_n) * DT if f_n > 0 else min(integral + f_d * DT, max(integral, 0.0))
         tau = control(t, q, v, f_n, integral)
         k1 = field(q, v, tau)
         k2 = field(q + DT / 2 * k1[0], v + DT / 2 * k1[1], tau)

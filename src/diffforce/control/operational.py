@@ -84,7 +84,8 @@ class ImpedanceGains(NamedTuple):
     K = diag(k_t per task axis, k_r): ξ the position error (c_d - c, h_d - h) and e_o. D_i = 2 ζ
     √(K_i m_i), m_i = 1/(e_iᵀ J M⁻¹ Jᵀ e_i) the arm's inertia along task axis i at the current
     state, so ζ is the damping ratio of each axis. Force loop along n: f_ff = f_d + kf_p (f_d - f_n)
-    + kf_i ∫(f_d - f_n) dt, the integral running in contact only (no wind-up on the approach).
+    + kf_i ∫(f_d - f_n) dt, the integral running in contact; off it, it only returns towards zero
+    from below (no wind-up on the approach, and a bounce cannot strand the tool above the surface).
     τ_null = k_null (q_r - q) - d_null q̇, projected by N = I - Jᵀ J^#ᵀ with the dynamically
     consistent J^# = M⁻¹ Jᵀ Λ (empty for a 6-joint arm away from singularities).
     """
@@ -143,7 +144,8 @@ class OperationalHybridGains(NamedTuple):
 
     a* holds the tangent position loops (kTp, kTv), the orientation loop (kRp, kRv) and along n the
     seed's force loop: the depth accelerates as (f̈_d + kNv (ḟ_d - k_e ḋ) + kNp f̃ + kNi ∫f̃)/k_e,
-    with the model's k_e (ḟ_n manufactured as k_e ḋ, eq. (9.3.16)); the integral runs in contact only.
+    with the model's k_e (ḟ_n manufactured as k_e ḋ, eq. (9.3.16)); the integral runs as the impedance's does
+    (in contact; off it, only back towards zero from below).
     """
 
     kTp: Array  # [1/s²]
@@ -409,7 +411,11 @@ def update_state(gains: SpatialGains, model, ref: SpatialReference, t, q, dq, co
     """The state for the period starting at t + dt, from the measurements at t."""
     if isinstance(gains, FORCE_INTEGRAL):
         f_err = ref.force(t) - contact.normal_force
-        return state + jnp.where(contact.normal_force > 0, f_err * dt, 0.0)  # integrate in contact only
+        # Conditional integration: in contact it integrates; off the surface it neither winds up on
+        # the approach nor holds a negative value (left by an impact's force peak) that would keep
+        # the tool off the surface for good: there it only returns towards zero.
+        step = state + f_err * dt
+        return jnp.where(contact.normal_force > 0, step, jnp.minimum(step, jnp.maximum(state, 0.0)))
     if isinstance(gains, AdmittanceGains):
         # semi-implicit Euler of the virtual mass-spring-damper over the period
         h_d = ref.height(t)

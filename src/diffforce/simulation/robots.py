@@ -192,7 +192,7 @@ WIPE_SET_POINT = -0.02  # [m] h_d of the impedance wipe: inside the model's tabl
 
 
 def panda_wipe_impedance(**static) -> Scenario:
-    # The force integral runs in contact only, so the set point must reach a table lower than the
+    # The force integral does not wind up off the table, so the set point must reach a table lower than the
     # model's: with h_d = 0 and a table 1 cm lower the tip hovers above it for good (measured); the
     # integral takes out the set point's extra push once in contact.
     return _wipe("panda_wipe_impedance", PANDA_IMPEDANCE, height=signal(WIPE_SET_POINT), **static)
