@@ -90,6 +90,20 @@ def press():
     return df.scenario("panda_press_table")
 
 
+def _assert_identity_in_and_out_of_contact(residual, scn, ready, rng, states):
+    """residual(scn, q, dq, state, t) -> (r, a) vanishes (r ≤ 1e-9 |a|) at random states near the ready
+    pose, every other one with the surface moved 3 mm past the tip: in contact."""
+    surface = scn.plant.surface
+    for k in range(states):
+        q = jnp.asarray(ready) + rng.uniform(-0.05, 0.05, len(ready))
+        dq = jnp.asarray(rng.uniform(-0.3, 0.3, len(ready)))
+        depth = float(surface.depth(spatial.tool_pose(scn.plant.arm, q)[1]))
+        here = df.vary(scn, {"offset": float(surface.offset) + (0.003 - depth if k % 2 else 0.0)}, model="follows")
+        assert (float(spatial_system.measure(here, q, dq).normal_force) > 0) == bool(k % 2)
+        r, a = residual(here, q, dq, jnp.asarray(rng.normal()), jnp.asarray(0.1 * k))
+        assert float(jnp.max(jnp.abs(r))) <= 1e-9 * float(jnp.max(jnp.abs(a))), (k, np.asarray(r))
+
+
 @pytest.mark.slow
 def test_hybrid_law_gives_the_commanded_task_acceleration(press):
     """J q̈ + J̇ q̇ = a*, with an exact model, at random states in and out of contact, Panda and UR5:
@@ -120,16 +134,7 @@ def test_hybrid_law_gives_the_commanded_task_acceleration(press):
             a_star = jnp.concatenate([E.T @ jnp.stack([a1, a2, -dd_depth]), alpha])
             return J @ ddq + spatial.tool_jdot_qdot(arm, q, dq) - a_star, a_star
 
-        for k in range(6):
-            q = jnp.asarray(ready) + rng.uniform(-0.05, 0.05, len(ready))
-            dq = jnp.asarray(rng.uniform(-0.3, 0.3, len(ready)))
-            # every other state with the surface 3 mm past the tip: in contact
-            surface = scn.plant.surface
-            depth = float(surface.depth(spatial.tool_pose(scn.plant.arm, q)[1]))
-            here = df.vary(scn, {"offset": float(surface.offset) + (0.003 - depth if k % 2 else 0.0)}, model="follows")
-            assert (float(spatial_system.measure(here, q, dq).normal_force) > 0) == bool(k % 2)
-            r, a = residual(here, q, dq, jnp.asarray(rng.normal()), jnp.asarray(0.1 * k))
-            assert float(jnp.max(jnp.abs(r))) <= 1e-9 * float(jnp.max(jnp.abs(a))), (k, np.asarray(r))
+        _assert_identity_in_and_out_of_contact(residual, scn, ready, rng, 6)
 
 
 @pytest.mark.slow
@@ -312,15 +317,7 @@ def test_shaped_impedance_gives_each_task_axis_the_shaped_inertia(robot):
         a_star = jnp.concatenate([E.T @ a_task[:3], E.T @ a_task[3:]])
         return J @ ddq + spatial.tool_jdot_qdot(arm, q, dq) - a_star, a_star
 
-    surface = scn.plant.surface
-    for k in range(4):
-        q = jnp.asarray(ready) + rng.uniform(-0.05, 0.05, len(ready))
-        dq = jnp.asarray(rng.uniform(-0.3, 0.3, len(ready)))
-        depth = float(surface.depth(spatial.tool_pose(scn.plant.arm, q)[1]))
-        here = df.vary(scn, {"offset": float(surface.offset) + (0.003 - depth if k % 2 else 0.0)}, model="follows")
-        assert (float(spatial_system.measure(here, q, dq).normal_force) > 0) == bool(k % 2)
-        r, a = residual(here, q, dq, jnp.asarray(rng.normal()), jnp.asarray(0.1 * k))
-        assert float(jnp.max(jnp.abs(r))) <= 1e-9 * float(jnp.max(jnp.abs(a))), (k, np.asarray(r))
+    _assert_identity_in_and_out_of_contact(residual, scn, ready, rng, 4)
 
 
 @pytest.mark.slow
