@@ -30,7 +30,9 @@ from diffforce.studies.tuning import loop as tuning  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 TASKS = {"hybrid_slanted_robust": 0.03, "stiffness_impact": 6.40}  # config -> target J
 SEEDS = (1, 2, 3)
-ROBOT_TASK, ROBOT_TARGET, ROBOT_BUDGET = "panda_wipe_robust", 45.0, 1500  # diffforce tune: J 418 -> 42.7 in 7 evaluations
+# the Panda wipe's target: within 2 % of the best J that `diffforce tune` finds in its 40 evaluations
+# (80.6 from 181.5, measured); the budget: loss-equivalents for every method
+ROBOT_TASK, ROBOT_TARGET, ROBOT_BUDGET = "panda_wipe_robust", 82.0, 1500
 
 
 def median_time(fn, x, repeats=10):
@@ -113,7 +115,7 @@ def bench_task(name: str, target: float, budget: int | None = None, seeds=SEEDS,
             result.final.loss, result.wall_s)
         rows[label]["compile_s"] = result.compile_s
 
-    f = Counted(vg, target, budget, with_grad=True)
+    f = Counted(vg, target, max(1, int(budget / ratio)), with_grad=True)  # the same loss-equivalents as the others
     t0 = time.perf_counter()
     run_black_box(lambda f, x0, lo, hi: minimize(f, x0, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)),
                                                  options={"maxfun": budget}), f, x0, lo, hi)

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 import diffforce as df
+from diffforce.simulation import validation
 from diffforce import cli
 from diffforce.errors import ConfigError, InputError
 from diffforce.studies.sweeps import run as sweep_run
@@ -53,6 +54,26 @@ def test_a_step_beyond_the_integrators_stability_gives_nan_under_jit():
     assert np.isnan(final_force(1e12))  # sqrt(k_e/m)·dt = 1000, RK4 is stable to 2.8
     with pytest.raises(InputError, match="too large for the stiffest mode"):
         df.simulate(df.vary(scn, {"k_e": 1e12}))
+
+
+def test_a_stiff_surface_under_hybrid_control_is_integrated_not_refused():
+    """Table 9.3.1 manufactures ḟ_n from the model's k_e, so a plant 400 times stiffer than the model
+    scales the force loop's stiffness, not its damping: one RK4 step per 1 ms gives the trajectory
+    of eight to 1e-6 N, and the step rule must let it through (scaling kNv by k_e/k_e_model, it
+    read 4.0, beyond RK4's 2.8, and the rollout came back NaN)."""
+    scn = df.vary(df.scenario("hybrid_slanted", duration=0.5), {"k_e": 4e5})
+    assert validation.step_rate(scn) < validation.STABLE_STEP["rk4"]
+    f, fine = (np.asarray(df.rollout(s)["f_n"]) for s in (scn, scn.replace(substeps=8)))
+    assert np.max(np.abs(f - fine)) < 1e-6
+
+
+@pytest.mark.parametrize("name, k_e", [("stiffness_slanted", 1e6), ("hybrid_slanted", 4e6), ("panda_wipe_impedance", 2e6)])
+def test_accurate_substeps_are_the_fewest_within_the_step_rule(name, k_e):
+    scn = df.vary(df.scenario(name), {"k_e": k_e})
+    n = validation.accurate_substeps(scn)
+    assert n > 1
+    assert validation.step_rate(scn.replace(substeps=n)) <= validation.STABLE_STEP["rk4"]
+    assert validation.step_rate(scn.replace(substeps=n - 1)) > validation.STABLE_STEP["rk4"]
 
 
 def test_a_start_inside_the_surface_is_refused():

@@ -205,7 +205,9 @@ def test_stiffness_limits_and_their_gain_derivatives_match_re_solved_boundaries(
     limits = df.stability.stiffness_limits(scn, k_e, [0, 4], ["kp", "kv"])
     assert limits[0].k_e is None and limits[1].delay == 4
     k_star = limits[1].k_e
-    direct = [b.value for b in df.stability.stability_curve(scn.replace(control="sampled", delay=4), k_e,
+    # the plant integrated as the study integrates it: two RK4 steps per period keep 10⁶ N/m accurate
+    assert limits[1].substeps == 2
+    direct = [b.value for b in df.stability.stability_curve(scn.replace(control="sampled", delay=4, substeps=2), k_e,
                                                             step_size=False).boundaries if b.lost]
     np.testing.assert_allclose(k_star, direct[0], rtol=1e-9)
     h = 1e-4 * float(scn.gains.kv)

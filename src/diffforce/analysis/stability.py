@@ -39,7 +39,7 @@ from diffforce.simulation.parameters import get_param, table, vary, with_params
 from diffforce.simulation import spatial_system
 from diffforce.simulation.rollout import advance, controlled, inverse_mass, spatial_step, vector_field
 from diffforce.simulation.scenario import Scenario
-from diffforce.simulation.validation import check_plants
+from diffforce.simulation.validation import accurate_substeps, check_plants
 
 NEWTON_STEPS = 30
 POLISH_STEPS = 3
@@ -446,27 +446,36 @@ class StiffnessLimit(NamedTuple):
     """The largest plant k_e [N/m] at which the loop is stable with `delay` periods of delay (None:
     stable over all the values searched; nan: not found, `note` says why, and `at_least` is the
     largest value searched up to which it is stable, if any), and its derivative with respect to
-    each gain named in `gains` (implicit function theorem on margin(k_e, θ) = level)."""
+    each gain named in `gains` (implicit function theorem on margin(k_e, θ) = level). substeps:
+    the integrator steps per control period the plant was integrated in."""
 
     delay: int
     k_e: float | None
     derivative: dict
     note: str = ""
     at_least: float | None = None
+    substeps: int = 1
 
 
 def stiffness_limits(scn: Scenario, k_e, delays, gains, model: str = "fixed") -> list[StiffnessLimit]:
     """For each delay (whole periods of the sampled controller), where stability is first lost as the
     plant's k_e grows over the values `k_e` (each `boundaries` solves it exactly), and its derivative
-    with respect to each gain: dk*/dθ = -(∂ρ/∂θ)/(∂ρ/∂k_e) at the boundary."""
+    with respect to each gain: dk*/dθ = -(∂ρ/∂θ)/(∂ρ/∂k_e) at the boundary.
+
+    The plant is integrated in as many steps per control period as keep the stiffest value searched
+    within the integrator's accurate step (validation.accurate_substeps): the limit is the
+    controller's, not an artefact of integrating a stiff spring at the controller's period (the
+    Panda's hybrid wipe at 1 ms looked stable to 10⁷ N/m with one RK4 step per period)."""
     values = np.asarray(k_e, float)
     out = []
     for d in delays:
         s = scn.replace(control="sampled", delay=int(d))
         check_plants(s, {"k_e": values}, model, "--ke", step_size=False)
+        s = s.replace(substeps=accurate_substeps(vary(s, {"k_e": float(values.max())}, model)))
         m = jax.tree.map(np.asarray, margins_at(s, jnp.asarray(values), "k_e", model))
         if not m.stable[0]:
-            out.append(StiffnessLimit(int(d), float("nan"), {}, f"unstable at the smallest k_e = {values[0]:g} N/m"))
+            out.append(StiffnessLimit(int(d), float("nan"), {}, f"unstable at the smallest k_e = {values[0]:g} N/m",
+                                      substeps=s.substeps))
             continue
         # a value without a margin (no fixed point, or beyond the integrator) ends the search: the
         # stable range is never extended over it
@@ -476,15 +485,16 @@ def stiffness_limits(scn: Scenario, k_e, delays, gains, model: str = "fixed") ->
                 if b.lost] if end > 1 else []
         if not lost:
             if end == len(values):
-                out.append(StiffnessLimit(int(d), None, {}))
+                out.append(StiffnessLimit(int(d), None, {}, substeps=s.substeps))
             else:
                 out.append(StiffnessLimit(int(d), float("nan"), {}, f"no fixed point found at k_e = {values[end]:g} N/m: "
-                                          f"stable up to {values[end - 1]:g} at least", float(values[end - 1])))
+                                          f"stable up to {values[end - 1]:g} at least", float(values[end - 1]), s.substeps))
             continue
         k_star = lost[0]
         x = jnp.asarray([k_star] + [float(get_param(s, g)) for g in gains])
         slopes = np.asarray(_margin_slopes(s, x, tuple(gains), model))
-        out.append(StiffnessLimit(int(d), k_star, {g: float(-slopes[1 + i] / slopes[0]) for i, g in enumerate(gains)}))
+        out.append(StiffnessLimit(int(d), k_star, {g: float(-slopes[1 + i] / slopes[0]) for i, g in enumerate(gains)},
+                                  substeps=s.substeps))
     return out
 
 

@@ -225,7 +225,8 @@ def _stiffness_limits(args, scn, k_e) -> None:
     out = _io.output_folder(args.out)
     columns = {"delay": np.array([r.delay for r in limits]),
                "k_e_max": np.array([np.inf if r.k_e is None else r.k_e for r in limits]),
-               "k_e_stable_at_least": np.array([np.nan if r.at_least is None else r.at_least for r in limits])}
+               "k_e_stable_at_least": np.array([np.nan if r.at_least is None else r.at_least for r in limits]),
+               "substeps": np.array([r.substeps for r in limits])}
     columns |= {f"dk_e_max_d{g}": np.array([r.derivative.get(g, np.nan) for r in limits]) for g in gains}
     _io.write_csv(out / "stiffness_limits.csv", columns)
     plots.plot_stiffness_limits(scn, limits, k_e, out / "stiffness_limits.png")
@@ -235,6 +236,9 @@ def _stiffness_limits(args, scn, k_e) -> None:
         top = sorted(r.derivative.items(), key=lambda kv: -abs(kv[1]))[:3]
         print(f"{args.name}, {r.delay} period(s) of delay: {what}"
               + ("; most sensitive to " + ", ".join(f"{g} ({v:+.3g} per unit)" for g, v in top) if top else ""))
+    if limits and limits[0].substeps > scn.substeps:
+        print(f"  (the plant integrated in {limits[0].substeps} {scn.integrator} steps per {1e3 * float(scn.dt):g} ms control period, "
+              f"so that k_e = {k_e[-1]:g} N/m stays within the integrator's accurate step)")
     print(f"wrote {out / 'stiffness_limits.csv'}, {out / 'stiffness_limits.png'}")
 
 

@@ -104,6 +104,8 @@ def advance(scn: Scenario, t, q, dq, held_tau, inv_mass):
 def _substeps(scn: Scenario, field, t, q, dq, as_loop: bool):
     step = INTEGRATOR_STEPS[scn.integrator]
     h = scn.dt * (1 / scn.substeps)
+    if as_loop and scn.substeps > 1:  # a spatial arm's step is large: one copy of it in the graph
+        return jax.lax.fori_loop(0, scn.substeps, lambda i, x: step(field, t + i * h, *x, h, as_loop), (q, dq))
     for i in range(scn.substeps):  # static and small: unrolled
         q, dq = step(field, t + i * h, q, dq, h, as_loop)
     return q, dq

@@ -246,7 +246,7 @@ def step_rate(scn: Scenario) -> Array:
     smallest mass the end effector presents at the start, the smallest eigenvalue of the task-space
     inertia (J_p M⁻¹ J_pᵀ)⁻¹ (m1 for the Cartesian arm). Stiffness control adds k_p to the spring
     k_e; Table 9.3.1 closes its loops at the gains times m, the force loop scaled by the model's k_e
-    error.
+    error (its damping kNv is not: ḟ_n is manufactured with the model's k_e).
     """
     if isinstance(scn.plant.arm, SpatialArm):
         return _spatial_step_rate(scn)
@@ -256,11 +256,19 @@ def step_rate(scn: Scenario) -> Array:
     g = scn.gains
     if isinstance(g, StiffnessGains):
         stiff, damp = k_e + g.kp, b_e + g.kv
-    else:
+    else:  # the depth's loop: stiffness kNp k_e/k_e_model; damping kNv (ḟ_n from the model's k_e)
         ratio = k_e / scn.model.contact.k_e
         stiff = m * jnp.maximum(g.kTp, ratio * g.kNp) + k_e
-        damp = m * jnp.maximum(g.kTv, ratio * g.kNv) + b_e
+        damp = m * jnp.maximum(g.kTv, g.kNv) + b_e
     return jnp.maximum(jnp.sqrt(stiff / m), damp / m) * scn.dt / scn.substeps
+
+
+def accurate_substeps(scn: Scenario) -> int:
+    """The fewest integrator steps per control period (at least the scenario's) that keep step_rate
+    within STABLE_STEP for every plant of scn (any leading axes): where a study asks about the
+    controller, the plant must be integrated accurately, not at the controller's period."""
+    rate = float(np.max(np.asarray(step_rate(scn)))) * scn.substeps
+    return max(int(scn.substeps), int(np.ceil(rate / STABLE_STEP[scn.integrator] - 1e-12)))
 
 
 def _spatial_step_rate(scn: Scenario) -> Array:
@@ -288,8 +296,10 @@ def _spatial_step_rate(scn: Scenario) -> Array:
         rates += [2 * jnp.maximum(g.zeta_t, 1.0) * jnp.sqrt(jnp.max(g.k_t) / m_t),
                   2 * jnp.maximum(g.zeta_r, 1.0) * jnp.sqrt(jnp.max(g.k_r) / m_r), jnp.sqrt((k_e + jnp.max(g.k_t)) / m_t)]
     elif isinstance(g, operational.OperationalHybridGains):
+        # the depth's loop: stiffness kNp k_e/k_e_model, damping kNv (ḟ is manufactured from the
+        # model's k_e, so the true k_e does not scale the damping)
         ratio = k_e / scn.model.contact.k_e
-        rates += [jnp.sqrt(jnp.maximum(jnp.maximum(g.kTp, g.kRp), ratio * g.kNp)), jnp.maximum(jnp.maximum(g.kTv, g.kRv), ratio * g.kNv)]
+        rates += [jnp.sqrt(jnp.maximum(jnp.maximum(g.kTp, g.kRp), ratio * g.kNp)), jnp.maximum(jnp.maximum(g.kTv, g.kRv), g.kNv)]
     elif isinstance(g, operational.AdmittanceGains):
         rates += [2 * g.w_i]
     rates += [jnp.sqrt(stiff / m), damp / m]
