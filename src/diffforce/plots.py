@@ -477,6 +477,6 @@ def plot_stiffness_limits(scn, limits, k_e, path) -> None:
     ax.legend(fontsize=8)
     steps = max((r.substeps for r in limits), default=1)
     ax.set_title(f"{scn.name} ({type(scn.gains).__name__}): the stiffest surface touched stably\n"
-                 f"against the controller's delay (references held at their final values; the plant in {steps} "
-                 f"{scn.integrator} step{'s' * (steps > 1)} per period)", fontsize=9)
+                 "against the controller's delay (references held at their final values;\n"
+                 f"the plant integrated in {steps} {scn.integrator} step{'s' * (steps > 1)} per period)", fontsize=9)
     save(fig, path)
