@@ -38,7 +38,7 @@ def plot_traces(axes, traj, label: str, style: dict | None = None, desired: bool
 
 def save(fig, path, dtype: str = "float64") -> None:
     for ax in fig.axes:
-        if ax.get_legend_handles_labels()[0]:
+        if ax.get_legend_handles_labels()[0] and not (ax.name == "3d" and ax.get_legend()):  # a 3-D legend is placed by hand
             ax.legend(fontsize=8, loc="best")
     stamp(fig, dtype)
     fig.tight_layout()
@@ -142,7 +142,7 @@ def plot_robot_response(traj, title: str, path, drawing: dict) -> None:
     ax3.set_ylabel("y [m]")
     ax3.set_zlabel("z [m]")
     ax3.set_title("arm (joint origins and tool point) and surface (grey)", fontsize=10)
-    ax3.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, 0.02), ncol=3)
+    ax3.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.06), ncol=3)
     save(fig, path)
 
 
