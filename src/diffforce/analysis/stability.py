@@ -472,30 +472,31 @@ def stiffness_limits(scn: Scenario, k_e, delays, gains, model: str = "fixed") ->
         s = scn.replace(control="sampled", delay=int(d))
         check_plants(s, {"k_e": values}, model, "--ke", step_size=False)
         s = s.replace(substeps=accurate_substeps(vary(s, {"k_e": float(values.max())}, model)))
-        m = jax.tree.map(np.asarray, margins_at(s, jnp.asarray(values), "k_e", model))
-        if not m.stable[0]:
-            out.append(StiffnessLimit(int(d), float("nan"), {}, f"unstable at the smallest k_e = {values[0]:g} N/m",
-                                      substeps=s.substeps))
-            continue
-        # a value without a margin (no fixed point, or beyond the integrator) ends the search: the
-        # stable range is never extended over it
-        unknown = np.flatnonzero(np.isnan(m.value))
-        end = unknown[0] if unknown.size else len(values)
-        lost = [b.value for b in boundaries(s, model, "k_e", values[:end], jax.tree.map(lambda v: v[:end], m), True)
-                if b.lost] if end > 1 else []
-        if not lost:
-            if end == len(values):
-                out.append(StiffnessLimit(int(d), None, {}, substeps=s.substeps))
-            else:
-                out.append(StiffnessLimit(int(d), float("nan"), {}, f"no fixed point found at k_e = {values[end]:g} N/m: "
-                                          f"stable up to {values[end - 1]:g} at least", float(values[end - 1]), s.substeps))
-            continue
-        k_star = lost[0]
-        x = jnp.asarray([k_star] + [float(get_param(s, g)) for g in gains])
-        slopes = np.asarray(_margin_slopes(s, x, tuple(gains), model))
-        out.append(StiffnessLimit(int(d), k_star, {g: float(-slopes[1 + i] / slopes[0]) for i, g in enumerate(gains)},
-                                  substeps=s.substeps))
+        out.append(_stiffness_limit(s, values, gains, model)._replace(substeps=s.substeps))
     return out
+
+
+def _stiffness_limit(s: Scenario, values, gains, model: str) -> StiffnessLimit:
+    """stiffness_limits for one delay (s already sampled, delayed and substepped)."""
+    d = s.delay
+    m = jax.tree.map(np.asarray, margins_at(s, jnp.asarray(values), "k_e", model))
+    if not m.stable[0]:
+        return StiffnessLimit(d, float("nan"), {}, f"unstable at the smallest k_e = {values[0]:g} N/m")
+    # a value without a margin (no fixed point, or beyond the integrator) ends the search: the
+    # stable range is never extended over it
+    unknown = np.flatnonzero(np.isnan(m.value))
+    end = unknown[0] if unknown.size else len(values)
+    lost = [b.value for b in boundaries(s, model, "k_e", values[:end], jax.tree.map(lambda v: v[:end], m), True)
+            if b.lost] if end > 1 else []
+    if not lost:
+        if end == len(values):
+            return StiffnessLimit(d, None, {})
+        return StiffnessLimit(d, float("nan"), {}, f"no fixed point found at k_e = {values[end]:g} N/m: "
+                              f"stable up to {values[end - 1]:g} at least", float(values[end - 1]))
+    k_star = lost[0]
+    x = jnp.asarray([k_star] + [float(get_param(s, g)) for g in gains])
+    slopes = np.asarray(_margin_slopes(s, x, tuple(gains), model))
+    return StiffnessLimit(d, k_star, {g: float(-slopes[1 + i] / slopes[0]) for i, g in enumerate(gains)})
 
 
 @functools.partial(jax.jit, static_argnames=("gains", "model"))
