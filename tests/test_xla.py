@@ -132,3 +132,19 @@ def test_configure_splits_the_cpu_before_the_backend_starts_and_says_when_too_la
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert result["devices"] == 3
     assert len(result["warned"]) == 1 and "takes effect only before it starts" in result["warned"][0]
+
+
+def test_sweeps_get_multi_output_fusion_for_planar_arms_only(tmp_path):
+    """With it, the Panda press's sweep program did not finish compiling in 6 minutes (26 s without)."""
+    import argparse
+
+    from diffforce.cli import _multi_output_fusion
+    robot, planar, broken = tmp_path / "robot.toml", tmp_path / "planar.toml", tmp_path / "broken.toml"
+    robot.write_text('scenario = "panda_press_table"\n')
+    planar.write_text('scenario = "stiffness_slanted"\n')
+    broken.write_text('scenario = "stiffness_slanted\n')
+    assert not _multi_output_fusion(argparse.Namespace(config=str(robot)))
+    assert _multi_output_fusion(argparse.Namespace(config=str(planar)))
+    # a config that cannot be read keeps the option: the sweep itself then says what is wrong
+    assert _multi_output_fusion(argparse.Namespace(config=str(broken)))
+    assert _multi_output_fusion(argparse.Namespace(config=str(tmp_path / "missing.toml")))

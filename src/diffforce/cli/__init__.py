@@ -147,7 +147,22 @@ def repair_compilation_cache(folder: Path) -> int:
     return removed
 
 
-def _start_jax(command: str) -> None:
+def _multi_output_fusion(args) -> bool:
+    """Whether a sweep gets XLA's multi-output fusion: for the planar arms it computes each batched
+    step once instead of once per carried array; a robot's batched program did not finish compiling
+    with it in 6 minutes (the Panda press, jaxlib 0.10.2), against 26 s without. An unreadable
+    config gets the option; the sweep then reports what is wrong with it."""
+    import tomllib
+
+    from diffforce.simulation import robots
+    try:
+        with open(args.config, "rb") as file:
+            return tomllib.load(file).get("scenario") not in robots.SCENARIOS
+    except (OSError, tomllib.TOMLDecodeError, AttributeError):
+        return True
+
+
+def _start_jax(command: str, args=None) -> None:
     """Configure JAX for a command before its backend starts: float64, devices, XLA options, the
     compilation cache."""
     # float64, as the reference values are; a sweep shards its rows over one CPU device per core.
@@ -156,7 +171,7 @@ def _start_jax(command: str) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         runtime.configure(float64=True, cpu_devices="cores" if command in ("sweep", "explore") else None)
-        if command == "sweep":  # takes no gradients: multi-output fusion computes each batched step once
+        if command == "sweep" and _multi_output_fusion(args):  # a sweep takes no gradients
             _xla.configure(_xla.NO_GRADIENT_OPTIONS)
     cache = compilation_cache_dir()
     if cache is not None and jax.config.jax_compilation_cache_dir is None:
@@ -197,7 +212,7 @@ def _one_line_warnings(command: str):
 
 
 def _run(args) -> int:
-    _start_jax(args.command)
+    _start_jax(args.command, args)
     try:
         args.run(args)
     except InputError as err:  # the user's mistakes (usage, configs, parameters, folders)

@@ -231,8 +231,9 @@ def rnea(arm: SpatialArm, q, dq, ddq, gravity: bool = True) -> Array:
     armature and the joint friction (see `inverse_dynamics`).
 
     The recursive Newton-Euler algorithm with 3-vectors in each link's frame, its two passes as
-    `lax.scan`s over the links: the graph is one link's work whatever n."""
-    R, p = joint_transforms(arm, q)
+    `lax.scan`s over the links: the graph is one link's work whatever n. Each joint's transform is
+    made inside the outward pass from its q_i: made before it as (n, 3, 3) arrays, a vmapped scan
+    transposes them to put the links first, every call (a 64-lane Panda rollout ran 1.6x slower)."""
     s_w, s_v = _motion_axes(arm)
     m, c, Ic = bodies(arm)
     zero = jnp.zeros(3, q.dtype)
@@ -240,7 +241,9 @@ def rnea(arm: SpatialArm, q, dq, ddq, gravity: bool = True) -> Array:
 
     def outward(carry, link):  # velocities and accelerations from the base to the tool
         w, v, dw, dv = carry
-        R, p, s_w, s_v, qd, qdd, m, c, Ic = link
+        R_f, p_f, axis, slides, qi, qd, qdd, s_w, s_v, m, c, Ic = link
+        R = _mm(R_f, _rotations(axis, jnp.where(slides, 0.0, qi)))  # this link's frame in its parent's
+        p = p_f + _mv(R_f, axis * jnp.where(slides, qi, 0.0))
         w, v = _mtv(R, w), _mtv(R, v + _cross(w, p))  # the parent's motion at this link's frame
         dw, dv = _mtv(R, dw), _mtv(R, dv + _cross(dw, p))
         jw, jv = qd * s_w, qd * s_v
@@ -253,10 +256,11 @@ def rnea(arm: SpatialArm, q, dq, ddq, gravity: bool = True) -> Array:
         L = _mv(Ic, w) + _cross(c, h)
         dh = m * (dv + _cross(dw, c))
         dL = _mv(Ic, dw) + _cross(c, dh)
-        return (w, v, dw, dv), (dL + _cross(w, L) + _cross(v, h), dh + _cross(w, h))
+        return (w, v, dw, dv), (R, p, dL + _cross(w, L) + _cross(v, h), dh + _cross(w, h))
 
     # gravity as an upward acceleration of the base
-    _, (n, f) = jax.lax.scan(outward, (zero, zero, zero, -g), (R, p, s_w, s_v, dq, ddq, m, c, Ic))
+    links = (arm.placement_rotation, arm.placement_translation, arm.axis, _prismatic(arm), q, dq, ddq, s_w, s_v, m, c, Ic)
+    _, (R, p, n, f) = jax.lax.scan(outward, (zero, zero, zero, -g), links)
 
     def inward(carry, link):  # forces from the tool to the base
         n_child, f_child = carry
@@ -269,19 +273,23 @@ def rnea(arm: SpatialArm, q, dq, ddq, gravity: bool = True) -> Array:
     return tau
 
 
-def mass_matrix(arm: SpatialArm, q) -> Array:
+def mass_matrix(arm: SpatialArm, q, kinematics=None) -> Array:
     """M(q) (n, n) [kg m² or kg] plus the armature: the composite-rigid-body algorithm in the world
     frame, where a subtree's composite inertia is a sum over its links (no recursion):
-    M_ij = S_jᵀ I^c_i S_i for j ≤ i, S the joints' motion axes at the world origin."""
+    M_ij = S_jᵀ I^c_i S_i for j ≤ i, S the joints' motion axes at the world origin. `kinematics`:
+    forward_kinematics(arm, q) when the caller has it (XLA does not merge the two)."""
     n = arm.dof
-    (R, p), _ = forward_kinematics(arm, q)
+    (R, p), _ = forward_kinematics(arm, q) if kinematics is None else kinematics
     m, c, Ic = bodies(arm)
     c = p + _mv(R, c)
     inertia = _mm(_mm(R, Ic), jnp.swapaxes(R, -1, -2)) + _shift(m, c)  # about the world origin
-    subtree = jnp.triu(jnp.ones((n, n), q.dtype))  # [i, k]: link k is in joint i's subtree
-    mass = jnp.sum(subtree * m[None], axis=1)
-    moment = jnp.sum(subtree[..., None] * (m[:, None] * c)[None], axis=1)  # Σ m c
-    rotational = jnp.sum(subtree[..., None, None] * inertia[None], axis=1)
+    # each subtree's mass, Σ m c and inertia, summed from the tool inwards (n adds, not an n × n mask:
+    # 10 % faster batched)
+    subtree = [(m[-1], m[-1] * c[-1], inertia[-1])]
+    for k in range(n - 2, -1, -1):
+        outer = subtree[-1]
+        subtree.append((outer[0] + m[k], outer[1] + m[k] * c[k], outer[2] + inertia[k]))
+    mass, moment, rotational = (jnp.stack(part[::-1]) for part in zip(*subtree))
     axis = _mv(R, arm.axis)
     slides = _prismatic(arm)[:, None]
     s_w, s_v = jnp.where(slides, 0.0, axis), jnp.where(slides, axis, _cross(p, axis))
@@ -384,14 +392,16 @@ def inverse_dynamics(arm: SpatialArm, q, dq, ddq) -> Array:
     return rnea(arm, q, dq, ddq) + arm.armature * ddq + joint_friction(arm, dq)
 
 
-def forward_dynamics(arm: SpatialArm, q, dq, tau) -> Array:
-    """q̈ (n,) from the joint forces τ: (M + armature) q̈ = τ - C q̇ - G - joint friction."""
-    return solve_spd(mass_matrix(arm, q), tau - bias(arm, q, dq) - joint_friction(arm, dq))
+def forward_dynamics(arm: SpatialArm, q, dq, tau, kinematics=None) -> Array:
+    """q̈ (n,) from the joint forces τ: (M + armature) q̈ = τ - C q̇ - G - joint friction.
+    `kinematics`: forward_kinematics(arm, q) when the caller has it."""
+    return solve_spd(mass_matrix(arm, q, kinematics), tau - bias(arm, q, dq) - joint_friction(arm, dq))
 
 
-def tool_jacobian(arm: SpatialArm, q) -> Array:
-    """(6, n) geometric Jacobian of the tool point: linear velocity rows, then angular, world axes."""
-    (R, p), (_, p_tool) = forward_kinematics(arm, q)
+def tool_jacobian(arm: SpatialArm, q, kinematics=None) -> Array:
+    """(6, n) geometric Jacobian of the tool point: linear velocity rows, then angular, world axes.
+    `kinematics`: forward_kinematics(arm, q) when the caller has it."""
+    (R, p), (_, p_tool) = forward_kinematics(arm, q) if kinematics is None else kinematics
     linear, angular = _columns(arm, _mv(R, arm.axis), p, p_tool[None])
     return jnp.concatenate([linear[0].T, angular[0].T])
 

@@ -17,18 +17,18 @@ def is_spatial(scn) -> bool:
     return isinstance(scn.plant.arm, spatial.SpatialArm)
 
 
-def _contact(scn, q, dq):
+def _contact(scn, q, dq, kinematics):
     """(the tool point's translational Jacobian J_v (3, n), the contact at the plant's tool tip)."""
     arm = scn.plant.arm
-    J_v = spatial.tool_jacobian(arm, q)[:3]
-    _, x = spatial.tool_pose(arm, q)
+    J_v = spatial.tool_jacobian(arm, q, kinematics)[:3]
+    x = kinematics[1][1]
     dx = jnp.sum(J_v * dq[None, :], axis=1)
     return J_v, solids.tip_contact(scn.plant.surface, scn.plant.contact, x, dx, arm.tip_radius)
 
 
 def measure(scn, q, dq) -> solids.TipContact:
     """The contact at the plant's tool tip."""
-    return _contact(scn, q, dq)[1]
+    return _contact(scn, q, dq, spatial.forward_kinematics(scn.plant.arm, q))[1]
 
 
 def commanded(scn, t, q, dq, contact, state):
@@ -46,10 +46,11 @@ def field(scn, held_tau, state):
     arm = scn.plant.arm
 
     def f(t, q, dq):
-        J_v, contact = _contact(scn, q, dq)
+        kinematics = spatial.forward_kinematics(arm, q)  # once for the contact and the mass matrix
+        J_v, contact = _contact(scn, q, dq, kinematics)
         tau = held_tau if held_tau is not None else saturate(scn, commanded(scn, t, q, dq, contact, state)[0])
         tau = tau + jnp.sum(J_v * contact.force[:, None], axis=0)
-        return dq, spatial.forward_dynamics(arm, q, dq, tau)
+        return dq, spatial.forward_dynamics(arm, q, dq, tau, kinematics)
     return f
 
 
