@@ -120,14 +120,16 @@ def pinocchio_rollout():
     return best(run)
 
 
-def public_api_rollouts():
+def public_api_rollouts(devices: int = 1):
     """The same rollout through the public API (a Scenario with joint PD, continuous control, the
     table out of reach; the step also evaluates the tip contact and the sample's columns), one
-    lane and vmapped over LANES gains."""
+    lane and vmapped over LANES gains on each of `devices` CPU devices (shard_map, as `diffforce
+    sweep` splits its rows)."""
     import diffforce as df
+    from jax.sharding import NamedSharding, PartitionSpec
     from diffforce.analysis import losses
     from diffforce.control import operational
-    df.configure()
+    df.configure(cpu_devices=devices if devices > 1 else None)
     base = df.scenario("panda_hold", duration=STEPS * DT, control="continuous")
     arm = base.plant.arm.replace(damping=0 * base.plant.arm.damping, friction=0 * base.plant.arm.friction,
                                  tool_length=jnp.asarray(0.0), effort_limit=jnp.full(7, jnp.inf))  # as the anchor: no saturation
@@ -141,8 +143,12 @@ def public_api_rollouts():
     jax.block_until_ready(one(KP))
     compile_one = time.perf_counter() - t0
     single, _ = best(lambda: jax.block_until_ready(one(KP)))
-    kps = jnp.linspace(80.0, 120.0, LANES)
-    many = jax.jit(jax.vmap(lambda kp: df.rollout(df.with_params(scn, kp_q1=kp), reducer)))
+    lanes = jax.vmap(lambda kp: df.rollout(df.with_params(scn, kp_q1=kp), reducer))
+    mesh = jax.make_mesh((devices,), ("rows",))
+    kps = jnp.linspace(80.0, 120.0, LANES * devices)
+    kps = kps if devices == 1 else jax.device_put(kps, NamedSharding(mesh, PartitionSpec("rows")))
+    many = jax.jit(lanes if devices == 1 else jax.shard_map(lanes, mesh=mesh, in_specs=PartitionSpec("rows"),
+                                                              out_specs=PartitionSpec("rows"), check_vma=False))
     t0 = time.perf_counter()
     jax.block_until_ready(many(kps))
     compile_many = time.perf_counter() - t0
@@ -159,6 +165,8 @@ FUSION_EMITTERS_OFF = "--xla_cpu_use_fusion_emitters=false"
 # jaxlib's YNNPACK library fusions as XLA makes them by itself: diffforce's other options only
 YNN_ON = {"DIFFFORCE_XLA_FLAGS": "0", "XLA_FLAGS": "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000"}
 CONFIGS = {"df.rollout, vmap (XLA options of diffforce)": ("public", ""),
+           f"df.rollout, vmap on each of 2 CPU devices ({LANES} lanes each, shard_map as in diffforce sweep)":
+               ("public-2", ""),
            "df.rollout, vmap, YNNPACK library fusions on (jaxlib's default)": ("public", YNN_ON),
            "df.rollout, vmap, fusion emitters off": ("public", FUSION_EMITTERS_OFF),
            "MJX float64, fusion emitters off": ("mjx-float64", FUSION_EMITTERS_OFF),
@@ -287,9 +295,10 @@ def adam_rollout() -> dict | None:
 
 def part(name: str) -> dict:
     if name.startswith("public"):
-        single, compile_one, batched, compile_many, q_end = public_api_rollouts()
+        devices = int(name.split("-")[1]) if "-" in name else 1
+        single, compile_one, batched, compile_many, q_end = public_api_rollouts(devices)
         return {"single_steps_per_s": STEPS / single, "single_compile_s": compile_one,
-                "batched_steps_per_s": LANES * STEPS / batched, "batched_compile_s": compile_many,
+                "batched_steps_per_s": devices * LANES * STEPS / batched, "batched_compile_s": compile_many,
                 "per_step_s": single / STEPS, "q_end": q_end.tolist()}
     short = name.endswith("-short")
     return mjx_rollouts(name.split("-")[1], 10 if short else STEPS, single_only=short)

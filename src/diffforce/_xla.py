@@ -9,7 +9,8 @@ so it has to be in XLA_FLAGS when the backend starts.
 
 Multi-output fusion computes a batched RK4 step once for all carried arrays instead of once per
 array; it makes reverse-mode gradients about 265x slower, so only processes that take no gradients
-(`diffforce sweep`) ask for it.
+(`diffforce sweep`, of planar arms: a robot's batched program did not finish compiling with it) ask
+for it.
 
 XLA on CPU (jaxlib 0.10) hands reductions and products whose arrays are large enough to YNNPACK
 as library calls. A robot's dynamics are made of 3x3 and 7x7 ones: batched over 64 lanes, those

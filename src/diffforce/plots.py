@@ -331,6 +331,7 @@ def plot_sweep(table: dict, sweep, figure: dict, path) -> None:
         sel = keep & (table[facet] == fv) if facet else keep
         xv, yv, zv, stable = table[x][sel], table[y][sel], shown[sel], table["stable"][sel] == 1
         risky = table["dt_ok"][sel] == 0
+        near = stable & (table["singular"][sel] == 1) if "singular" in table else np.zeros(len(xv), bool)
         if sweep.samples is None:
             xs, ys = np.unique(xv), np.unique(yv)
             xlog, ylog = _is_log_spaced(axes[x].values), _is_log_spaced(axes[y].values)
@@ -344,11 +345,15 @@ def plot_sweep(table: dict, sweep, figure: dict, path) -> None:
             never[index] = stable & np.isinf(zv)
             over = np.zeros(shape)
             over[index] = risky
+            withheld = np.zeros(shape, bool)
+            withheld[index] = near
             xe, ye = _edges(xs, xlog), _edges(ys, ylog)
             mappable = ax.pcolormesh(xe, ye, np.ma.masked_invalid(z), norm=norm, cmap="viridis", shading="flat")
             ax.pcolormesh(xe, ye, np.ma.masked_where(~never, never.astype(float)), cmap="Greys", vmin=0, vmax=2.5, shading="flat")
             ax.pcolor(xe, ye, np.ma.masked_where(~bad, bad.astype(float)), cmap="Reds", vmin=0, vmax=1.2,
                       hatch="xx", edgecolor="darkred", lw=0, shading="flat")
+            ax.pcolor(xe, ye, np.ma.masked_where(~withheld, withheld.astype(float)), cmap="Blues", vmin=0, vmax=4,
+                      hatch="//", edgecolor="steelblue", lw=0, shading="flat")
             if sweep.stability:  # the linearisation's stability boundary
                 margin, level = sweep.margin_kind.name, sweep.margin_kind.level
                 grid_m = np.full(shape, np.nan)
@@ -366,11 +371,13 @@ def plot_sweep(table: dict, sweep, figure: dict, path) -> None:
                 pick = np.random.default_rng(0).random(len(xv)) < SCATTER_POINTS / len(xv)
                 pick |= ~stable
                 sampled = f" ({int(pick.sum()):,} of {len(xv):,} rows drawn)"
-                xv, yv, zv, stable, risky = (a[pick] for a in (xv, yv, zv, stable, risky))
+                pick |= near
+                xv, yv, zv, stable, risky, near = (a[pick] for a in (xv, yv, zv, stable, risky, near))
             ok = stable & np.isfinite(zv)
             mappable = ax.scatter(xv[ok], yv[ok], c=zv[ok], norm=norm, cmap="viridis", s=6)
             ax.scatter(xv[stable & np.isinf(zv)], yv[stable & np.isinf(zv)], c="0.6", s=6)
             ax.scatter(xv[~stable], yv[~stable], c="red", marker="x", s=10)
+            ax.scatter(xv[near], yv[near], c="steelblue", marker="s", s=8)
             ax.scatter(xv[risky & stable], yv[risky & stable], facecolors="none", edgecolors="k", s=12, lw=0.5)
             for name, setter in ((x, ax.set_xscale), (y, ax.set_yscale)):
                 if axes[name].log:
@@ -395,6 +402,10 @@ def plot_sweep(table: dict, sweep, figure: dict, path) -> None:
     n_bad = int(np.sum(table["stable"][keep] == 0))
     handles.append(Patch(facecolor="mistyrose", edgecolor="darkred", hatch="xx",
                          label=f"diverged ({n_bad} rows)" if n_bad else "diverged (no row here)"))
+    n_near = int(np.sum((table["singular"][keep] == 1) & (table["stable"][keep] == 1))) if "singular" in table else 0
+    if n_near:  # the sweep withholds their metrics (studies/sweeps/definition.py)
+        handles.append(Patch(facecolor="lightsteelblue", edgecolor="steelblue", hatch="//",
+                             label=f"near a singular configuration: metrics withheld ({n_near} rows)"))
     if np.any(table["dt_ok"][keep] == 0):
         handles.append(Patch(facecolor="white", edgecolor="k", ls="--", hatch="..", label="dt beyond the step-size rule (dt_ok = 0)"))
     if boundary_drawn:

@@ -254,6 +254,7 @@ def sweep(args) -> None:
     if files:
         fig_dir.mkdir(parents=True, exist_ok=True)
         needed = {"row", "stable", "dt_ok", *definition.margin_columns}
+        needed |= {"singular"} & set(definition.columns)  # a robot's rows near a singular J: metrics withheld
         needed |= {n for f in definition.figures for n in (f.x, f.y, f.metric, f.facet, *f.at) if n is not None}
         rows = result.table(needed)
         for fig, path in zip(definition.figures, files):

@@ -394,8 +394,32 @@ def inverse_dynamics(arm: SpatialArm, q, dq, ddq) -> Array:
 
 def forward_dynamics(arm: SpatialArm, q, dq, tau, kinematics=None) -> Array:
     """q̈ (n,) from the joint forces τ: (M + armature) q̈ = τ - C q̇ - G - joint friction.
-    `kinematics`: forward_kinematics(arm, q) when the caller has it."""
-    return solve_spd(mass_matrix(arm, q, kinematics), tau - bias(arm, q, dq) - joint_friction(arm, dq))
+    `kinematics`: forward_kinematics(arm, q) when the caller has it.
+
+    Its derivatives are those of the inverse dynamics ID(arm, q, q̇, q̈) = τ at the q̈ found
+    (Carpentier & Mansard 2018): dq̈ = M⁻¹ (dτ - ∂ID/∂(arm, q, q̇) d(arm, q, q̇)), one RNEA's
+    derivative and a solve with M's factor instead of differentiating CRBA, the Cholesky
+    factorisation and both solves; reverse mode transposes that rule."""
+    return _forward_dynamics(arm, q, dq, tau, forward_kinematics(arm, q) if kinematics is None else kinematics)
+
+
+def _accelerations(arm, q, dq, tau, kinematics):
+    factor = cholesky(mass_matrix(arm, q, kinematics))
+    return factor, solve(factor, tau - bias(arm, q, dq) - joint_friction(arm, dq))
+
+
+@jax.custom_jvp
+def _forward_dynamics(arm, q, dq, tau, kinematics):
+    return _accelerations(arm, q, dq, tau, kinematics)[1]
+
+
+@_forward_dynamics.defjvp
+def _forward_dynamics_jvp(primals, tangents):
+    arm, q, dq, tau, kinematics = primals
+    d_arm, d_q, d_dq, d_tau, _ = tangents  # the kinematics' tangent follows from (arm, q)
+    factor, ddq = _accelerations(arm, q, dq, tau, kinematics)
+    _, d_id = jax.jvp(lambda a, x, v: inverse_dynamics(a, x, v, ddq), (arm, q, dq), (d_arm, d_q, d_dq))
+    return ddq, solve(factor, d_tau - d_id)
 
 
 def tool_jacobian(arm: SpatialArm, q, kinematics=None) -> Array:
