@@ -143,8 +143,11 @@ def test_sweeps_get_multi_output_fusion_for_planar_arms_only(tmp_path):
     robot.write_text('scenario = "panda_press_table"\n')
     planar.write_text('scenario = "stiffness_slanted"\n')
     broken.write_text('scenario = "stiffness_slanted\n')
+    deep = tmp_path / "deep.toml"
+    deep.write_text('scenario = "stiffness_slanted"\nx = ' + "[" * 2000 + "]" * 2000 + "\n")  # tomllib: RecursionError
     assert not _multi_output_fusion(argparse.Namespace(config=str(robot)))
     assert _multi_output_fusion(argparse.Namespace(config=str(planar)))
     # a config that cannot be read keeps the option: the sweep itself then says what is wrong
     assert _multi_output_fusion(argparse.Namespace(config=str(broken)))
+    assert _multi_output_fusion(argparse.Namespace(config=str(deep)))
     assert _multi_output_fusion(argparse.Namespace(config=str(tmp_path / "missing.toml")))

@@ -158,7 +158,7 @@ def _multi_output_fusion(args) -> bool:
     try:
         with open(args.config, "rb") as file:
             return tomllib.load(file).get("scenario") not in robots.SCENARIOS
-    except (OSError, tomllib.TOMLDecodeError, AttributeError):
+    except (OSError, ValueError, RecursionError, AttributeError):  # TOMLDecodeError is a ValueError
         return True
 
 
