@@ -321,6 +321,19 @@ def test_tuned_gains_beyond_the_step_size_rule_are_reported_with_the_result():
     assert tuning.tune(config.load(CANONICAL), steps=1, progress=False).warnings == []
 
 
+def test_a_backtrack_uses_the_rejected_trials_slope():
+    """The rejected trial's gradient is paid for, so the backtrack interpolates a cubic (value and
+    slope at both ends): on f = 2x³ − x, which is cubic along any step, the trial after the first
+    rejected one (x = 1) is the minimiser 1/√6 itself; value-only interpolation would ask for 0.25."""
+    f = lambda x: (float(2 * x[0] ** 3 - x[0]), np.array([6 * x[0] ** 2 - 1]))
+    opt = optimize.Lbfgs(np.array([-5.0]), np.array([5.0]))
+    state, _ = opt.tell(opt.init(np.zeros(1)), *f(np.zeros(1)))
+    np.testing.assert_allclose(opt.ask(state), [1.0])  # the first step: the largest move is 1
+    state, accepted = opt.tell(state, *f(opt.ask(state)))
+    assert not accepted
+    np.testing.assert_allclose(opt.ask(state), [1 / np.sqrt(6)], rtol=1e-13)
+
+
 def test_lbfgs_steps_are_capped_and_never_ask_a_rejected_point_again():
     """A quasi-Newton model built across active bounds can ask for steps of 1e10; projected onto the
     box they land on one corner whatever the backtracking does (the Panda wipe spent 29 evaluations

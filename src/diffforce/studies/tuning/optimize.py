@@ -37,6 +37,19 @@ def _finite(value, grad) -> bool:
     return bool(np.isfinite(value) and np.all(np.isfinite(grad)))
 
 
+def _interpolated_step(alpha, f0, slope0, f1, slope1) -> float:
+    """The minimiser in (0, alpha) of the cubic matching value and slope at 0 and alpha, else of the
+    quadratic through f0, slope0 and f1, else alpha / 2."""
+    d1 = slope0 + slope1 - 3 * (f1 - f0) / alpha
+    disc = d1 * d1 - slope0 * slope1
+    if disc >= 0 and (den := slope1 - slope0 + 2 * np.sqrt(disc)) != 0:
+        new = alpha - alpha * (slope1 + np.sqrt(disc) - d1) / den
+        if np.isfinite(new) and 0 < new < alpha:
+            return float(new)
+    curvature = f1 - f0 - slope0 * alpha
+    return float(-slope0 * alpha**2 / (2 * curvature)) if curvature > 0 else 0.5 * alpha
+
+
 @dataclasses.dataclass
 class Lbfgs:
     """Projected L-BFGS (settings; the state is a dict of arrays and numbers)."""
@@ -70,11 +83,13 @@ class Lbfgs:
                 st["s"], st["y"] = [*st["s"], s][-self.memory:], [*st["y"], y][-self.memory:]
             st.update(x=trial, f=value, g=grad, backtracks=0)
             return self._next_search(st), True
-        # Backtrack: minimiser of the quadratic through f, the slope along the path and the trial's
-        # value, kept within [0.1, 0.5] of the step (a non-finite trial just halves it).
+        # Backtrack: minimiser of the cubic through f and the slope at x and the trial's value and
+        # slope (Nocedal & Wright eq. 3.59: the trial's gradient is paid for), or of the quadratic
+        # through the first three where the cubic has no minimiser, kept within [0.1, 0.5] of the
+        # step (a non-finite trial just halves it).
         alpha, slope = st["alpha"], float(g @ (trial - x)) / st["alpha"]
-        curvature = value - f - slope * alpha
-        new = -slope * alpha**2 / (2 * curvature) if np.isfinite(value) and curvature > 0 else 0.5 * alpha
+        new = _interpolated_step(alpha, f, slope, value, float(grad @ (trial - x)) / alpha) \
+            if _finite(value, grad) else 0.5 * alpha
         st["alpha"], st["backtracks"] = float(min(max(new, 0.1 * alpha), 0.5 * alpha)), st["backtracks"] + 1
         # The projection can map a shorter step onto the rejected point itself: shorten until it does
         # not, so no evaluation is spent on a point already known.
