@@ -1,7 +1,15 @@
 import os
 import tempfile
 
-import jax
+# Most of the suite's time is XLA compiling programs that then run for milliseconds: LLVM at its
+# optimisation level 0 compiles a robot's value and gradient in 16 s instead of 56 s, runs it
+# 6.5x slower, and gives results equal to round-off (a test of results, not of speed; the
+# benchmarks measure the default). Set before JAX starts its backend, and inherited by the fresh
+# processes that tests start. DIFFFORCE_TEST_OPTIMIZED=1 tests XLA's default code generation instead.
+if os.environ.get("DIFFFORCE_TEST_OPTIMIZED") != "1" and "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0".strip()
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
