@@ -83,7 +83,9 @@ def test_tuning_batch_follows_the_rule(model):
     plant = jax.tree.map(lambda x: x[0], task.plants(task.initial))
     assert float(plant.model.contact.k_e) == (K_E_MODEL if model == "fixed" else K_E)
     loss = float(task.loss(task.encode(task.initial)))
-    np.testing.assert_allclose(loss, force_ise(by_hand(model)) / 0.5, rtol=1e-12)
+    # two programs compiled apart: round-off, which the integral of a small error amplifies to
+    # ~6e-12 at XLA's optimisation level 0; the other rule's ISE differs by 36 %
+    np.testing.assert_allclose(loss, force_ise(by_hand(model)) / 0.5, rtol=1e-10)
 
 
 @pytest.mark.slow
@@ -92,7 +94,7 @@ def test_sweep_axes_follow_the_rule(model):
     s = sweep.sweep_from_config(tomllib.loads(SWEEP.format(model=f'model = "{model}"')))
     row = jax.jit(jax.vmap(s.row_metrics))(s.parameters(0, 1))
     expected = metrics.response_metrics(by_hand(model), "force")["ise"]
-    np.testing.assert_allclose(row["force_ise"][0], expected, rtol=1e-12)
+    np.testing.assert_allclose(row["force_ise"][0], expected, rtol=1e-10)  # as above
 
 
 def test_the_default_is_fixed_in_every_config():
