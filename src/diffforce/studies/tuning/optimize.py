@@ -42,8 +42,8 @@ def _interpolated_step(alpha, f0, slope0, f1, slope1) -> float:
     quadratic through f0, slope0 and f1, else alpha / 2."""
     d1 = slope0 + slope1 - 3 * (f1 - f0) / alpha
     disc = d1 * d1 - slope0 * slope1
-    if disc >= 0 and (den := slope1 - slope0 + 2 * np.sqrt(disc)) != 0:
-        new = alpha - alpha * (slope1 + np.sqrt(disc) - d1) / den
+    if disc >= 0 and (den := slope1 - slope0 + 2 * (d2 := np.sqrt(disc))) != 0:
+        new = alpha - alpha * (slope1 + d2 - d1) / den
         if np.isfinite(new) and 0 < new < alpha:
             return float(new)
     curvature = f1 - f0 - slope0 * alpha
