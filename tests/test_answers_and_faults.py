@@ -56,6 +56,7 @@ def test_a_step_beyond_the_integrators_stability_gives_nan_under_jit():
         df.simulate(df.vary(scn, {"k_e": 1e12}))
 
 
+@pytest.mark.slow
 def test_a_stiff_surface_under_hybrid_control_is_integrated_not_refused():
     """Table 9.3.1 manufactures ḟ_n from the model's k_e, so a plant 400 times stiffer than the model
     scales the force loop's stiffness, not its damping: one RK4 step per 1 ms gives the trajectory
@@ -67,7 +68,8 @@ def test_a_stiff_surface_under_hybrid_control_is_integrated_not_refused():
     assert np.max(np.abs(f - fine)) < 1e-6
 
 
-@pytest.mark.parametrize("name, k_e", [("stiffness_slanted", 1e6), ("hybrid_slanted", 4e6), ("panda_wipe_impedance", 2e6)])
+@pytest.mark.parametrize("name, k_e", [("stiffness_slanted", 1e6), ("hybrid_slanted", 4e6),
+                                        pytest.param("panda_wipe_impedance", 2e6, marks=pytest.mark.slow)])
 def test_accurate_substeps_are_the_fewest_within_the_step_rule(name, k_e):
     scn = df.vary(df.scenario(name), {"k_e": k_e})
     n = validation.accurate_substeps(scn)

@@ -43,6 +43,7 @@ def test_simulate_sampled_hybrid(tmp_path):
     np.testing.assert_allclose(data["u"], data["q1"])  # the wall's task coordinates are q
 
 
+@pytest.mark.slow
 def test_stability_with_delays_writes_the_largest_stable_stiffness(tmp_path, capsys):
     out = tmp_path / "limits"
     assert cli.main(["stability", "stiffness_slanted", "--control", "sampled", "--delays", "0,4", "--ke", "1e4:1e6:9",

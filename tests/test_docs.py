@@ -3,6 +3,8 @@ cites its own specification, whose sections exist."""
 import re
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 SOURCES = [*ROOT.glob("src/**/*.py"), *ROOT.glob("tests/*.py"), *ROOT.glob("benchmarks/*.py"), *ROOT.glob("examples/*.py")]
@@ -35,6 +37,7 @@ def test_nothing_points_outside_the_repository():
 PER_JOINT = ("SpatialArm", "JointPDGains")
 
 
+@pytest.mark.slow
 def test_the_specification_lists_every_parameter_as_the_code_declares_it():
     """docs/spec.md §2.5 against the parts' own declarations (fields()): name, unit and rule."""
     import diffforce as df

@@ -49,6 +49,7 @@ def test_moving_the_knobs_never_compiles_again(explorer):
     assert counter.count == before
 
 
+@pytest.mark.slow
 def test_the_settling_times_are_those_of_the_settling_command(explorer):
     """The explorer measures the stored samples; `settling_curve` runs the metric inside the scan,
     with its band from a first rollout: two paths to the same numbers."""
@@ -86,6 +87,7 @@ def test_envelope_keeps_each_buckets_extremes_in_time_order():
         assert sorted(yy[2 * b:2 * b + 2]) == [chunk.min(), chunk.max()]
 
 
+@pytest.mark.slow
 def test_the_poles_and_margins_are_those_of_the_stability_curve(explorer):
     values = {**explorer.initial(), **GAINS}
     s = explorer.stability(values)
@@ -143,6 +145,7 @@ def test_the_exports_give_back_the_same_controller(explorer):
     assert float(scn.plant.contact.k_e) == 3000.0 and float(scn.model.contact.k_e) == 1000.0
 
 
+@pytest.mark.slow
 def test_a_spatial_arm_is_drawn_from_the_side_with_its_table():
     if not robots.available():
         pytest.skip("the robot descriptions (example-robot-data) are not installed")

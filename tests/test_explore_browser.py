@@ -128,6 +128,7 @@ def settling_command(tmp_path, gains: str, channel: str) -> float:
         return float(next(csv.DictReader(f))["t_s"])
 
 
+@pytest.mark.slow
 def test_a_slider_moves_the_response_and_the_page_agrees_with_the_settling_command(browser, tmp_path):
     server = Server("stiffness_slanted", "--duration", DURATION)
     try:

@@ -286,7 +286,8 @@ def _shaped(scn, zeta=0.7):
     return scn.replace(gains=gains)
 
 
-@pytest.mark.parametrize("robot", ["panda", pytest.param("ur5", marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("robot", ["panda", "ur5"])
 def test_shaped_impedance_gives_each_task_axis_the_shaped_inertia(robot):
     """J q̈ + J̇ q̇ = Eᵀ Λ_d⁻¹ (K ξ - D ẋ - n f_ff + E F) with D = 2 ζ √(K Λ_d), the measured contact
     force F fed back, an exact model: at random states in and out of contact (the law's identity,

@@ -191,6 +191,7 @@ def cartesian_urdf(m1=1.0, m2=1.0) -> str:
             '<joint name="q1" type="prismatic"><parent link="slide_y"/><child link="slide_x"/><axis xyz="1 0 0"/></joint></robot>')
 
 
+@pytest.mark.slow
 def test_the_planar_arms_written_as_urdf_have_the_built_in_arms_dynamics():
     rng = np.random.default_rng(3)
     revolute = urdf.load(planar_revolute_urdf((1.3, 0.7), (1.1, 0.8)), gravity=(0.0, -9.81, 0.0))

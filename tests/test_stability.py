@@ -196,6 +196,7 @@ def test_the_sampled_boundary_is_solved_exactly_and_does_not_move_with_the_grid(
     assert abs(found[0] - 1.1684e4) < 1.0
 
 
+@pytest.mark.slow
 def test_stiffness_limits_and_their_gain_derivatives_match_re_solved_boundaries():
     """The largest stable k_e with 4 periods of delay (stiffness control, 1 ms), and its derivative in
     kv by the implicit function theorem against central differences of boundaries re-solved at

@@ -224,6 +224,7 @@ def test_a_killed_sweep_resumes_where_it_stopped(tmp_path, monkeypatch):
         sweep_run.run(other, tmp_path / "killed", resume=True, progress=False)
 
 
+@pytest.mark.slow
 def test_a_resumed_sweep_recomputes_a_damaged_chunk_and_refuses_a_folder_changed_by_hand(tmp_path):
     cfg = short_sweep(chunk=4)
     sweep_run.run(cfg, tmp_path / "whole", progress=False)

@@ -184,6 +184,7 @@ def test_the_default_tuner_compiles_once(tmp_path, caplog):
     assert result.evaluations >= 8 and len(compiles) == 1
 
 
+@pytest.mark.slow
 def test_non_finite_steps_are_rejected(tmp_path):
     cfg = small_cfg(tmp_path, opt="sgd", lr=5e4)  # a step of e^(huge) in the gains diverges
     result = tuning.tune(cfg, tmp_path / "bad", progress=False)
@@ -313,6 +314,7 @@ def test_every_shipped_config_parses(path):
     assert task.n_plants >= 1 and settings["steps"] >= 1
 
 
+@pytest.mark.slow
 def test_tuned_gains_beyond_the_step_size_rule_are_reported_with_the_result():
     task, _ = tuning.task_and_settings(config.load(CANONICAL))
     values = np.array([3e6 if g == "kNp" else v for g, v in zip(task.gains, task.initial)])

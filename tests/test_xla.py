@@ -47,6 +47,7 @@ def test_the_off_switch_leaves_xla_alone():
     assert "ynn" not in result["flags"]
 
 
+@pytest.mark.slow
 def test_small_batched_products_stay_fused_code_not_library_calls():
     """jaxlib 0.10 hands a batch of 3x3 products to YNNPACK (6x slower per lane, measured); the
     flag diffforce sets keeps them in XLA's fused code. Where the jaxlib has no such flag there is
