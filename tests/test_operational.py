@@ -1,7 +1,7 @@
 """Spatial arms in rollouts and the controllers deployed on them (docs/spec.md §12.4-12.5), against
 closed forms and the planar arms built in: the seed's Cartesian arm and the revolute arm written
 as URDFs give the built-in trajectories; impedance control's equilibrium; the operational-space
-hybrid law's task accelerations; the start checks."""
+hybrid law's task accelerations; the start checks. (Their linearisations: test_spatial_stability.py.)"""
 import math
 
 import jax
@@ -15,45 +15,10 @@ from diffforce.control.signals import signal
 from diffforce.errors import InputError
 from diffforce.physics import solids, spatial, urdf
 from diffforce.simulation import robots, spatial_system
+from planar_urdf import as_spatial, planar_urdf
 
 pytest.importorskip("yourdfpy")
 pytest.importorskip("cmeel")  # example-robot-data's runtime: where it is missing, the robots are
-
-
-def _planar_urdf(kind: str, m1=1.0, m2=1.0, a1=1.0, a2=1.0) -> str:
-    """The seed's Cartesian arm (joint 2, along y, carries both masses; joint 1 moves m1 along x:
-    the chain is y then x) or the revolute two-link arm (point masses at the link ends), as URDF."""
-    def link(name, mass, at=(0.0, 0.0, 0.0)):
-        return (f'<link name="{name}"><inertial><origin xyz="{at[0]} {at[1]} {at[2]}"/><mass value="{mass}"/>'
-                '<inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link>')
-    if kind == "cartesian":
-        body = (link("base", 0.0) + link("slide_y", m2) + link("slide_x", m1)
-                + '<joint name="q2" type="prismatic"><parent link="base"/><child link="slide_y"/><axis xyz="0 1 0"/></joint>'
-                + '<joint name="q1" type="prismatic"><parent link="slide_y"/><child link="slide_x"/><axis xyz="1 0 0"/></joint>')
-    else:
-        body = (link("base", 0.0) + link("link1", m1, (a1, 0, 0)) + link("link2", m2, (a2, 0, 0)) + '<link name="tip"/>'
-                + '<joint name="q1" type="continuous"><parent link="base"/><child link="link1"/><axis xyz="0 0 1"/></joint>'
-                + f'<joint name="q2" type="continuous"><parent link="link1"/><child link="link2"/><origin xyz="{a1} 0 0"/>'
-                '<axis xyz="0 0 1"/></joint>'
-                + f'<joint name="tip" type="fixed"><parent link="link2"/><child link="tip"/><origin xyz="{a2} 0 0"/></joint>')
-    return f'<robot name="{kind}">{body}</robot>'
-
-
-def _as_spatial(planar: df.Scenario, arm: spatial.SpatialArm, order: list) -> df.Scenario:
-    """The planar stiffness scenario on a spatial arm: Table 9.2.1 in 6-D with the plane as a
-    half-space (n = -e_u, offset -u_e), the task frame (tangent, z, n) and the same gains."""
-    order = jnp.asarray(order)
-    c, s = (float(v) for v in planar.plant.surface.tangent)
-    n = jnp.array([-s, c, 0.0])
-    surface = solids.HalfSpace(n, -planar.plant.surface.offset)
-    frame = jnp.stack([jnp.array([c, s, 0.0]), jnp.array([0.0, 0.0, 1.0]), n])
-    g = planar.gains
-    gains = op.SpatialStiffnessGains(jnp.full(3, g.kp), jnp.full(3, g.kv), jnp.asarray(0.0), jnp.asarray(0.0))
-    ref = op.SpatialReference(planar.reference.position, signal(0.0), signal(0.0), planar.reference.force, jnp.zeros(3), frame,
-                              jnp.eye(3), planar.q0[order])
-    plant = df.Plant(arm, surface, planar.plant.contact)
-    return planar.replace(plant=plant, model=df.Model(*plant), gains=gains, reference=ref, q0=planar.q0[order],
-                          dq0=planar.dq0[order])
 
 
 @pytest.mark.slow
@@ -61,8 +26,8 @@ def _as_spatial(planar: df.Scenario, arm: spatial.SpatialArm, order: list) -> df
                                                ("revolute", "revolute_stiffness_slanted", [0, 1])])
 def test_planar_arms_written_as_urdf_give_the_built_in_trajectories(kind, name, order):
     planar = df.scenario(name, duration=2.0)
-    arm = urdf.load(_planar_urdf(kind), gravity=(0.0, -9.81, 0.0))
-    ours = df.simulate(_as_spatial(planar, arm, order))
+    arm = urdf.load(planar_urdf(kind), gravity=(0.0, -9.81, 0.0))
+    ours = df.simulate(as_spatial(planar, arm, order))
     built_in = df.simulate(planar)
     for i, j in enumerate(order):  # the URDF's joint i is the built-in arm's joint j
         np.testing.assert_allclose(ours[f"q{i + 1}"], built_in[f"q{j + 1}"], rtol=0, atol=1e-12)
@@ -209,7 +174,7 @@ def test_gradients_through_a_spatial_rollout_match_central_differences():
     the plane: on it, the loss has a kink in the offset (the start's contact switches)."""
     from diffforce.analysis import losses
     planar = df.scenario("stiffness_slanted", duration=1.0)
-    scn = _as_spatial(planar, urdf.load(_planar_urdf("cartesian"), gravity=(0.0, -9.81, 0.0)), [1, 0])
+    scn = as_spatial(planar, urdf.load(planar_urdf("cartesian"), gravity=(0.0, -9.81, 0.0)), [1, 0])
     scn = df.with_params(scn, offset=float(df.get_param(scn, "offset")) - 0.01, payload=0.2)
     names = ["kp_n", "kv_t1", "offset", "k_e", "mass_2", "payload"]
     x0 = np.array([float(df.get_param(scn, n)) for n in names])
@@ -232,49 +197,6 @@ def test_gradients_through_a_spatial_rollout_match_central_differences():
         np.testing.assert_allclose(forward[i], reverse[i], rtol=1e-10, atol=1e-14, err_msg=name)
     # the payload sits on the last link (joint 2's, the x slide): it weighs as that link's mass
     np.testing.assert_allclose(reverse[names.index("payload")], reverse[names.index("mass_2")], rtol=1e-10)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("kind, name, order, control, delay", [("cartesian", "stiffness_slanted", [1, 0], "sampled", 1),
-                                                               ("revolute", "revolute_stiffness_slanted", [0, 1], "continuous", 0)])
-def test_spatial_poles_are_the_planar_closed_forms(kind, name, order, control, delay):
-    """The spatial loop is linearised through its one-period map at a Newton fixed point of the
-    whole carried state; the planar code linearises the same loop at its equilibrium of q̈(q, 0) = 0,
-    from its own equations of motion (checked against python-control in test_stability.py). The
-    seed's arms written as URDF, under Table 9.2.1 in 6-D, sampled with one period of delay and
-    continuous: the same poles, and the same stiffness where stability is lost."""
-    from diffforce.analysis import stability
-    planar = df.scenario(name, duration=1.0, control=control, delay=delay)
-    ours = _as_spatial(planar, urdf.load(_planar_urdf(kind), gravity=(0.0, -9.81, 0.0)), [1, 0] if kind == "cartesian" else order)
-    expected = np.sort_complex(np.asarray(stability.poles(planar)))
-    got = np.sort_complex(np.asarray(jax.jit(stability.poles)(ours)))
-    np.testing.assert_allclose(got, expected, rtol=1e-8, atol=1e-8)
-    if control == "sampled":  # where it loses stability along k_e, solved exactly by both
-        k_e = np.geomspace(1e3, 1e6, 7)
-        boundary = lambda s: [b.value for b in stability.stability_curve(s, k_e, step_size=False).boundaries]
-        np.testing.assert_allclose(boundary(ours), boundary(planar), rtol=1e-8)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("delay, k_e", [(0, None), (1, 2.2e4)])
-def test_a_pi_force_loop_is_linearised_in_contact_where_it_holds_the_asked_force(delay, k_e):
-    """The impedance wipe's PI force loop integrates only in contact, so it also rests hovering
-    above the table with its integral frozen. Its linearisation must be at the fixed point the
-    rollout runs into: in contact, where the integral makes f_n equal the held f_d exactly. With
-    one period of delay at 2.2e4 N/m, where Newton on the delayed map found no fixed point: the
-    point is one of the delayed loop's own period map, its delay line full of its command."""
-    from diffforce.analysis import stability
-    scn = df.scenario("panda_wipe_impedance", duration=1.5, delay=delay)
-    scn = scn if k_e is None else df.vary(scn, {"k_e": k_e}, model="fixed")
-    held = stability.held(scn)
-    x, found = jax.jit(stability.spatial_fixed_point)(held, scn)
-    n = scn.q0.shape[0]
-    contact = spatial_system.measure(held, x[:n], x[n:2 * n])
-    assert bool(found)
-    _, period, pack = stability.period_map(held)
-    np.testing.assert_allclose(np.asarray(period(x)), np.asarray(x), rtol=0, atol=1e-10 * (1 + float(jnp.max(jnp.abs(x)))))
-    np.testing.assert_allclose(float(contact.normal_force), float(held.reference.force(0.0)), rtol=1e-9)
-    assert float(np.max(np.abs(np.asarray(stability.poles(scn))))) < 1.0
 
 
 def _shaped(scn, zeta=0.7):
