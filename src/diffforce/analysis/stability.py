@@ -368,11 +368,17 @@ def margins_over(scn: Scenario, values, parameter: str = "k_e", model: str = "fi
     return jax.vmap(with_derivative)(values)
 
 
-@functools.partial(jax.jit, static_argnames=("parameter", "model"))
 def margins_at(scn: Scenario, values, parameter: str = "k_e", model: str = "fixed") -> Margin:
     """The Margin at each of (n,) values of a plant parameter, varied on scn by the rule of `vary`
-    (no derivatives, no poles: the cheaper call for a search)."""
-    return jax.vmap(lambda v: margin(vary(scn, {parameter: v}, model)))(values)
+    (no derivatives, no poles: the cheaper call for a search). The scenarios are varied first and
+    then measured by one program for any parameter: a robot's margin takes minutes to compile."""
+    return margins_of(jax.vmap(lambda v: vary(scn, {parameter: v}, model))(jnp.asarray(values)))
+
+
+@jax.jit
+def margins_of(batch: Scenario) -> Margin:
+    """The Margin of each scenario of a batch (leading axis); compiled once per structure and size."""
+    return jax.vmap(margin)(batch)
 
 
 def stability_curve(scn: Scenario, k_e, model: str = "fixed", parameter: str = "k_e", step_size: bool = True,
@@ -392,11 +398,16 @@ def stability_curve(scn: Scenario, k_e, model: str = "fixed", parameter: str = "
                           boundaries(scn, model, parameter, values, m, log))
 
 
-@functools.partial(jax.jit, static_argnames=("parameter", "model", "log"))
 def _excess_and_slope(scn: Scenario, x, level, parameter: str, model: str, log: bool):
-    def excess(x):
-        return margin(vary(scn, {parameter: jnp.exp(x) if log else x}, model)).value - level
-    return jax.jvp(excess, (x,), (jnp.ones_like(x),))
+    """margin - level at the parameter exp(x) (or x) and its derivative in x: the scenario and its
+    tangent are made here, so one compiled derivative serves every parameter."""
+    varied, tangent = jax.jvp(lambda x: vary(scn, {parameter: jnp.exp(x) if log else x}, model), (x,), (jnp.ones_like(x),))
+    return _margin_along(varied, tangent, level)
+
+
+@jax.jit
+def _margin_along(scn: Scenario, tangent: Scenario, level):
+    return jax.jvp(lambda s: margin(s).value - level, (scn,), (tangent,))
 
 
 def boundaries(scn: Scenario, model: str, parameter: str, values: np.ndarray, m: Margin, log: bool = True) -> list[Boundary]:

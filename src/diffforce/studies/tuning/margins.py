@@ -31,9 +31,11 @@ def report(task, values) -> dict:
     """{"margin", "level", "plants": per plant its parameters and margin, "ranges": per varied
     parameter its training range, the stable interval (None: beyond the search) and the search}."""
     plants = task.plants(jnp.asarray(values))
-    m = jax.jit(jax.vmap(stability.margin))(plants)
-    kind = m.kind
     n = task.n_plants
+    # measured padded to the searches' size: the same compiled program as theirs (minutes for a robot)
+    padded = jax.tree.map(lambda x: x[np.minimum(np.arange(max(n, POINTS)), n - 1)], plants)
+    m = jax.tree.map(lambda x: x[:n], stability.margins_of(padded))
+    kind = m.kind
     rows = []
     for i in range(n):
         row = {k: float(v[i]) for k, v in task.batch.items()}
