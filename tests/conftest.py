@@ -24,3 +24,12 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE.name  # for plain Python in fresh processes (examples)
 os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+
+
+# `-n 2 --dist loadfile` hands out whole files in collection order: the file of the robots'
+# linearisations (about 10 minutes on 2 cores) goes first, so it is not the run's tail
+LONGEST_FIRST = ("test_spatial_stability.py",)
+
+
+def pytest_collection_modifyitems(items):
+    items.sort(key=lambda item: item.path.name not in LONGEST_FIRST)  # stable: the rest keep their order
