@@ -13,6 +13,7 @@ from diffforce.errors import InputError
 from diffforce.physics import arms, spatial, urdf
 from diffforce.physics.vec import Vec2
 from diffforce.simulation.integrators import rk4
+from planar_urdf import planar_urdf
 
 pin = pytest.importorskip("pinocchio")
 
@@ -166,37 +167,12 @@ def test_energy_is_conserved_to_the_order_of_rk4(panda):
 # ---------------------------------------------------------------------------------------------
 # The planar arms written as URDF
 
-def planar_revolute_urdf(masses=(1.0, 1.0), lengths=(1.0, 1.0)) -> str:
-    """The revolute two-link arm of docs/spec.md §10: joints about z, point masses at the link ends."""
-    links, joints = ['<link name="base"/>'], []
-    parent = "base"
-    for i, (m, a) in enumerate(zip(masses, lengths)):
-        origin = "0 0 0" if i == 0 else f"{lengths[i - 1]} 0 0"
-        links.append(f'<link name="l{i}"><inertial><origin xyz="{a} 0 0"/><mass value="{m}"/>'
-                     '<inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link>')
-        joints.append(f'<joint name="j{i}" type="revolute"><parent link="{parent}"/><child link="l{i}"/>'
-                      f'<origin xyz="{origin}"/><axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="100" velocity="10"/></joint>')
-        parent = f"l{i}"
-    links.append('<link name="tip"/>')
-    joints.append(f'<joint name="tip_joint" type="fixed"><parent link="{parent}"/><child link="tip"/><origin xyz="{lengths[-1]} 0 0"/></joint>')
-    return f'<robot name="planar">{"".join(links)}{"".join(joints)}</robot>'
-
-
-def cartesian_urdf(m1=1.0, m2=1.0) -> str:
-    """The seed's Cartesian arm: a slide along y carrying m2 and a slide along x carrying m1."""
-    return ('<robot name="cartesian"><link name="base"/>'
-            f'<link name="slide_y"><inertial><mass value="{m2}"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link>'
-            f'<link name="slide_x"><inertial><mass value="{m1}"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link>'
-            '<joint name="q2" type="prismatic"><parent link="base"/><child link="slide_y"/><axis xyz="0 1 0"/></joint>'
-            '<joint name="q1" type="prismatic"><parent link="slide_y"/><child link="slide_x"/><axis xyz="1 0 0"/></joint></robot>')
-
-
 @pytest.mark.slow
 def test_the_planar_arms_written_as_urdf_have_the_built_in_arms_dynamics():
     rng = np.random.default_rng(3)
-    revolute = urdf.load(planar_revolute_urdf((1.3, 0.7), (1.1, 0.8)), gravity=(0.0, -9.81, 0.0))
+    revolute = urdf.load(planar_urdf("revolute", m1=1.3, m2=0.7, a1=1.1, a2=0.8), gravity=(0.0, -9.81, 0.0))
     planar = arms.revolute_arm((1.3, 0.7), (1.1, 0.8))
-    cartesian = urdf.load(cartesian_urdf(1.5, 0.5), gravity=(0.0, -9.81, 0.0))
+    cartesian = urdf.load(planar_urdf("cartesian", m1=1.5, m2=0.5), gravity=(0.0, -9.81, 0.0))
     seed = arms.arm(1.5, 0.5)
     for _ in range(10):
         q, dq = rng.uniform(-2, 2, 2), rng.normal(size=2)
