@@ -1,8 +1,12 @@
 """Files written atomically (write to a temporary file, then rename): a killed run never leaves a
-half-written result behind."""
+half-written result behind. A write that fails (a full disk, a read-only folder) raises an OSError
+that names the file it was writing. JSON is strict (RFC 8259): NaN and ±Infinity are written as null,
+which any JSON reader takes; docs/spec.md §7 states what null means in each file."""
 import contextlib
+import errno
 import io
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -59,21 +63,45 @@ def _umask() -> int:
 FILE_MODE = 0o666 & ~_umask()
 
 
+@contextlib.contextmanager
+def naming(path):
+    """Re-raise an OSError of the block with `path` as its file name: the system's own error for a
+    full disk (ENOSPC from write) names no file, and the user needs to know which one failed."""
+    try:
+        yield
+    except OSError as err:
+        if err.filename is not None or err.errno is None:
+            raise
+        raise type(err)(err.errno, err.strerror or os.strerror(err.errno), str(path)) from err
+
+
+def remedy(err: OSError) -> str:
+    """What to do about a failed write, by its cause."""
+    if err.errno in (errno.ENOSPC, errno.EDQUOT):
+        return "free space on that disk, or choose another output on another disk"
+    if err.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+        return "fix its permissions, or choose another output"
+    if err.errno == errno.ELOOP:
+        return "the path goes through a loop of symbolic links: choose another output"
+    return "fix the path, or choose another output"
+
+
 def atomic_write_bytes(path, data: bytes) -> None:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fchmod(f.fileno(), FILE_MODE)
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    fsync_dir(path.parent)
+    with naming(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fchmod(f.fileno(), FILE_MODE)
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        fsync_dir(path.parent)
 
 
 def fsync_dir(folder) -> None:
@@ -86,10 +114,17 @@ def fsync_dir(folder) -> None:
 
 
 def append_bytes(path, data: bytes) -> None:
-    with open(path, "ab") as f:
+    with naming(path), open(path, "ab") as f:
         f.write(data)
         f.flush()
         os.fsync(f.fileno())
+
+
+def save_figure(fig, path, **savefig) -> None:
+    """A Matplotlib figure written atomically, in the format its suffix names."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format=Path(path).suffix.lstrip(".") or "png", **savefig)
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def atomic_write_text(path, text: str) -> None:
@@ -97,13 +132,27 @@ def atomic_write_text(path, text: str) -> None:
 
 
 def write_json(path, obj) -> None:
-    atomic_write_text(path, json.dumps(obj, indent=2, default=_jsonable) + "\n")
+    atomic_write_text(path, json_text(obj))
 
 
-def _jsonable(x):
+def json_text(obj) -> str:
+    """Strict JSON of obj (dicts, lists, numbers, NumPy and JAX arrays): non-finite numbers as null."""
+    return json.dumps(strict(obj), indent=2, allow_nan=False) + "\n"
+
+
+def strict(x):
+    """obj with arrays as lists and every NaN or ±Infinity as None (JSON's null)."""
+    if isinstance(x, dict):
+        return {k: strict(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [strict(v) for v in x]
+    if isinstance(x, bool | int | str) or x is None:
+        return x
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
     if isinstance(x, np.ndarray | np.generic) or hasattr(x, "__array__"):
         arr = np.asarray(x)
-        return arr.item() if arr.ndim == 0 else arr.tolist()
+        return strict(arr.item() if arr.ndim == 0 else arr.tolist())
     raise TypeError(f"cannot write {type(x).__name__} as JSON")
 
 

@@ -7,6 +7,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
+from diffforce import _io  # noqa: E402
 
 
 def stamp(fig, dtype: str = "float64") -> None:
@@ -42,7 +43,7 @@ def save(fig, path, dtype: str = "float64") -> None:
             ax.legend(fontsize=8, loc="best")
     stamp(fig, dtype)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    _io.save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -413,7 +414,7 @@ def plot_sweep(table: dict, sweep, figure: dict, path) -> None:
         handles.append(Line2D([], [], color="magenta", lw=1.4, label="linear stability boundary (in contact)"))
     fig.legend(handles=handles, loc="lower left", ncol=3, fontsize=7.5, frameon=False, bbox_to_anchor=(0.0, 0.015))
     stamp(fig, sweep.dtype)
-    fig.savefig(path, dpi=130)
+    _io.save_figure(fig, path, dpi=130)
     plt.close(fig)
 
 

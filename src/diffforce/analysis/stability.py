@@ -36,10 +36,11 @@ from diffforce.fields import POSITIVE
 from diffforce.physics import surfaces
 from diffforce.physics.vec import Vec2, solve2
 from diffforce.simulation.parameters import get_param, table, vary, with_params
+from diffforce.errors import InputError
 from diffforce.simulation import spatial_system
-from diffforce.simulation.rollout import advance, controlled, inverse_mass, spatial_step, vector_field
+from diffforce.simulation.rollout import advance, controlled, inverse_mass, poisoned, spatial_step, vector_field
 from diffforce.simulation.scenario import Scenario
-from diffforce.simulation.validation import accurate_substeps, check_plants
+from diffforce.simulation.validation import MAX_SUBSTEPS, accurate_substeps, check_plants, valid
 
 NEWTON_STEPS = 30
 POLISH_STEPS = 3
@@ -278,7 +279,8 @@ class Margin:
 
 
 def margin(scn: Scenario, eigenvalues: Array | None = None) -> Margin:
-    """The dominant pole and the stability margin of the held loop (`Margin`)."""
+    """The dominant pole and the stability margin of the held loop (`Margin`); NaN for a plant
+    that breaks a rule of `valid` (a negative payload), as a rollout is."""
     lam = poles(scn) if eigenvalues is None else eigenvalues
     if scn.control == "sampled":
         i = jnp.argmax(jnp.abs(lam))
@@ -289,7 +291,7 @@ def margin(scn: Scenario, eigenvalues: Array | None = None) -> Margin:
         s = lam[i]
         value = jnp.real(lam[i])
     wn = jnp.abs(s)
-    return Margin(value, -jnp.real(s) / jnp.where(wn > 0, wn, 1.0), wn, scn.control)
+    return poisoned(Margin(value, -jnp.real(s) / jnp.where(wn > 0, wn, 1.0), wn, scn.control), valid(scn))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -341,13 +343,19 @@ class StabilityCurve:
     def stable_interval(self, lo: float, hi: float) -> tuple[float | None, float | None]:
         """(low, high): the interval of the parameter around [lo, hi] over which the loop stays
         stable, from the boundaries; None where it reaches beyond the values searched. (nan, nan)
-        where the loop is unstable somewhere in [lo, hi] itself."""
+        where the loop is unstable somewhere in [lo, hi] itself. Values whose margin was not found
+        (NaN: no fixed point) count as neither: `unknown_inside` tells of them."""
         inside = self.margin.value[(self.values >= lo) & (self.values <= hi)]
-        if not np.all(inside < self.margin.kind.level) or any(lo <= b.value <= hi for b in self.boundaries):
+        if np.any(inside >= self.margin.kind.level) or any(lo <= b.value <= hi for b in self.boundaries):
             return float("nan"), float("nan")
         below = [b.value for b in self.boundaries if b.value < lo]
         above = [b.value for b in self.boundaries if b.value > hi]
         return (max(below) if below else None), (min(above) if above else None)
+
+
+    def unknown_inside(self, lo: float, hi: float) -> bool:
+        """Whether some value searched in [lo, hi] has no margin (no fixed point found there)."""
+        return bool(np.any(np.isnan(self.margin.value[(self.values >= lo) & (self.values <= hi)])))
 
 
 def _positive(scn: Scenario, parameter: str) -> bool:
@@ -482,9 +490,29 @@ def stiffness_limits(scn: Scenario, k_e, delays, gains, model: str = "fixed") ->
     for d in delays:
         s = scn.replace(control="sampled", delay=int(d))
         check_plants(s, {"k_e": values}, model, "--ke", step_size=False)
-        s = s.replace(substeps=accurate_substeps(vary(s, {"k_e": float(values.max())}, model)))
+        s = s.replace(substeps=_bounded_substeps(s, float(values.max()), model))
         out.append(_stiffness_limit(s, values, gains, model)._replace(substeps=s.substeps))
     return out
+
+
+def _bounded_substeps(s: Scenario, k_top: float, model: str) -> int:
+    """accurate_substeps at the stiffest plant searched, refused beyond MAX_SUBSTEPS (substeps are
+    compiled into the period map) with the largest k_e that the limit allows, solved by bisection."""
+    needed = lambda k: accurate_substeps(vary(s, {"k_e": k}, model))
+    n = needed(k_top)
+    if n <= MAX_SUBSTEPS:
+        return n
+    lo, hi = float(get_param(s, "k_e")), k_top
+    if needed(lo) > MAX_SUBSTEPS:
+        lo = 0.0
+    for _ in range(60):  # on log k_e while both ends are positive
+        mid = np.sqrt(lo * hi) if lo > 0 else hi / 2
+        lo, hi = (mid, hi) if needed(mid) <= MAX_SUBSTEPS else (lo, mid)
+        if lo > 0 and hi / lo < 1 + 1e-6:
+            break
+    raise InputError(f"--ke up to {k_top:g} N/m needs {n} {s.integrator} steps per {1e3 * float(s.dt):g} ms control period to "
+                     f"integrate the plant accurately, beyond the limit of {MAX_SUBSTEPS}: search up to at most "
+                     f"{lo:.4g} N/m, or shorten dt")
 
 
 def _stiffness_limit(s: Scenario, values, gains, model: str) -> StiffnessLimit:

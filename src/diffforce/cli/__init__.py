@@ -4,21 +4,35 @@ Each command lives in commands.py; nothing here runs at import but the definitio
 """
 import argparse
 import os
+import re
 import sys
 import warnings
 from pathlib import Path
 
 import jax
 
-from diffforce import _xla, runtime
+from diffforce import _io, _xla, runtime
 from diffforce.errors import InputError
 from diffforce.simulation.library import SCENARIOS
 from diffforce.simulation.parameters import MODEL_RULES
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with the project's error style: one line naming the option (not the usage block), and
+    values that start with a minus sign (`--delays -1,2`, `--ke -5,1e4`) read as values, so that the
+    command's own check names what is wrong with them; no option of diffforce looks like a number."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(r"^-\.?\d")
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from diffforce.cli import commands
-    parser = argparse.ArgumentParser(prog="diffforce", description="Differentiable simulator of robot force control (Lewis, Dawson & Abdallah, ch. 9).")
+    parser = Parser(prog="diffforce", description="Differentiable simulator of robot force control (Lewis, Dawson & Abdallah, ch. 9).")
     parser.add_argument("--debug", action="store_true", help=f"print the traceback of an internal error (or set {DEBUG}=1)")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -220,8 +234,8 @@ def _run(args) -> int:
         return 2
     except OSError as err:  # the disk, not diffforce: full, read-only, a bad path
         where = f"{err.filename}: " if err.filename else ""
-        print(f"diffforce {args.command}: error: {where}{err.strerror or err}; free space, fix the path or its "
-              "permissions, or choose another; a tune or sweep then continues with --resume", file=sys.stderr)
+        resume = "; the run then continues with --resume" if args.command in ("tune", "sweep") else ""
+        print(f"diffforce {args.command}: error: {where}{err.strerror or err}; {_io.remedy(err)}{resume}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"diffforce {args.command}: interrupted", file=sys.stderr)

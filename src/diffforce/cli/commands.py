@@ -51,12 +51,13 @@ def parse_ke(text: str) -> np.ndarray:
         if ":" in text:
             lo, hi, n = text.split(":")
             lo, hi, n = float(lo), float(hi), int(n)
-            if not (0 < lo < hi and n >= 2):
+            if not (0 < lo < hi < np.inf and n >= 2):
                 raise ValueError
         else:
             values = np.array([float(v) for v in text.split(",")])
     except ValueError:
-        raise UsageError(f"--ke={text!r} must be lo:hi:n with 0 < lo < hi and n >= 2, or a comma list of positive numbers") from None
+        raise UsageError(f"--ke={text!r} must be lo:hi:n with 0 < lo < hi finite and n >= 2, or a comma list of positive "
+                         "finite numbers [N/m]") from None
     if ":" in text:
         if n > MAX_KE_POINTS:
             raise UsageError(f"--ke={text!r} asks for {n:,} plants; at most {MAX_KE_POINTS:,}")
@@ -69,16 +70,15 @@ def parse_ke(text: str) -> np.ndarray:
 
 
 def writable_file(path: str, option: str = "--out") -> Path:
-    """Check, before any work, that a result file can be written at path."""
+    """Check, before any work, that a result file can be written at path: its folder by the rules of
+    an output folder (a loop of symbolic links, a file in the way, no write permission), the file
+    itself neither a folder nor a link to nothing."""
     p = Path(path)
     if p.is_dir():
         raise UsageError(f"{option}={path!r} is a directory: name the file to write")
-    parent = p.parent if str(p.parent) else Path(".")
-    if parent.exists() and not parent.is_dir():
-        raise UsageError(f"{option}={path!r}: {str(parent)!r} is a file, not a folder")
-    existing = next((a for a in [parent, *parent.parents] if a.exists()), Path("."))
-    if not os.access(existing, os.W_OK):
-        raise UsageError(f"{option}={path!r}: {str(existing)!r} is not writable")
+    if p.is_symlink() and not p.exists():
+        raise UsageError(f"{option}={path!r} is a symbolic link to nothing (dangling, or a loop)")
+    _io.output_folder(p.parent if str(p.parent) else Path("."), option, create=False)
     return p
 
 

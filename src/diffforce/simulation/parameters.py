@@ -101,6 +101,13 @@ def _dtype(scn: Scenario, path: tuple):
 
 
 def _set(scn: Scenario, row: Field, value) -> Scenario:
+    if value is not None and not isinstance(value, jax.Array):  # traced values are numbers by construction
+        try:
+            if isinstance(value, str | bytes):
+                raise TypeError
+            np.asarray(value, float)
+        except (TypeError, ValueError):
+            raise InputError(f"{row.name}={value!r} is invalid: must be a number{f' [{row.unit}]' if row.unit else ''}") from None
     value = row.to_stored(value) if row.to_stored else value
     return _put(scn, row.path, value, _dtype(scn, row.path))
 

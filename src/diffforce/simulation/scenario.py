@@ -72,7 +72,7 @@ class Scenario:
 def steps_for(duration: float, dt: float) -> int:
     """Number of periods dt in duration, which must be a whole multiple of dt."""
     for pname, value in (("duration", duration), ("dt", dt)):
-        if not (np.isfinite(value) and value > 0):
+        if isinstance(value, bool) or not isinstance(value, int | float | np.number) or not (np.isfinite(value) and value > 0):
             raise InputError(f"{pname}={value!r}: must be a positive finite number of seconds")
     steps = round(duration / dt)
     if steps < 1 or abs(steps * dt - duration) > 1e-9 * max(duration, 1.0):

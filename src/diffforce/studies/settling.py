@@ -14,7 +14,7 @@ import numpy as np
 
 from diffforce.analysis import metrics
 from diffforce.errors import InputError
-from diffforce.simulation.parameters import get_param, vary
+from diffforce.simulation.parameters import MODEL_RULES, get_param, vary
 from diffforce.simulation.scenario import Scenario
 from diffforce.simulation.validation import check_plants
 
@@ -104,7 +104,20 @@ def settling_curve(scn: Scenario, channel: str, k_e, metric: str = "step", thres
     """
     if metric not in KINDS:
         raise InputError(f"metric={metric!r} is not one of {KINDS}")
-    check_plants(scn, {"k_e": np.asarray(k_e, float)}, model, where)  # every plant, as `simulate` checks it
+    if channel not in metrics.CHANNELS:
+        raise InputError(f"channel={channel!r} is not one of {tuple(metrics.CHANNELS)}")
+    if model not in MODEL_RULES:
+        raise InputError(f"model={model!r} is not one of {MODEL_RULES}")
+    for name, value in (("threshold", threshold), ("tolerance", tolerance)):
+        if isinstance(value, bool) or not isinstance(value, int | float) or not 0 < value < np.inf:
+            raise InputError(f"{name}={value!r} is invalid: must be a positive finite number")
+    try:
+        k_e = np.asarray(k_e, float)
+    except (TypeError, ValueError):
+        raise InputError(f"k_e={k_e!r} is invalid: must be a list of plant stiffnesses [N/m]") from None
+    if k_e.ndim != 1 or k_e.size == 0:
+        raise InputError(f"k_e of shape {k_e.shape} is invalid: must be a non-empty list of plant stiffnesses [N/m]")
+    check_plants(scn, {"k_e": k_e}, model, where)  # every plant, as `simulate` checks it
     curve = SettlingCurve(scn, channel, metric, threshold, tolerance, model, *[np.zeros(0)] * 6)
 
     def with_derivative(ke):

@@ -11,6 +11,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import msgspec
 import numpy as np
 import optax
 from tqdm import tqdm
@@ -217,7 +218,7 @@ class TuneResult:
             rep = self.stability
             doc["stability"] = {"margin": rep["margin"], "stable_below": rep["level"],
                                 "plants": rep["plants"],
-                                "stable_ranges": {k: {"training": r["training"], "stable": r["stable"]}
+                                "stable_ranges": {k: {"training": r["training"], "status": r["status"], "stable": r["stable"]}
                                                   for k, r in rep["ranges"].items()}}
         doc["warnings"] = self.warnings
         return msgspec.yaml.encode(doc).decode()
@@ -264,6 +265,7 @@ def tune(cfg: dict | str | Path, out=None, steps: int | None = None, resume: boo
 
 
 CHECKPOINT, RESULT, GAINS = "checkpoint.json", "result.json", "gains.yaml"
+COUNTS = ("loss", "value_and_grad_forward", "value_and_grad_reverse", "jacobian", "rollouts")  # what a run counts
 
 
 def _tune(task: Task, settings: dict, digest: str, folder: runs.RunFolder | None, resume: bool, progress: bool,
@@ -273,7 +275,7 @@ def _tune(task: Task, settings: dict, digest: str, folder: runs.RunFolder | None
     opt = _optimizer(settings, lo, hi)
     mode = gradient_mode(settings["gradient"], len(task.gains))
     state = opt.init(task.encode(task.initial))
-    counts = {"loss": 0, "value_and_grad_forward": 0, "value_and_grad_reverse": 0, "jacobian": 0, "rollouts": 0}
+    counts = dict.fromkeys(COUNTS, 0)
     history, wall = [], 0.0
     if folder is not None:
         ckpt = folder / CHECKPOINT
@@ -370,9 +372,44 @@ def _should_stop(history, state, opt, settings) -> str | None:
     return None
 
 
+class _Evaluation(msgspec.Struct, forbid_unknown_fields=False):
+    """One entry of a checkpoint's history, as `_tune` writes it (a NaN loss is written as null)."""
+
+    evaluation: int
+    loss: float | None
+    gains: list[float]
+    accepted: bool
+    rejected: str | None = None
+
+
+class _Checkpoint(msgspec.Struct):
+    """What checkpoint.json must hold for a resume: checked whole before any of it is used."""
+
+    config: str
+    state: dict
+    counts: dict[str, int]
+    history: list[_Evaluation]
+    wall: float
+
+
 def _restore(saved: dict, template, path):
     """(optimiser state, counts, history, wall time) of a checkpoint; a damaged one is named."""
+    remedy = "remove it to start again"
     try:
-        return optimize.from_json(saved["state"], template), saved["counts"], saved["history"], saved["wall"]
-    except (KeyError, TypeError, ValueError) as err:
-        raise ConfigError(f"{path} is damaged ({type(err).__name__}: {err}); remove it to start again") from None
+        ckpt = msgspec.convert(saved, _Checkpoint)
+        state = optimize.from_json(ckpt.state, template)
+    except (msgspec.ValidationError, KeyError, TypeError, ValueError) as err:
+        raise ConfigError(f"{path} is damaged ({type(err).__name__}: {err}); {remedy}") from None
+    if set(state) != set(template):
+        raise ConfigError(f"{path} is damaged (its optimiser state has the keys {sorted(state)}, this optimiser's are "
+                          f"{sorted(template)}); {remedy}")
+    missing = [k for k in COUNTS if k not in ckpt.counts]
+    if missing or not ckpt.history or [h.evaluation for h in ckpt.history] != list(range(1, len(ckpt.history) + 1)):
+        what = f"its counts lack {missing[0]!r}" if missing else "its history is not evaluations 1, 2, ... in order"
+        raise ConfigError(f"{path} is damaged ({what}); {remedy}")
+    history = []
+    for h in ckpt.history:
+        entry = {k: v for k, v in msgspec.structs.asdict(h).items() if k != "rejected" or v is not None}
+        entry["loss"] = float("nan") if h.loss is None else h.loss
+        history.append(entry)
+    return state, dict(ckpt.counts), history, ckpt.wall

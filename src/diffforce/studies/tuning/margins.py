@@ -27,9 +27,18 @@ def _grid(scn, parameter: str, lo: float, hi: float) -> tuple[np.ndarray, bool]:
     return np.linspace(low, hi + span, POINTS), False
 
 
+STABLE, UNSTABLE, UNKNOWN = "stable", "unstable inside the training range", "unknown"
+
+
 def report(task, values) -> dict:
-    """{"margin", "level", "plants": per plant its parameters and margin, "ranges": per varied
-    parameter its training range, the stable interval (None: beyond the search) and the search}."""
+    """{"margin", "level", "plants": per plant its parameters, margin and verdict, "ranges": per
+    varied parameter its training range, the stable interval and the search}.
+
+    A plant's "stable" is True, False, or None where the linearisation found no fixed point (its
+    margin is then NaN, written as null): not found is never reported as unstable. A range's
+    "status" is STABLE (with "stable": [low, high], an end None where it reaches beyond "searched"),
+    UNSTABLE (unstable on some plant inside the training range) or UNKNOWN (no margin found at some
+    value inside it, with "stable" None in both)."""
     plants = task.plants(jnp.asarray(values))
     n = task.n_plants
     # measured padded to the searches' size: the same compiled program as theirs (minutes for a robot)
@@ -39,8 +48,10 @@ def report(task, values) -> dict:
     rows = []
     for i in range(n):
         row = {k: float(v[i]) for k, v in task.batch.items()}
-        row |= {kind.name: float(m.value[i]), "damping_ratio": float(m.damping_ratio[i]),
-                "natural_frequency": float(m.natural_frequency[i]), "stable": bool(m.value[i] < kind.level)}
+        value = float(m.value[i])
+        row |= {kind.name: value, "damping_ratio": float(m.damping_ratio[i]),
+                "natural_frequency": float(m.natural_frequency[i]),
+                "stable": None if np.isnan(value) else bool(value < kind.level)}
         rows.append(row)
     ranges = {}
     tuned = task.tuned(jnp.asarray(values))
@@ -48,7 +59,7 @@ def report(task, values) -> dict:
         train = np.asarray(task.batch.get(parameter, [float(get_param(tuned, parameter))]), float)
         lo, hi = float(train.min()), float(train.max())
         grid, log = _grid(tuned, parameter, lo, hi)
-        low, high, broken = -np.inf, np.inf, False
+        low, high, status = -np.inf, np.inf, STABLE
         for i in range(n):
             plant = jax.tree.map(lambda x: x[i], plants)
             mi = jax.tree.map(np.asarray, stability.margins_at(plant, jnp.asarray(grid), parameter, task.model))
@@ -56,32 +67,39 @@ def report(task, values) -> dict:
                                              stability.boundaries(plant, task.model, parameter, grid, mi, log))
             a, b = curve.stable_interval(lo, hi)
             if a is not None and np.isnan(a):
-                broken = True
+                status = UNSTABLE
                 continue
+            if curve.unknown_inside(lo, hi) and status == STABLE:
+                status = UNKNOWN
             low = max(low, grid[0] if a is None else a)
             high = min(high, grid[-1] if b is None else b)
         searched = [float(grid[0]), float(grid[-1])]
-        if broken:  # unstable somewhere inside the training range
-            stable = [float("nan"), float("nan")]
-        else:
-            stable = [None if low <= grid[0] else float(low), None if high >= grid[-1] else float(high)]
-        ranges[parameter] = {"training": [lo, hi], "stable": stable, "searched": searched, "log": log}
+        stable = ([None if low <= grid[0] else float(low), None if high >= grid[-1] else float(high)]
+                  if status == STABLE else None)
+        ranges[parameter] = {"training": [lo, hi], "status": status, "stable": stable, "searched": searched, "log": log}
     return {"margin": kind.name, "level": kind.level, "plants": rows, "ranges": ranges}
 
 
 def warnings_of(rep: dict) -> list[str]:
-    """What a user must know before deploying the gains: an unstable training plant, or a stable
-    interval that ends close to the training range."""
+    """What a user must know before deploying the gains: an unstable training plant, one whose
+    stability is unknown, or a stable interval that ends close to the training range."""
     out = []
     for row in rep["plants"]:
-        if not row["stable"]:
+        if row["stable"] is None:
+            out.append(f"the linearised loop has no fixed point found on a training plant ({_plant(row, rep)}): its "
+                       "stability is unknown, not shown")
+        elif not row["stable"]:
             out.append(f"the tuned controller is unstable on a training plant ({_plant(row, rep)}: "
                        f"{rep['margin']} = {row[rep['margin']]:.6g})")
     for p, r in rep["ranges"].items():
-        (lo, hi), (a, b) = r["training"], r["stable"]
-        if a is not None and np.isnan(a):
+        (lo, hi) = r["training"]
+        if r["status"] == UNSTABLE:
             out.append(f"the tuned controller loses stability inside the training range of {p}")
             continue
+        if r["status"] == UNKNOWN:
+            out.append(f"the stability over the training range of {p} is unknown: no fixed point found at some {p} in it")
+            continue
+        a, b = r["stable"]
         # near: within NEAR of the range as a ratio (positive parameters), else within NEAR - 1 of its width
         width = (NEAR - 1) * (hi - lo)
         if b is not None and (b < NEAR * hi if r.get("log", True) else b - hi < width):
@@ -99,16 +117,25 @@ def _plant(row, rep) -> str:
 
 def summary(rep: dict) -> str:
     """The report in a few lines, as `diffforce tune` prints it."""
-    worst = min(rep["plants"], key=lambda r: r["damping_ratio"])
-    lines = [f"stability of the tuned gains: {rep['margin']} from {min(r[rep['margin']] for r in rep['plants']):.6g} to "
-             f"{max(r[rep['margin']] for r in rep['plants']):.6g} over the plants (stable below {rep['level']:g}); least damped: "
-             f"{_plant(worst, rep)}, damping ratio {worst['damping_ratio']:.3g}"]
+    found = [r for r in rep["plants"] if r["stable"] is not None]
+    name = rep["margin"]
+    if found:
+        worst = min(found, key=lambda r: r["damping_ratio"])
+        lines = [f"stability of the tuned gains: {name} from {min(r[name] for r in found):.6g} to "
+                 f"{max(r[name] for r in found):.6g} over the plants (stable below {rep['level']:g}); least damped: "
+                 f"{_plant(worst, rep)}, damping ratio {worst['damping_ratio']:.3g}"]
+    else:
+        lines = ["stability of the tuned gains: unknown (no fixed point of the linearised loop found on any plant)"]
+    if len(found) < len(rep["plants"]):
+        lines.append(f"  no fixed point found on {len(rep['plants']) - len(found)} of {len(rep['plants'])} plants: "
+                     "their stability is unknown")
     for p, r in rep["ranges"].items():
-        (lo, hi), (a, b), (s0, s1) = r["training"], r["stable"], r["searched"]
-        if a is not None and np.isnan(a):
-            lines.append(f"  {p}: unstable inside the training range {lo:g}..{hi:g}")
+        (lo, hi), (s0, s1) = r["training"], r["searched"]
+        if r["status"] != STABLE:
+            lines.append(f"  {p}: {r['status']} (training {lo:g}..{hi:g})")
             continue
-        low = f"below {s0:.4g}" if a is None else f"{a:.6g}"
-        high = f"beyond {s1:.4g}" if b is None else f"{b:.6g}"
+        a, b = r["stable"]
+        low = f"below the searched range ({s0:.4g})" if a is None else f"{a:.6g}"
+        high = f"beyond the searched range ({s1:.4g})" if b is None else f"{b:.6g}"
         lines.append(f"  stable on every plant for {p} from {low} to {high} (training {lo:g}..{hi:g})")
     return "\n".join(lines)
