@@ -36,6 +36,11 @@ BUCKETS = 260  # per drawn line (2 samples each, about a pixel of a plot's width
 FRAMES = 121  # poses of the arm over the horizon, scrubbed in the browser without asking the server
 SPAN = 100.0  # a log knob spans value/SPAN..value·SPAN
 PLANT_DEFAULTS = {"planar": ("k_e", "offset"), "spatial": ("k_e", "offset", "payload")}
+# Integrator steps of one rollout the page accepts: every change re-runs the rollout of each plant
+# (the current one and the family), so the horizon bounds how soon the page answers. Ten times the
+# seed's horizon (10 s at 1 ms): a planar arm's page then answers within a second, a robot's within
+# seconds; longer runs belong to `diffforce simulate` or `settling`, which stream to disk.
+MAX_STEPS = 100_000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -257,6 +262,12 @@ class Explorer:
 
     def __init__(self, scn: Scenario, plant: tuple[str, ...] | None = None, family: Family | None = None):
         self.base = check(scn)
+        steps = scn.steps * scn.substeps
+        if steps > MAX_STEPS:  # before anything compiles: such a page would never answer
+            per = f" of {scn.substeps} substeps each ({steps} in all)" if scn.substeps != 1 else ""
+            raise InputError(f"--duration={scn.duration:g} s at --dt={float(scn.dt):g} s is {scn.steps} steps{per}; the "
+                             f"explorer re-runs them at every change and allows at most {MAX_STEPS}: shorten "
+                             "--duration or lengthen --dt")
         kind = "spatial" if spatial_system.is_spatial(scn) else "planar"
         present = [n for n in PLANT_DEFAULTS[kind] if n in table(scn) and value_of(scn, table(scn)[n]) is not None]
         self.knobs = knobs_of(scn, tuple(present) if plant is None else tuple(plant))

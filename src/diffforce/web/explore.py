@@ -12,13 +12,14 @@ What the page measures of itself (for benchmarks/bench_explore.py and the browse
 import base64
 import concurrent.futures
 import dataclasses
+import errno
+import html
 import logging
 import math
 import os
 import socket
 import threading
 import time
-import tomllib
 from pathlib import Path
 
 os.environ.setdefault("BOKEH_RESOURCES", "server")  # BokehJS from this server, never a CDN (before bokeh loads)
@@ -36,6 +37,7 @@ from bokeh.plotting import figure  # noqa: E402
 from bokeh.server.server import Server  # noqa: E402
 
 from diffforce.errors import InputError, UsageError  # noqa: E402
+from diffforce.studies.config import reader  # noqa: E402
 from diffforce.studies.explore import FRAMES, Explorer, Responses, Stability  # noqa: E402
 from diffforce.studies.tuning import loop as tuning  # noqa: E402
 
@@ -137,8 +139,8 @@ def shipped_configs(scenario_name: str, folders=None) -> dict[str, Path]:
     for folder in folders:
         for path in sorted(folder.glob("*.toml")) if folder.is_dir() else []:
             try:
-                cfg = tomllib.loads(path.read_text())
-            except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError):
+                cfg = reader.load(path)
+            except (OSError, InputError):  # not offered; `diffforce tune` on it says what is wrong
                 continue
             if cfg.get("scenario") == scenario_name:
                 found.setdefault(path.name, path)
@@ -167,6 +169,36 @@ def _packed(arrays: dict[str, dict[str, np.ndarray]]) -> tuple[str, list]:
     return base64.b64encode(np.concatenate(parts).astype("<f8").tobytes()).decode("ascii"), layout
 
 
+class Html(str):
+    """Text the page may show as HTML: built by `markup` from this module's literal tags and escaped values."""
+
+
+def safe(value) -> Html:
+    """value as the page shows it: Html as it is; anything else (a message, a file name, a config's
+    value, a number) escaped, so it shows as the text it is and never becomes markup."""
+    return value if isinstance(value, Html) else Html(html.escape(str(value), quote=True))
+
+
+def markup(template: str, *values) -> Html:
+    """template (a literal of this module, tags and all) with each {} filled by a value, escaped by `safe`."""
+    return Html(template.format(*map(safe, values)))
+
+
+def joined(separator: str, parts) -> Html:
+    return Html(safe(separator).join(map(safe, parts)))
+
+
+def show(div: Div, content) -> None:
+    """The one way a Div of this page gets its text: `safe`, so only markup built here is HTML."""
+    div.text = safe(content)
+
+
+def _one_line(err: Exception) -> str:
+    """An exception as the page says it: the user's mistake as its own message, anything else named by its type."""
+    text = str(err) if isinstance(err, InputError) else f"{type(err).__name__}: {err}"
+    return " ".join(text.split())
+
+
 def _fmt(value, digits=4) -> str:
     return f"{value:.{digits}g}" if math.isfinite(value) else ("never" if value > 0 else "-inf")
 
@@ -187,7 +219,7 @@ class Page:
         self._build()
         # the first run starts once the browser shows the page: its redraw is then one the page sees
         self.said = 0
-        self._say("<b>starting</b>")
+        self._say(markup("<b>starting</b>"))
         self._poll = None
         doc.on_event(DocumentReady, lambda event: self._start())
 
@@ -207,10 +239,11 @@ class Page:
         self._figures()
         self.redraws = 0
         fam = self.ex.family
-        title = Div(text=f"<h2 style='margin:4px 0'>diffforce explore: {self.ex.base.name}</h2>"
-                    f"<div>{type(self.ex.base.gains).__name__}, {self.ex.base.control} control, horizon "
-                    f"{self.ex.base.duration:g} s; family: {len(fam.values)} plants, {fam.name} "
-                    f"{fam.values[0]:.4g} to {fam.values[-1]:.4g} (the model kept)</div>", sizing_mode="stretch_width")
+        title = Div(text=markup("<h2 style='margin:4px 0'>diffforce explore: {}</h2><div>{}, {} control, horizon {} s; "
+                                "family: {} plants, {} {} to {} (the model kept)</div>", self.ex.base.name,
+                                type(self.ex.base.gains).__name__, self.ex.base.control, f"{self.ex.base.duration:g}",
+                                len(fam.values), fam.name, f"{fam.values[0]:.4g}", f"{fam.values[-1]:.4g}"),
+                    sizing_mode="stretch_width")
         plots = column(row(self.fig["position"], self.fig["force"]), row(self.metrics, self.fig["poles"], self.fig["margin"]),
                        row(column(self.fig["arm"], self.scrub), self._tune_panel()))
         self.doc.add_root(column(title, self.status, row(knobs, plots)))
@@ -330,7 +363,7 @@ class Page:
                                     value=(options or ["(none shipped)"])[0], width=300, css_classes=["df-config"])
         self.upload = FileInput(accept=".toml", title="or upload a config", width=300)
         self.uploaded = None  # (file name, base64 content) once the user picks a file
-        self.upload.on_change("value", lambda attr, old, new: setattr(self, "uploaded", (self.upload.filename, new)))
+        self.upload.on_change("value", lambda attr, old, new: self._uploaded(self.upload.filename, new))
         self.tune_steps = Spinner(title="evaluations", low=1, high=10000, step=1, value=30, width=100, css_classes=["df-steps"])
         self.tune_button = Button(label="tune from these gains", button_type="primary", width=180, css_classes=["df-tune"])
         self.tune_button.on_click(self._start_tune)
@@ -357,7 +390,7 @@ class Page:
         self.quiet = True
         widgets["box"].value = f"{value:.6g}"
         self.quiet = False
-        widgets["note"].text = ""
+        show(widgets["note"], "")
         self._set(knob.name, value)
 
     def _typed(self, knob, text):
@@ -366,9 +399,9 @@ class Page:
         widgets = self.knob_rows[knob.name]
         problem = knob.problem(text.strip())
         if problem is not None:  # the message beside the box; the last valid result stays
-            widgets["note"].text = problem
+            show(widgets["note"], problem)
             return
-        widgets["note"].text = ""
+        show(widgets["note"], "")
         value = float(text)
         self._move_slider(knob, value)
         self._set(knob.name, value)
@@ -403,11 +436,11 @@ class Page:
     def _wait_for_compile(self):
         c = self.compiled
         if c.error:
-            self._say(f"<b style='color:#b00'>could not compile: {c.error}</b>")
+            self._say(markup("<b style='color:#b00'>could not compile: {}</b>", c.error))
         elif not c.responses_ready.is_set():
-            self._say(f"<b>compiling the responses of {len(c.explorer.family.values) + 1} plants "
-                      f"({time.perf_counter() - c.started:.0f} s so far)</b>; this happens once per scenario "
-                      "structure, every change afterwards re-runs the compiled program")
+            self._say(markup("<b>compiling the responses of {} plants ({} s so far)</b>; this happens once per scenario "
+                             "structure, every change afterwards re-runs the compiled program",
+                             len(c.explorer.family.values) + 1, f"{time.perf_counter() - c.started:.0f}"))
             return
         elif not c.stability_ready.is_set():
             self.fig["poles"].title.text = f"poles: compiling the linearisation ({time.perf_counter() - c.started:.0f} s)"
@@ -449,7 +482,7 @@ class Page:
         if problem is None:
             self._draw(values, result, seconds)
         else:
-            self._say(f"<b style='color:#b00'>{problem}</b>; the last valid result stays on screen")
+            self._say(markup("<b style='color:#b00'>{}</b>; the last valid result stays on screen", problem))
         if self.dirty:  # newer values arrived meanwhile: run those
             self._request()
 
@@ -484,7 +517,7 @@ class Page:
             self._poles_if_quiet(self.shown_values)
 
     def _failed(self, message):
-        self._say(f"<b style='color:#b00'>{message}</b>")
+        self._say(markup("<b style='color:#b00'>{}</b>", message))
         self.running = self.poles_busy = False
 
     # -- drawing --------------------------------------------------------------------------------
@@ -503,34 +536,37 @@ class Page:
                              "y": np.concatenate([frames[:, :, 1].ravel(), r.surface[:, 1]])}}
         notes = []
         if not r.step_ok[0]:
-            notes.append("<b style='color:#a60'>the step-size rule is broken for the current plant: dt is too long for its "
-                         "stiffest mode, so `diffforce simulate` would refuse these values</b>")
+            notes.append(markup("<b style='color:#a60'>the step-size rule is broken for the current plant: dt is too long "
+                                "for its stiffest mode, so `diffforce simulate` would refuse these values</b>"))
         if r.diverged_at[0] <= r.frame_times[0]:
-            notes.append("<b style='color:#b00'>no solution to draw: the step is beyond the integrator's own stability "
-                         "bound for these values</b>")
+            notes.append(markup("<b style='color:#b00'>no solution to draw: the step is beyond the integrator's own "
+                                "stability bound for these values</b>"))
         elif math.isfinite(r.diverged_at[0]):
-            notes.append(f"<b style='color:#b00'>the current plant's rollout diverges at t = {r.diverged_at[0]:.4g} s</b> "
-                         "(drawn up to there)")
+            notes.append(markup("<b style='color:#b00'>the current plant's rollout diverges at t = {} s</b> (drawn up to "
+                                "there)", f"{r.diverged_at[0]:.4g}"))
         n_div = int(np.sum(np.isfinite(r.diverged_at[1:])))
         if n_div:
-            notes.append(f"<b style='color:#b00'>{n_div} of {len(fam.values)} family plants diverge</b>")
+            notes.append(markup("<b style='color:#b00'>{} of {} family plants diverge</b>", n_div, len(fam.values)))
         ms = 1e3 * seconds
         seconds = self.compiled.seconds
-        compiled = (f"compiled once at start (responses {seconds.get('responses', 0):.1f} s, "
-                    + (f"poles {seconds['stability']:.1f} s" if "stability" in seconds else "poles still compiling")
-                    + f"); <span data-compiles='{self.compiles.count}'>{self.compiles.count} XLA compilations</span> in all; "
-                    f"this answer computed in <span data-computed-ms='{ms:.1f}'>{ms:.0f} ms</span>")
+        poles = f"poles {seconds['stability']:.1f} s" if "stability" in seconds else "poles still compiling"
+        n = self.compiles.count
+        compiled = markup("compiled once at start (responses {} s, {}); <span data-compiles='{}'>{} XLA compilations</span> "
+                          "in all; this answer computed in <span data-computed-ms='{}'>{} ms</span>",
+                          f"{seconds.get('responses', 0):.1f}", poles, n, n, f"{ms:.1f}", f"{ms:.0f}")
         self.redraws += 1
-        status = "; ".join(notes + [compiled]) + f"<span data-redraw='{self.redraws}'></span>"
-        self.redraw.tags = [*_packed(arrays), self._metrics_html(r), status]
+        status = markup("{}<span data-redraw='{}'></span>", joined("; ", notes + [compiled]), self.redraws)
+        # REDRAW_JS writes both as the Divs' innerHTML: `safe` is the rule there too
+        self.redraw.tags = [*_packed(arrays), safe(self._metrics_html(r)), safe(status)]
 
-    def _say(self, html: str) -> None:
-        """A status message from the server. The browser sets the text of each redraw itself, so
-        a message is made to differ from the last one the server sent (Bokeh sends changes only)."""
+    def _say(self, message) -> None:
+        """A status message from the server: plain text, or Html from `markup`. The browser sets the
+        text of each redraw itself, so a message is made to differ from the last one the server sent
+        (Bokeh sends changes only)."""
         self.said += 1
-        self.status.text = f"{html}<span data-said='{self.said}'></span>"
+        show(self.status, markup("{}<span data-said='{}'></span>", message, self.said))
 
-    def _metrics_html(self, r: Responses) -> str:
+    def _metrics_html(self, r: Responses) -> Html:
         rows = []
         for channel in ("position", "force"):
             m = {k: float(v[0]) for k, v in r.metrics[channel].items()}
@@ -542,16 +578,17 @@ class Page:
                      "peak": f"{m['peak']:.4g} {unit}", "peak_time": f"{m['peak_time']:.4g} s",
                      "final": f"{m['final']:.4g} {unit}"}
             keys = {"settling": self.ex.settling_metric}
-            rows.append(f"<tr><th colspan=2 style='text-align:left;color:{COLORS[channel]}'>{channel}</th></tr>")
+            rows.append(markup("<tr><th colspan=2 style='text-align:left;color:{}'>{}</th></tr>", COLORS[channel], channel))
             for key, label, _ in METRICS:
-                rows.append(f"<tr><td>{label}</td><td data-key='{channel}.{keys.get(key, key)}'>{cells[key]}</td></tr>")
+                rows.append(markup("<tr><td>{}</td><td data-key='{}.{}'>{}</td></tr>", label, channel, keys.get(key, key),
+                                   cells[key]))
         fam_ts = r.metrics["position"][self.ex.settling_metric][1:]
         done = fam_ts[np.isfinite(fam_ts)]
         spread = (f"family position settling: {done.min():.3g} to {done.max():.3g} s" if done.size else
                   "no family plant settles") + (f" ({len(fam_ts) - done.size} never)" if done.size < len(fam_ts) else "")
         band = "2 % band" if self.ex.settling_metric == "settling_time" else "|error| < 0.01"
-        return (f"<b>current plant</b> (settling: {band}, as <code>diffforce settling</code>)"
-                f"<table style='font-size:12px'>{''.join(rows)}</table><div style='font-size:11px'>{spread}</div>")
+        return markup("<b>current plant</b> (settling: {}, as <code>diffforce settling</code>)<table style='font-size:12px'>"
+                      "{}</table><div style='font-size:11px'>{}</div>", band, joined("", rows), spread)
 
     def _draw_stability(self, s: Stability):
         lam = s.poles
@@ -581,19 +618,32 @@ class Page:
             self.export_text.text = msgspec.yaml.encode(doc).decode()
 
     def _config(self) -> dict:
+        """The chosen config, read as `diffforce tune` reads a file: InputError for anything unreadable."""
         if self.uploaded is not None:
             name, content = self.uploaded
+            where = f"the uploaded config {name!r}"
             try:
-                return tomllib.loads(base64.b64decode(content).decode())
-            except (tomllib.TOMLDecodeError, UnicodeDecodeError, ValueError) as err:
-                raise InputError(f"the uploaded config {name!r} is not valid TOML: {err}") from None
+                data = base64.b64decode(content, validate=True)
+            except (TypeError, ValueError):  # binascii.Error is a ValueError
+                raise InputError(f"{where}: the browser sent no readable file; pick it again") from None
+            return reader.parse(data, where)
         if self.config_select.value not in self.configs:
             raise InputError(f"no tuning config for {self.ex.base.name} is shipped: upload one")
-        return tomllib.loads(self.configs[self.config_select.value].read_text())
+        return reader.load(self.configs[self.config_select.value])
+
+    def _uploaded(self, name, content):
+        """Read the picked file at once: what is wrong with it shows before anyone presses tune."""
+        self.uploaded = (name, content)
+        try:
+            cfg = self._config()
+        except Exception as err:  # InputError, or a fault of the upload itself: a message, never a silent failure
+            show(self.tune_status, markup("<span style='color:#b00'>{}</span>", _one_line(err)))
+            return
+        show(self.tune_status, f"{name}: tunes {cfg.get('scenario')!r}; press the button to tune from these gains")
 
     def _start_tune(self):
         if self.tuning is not None and self.tuning.is_alive():
-            self.tune_status.text = "a tuning run is under way"
+            show(self.tune_status, "a tuning run is under way")
             return
         try:
             cfg = self._config()
@@ -601,15 +651,16 @@ class Page:
                 raise InputError(f"the config tunes scenario {cfg.get('scenario')!r}, this page shows {self.ex.base.name!r}")
             if not isinstance(self.tune_steps.value, int) or self.tune_steps.value < 1:
                 raise InputError(f"evaluations = {self.tune_steps.value!r}: give a whole number >= 1")
-            tuned = cfg.get("tune", {}).get("gains", [])
-            cfg.setdefault("tune", {})["initial"] = {g: self.values[g] for g in tuned if g in self.values}
-        except InputError as err:
-            self.tune_status.text = f"<span style='color:#b00'>{err}</span>"
+            tune = cfg.get("tune")
+            if isinstance(tune, dict) and isinstance(tune.get("gains"), list):  # else the tuner says what is wrong
+                tune["initial"] = {g: self.values[g] for g in tune["gains"] if isinstance(g, str) and g in self.values}
+        except Exception as err:  # a message on the page, never a callback failing in silence
+            show(self.tune_status, markup("<span style='color:#b00'>{}</span>", _one_line(err)))
             return
         self.src["loss"].data = {"n": [], "loss": [], "best": []}
         self.tune_button.disabled, self.use_button.disabled = True, True
         history, steps = [], int(self.tune_steps.value)
-        self.tune_status.text = "compiling the tuning loss (once per config)..."
+        show(self.tune_status, "compiling the tuning loss (once per config)...")
         def post(callback) -> bool:
             """Hand callback to the page; False once its tab is closed (the tuning then stops)."""
             try:
@@ -627,7 +678,7 @@ class Page:
                 result = tuning.tune(cfg, steps=steps, progress=False, stability=False, on_evaluation=heard)
                 post(lambda: self._tune_done(result))
             except Exception as err:
-                message = str(err) if isinstance(err, InputError) else f"{type(err).__name__}: {err}"
+                message = _one_line(err)
                 post(lambda: self._tune_failed(message))
         self.tuning = threading.Thread(target=run, daemon=True, name="diffforce-tune")
         self.tuning.start()
@@ -635,32 +686,61 @@ class Page:
     def _tune_progress(self, history, steps):
         n, loss, best = zip(*history)
         self.src["loss"].data = {"n": list(n), "loss": list(loss), "best": list(best)}
-        self.tune_status.text = f"evaluation {n[-1]} of at most {steps}: J = {loss[-1]:.5g}, best {best[-1]:.5g}"
+        show(self.tune_status, f"evaluation {n[-1]} of at most {steps}: J = {loss[-1]:.5g}, best {best[-1]:.5g}")
 
     def _tune_done(self, result):
         self.tuned = result.final.gains
         self.tune_button.disabled, self.use_button.disabled = False, False
         gains = ", ".join(f"{k}={v:.4g}" for k, v in result.final.gains.items())
-        self.tune_status.text = (f"J {result.initial.loss:.5g} → {result.final.loss:.5g} in {result.evaluations} evaluations "
-                                 f"({result.stopped}); {gains}. The margins over its training plants: "
-                                 "<code>diffforce tune</code> reports them")
+        show(self.tune_status, markup("J {} → {} in {} evaluations ({}); {}. The margins over its training plants: "
+                                      "<code>diffforce tune</code> reports them", f"{result.initial.loss:.5g}",
+                                      f"{result.final.loss:.5g}", result.evaluations, result.stopped, gains))
 
     def _tune_failed(self, message):
         self.tune_button.disabled = False
-        self.tune_status.text = f"<span style='color:#b00'>{message}</span>"
+        show(self.tune_status, markup("<span style='color:#b00'>{}</span>", message))
 
     def _use_tuned(self):
         self.set_values(self.tuned)
+
+
+def listen_error(address: str, port: int, err: OSError) -> UsageError:
+    """Why the server cannot listen at address:port, naming the option at fault and its value (an
+    OSError here is the command line's, not the disk's)."""
+    if isinstance(err, socket.gaierror):
+        return UsageError(f"--address={address}: not an IP address or a host name that resolves ({err.strerror}); "
+                          "give an address of this machine, e.g. 127.0.0.1 (this machine only) or 0.0.0.0 (every interface)")
+    if err.errno == errno.EADDRNOTAVAIL:
+        return UsageError(f"--address={address}: not an address of this machine ({err.strerror}); give one of its "
+                          "own, e.g. 127.0.0.1 (this machine only) or 0.0.0.0 (every interface)")
+    if err.errno == errno.EADDRINUSE:
+        return UsageError(f"--port={port}: already in use at {address}; choose another port, or 0 for any free one")
+    if err.errno == errno.EACCES:
+        return UsageError(f"--port={port}: not allowed at {address} ({err.strerror}; ports below 1024 need privileges); "
+                          "choose another port, or 0 for any free one")
+    return UsageError(f"--address={address} --port={port}: cannot listen there ({err.strerror or err}); choose "
+                      "another address or port (0: any free one)")
+
+
+def _free_port(address: str, port: int) -> int:
+    """port, or a free one at address for port 0 (the page's origin must be named before the server
+    starts); a bad address fails here as `listen_error`."""
+    if port != 0:
+        return port
+    try:
+        family = socket.getaddrinfo(address, 0, type=socket.SOCK_STREAM)[0][0]
+        with socket.socket(family) as probe:
+            probe.bind((address, 0))
+            return probe.getsockname()[1]
+    except OSError as err:
+        raise listen_error(address, 0, err) from None
 
 
 def serve(explorer: Explorer, port: int = 5006, address: str = "127.0.0.1", ready=None) -> None:
     """Serve the page until interrupted; print its address. ready(url), if given, is called once
     the server listens (tests use it)."""
     logging.basicConfig(level=logging.WARNING, format="diffforce explore: %(levelname)s: %(message)s")  # callbacks' errors
-    if port == 0:  # a free port, known before the server starts: the page's origin must be named
-        with socket.socket() as probe:
-            probe.bind((address, 0))
-            port = probe.getsockname()[1]
+    port = _free_port(address, port)
     compiled, compiles = Compiled(explorer), Compiles()
     configs = shipped_configs(explorer.base.name)
     def page(doc):
@@ -674,13 +754,15 @@ def serve(explorer: Explorer, port: int = 5006, address: str = "127.0.0.1", read
     hosts = {"127.0.0.1", "localhost", address}
     if address in ("0.0.0.0", "::"):  # every interface: the pages come from this machine's names
         name = socket.gethostname()
-        hosts |= {name, *socket.gethostbyname_ex(name)[2]}
+        try:
+            hosts |= {name, *socket.gethostbyname_ex(name)[2]}
+        except OSError:  # a machine whose own name does not resolve: its name alone
+            hosts.add(name)
     origins = [f"{host}:{port}" for host in sorted(hosts)]
     try:
         server = Server({"/": app}, port=port, address=address, allow_websocket_origin=origins, num_procs=1)
     except OSError as err:
-        raise UsageError(f"--port={port} --address={address}: cannot listen there ({err.strerror}); choose another "
-                         "port, or 0 for any free one") from None
+        raise listen_error(address, port, err) from None
     server.start()
     url = f"http://{'127.0.0.1' if address in ('127.0.0.1', '0.0.0.0') else address}:{port}/"
     threading.Thread(target=compiled.compile, daemon=True, name="diffforce-compile").start()

@@ -21,15 +21,20 @@ def load(path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"config file {str(path)!r} does not exist")
+    return parse(path.read_bytes(), str(path))
+
+
+def parse(data: bytes, where: str) -> dict:
+    """A config's bytes as a dict; ConfigError naming where (its file) if they are not UTF-8 TOML."""
     try:
-        return tomllib.loads(path.read_text())
+        return tomllib.loads(data.decode())
     except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{path}: not valid TOML: {err}") from None
+        raise ConfigError(f"{where}: not valid TOML: {err}") from None
     except RecursionError:
-        raise ConfigError(f"{path}: values nest too deeply (tables or arrays within each other beyond Python's "
+        raise ConfigError(f"{where}: values nest too deeply (tables or arrays within each other beyond Python's "
                           "recursion limit)") from None
     except UnicodeDecodeError as err:
-        raise ConfigError(f"{path}: not UTF-8 text ({err})") from None
+        raise ConfigError(f"{where}: not UTF-8 text ({err})") from None
 
 
 def check_keys(table: dict, allowed, where: str) -> None:
