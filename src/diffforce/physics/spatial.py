@@ -26,6 +26,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 from diffforce.fields import NON_NEGATIVE, POSITIVE, Field
@@ -102,7 +103,8 @@ class SpatialArm:
         link it moves, its armature and friction; the payload, the tool and gravity."""
         per_joint = []
         for key, unit_r, unit_p, rule, text in (
-                ("mass", "kg", "kg", POSITIVE, "mass of the link moved by joint {i} ({link})"),
+                # 0 only where the joint has armature (consistent_bodies)
+                ("mass", "kg", "kg", NON_NEGATIVE, "mass of the link moved by joint {i} ({link})"),
                 ("armature", "kg m²", "kg", NON_NEGATIVE, "rotor inertia reflected to joint {i} ({joint})"),
                 ("damping", "N m s/rad", "N s/m", NON_NEGATIVE, "viscous friction of joint {i} ({joint})"),
                 ("friction", "N m", "N", NON_NEGATIVE, "Coulomb friction of joint {i} ({joint})")):
@@ -124,6 +126,49 @@ class SpatialArm:
 # Arrays of 3-vectors (..., 3) and 3×3 matrices (..., 3, 3); every product is written as
 # elementwise multiplies and sums, which XLA on CPU fuses into a rollout's step (each small dot or
 # LAPACK call would be a kernel of its own).
+
+# The physical-consistency rule's tolerance on an inertia's principal moments, relative to its
+# trace, plus a floor [kg m²]: URDFs round their inertias (a thin rod's ixx = iyy + izz is off in the
+# last digit; a point mass's zero comes out as ±1e-20).
+INERTIA_RTOL, INERTIA_ATOL = 1e-6, 1e-12
+CONSISTENCY = ("symmetric, its principal moments >= 0 and each at most the sum of the other two "
+               "(the triangle inequalities)")
+
+
+def consistent_inertia(inertia):
+    """Whether each rotational inertia (..., 3, 3) about a centre of mass is a real body's:
+    symmetric, its principal moments obeying the triangle inequalities J_k <= J_i + J_j (which
+    makes it positive semidefinite too), to INERTIA_RTOL. NumPy or JAX arrays (traced: `valid`).
+
+    The triangle inequalities are Σ = tr(I)/2·1 - I (the body's second moment of mass, Σ = ∫ρ r rᵀ)
+    positive semidefinite, tested by its principal minors: no eigen-solver, which deadlocked in
+    shard_map (sweep rows)."""
+    xp = np if isinstance(inertia, np.ndarray) else jnp
+    I = xp.asarray(inertia)
+    trace = I[..., 0, 0] + I[..., 1, 1] + I[..., 2, 2]
+    tol = INERTIA_RTOL * xp.abs(trace) + INERTIA_ATOL
+    sym = 0.5 * (I + xp.swapaxes(I, -1, -2))
+    symmetric = xp.all(xp.abs(I - sym) <= tol[..., None, None], axis=(-2, -1))
+    S = (0.5 * trace + tol)[..., None, None] * xp.eye(3) - sym
+    d = [S[..., k, k] for k in range(3)]
+    minors2 = [S[..., i, i] * S[..., j, j] - S[..., i, j] ** 2 for i, j in ((0, 1), (0, 2), (1, 2))]
+    det = (S[..., 0, 0] * minors2[2] - S[..., 0, 1] * (S[..., 0, 1] * S[..., 2, 2] - S[..., 0, 2] * S[..., 1, 2])
+           + S[..., 0, 2] * (S[..., 0, 1] * S[..., 1, 2] - S[..., 0, 2] * S[..., 1, 1]))
+    ok = symmetric & (det >= 0)
+    for m in (*d, *minors2):
+        ok = ok & (m >= 0)
+    return ok
+
+
+def consistent_bodies(arm: SpatialArm):
+    """(n,) whether each link is a physical body: mass > 0 (0 where its joint has armature, which
+    then gives the joint its inertia, and then no rotational inertia either) and a consistent
+    inertia (`consistent_inertia`); and the payload's mass >= 0. Leading axes allowed."""
+    xp = np if isinstance(arm.mass, np.ndarray) else jnp
+    inertia_ok = consistent_inertia(arm.inertia)
+    massless = (arm.mass == 0) & (arm.armature > 0) & xp.all(arm.inertia == 0, axis=(-2, -1))
+    return (arm.mass > 0) | massless, inertia_ok, arm.payload_mass >= 0
+
 
 def _mv(R, a):
     return jnp.sum(R * a[..., None, :], axis=-1)
@@ -205,7 +250,7 @@ def bodies(arm: SpatialArm) -> tuple[Array, Array, Array]:
     m_p = arm.payload_mass
     c_p = arm.tool_translation + _mv(arm.tool_rotation, arm.payload_com)  # in the last link's frame
     total = m + m_p
-    c_new = (m * c + m_p * c_p) / total
+    c_new = (m * c + m_p * c_p) / jnp.where(total > 0, total, 1.0)  # 0/0: a massless last link
     I_new = Ic + _shift(m, c - c_new) + _shift(m_p, c_p - c_new)
     last = lambda x, value: jnp.concatenate([x[:-1], value[None]])  # not .at[].set: a scatter, slow in derivatives
     return last(arm.mass, total), last(arm.com, c_new), last(arm.inertia, I_new)

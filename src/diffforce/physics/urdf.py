@@ -16,33 +16,68 @@ the chain into a `SpatialArm`:
 Unsupported content is an InputError naming it: a floating or planar joint on the path, a mimic
 joint on the path, a second root, a link moved by a joint but carrying no mass at all.
 """
-import io
+import contextlib
+import logging
 from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
 
 from diffforce.errors import InputError
-from diffforce.physics.spatial import SpatialArm
+from diffforce.physics.spatial import CONSISTENCY, SpatialArm, consistent_inertia
 
 MOVABLE = ("revolute", "continuous", "prismatic")
 
 
-def _load(source):
-    import yourdfpy
-    text = str(source)
+# The XML parser's settings: no external entities or DTDs fetched, no entity expansion (a
+# billion-laughs file), no network; a URDF has no use for a DTD, so one is refused outright.
+_PARSER = dict(resolve_entities=False, no_network=True, load_dtd=False, huge_tree=False, remove_blank_text=True)
+
+
+@contextlib.contextmanager
+def _quiet(*names):
+    """yourdfpy's own log lines (its fallback parser's errors, unknown tags) silenced: what goes
+    wrong is our InputError's one line."""
+    loggers = [logging.getLogger(name) for name in names]
+    before = [logger.disabled for logger in loggers]
+    for logger in loggers:
+        logger.disabled = True
     try:
-        if text.lstrip().startswith("<"):
-            return yourdfpy.URDF.load(io.StringIO(text), load_meshes=False, build_scene_graph=False,
-                                      load_collision_meshes=False)
+        yield
+    finally:
+        for logger, was in zip(loggers, before):
+            logger.disabled = was
+
+
+def _load(source):
+    """yourdfpy's Robot (links and joints) of a URDF file path or XML text, parsed by lxml here
+    first (safe settings, the parser's own message and line where it is malformed)."""
+    import yourdfpy
+    from lxml import etree
+    text = source.decode("utf-8", "replace") if isinstance(source, bytes) else str(source)
+    if text.lstrip().startswith("<"):
+        what, data = "text", text.encode("utf-8") if not isinstance(source, bytes) else source  # lxml refuses str
+    else:  # with an encoding declaration
         path = Path(source)
         if not path.is_file():
             raise InputError(f"URDF file {text!r} does not exist")
-        return yourdfpy.URDF.load(str(path), load_meshes=False, build_scene_graph=False, load_collision_meshes=False)
-    except InputError:
-        raise
-    except Exception as err:  # yourdfpy and lxml raise many types for malformed files
-        raise InputError(f"cannot read the URDF {text[:80]!r}: {type(err).__name__}: {err}") from None
+        what, data = repr(text), path.read_bytes()
+    try:
+        root = etree.fromstring(data, parser=etree.XMLParser(**_PARSER))
+    except etree.XMLSyntaxError as err:
+        raise InputError(f"cannot read the URDF {what}: line {err.lineno}: {err.msg}") from None
+    if root.getroottree().docinfo.doctype:
+        raise InputError(f"the URDF {what} has a document type declaration (<!DOCTYPE ...>): not allowed in a URDF "
+                         "(entities are not expanded)")
+    if root.tag != "robot":
+        raise InputError(f"the URDF {what}'s root element is <{root.tag}>: must be <robot>")
+    etree.strip_tags(root, etree.Comment)
+    etree.cleanup_namespaces(root)
+    try:
+        with _quiet("yourdfpy", "yourdfpy.urdf", "trimesh"):
+            return yourdfpy.URDF._parse_robot(xml_element=root)
+    except Exception as err:  # yourdfpy raises many types for malformed content
+        raise InputError(f"cannot read the URDF {what}: {type(err).__name__}: {err}") from None
 
 
 def _inertial(link) -> tuple[float, np.ndarray, np.ndarray]:
@@ -52,6 +87,74 @@ def _inertial(link) -> tuple[float, np.ndarray, np.ndarray]:
     T = np.asarray(link.inertial.origin if link.inertial.origin is not None else np.eye(4), float)
     inertia = np.asarray(link.inertial.inertia if link.inertial.inertia is not None else np.zeros((3, 3)), float)
     return float(link.inertial.mass), T[:3, 3].copy(), T[:3, :3] @ inertia @ T[:3, :3].T
+
+
+def _check_inertials(links: dict) -> None:
+    """The physical-consistency rule (spatial.consistent_inertia) on every link's own inertial,
+    before any is lumped into another (a negative mass would hide in its parent's sum): mass >= 0
+    (0: no body, and then no inertia), the inertia a real body's."""
+    names = list(links)
+    raw = [links[n].inertial for n in names]
+    mass = np.array([float(i.mass) if i is not None and i.mass is not None else 0.0 for i in raw])
+    inertia = np.array([np.asarray(i.inertia, float) if i is not None and i.inertia is not None else np.zeros((3, 3))
+                        for i in raw]).reshape(-1, 3, 3)
+    show = lambda I: (f"ixx={I[0, 0]:g} iyy={I[1, 1]:g} izz={I[2, 2]:g} ixy={I[0, 1]:g} ixz={I[0, 2]:g} iyz={I[1, 2]:g}"
+                      f" (principal moments {', '.join(f'{v:.4g}' for v in np.linalg.eigvalsh(I))})")
+    finite = np.isfinite(mass) & np.all(np.isfinite(inertia), axis=(1, 2))
+    for k in np.flatnonzero(~finite)[:1]:
+        raise InputError(f"link {names[k]!r} has a non-finite inertial (mass {float(mass[k])!r}): must be finite")
+    for k in np.flatnonzero(mass < 0)[:1]:
+        raise InputError(f"link {names[k]!r} has mass {float(mass[k])!r} kg: must be >= 0 kg (0: a link with no body)")
+    for k in np.flatnonzero((mass == 0) & np.any(inertia != 0, axis=(1, 2)))[:1]:
+        raise InputError(f"link {names[k]!r} has mass 0 but inertia {show(inertia[k])} kg m²: a massless link has no "
+                         "rotational inertia (give it its mass, or zero inertia)")
+    for k in np.flatnonzero(~consistent_inertia(inertia))[:1]:
+        raise InputError(f"link {names[k]!r} has inertia {show(inertia[k])} kg m², which no body has: it must be "
+                         f"{CONSISTENCY}")
+
+
+def _tree(robot) -> tuple[dict, dict, dict, str]:
+    """(links by name, the joint whose child each link is, each link's child joints, the root), the
+    URDF checked first to be a tree: every joint between known links, every link the child of one
+    joint at most, no cycle, one root."""
+    links = {}
+    for link in robot.links:
+        if link.name in links:
+            raise InputError(f"link {link.name!r} is defined twice in URDF {robot.name!r}: link names must be unique")
+        links[link.name] = link
+    by_child, children, joint_names = {}, {}, set()
+    for j in robot.joints:
+        if j.name in joint_names:
+            raise InputError(f"joint {j.name!r} is defined twice in URDF {robot.name!r}: joint names must be unique")
+        joint_names.add(j.name)
+        for role, name in (("parent", j.parent), ("child", j.child)):
+            if name not in links:
+                raise InputError(f"joint {j.name!r} names {role} link {name!r}, which URDF {robot.name!r} does not define")
+        if j.child in by_child:
+            raise InputError(f"link {j.child!r} is the child of two joints, {by_child[j.child].name!r} and {j.name!r}: "
+                             "a URDF is a tree (each link has one parent)")
+        by_child[j.child] = j
+        children.setdefault(j.parent, []).append(j)
+    roots = [name for name in links if name not in by_child]
+    reached = set(roots)
+    stack = list(roots)
+    while stack:  # everything below the roots; a link not reached is on a cycle or below one
+        for j in children.get(stack.pop(), []):
+            reached.add(j.child)
+            stack.append(j.child)
+    if len(reached) < len(links):
+        link = next(name for name in links if name not in reached)
+        seen = []
+        while link not in seen:  # up the parents to the cycle
+            seen.append(link)
+            link = by_child[link].parent
+        cycle = seen[seen.index(link):]
+        raise InputError(f"URDF {robot.name!r} has a cycle: link {link!r} is its own ancestor (through "
+                         f"joints {' -> '.join(repr(by_child[n].name) for n in cycle)}); a URDF is a tree")
+    if len(roots) != 1:
+        shown = ", ".join(roots[:5]) + (f", ... ({len(roots) - 5} more)" if len(roots) > 5 else "")
+        raise InputError(f"URDF {robot.name!r} has {len(roots)} root links ({shown}): a fixed-base arm has one")
+    return links, by_child, children, roots[0]
 
 
 def _lump(a, b):
@@ -71,6 +174,33 @@ def _moved(body, T):
     return m, T[:3, :3] @ c + T[:3, 3], T[:3, :3] @ I @ T[:3, :3].T
 
 
+def _subtree_bodies(links: dict, children: dict, on_path: set, origin) -> dict:
+    """{path link: (mass, com, inertia about the com)} of the link and everything hanging from it
+    off the path, in its frame (off-path joints locked at zero): each body placed in the path
+    link's frame, then summed at once (no recursion: a chain of 10⁵ links may hang off the path)."""
+    tops, owner, frames, own = list(on_path), [], [], []
+    for k, top in enumerate(tops):
+        stack = [(top, np.eye(4))]
+        while stack:
+            name, T = stack.pop()
+            owner.append(k)
+            frames.append(T)
+            own.append(_inertial(links[name]))
+            stack.extend((j.child, T @ origin(j)) for j in children.get(name, []) if j.child not in on_path)
+    owner, T = np.asarray(owner), np.asarray(frames)
+    m = np.array([b[0] for b in own])
+    R = T[:, :3, :3]
+    c = np.einsum("nij,nj->ni", R, np.array([b[1] for b in own])) + T[:, :3, 3]
+    I = np.einsum("nij,njk,nlk->nil", R, np.array([b[2] for b in own]), R)
+    sum_by = lambda x: np.stack([np.bincount(owner, weights=col, minlength=len(tops))
+                                 for col in x.reshape(len(x), -1).T], axis=-1).reshape(len(tops), *x.shape[1:])
+    mass = sum_by(m[:, None])[:, 0]
+    com = sum_by(m[:, None] * c) / np.where(mass > 0, mass, 1.0)[:, None]  # a massless subtree: 0
+    d = c - com[owner]
+    I = I + m[:, None, None] * (np.einsum("ni,ni->n", d, d)[:, None, None] * np.eye(3) - d[:, :, None] * d[:, None, :])
+    return dict(zip(tops, zip(map(float, mass), com, sum_by(I))))
+
+
 def load(source, end_link: str | None = None, tool=None, armature=None, gravity=(0.0, 0.0, -9.81),
          slip_speed: float = 1e-2, tool_length: float = 0.0, tip_radius: float = 0.0) -> SpatialArm:
     """A SpatialArm from a URDF file path or an XML string.
@@ -82,28 +212,22 @@ def load(source, end_link: str | None = None, tool=None, armature=None, gravity=
         armature: (n,) rotor inertia per joint [kg m²], or one value for all (default 0).
         tool_length, tip_radius: a probe [m] along the tool frame's z axis and its spherical tip.
     """
-    urdf = _load(source)
-    robot = urdf.robot
-    links = {link.name: link for link in robot.links}
-    by_child = {j.child: j for j in robot.joints}
-    children = {}
-    for j in robot.joints:
-        children.setdefault(j.parent, []).append(j)
-    roots = [name for name in links if name not in by_child]
-    if len(roots) != 1:
-        raise InputError(f"URDF {robot.name!r} has {len(roots)} root links ({', '.join(roots)}): a fixed-base arm has one")
-    root = roots[0]
+    robot = _load(source)
+    links, by_child, children, root = _tree(robot)
+    _check_inertials(links)
     if end_link is None:
         leaves = [name for name in links if name not in children]
         if len(leaves) != 1:
-            raise InputError(f"URDF {robot.name!r} branches (its leaves are {', '.join(sorted(leaves))}): name the "
+            shown = ", ".join(sorted(leaves)[:10]) + (", ..." if len(leaves) > 10 else "")
+            raise InputError(f"URDF {robot.name!r} branches (its leaves are {shown}): name the "
                              "end link of the arm (end_link=...)")
         end_link = leaves[0]
     if end_link not in links:
-        raise InputError(f"end_link={end_link!r} is not a link of URDF {robot.name!r}; links: {', '.join(links)}")
+        shown = ", ".join(list(links)[:20]) + (", ..." if len(links) > 20 else "")
+        raise InputError(f"end_link={end_link!r} is not a link of URDF {robot.name!r}; links: {shown}")
     path = []
     link = end_link
-    while link != root:
+    while link != root:  # ends: _tree refused cycles
         path.append(by_child[link])
         link = by_child[link].parent
     path.reverse()
@@ -115,15 +239,8 @@ def load(source, end_link: str | None = None, tool=None, armature=None, gravity=
         if j.type in MOVABLE and j.mimic is not None:
             raise InputError(f"joint {j.name!r} mimics {j.mimic.joint!r}: mimic joints on the arm are not supported")
 
-    def subtree_body(name):
-        """Mass, com and inertia of link `name` and of everything hanging from it off the path,
-        in its frame (off-path joints locked at zero)."""
-        body = _inertial(links[name])
-        for j in children.get(name, []):
-            if j.child in on_path:
-                continue
-            body = _lump(body, _moved(subtree_body(j.child), np.asarray(j.origin if j.origin is not None else np.eye(4), float)))
-        return body
+    origin = lambda j: np.asarray(j.origin if j.origin is not None else np.eye(4), float)
+    subtree_body = _subtree_bodies(links, children, on_path, origin).__getitem__
 
     # walk the path: fixed joints fold into the placement of the next movable joint (or the tool),
     # and their links' bodies into the body of the movable joint's link
@@ -131,7 +248,7 @@ def load(source, end_link: str | None = None, tool=None, armature=None, gravity=
     joints, bodies, base = [], [], None
     body_of_current = subtree_body(root)
     for j in path:
-        T = np.asarray(j.origin if j.origin is not None else np.eye(4), float)
+        T = origin(j)
         if j.type == "fixed":
             placement = placement @ T
             child = subtree_body(j.child)
@@ -146,14 +263,14 @@ def load(source, end_link: str | None = None, tool=None, armature=None, gravity=
     if not joints:
         raise InputError(f"URDF {robot.name!r} has no revolute, continuous or prismatic joint between {root!r} and {end_link!r}")
     flange = placement  # the end link in the last movable joint's link frame
-    tool = flange @ (np.eye(4) if tool is None else np.asarray(tool, float))
+    tool = flange @ _transform(tool)
 
     n = len(joints)
-    for (j, _), (m, _, I) in zip(joints, bodies):
-        if m == 0.0 and not np.any(I):
+    arm_armature = _armature(armature, [j.name for j, _ in joints])
+    for (j, _), (m, _, I), a in zip(joints, bodies, arm_armature):
+        if m == 0.0 and a == 0.0:  # then I = 0 too (_check_inertials: no inertia without mass)
             raise InputError(f"link {j.child!r}, moved by joint {j.name!r}, has no inertial and carries nothing: "
-                             "its joint would have no inertia; give it an <inertial> (or an armature)")
-    arm_armature = np.zeros(n) if armature is None else np.broadcast_to(np.asarray(armature, float), (n,)).copy()
+                             "its joint would have no inertia; give it an <inertial> (or an armature > 0)")
     limit = lambda j, key, default: float(getattr(j.limit, key)) if j.limit is not None and getattr(j.limit, key) is not None else default
     dynamic = lambda j, key: float(getattr(j.dynamics, key) or 0.0) if j.dynamics is not None else 0.0
     def axis(j):  # URDF's default axis is x
@@ -175,6 +292,43 @@ def load(source, end_link: str | None = None, tool=None, armature=None, gravity=
         effort_limit=f([limit(j, "effort", np.inf) for j, _ in joints]),
         prismatic=tuple(j.type == "prismatic" for j, _ in joints), names=tuple(j.name for j, _ in joints),
         links=tuple(j.child for j, _ in joints), name=robot.name)
+
+
+def _transform(tool) -> np.ndarray:
+    """The tool mount (default: identity), checked to be a 4×4 rigid transform."""
+    if tool is None:
+        return np.eye(4)
+    try:
+        T = np.asarray(tool, float)
+    except (TypeError, ValueError):
+        raise InputError(f"tool={tool!r} is invalid: must be a 4×4 homogeneous transform (numbers)") from None
+    if T.shape != (4, 4):
+        raise InputError(f"tool has shape {T.shape}: must be a 4×4 homogeneous transform of the tool frame in the end link's frame")
+    R = T[:3, :3]
+    if (not np.all(np.isfinite(T)) or not np.allclose(T[3], (0.0, 0.0, 0.0, 1.0))
+            or not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) <= 0):
+        raise InputError(f"tool={T.tolist()!r} is invalid: must be a homogeneous transform (a rotation, "
+                         "RᵀR = 1 and det R = 1, and the last row 0 0 0 1)")
+    return T
+
+
+def _armature(armature, joints: list) -> np.ndarray:
+    """(n,) armature per joint from one value or n, each finite and >= 0 [kg m² or kg]."""
+    n = len(joints)
+    if armature is None:
+        return np.zeros(n)
+    try:
+        a = np.asarray(armature, float)
+    except (TypeError, ValueError):
+        raise InputError(f"armature={armature!r} is invalid: must be a number or {n} numbers (one per joint)") from None
+    if a.ndim == 0:
+        a = np.full(n, float(a))
+    if a.shape != (n,):
+        raise InputError(f"armature has {a.size} values (shape {a.shape}): the arm has {n} joints "
+                         f"({', '.join(joints)}); give one value or {n}")
+    if not np.all(np.isfinite(a) & (a >= 0)):
+        raise InputError(f"armature={a.tolist()!r} is invalid: each must be finite and >= 0 kg m² (kg for a prismatic joint)")
+    return a.copy()
 
 
 def robot_description(relative: str) -> Path:

@@ -238,11 +238,12 @@ def rollout(scn: Scenario, reducer: Reducer | None = None):
 def poisoned(tree, ok):
     """tree where ok, else NaN (floats) and False (flags): a traced invalid parameter, or a step the
     integrator cannot take (under jit or vmap, where `check` cannot see them), never comes out as a
-    plausible number."""
+    plausible number, nor does its gradient: the floats are multiplied by a factor that is NaN
+    where not ok, so the cotangent is NaN there too (jnp.where alone would pass back 0)."""
     def poison(x):
         x = jnp.asarray(x)
         if jnp.issubdtype(x.dtype, jnp.floating):
-            return jnp.where(ok, x, jnp.nan)
+            return x * jnp.where(ok, 1.0, jnp.nan).astype(x.dtype)
         return jnp.where(ok, x, False) if x.dtype == bool else x
     return jax.tree.map(poison, tree)
 

@@ -79,6 +79,8 @@ def valid(scn: Scenario) -> Array:
     for _, value, rule, _ in _rules(scn):
         if value is not None:
             ok = ok & jnp.all(rule(value))
+    for _, arm in _spatial_arms(scn):
+        ok = ok & jnp.all(jnp.stack([jnp.all(part) for part in spatial.consistent_bodies(arm)]))
     for surface in (scn.plant.surface, scn.model.surface):
         if isinstance(surface, surfaces.Ellipse):  # a circle has no tangent coordinate
             ok = ok & (jnp.abs(surface.a - surface.b) > 1e-6 * jnp.maximum(jnp.abs(surface.a), jnp.abs(surface.b)))
@@ -179,6 +181,40 @@ def _check_values(scn: Scenario) -> dict:
     return {name: _require(name, value, ok, allowed) for name, value, ok, allowed in _rules(scn)}
 
 
+def _spatial_arms(scn: Scenario):
+    """(suffix, arm) of the plant's and the model's spatial arms (none for a planar scenario)."""
+    if isinstance(scn.plant.arm, SpatialArm):
+        yield "", scn.plant.arm
+    if isinstance(scn.model.arm, SpatialArm):
+        yield "_model", scn.model.arm
+
+
+def _check_consistency(scn: Scenario) -> None:
+    """The physical-consistency rule (spatial.consistent_bodies) on concrete arms, with a message
+    naming the parameter or the link that breaks it (valid() applies the same rule traced)."""
+    for who, arm in _spatial_arms(scn):
+        parts = [_concrete(getattr(arm, key)) for key in ("mass", "inertia", "armature", "payload_mass")]
+        if any(v is None for v in parts):
+            continue
+        mass, inertia, armature, payload = parts
+        mass_ok, inertia_ok, payload_ok = spatial.consistent_bodies(
+            arm.replace(mass=mass, inertia=inertia, armature=armature, payload_mass=payload))
+        if not np.all(payload_ok):
+            raise InputError(f"payload{who}={float(np.min(payload))!r} is invalid: must be >= 0 kg")
+        for bad, ok in ((0, mass_ok), (1, inertia_ok)):
+            if np.all(ok):
+                continue
+            at = tuple(np.argwhere(~np.broadcast_to(ok, mass.shape))[0])
+            i, link = at[-1], f"link {arm.links[at[-1]]!r} (moved by joint {arm.names[at[-1]]!r})"
+            if bad == 0:
+                raise InputError(f"mass_{i + 1}{who}={mass[at].item()!r} kg of {link} is invalid: must be > 0 kg, or 0 "
+                                 f"where armature_{i + 1}{who} > 0 (={armature[at].item()!r}) and the link has no inertia")
+            I = inertia[at]
+            raise InputError(f"the inertia of {link}{' in the model' if who else ''} is not physically consistent: its "
+                             f"principal moments are {np.linalg.eigvalsh(0.5 * (I + I.T)).tolist()} kg m² "
+                             f"(symmetric part); it must be {spatial.CONSISTENCY}")
+
+
 # How far inside the surface a spatial arm's tip may start [m] (k_e = 2·10⁴ N/m: 200 N).
 SPATIAL_START_DEPTH = 0.01
 
@@ -198,6 +234,7 @@ def _check_spatial(scn: Scenario, step_size: bool) -> Scenario:
             raise InputError(f"{who} has {size} joints; the plant arm {scn.plant.arm.name!r} has {n}")
     _check_static(scn)
     values = _check_values(scn)
+    _check_consistency(scn)
     q0 = _concrete(scn.q0)
     if q0 is not None and q0.ndim == 1:
         arm = scn.plant.arm
