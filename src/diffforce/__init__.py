@@ -16,33 +16,41 @@ The data flow, and where each step lives:
 The public API below serves the three uses: auto-tuning (`tune`, `Task`, `losses`), vmapped
 studies (`vary`, `metrics`, `jax.vmap`, `sweep`) and sensitivities (`settling_curve`, `stability`).
 Importing diffforce does not switch on float64 or change devices: call `configure()` for that.
+Names are imported when first used (PEP 562), so `import diffforce` and the command line's --help
+do not start JAX.
 """
+import importlib
+
 from diffforce import _xla
 
 _xla.configure()  # before anything starts JAX's backend: every rollout loop becomes one kernel
 
-from diffforce.analysis import losses, metrics, stability, terms  # noqa: E402
-from diffforce.analysis.stability import Margin, StabilityCurve  # noqa: E402
-from diffforce.control.controllers import HybridGains, Model, StiffnessGains  # noqa: E402
-from diffforce.control.signals import Reference, Signal, signal  # noqa: E402
-from diffforce.physics import arms, solids, spatial, urdf  # noqa: E402
-from diffforce.control import operational  # noqa: E402
-from diffforce.physics.arms import Arm, CartesianArm, RevoluteArm, arm, revolute_arm  # noqa: E402
-from diffforce.errors import InputError  # noqa: E402
-from diffforce.physics.contact import Contact, environment  # noqa: E402
-from diffforce.physics.surfaces import Ellipse, Plane, ellipse, plane, wall  # noqa: E402
-from diffforce.runtime import configure  # noqa: E402
-from diffforce.simulation.library import SCENARIOS, scenario  # noqa: E402
-from diffforce.simulation.parameters import get_param, parameter_names, vary, with_knots, with_params  # noqa: E402
-from diffforce.simulation.parameters import table as parameter_table  # noqa: E402
-from diffforce.simulation.rollout import Reducer, combine, rollout, simulate  # noqa: E402
-from diffforce.simulation.scenario import Plant, Scenario  # noqa: E402
-from diffforce.simulation.validation import check, valid  # noqa: E402
-from diffforce.studies.explore import Explorer  # noqa: E402
-from diffforce.studies.settling import SettlingCurve, settling_curve  # noqa: E402
-from diffforce.studies.sweeps.run import SweepResult, run as sweep  # noqa: E402
-from diffforce.studies.tuning.loop import TuneResult, tune  # noqa: E402
-from diffforce.studies.tuning.task import Task  # noqa: E402
+# name -> (module, attribute in it; None: the module itself)
+_EXPORTS = {
+    **{name: ("diffforce.analysis." + name, None) for name in ("losses", "metrics", "stability", "terms")},
+    **{name: ("diffforce.physics." + name, None) for name in ("arms", "solids", "spatial", "urdf")},
+    "operational": ("diffforce.control.operational", None),
+    **dict.fromkeys(("Margin", "StabilityCurve"), ("diffforce.analysis.stability",)),
+    **dict.fromkeys(("HybridGains", "Model", "StiffnessGains"), ("diffforce.control.controllers",)),
+    **dict.fromkeys(("Reference", "Signal", "signal"), ("diffforce.control.signals",)),
+    **dict.fromkeys(("Arm", "CartesianArm", "RevoluteArm", "arm", "revolute_arm"), ("diffforce.physics.arms",)),
+    "InputError": ("diffforce.errors",),
+    **dict.fromkeys(("Contact", "environment"), ("diffforce.physics.contact",)),
+    **dict.fromkeys(("Ellipse", "Plane", "ellipse", "plane", "wall"), ("diffforce.physics.surfaces",)),
+    "configure": ("diffforce.runtime",),
+    **dict.fromkeys(("SCENARIOS", "scenario"), ("diffforce.simulation.library",)),
+    **dict.fromkeys(("get_param", "parameter_names", "vary", "with_knots", "with_params"), ("diffforce.simulation.parameters",)),
+    "parameter_table": ("diffforce.simulation.parameters", "table"),
+    **dict.fromkeys(("Reducer", "combine", "rollout", "simulate"), ("diffforce.simulation.rollout",)),
+    **dict.fromkeys(("Plant", "Scenario"), ("diffforce.simulation.scenario",)),
+    **dict.fromkeys(("check", "valid"), ("diffforce.simulation.validation",)),
+    "Explorer": ("diffforce.studies.explore",),
+    **dict.fromkeys(("SettlingCurve", "settling_curve"), ("diffforce.studies.settling",)),
+    "SweepResult": ("diffforce.studies.sweeps.run",),
+    "sweep": ("diffforce.studies.sweeps.run", "run"),
+    **dict.fromkeys(("TuneResult", "tune"), ("diffforce.studies.tuning.loop",)),
+    "Task": ("diffforce.studies.tuning.task",),
+}
 
 __all__ = [
     # building blocks
@@ -59,3 +67,19 @@ __all__ = [
     # errors and process settings
     "InputError", "configure",
 ]
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'diffforce' has no attribute {name!r}")
+    module, *attribute = _EXPORTS[name]
+    attribute = attribute[0] if attribute else name
+    value = importlib.import_module(module)
+    if attribute is not None:
+        value = getattr(value, attribute)
+    globals()[name] = value  # once: later lookups do not come here
+    return value
+
+
+def __dir__():
+    return sorted({*globals(), *__all__})

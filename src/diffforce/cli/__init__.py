@@ -9,12 +9,10 @@ import sys
 import warnings
 from pathlib import Path
 
-import jax
-
-from diffforce import _io, _xla, runtime
+from diffforce import _io, _xla
 from diffforce.errors import InputError
-from diffforce.simulation.library import SCENARIOS
-from diffforce.simulation.parameters import MODEL_RULES
+from diffforce.modes import CONTROL_TIMINGS, MODEL_RULES
+from diffforce.simulation.catalog import ALL as SCENARIOS
 
 
 class Parser(argparse.ArgumentParser):
@@ -30,96 +28,125 @@ class Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
+def _name(p, what: str = "a built-in scenario") -> None:
+    p.add_argument("name", choices=list(SCENARIOS), metavar="NAME", help=f"{what}: one of {', '.join(SCENARIOS)} "
+                   "(`diffforce scenarios` says what each is)")
+
+
+def _changes(p, set_help: str = "parameter changes, e.g. k_e=3000,k_e_model=1000,m1=2 (a plant parameter sets the "
+             "controller's model too, unless NAME_model is given)") -> None:
+    p.add_argument("--gains", help="gain changes by name in the law's own units, e.g. kp=25,kv=7 or kTp=20,kNv=8 "
+                   "(`diffforce parameters NAME` lists them with units; default: the scenario's)")
+    p.add_argument("--set", help=f"{set_help}; `diffforce parameters NAME` lists the names, units and valid ranges")
+
+
+HORIZON = "(default: the scenario's own, which `diffforce parameters NAME` prints)"
+
+
 def build_parser() -> argparse.ArgumentParser:
-    from diffforce.cli import commands
+    """The parser; each command's function is named by `run` and imported only when it runs, so that
+    --help and `scenarios` answer without starting JAX."""
     parser = Parser(prog="diffforce", description="Differentiable simulator of robot force control (Lewis, Dawson & Abdallah, ch. 9).")
     parser.add_argument("--debug", action="store_true", help=f"print the traceback of an internal error (or set {DEBUG}=1)")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    sub.add_parser("scenarios", help="list the named scenarios and their source in the seed").set_defaults(run=commands.scenarios)
+    sub.add_parser("scenarios", help="list the built-in scenarios and their source in the seed").set_defaults(run=list_scenarios)
 
-    p = sub.add_parser("parameters", help="a scenario's parameters by name: value, unit, valid range, meaning")
-    p.add_argument("name", choices=list(SCENARIOS), metavar="NAME", help=f"one of: {', '.join(SCENARIOS)}")
-    p.set_defaults(run=commands.parameters)
+    p = sub.add_parser("parameters", help="a scenario's horizon and parameters by name: value, unit, valid range, meaning")
+    _name(p)
+    p.set_defaults(run="parameters")
 
     p = sub.add_parser("simulate", help="simulate a scenario and write its trajectory as CSV")
-    p.add_argument("name", choices=list(SCENARIOS), metavar="NAME", help=f"one of: {', '.join(SCENARIOS)}")
-    p.add_argument("--gains", help="gain changes, e.g. kp=25,kv=7 or kTp=20,kNv=8")
-    p.add_argument("--set", help="parameter changes, e.g. k_e=3000,k_e_model=1000,m1=2 (a plant parameter sets the model "
-                   "too, unless NAME_model is given); `diffforce parameters NAME` lists them")
-    p.add_argument("--duration", type=float, help="horizon [s] (default 10)")
-    p.add_argument("--dt", type=float, help="sample and control period [s] (default 0.001)")
-    p.add_argument("--control", choices=("continuous", "sampled"),
-                   help="controller timing (default: the scenario's: continuous for the planar arms, sampled for robots)")
-    p.add_argument("--out", required=True, help="CSV file to write")
-    p.set_defaults(run=commands.simulate_command)
+    _name(p)
+    _changes(p)
+    p.add_argument("--duration", type=float, help=f"horizon [s], a whole multiple of dt {HORIZON}")
+    p.add_argument("--dt", type=float, help=f"sample and control period [s] {HORIZON}")
+    p.add_argument("--control", choices=CONTROL_TIMINGS,
+                   help="controller timing: continuous (at every integrator stage) or sampled (held over each period dt) "
+                        "(default: the scenario's: continuous for the planar arms, sampled for robots)")
+    p.add_argument("--out", required=True, help="the CSV file to write (one row per sample from t = 0)")
+    p.set_defaults(run="simulate_command")
 
-    p = sub.add_parser("reproduce", help="the seed's figures and a summary table")
-    p.add_argument("--out", default="figures", help="folder for the figures (default: figures)")
-    p.set_defaults(run=commands.reproduce_command)
+    p = sub.add_parser("reproduce", help="the seed's figures, the robots' figures and a summary table")
+    p.add_argument("--out", default="figures", help="folder for the figures and summary.md (default: figures)")
+    p.set_defaults(run="reproduce_command")
 
     p = sub.add_parser("tune", help="tune gains by gradient descent through the simulator")
-    p.add_argument("config", metavar="CONFIG.toml")
-    p.add_argument("--out", required=True, help="output folder (result.json, checkpoint, figures)")
-    p.add_argument("--steps", type=int, help="iterations (default: the config's)")
+    p.add_argument("config", metavar="CONFIG.toml", help="a tuning config (see tuning/ for examples)")
+    p.add_argument("--out", required=True, help="output folder: result.json, gains.yaml, checkpoint.json, figures")
+    p.add_argument("--steps", type=int, help="the most evaluations of value and gradient, line-search trials "
+                   "included (default: the config's [tune] steps)")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
-    p.set_defaults(run=commands.tune)
+    p.set_defaults(run="tune")
 
     p = sub.add_parser("settling", help="settling time and its exact derivative against the plant's k_e")
-    p.add_argument("name", choices=list(SCENARIOS), metavar="NAME")
-    p.add_argument("--channel", choices=("position", "force"), required=True)
-    p.add_argument("--ke", required=True, help="plant stiffness values: lo:hi:n (log-spaced) or a comma list [N/m]")
-    p.add_argument("--metric", choices=("step", "tracking"), help="step settling (2 %% band; default for stiffness control) or "
-                   "tracking-error settling (|e| < 0.01; default for hybrid control)")
-    p.add_argument("--gains")
-    p.add_argument("--set", help="e.g. k_e_model=1000 (the controller keeps it while the plant's k_e varies)")
-    p.add_argument("--duration", type=float)
-    p.add_argument("--check-fd", action="store_true", help="add a central finite-difference column dts_dke_fd")
+    _name(p)
+    p.add_argument("--channel", choices=("position", "force"), required=True,
+                   help="the response that settles: position (the tangent coordinate v [m]) or force (f_n [N])")
+    p.add_argument("--ke", required=True, help="plant stiffness values [N/m]: lo:hi:n (n log-spaced) or a comma list")
+    p.add_argument("--metric", choices=("step", "tracking"), help="step settling (2 %% band around the final value; "
+                   "default for stiffness control) or tracking-error settling (|e| < 0.01 m or N; default for hybrid control)")
+    _changes(p, "parameter changes, e.g. k_e_model=1000 (the controller keeps it while the plant's k_e varies)")
+    p.add_argument("--duration", type=float, help=f"horizon [s] over which the response is measured {HORIZON}")
+    p.add_argument("--check-fd", action="store_true", help="add a central finite-difference column dts_dke_fd [s m/N]")
     p.add_argument("--model", choices=MODEL_RULES, default="fixed", help="while the plant's k_e varies, the controller "
                    "keeps its model's k_e (fixed, default) or knows each plant's (follows)")
-    p.add_argument("--out", required=True)
-    p.set_defaults(run=commands.settling_command)
+    p.add_argument("--out", required=True, help="output folder: settling.csv and settling.png")
+    p.set_defaults(run="settling_command")
 
-    p = sub.add_parser("stability", help="poles and stability margins of the closed loop over the plant's k_e")
-    p.add_argument("name", choices=list(SCENARIOS), metavar="NAME")
-    p.add_argument("--gains")
-    p.add_argument("--set", help="e.g. k_e_model=1000 (the controller keeps it while the plant's k_e varies)")
-    p.add_argument("--control", choices=("continuous", "sampled"), help="default: the scenario's own")
-    p.add_argument("--delay", type=int, help="periods of delay of the sampled controller (default: the scenario's)")
-    p.add_argument("--ke", help="plant stiffness values: lo:hi:n (log-spaced) or a comma list [N/m] (default: the scenario's)")
+    p = sub.add_parser("stability", help="poles and stability margins of the closed loop over the plant's k_e, or "
+                       "the largest stable k_e per delay of the sampled controller (--delays)")
+    _name(p)
+    _changes(p, "parameter changes, e.g. k_e_model=1000 (the controller keeps it while the plant's k_e varies)")
+    p.add_argument("--control", choices=CONTROL_TIMINGS, help="controller timing (default: the scenario's own)")
+    p.add_argument("--delay", type=int, help="the sampled controller's delay [whole control periods] for the poles "
+                   "and margins over --ke (default: the scenario's)")
+    p.add_argument("--delays", help="instead of poles and margins: for each of these delays [whole control periods], "
+                   "e.g. 0,1,2,4, the largest k_e over --ke at which the sampled loop is stable, and its derivatives "
+                   "with respect to the gains")
+    p.add_argument("--ke", help="plant stiffness values [N/m]: lo:hi:n (n log-spaced) or a comma list (default: the "
+                   "scenario's k_e)")
     p.add_argument("--duration", type=float, help="the horizon [s] whose end the references are held at (and over "
-                   "which a spatial loop approaches its fixed point); default: the scenario's")
-    p.add_argument("--delays", help="e.g. 0,1,2,3,4: for each delay of the sampled controller, the largest k_e over --ke "
-                   "at which the loop is stable, and its derivatives with respect to the gains")
+                   f"which a spatial loop approaches its fixed point) {HORIZON}")
     p.add_argument("--model", choices=MODEL_RULES, default="fixed", help="while the plant's k_e varies, the controller "
                    "keeps its model's k_e (fixed, default) or knows each plant's (follows)")
-    p.add_argument("--out", required=True)
-    p.set_defaults(run=commands.stability_command)
+    p.add_argument("--out", required=True, help="output folder: poles.csv, stability.csv and figures (with --delays: "
+                   "stiffness_limits.csv and its figure)")
+    p.set_defaults(run="stability_command")
 
     p = sub.add_parser("explore", help="an interactive tuner in the browser: sliders for the gains and the plant, live "
                        "responses, metrics and poles")
-    p.add_argument("name", choices=list(SCENARIOS), metavar="NAME", help=f"one of: {', '.join(SCENARIOS)}")
-    p.add_argument("--gains", help="where the gain sliders start, e.g. kp=25,kv=7")
-    p.add_argument("--set", help="where the plant and model start, e.g. k_e=3000,k_e_model=1000")
+    _name(p)
+    p.add_argument("--gains", help="where the gain sliders start, e.g. kp=25,kv=7 (default: the scenario's gains)")
+    p.add_argument("--set", help="where the plant and model start, e.g. k_e=3000,k_e_model=1000 (default: the scenario's)")
     p.add_argument("--plant", help="plant parameters that get sliders (each with its model twin), e.g. k_e,offset,payload "
                    "(default: k_e and the surface's offset, and the payload of a robot)")
     p.add_argument("--family", help="plants drawn beside the current one: NAME=lo:hi[:n] (default: k_e from a tenth to ten "
                    "times the scenario's, 8 plants)")
-    p.add_argument("--duration", type=float, help="horizon [s] (default: the scenario's)")
-    p.add_argument("--dt", type=float, help="sample and control period [s] (default: the scenario's)")
+    p.add_argument("--duration", type=float, help=f"horizon [s] {HORIZON}")
+    p.add_argument("--dt", type=float, help=f"sample and control period [s] {HORIZON}")
     p.add_argument("--port", type=int, default=5006, help="port to serve on (default 5006; 0: any free port)")
     p.add_argument("--address", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this machine only)")
-    p.set_defaults(run=commands.explore)
+    p.set_defaults(run="explore")
 
     p = sub.add_parser("sweep", help="metrics over a grid or random sample of parameters, sharded over all devices")
-    p.add_argument("config", metavar="CONFIG.toml")
-    p.add_argument("--out", required=True, help="output folder (sweep.csv, sweep.json, figures)")
-    p.add_argument("--resume", action="store_true", help="continue the sweep in --out after its last complete row")
+    p.add_argument("config", metavar="CONFIG.toml", help="a sweep config (see sweeps/ for examples)")
+    p.add_argument("--out", required=True, help="output folder: sweep.csv, sweep.json, chunks/, figures")
+    p.add_argument("--resume", action="store_true", help="continue the sweep in --out after its last complete chunk")
     p.add_argument("--chunk", type=int, help="rows per chunk (default: the config's, else 4096); memory grows with it")
     p.add_argument("--figures", help="folder for the figures (default: --out)")
     p.add_argument("--allow-large", action="store_true", help="run sweeps beyond 10^9 rows or 24 h of expected run time")
-    p.set_defaults(run=commands.sweep)
+    p.set_defaults(run="sweep")
     return parser
+
+
+def list_scenarios(args) -> None:
+    width = max(map(len, SCENARIOS))
+    for name, source in SCENARIOS.items():
+        print(f"{name:<{width}}  {source}")
+
+
+NO_JAX = ("scenarios",)  # commands that answer without JAX
 
 
 CACHE_SWITCH, CACHE_DIR, DEBUG = "DIFFFORCE_COMPILATION_CACHE", "DIFFFORCE_CACHE_DIR", "DIFFFORCE_DEBUG"
@@ -168,10 +195,10 @@ def _multi_output_fusion(args) -> bool:
     config gets the option; the sweep then reports what is wrong with it."""
     import tomllib
 
-    from diffforce.simulation import robots
+    from diffforce.simulation import catalog
     try:
         with open(args.config, "rb") as file:
-            return tomllib.load(file).get("scenario") not in robots.SCENARIOS
+            return tomllib.load(file).get("scenario") not in catalog.ROBOTS
     except (OSError, ValueError, RecursionError, AttributeError):  # TOMLDecodeError is a ValueError
         return True
 
@@ -179,6 +206,9 @@ def _multi_output_fusion(args) -> bool:
 def _start_jax(command: str, args=None) -> None:
     """Configure JAX for a command before its backend starts: float64, devices, XLA options, the
     compilation cache."""
+    import jax
+
+    from diffforce import runtime
     # float64, as the reference values are; a sweep shards its rows over one CPU device per core.
     # In a process of its own the backend has not started yet; called from a running program
     # (tests, scripts), the devices and options stay as that program set them, without a warning.
@@ -226,8 +256,12 @@ def _one_line_warnings(command: str):
 
 
 def _run(args) -> int:
-    _start_jax(args.command, args)
+    if args.command not in NO_JAX:
+        _start_jax(args.command, args)
     try:
+        if isinstance(args.run, str):
+            from diffforce.cli import commands
+            args.run = getattr(commands, args.run)
         args.run(args)
     except InputError as err:  # the user's mistakes (usage, configs, parameters, folders)
         print(f"diffforce {args.command}: error: {err}", file=sys.stderr)

@@ -11,7 +11,7 @@ from diffforce.analysis import stability
 from diffforce.cli import reproduce
 from diffforce.control.controllers import StiffnessGains
 from diffforce.errors import UsageError
-from diffforce.simulation.library import SCENARIOS, scenario
+from diffforce.simulation.library import scenario
 from diffforce.simulation.parameters import get_param, table, value_of, with_params
 from diffforce.simulation.rollout import simulate
 from diffforce.simulation.spatial_system import is_spatial
@@ -98,15 +98,12 @@ def _physical_memory() -> int:
     return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
 
 
-def scenarios(args) -> None:
-    width = max(map(len, SCENARIOS))
-    for name, (_, source) in SCENARIOS.items():
-        print(f"{name:<{width}}  {source}")
-
-
 def parameters(args) -> None:
     """The scenario's parameter table: what --set, --gains, [set], [batch] and [axes] take."""
     scn = scenario(args.name)
+    delay = f", delayed {scn.delay} period(s)" if scn.control == "sampled" and scn.delay else ""
+    print(f"{args.name}: horizon (--duration) {scn.duration:g} s, period (--dt) {1e3 * float(scn.dt):g} ms, "
+          f"{scn.control} control{delay}, {scn.integrator} in {scn.substeps} step(s) per period")
     rows = [(f.name, _shown(value_of(scn, f)), f.unit, f.allowed.removesuffix(f.unit).strip(), f.help)
             for f in table(scn).values()]
     head = ("name", "value", "unit", "valid", "what it is")
@@ -193,6 +190,9 @@ def stability_command(args) -> None:
     k_e = parse_ke(args.ke) if args.ke else np.array([float(get_param(scn, "k_e"))])
     _io.output_folder(args.out, create=False)
     if args.delays:
+        if args.delay is not None:
+            raise UsageError(f"--delay {args.delay} and --delays {args.delays!r}: give one (--delay: poles and margins "
+                             "at one delay; --delays: the largest stable k_e at each of several)")
         return _stiffness_limits(args, scn, k_e)
     curve = stability.stability_curve(scn, k_e, args.model, where="--ke")  # checks every plant first
     out = _io.output_folder(args.out)
@@ -205,7 +205,7 @@ def stability_command(args) -> None:
     held = "" if args.name.startswith("stiffness") else " (references held at their final values)"
     changes = "; ".join(f"stability {'lost' if b.lost else 'regained'} at k_e = {b.value:.8g} N/m (solved to {b.tolerance:.0e} relative)"
                         for b in curve.boundaries)
-    print(f"{args.name}, {args.control} control{held}: {m.kind.name} from {m.value.min():.4g} to {m.value.max():.4g} over "
+    print(f"{args.name}, {scn.control} control{held}: {m.kind.name} from {m.value.min():.4g} to {m.value.max():.4g} over "
           f"k_e = {k_e[0]:g}..{k_e[-1]:g} N/m; " + (changes or "no change of stability"))
     print(f"wrote {out / 'poles.csv'}, {out / 'stability.csv'}, stability_poles.png, stability_margin.png")
 

@@ -7,11 +7,10 @@ from jax import Array
 
 from diffforce.errors import InputError
 from diffforce.fields import NON_NEGATIVE, POSITIVE, Field
+from diffforce.modes import SPRING_LAWS  # noqa: F401 (re-exported)
 from diffforce.physics.arms import optional
 from diffforce.physics.surfaces import Surface
 from diffforce.physics.vec import Vec2
-
-SPRING_LAWS = ("one_sided", "two_sided")
 
 
 class Contact(NamedTuple):

@@ -8,7 +8,7 @@ from diffforce.control.controllers import HybridGains, Model, StiffnessGains
 from diffforce.errors import InputError
 from diffforce.control.signals import Reference, signal
 from diffforce.physics import arms, contact as contact_lib, surfaces
-from diffforce.simulation import robots
+from diffforce.simulation import catalog, robots
 from diffforce.simulation.scenario import Plant, Scenario, steps_for
 
 
@@ -95,18 +95,8 @@ def revolute_stiffness_ellipse(**static) -> Scenario:
                  signal(offset=2.0), _revolute_start(jnp.array([1.5, 0.0])), arm=arms.revolute_arm(), **static)
 
 
-SCENARIOS = {
-    "stiffness_slanted": (stiffness_slanted, "Ex. 9.2-3, Fig. 9.2.7: stiffness control on the 45° plane, v_d = 3 m, f_d = 2 N"),
-    "hybrid_slanted": (hybrid_slanted, "Ex. 9.3-1, Fig. 9.3.2: hybrid control on the 45° plane, v_d = sin t, f_d = 1 - e^-t"),
-    "hybrid_wall": (hybrid_wall, "Sec. 9.3, Fig. 9.3.1: hybrid control on the wall q1 = 3, v_d = sin t, f_d = 1 - e^-t"),
-    "stiffness_ellipse": (stiffness_ellipse, "Ex. 9.2-2 + Table 9.2.1: stiffness control on the ellipse, point at 20°, 2 N"),
-    "hybrid_ellipse": (hybrid_ellipse, "Ex. 9.2-2 + Table 9.3.1: hybrid control on the ellipse, v_d = 0.5 sin t, f_d = 1 - e^-t"),
-    "revolute_stiffness_slanted": (revolute_stiffness_slanted, "revolute two-link arm, stiffness control on the 45° line through (1, 0), v_d = 1.1 m, f_d = 2 N"),
-    "revolute_hybrid_slanted": (revolute_hybrid_slanted, "revolute two-link arm, hybrid control on the 45° line, v_d = 1 + 0.5 sin t, f_d = 1 - e^-t"),
-    "revolute_hybrid_wall": (revolute_hybrid_wall, "revolute two-link arm, hybrid control on the wall x = 1.2 m, v_d = 0.3 + sin t, f_d = 1 - e^-t"),
-    "revolute_stiffness_ellipse": (revolute_stiffness_ellipse, "revolute two-link arm, stiffness control inside the ellipse x²/1.5² + y²/0.75² = 1, point at 20°, 2 N"),
-    **robots.SCENARIOS,  # the Panda and the UR5 from URDF (docs/spec.md §12.5)
-}
+SCENARIOS = {name: (globals()[name], source) for name, source in catalog.PLANAR.items()}
+SCENARIOS |= robots.SCENARIOS  # the Panda and the UR5 from URDF (docs/spec.md §12.5)
 
 
 def scenario(name: str, duration: float | None = None, dt: float | None = None, **static) -> Scenario:

@@ -15,6 +15,7 @@ from jax import Array
 
 from diffforce.errors import InputError
 from diffforce.fields import Field
+from diffforce.modes import MODEL_RULES  # what the model does when a study varies the plant (§2.3)
 from diffforce.simulation.scenario import Scenario
 
 # reference part -> prefix of its B-spline coefficients' names (f_d_knot_0, f_d_knot_1, ...)
@@ -149,9 +150,6 @@ def value_of(scn: Scenario, row: Field):
     value = _get(scn, row.path)
     return row.from_stored(value) if row.from_stored and value is not None else value
 
-
-# What the controller's model does when a command varies the plant (docs/spec.md §2.3).
-MODEL_RULES = ("fixed", "follows")
 
 
 def vary(scn: Scenario, values: dict, model: str = "fixed") -> Scenario:

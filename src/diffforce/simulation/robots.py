@@ -31,6 +31,7 @@ from diffforce.control.signals import signal
 from diffforce.physics import contact as contact_lib, solids, spatial, urdf
 from diffforce.physics.plant import Plant
 from diffforce.simulation.scenario import Scenario, steps_for
+from diffforce.simulation import catalog
 
 PANDA_READY = (0.0, -math.pi / 4, 0.0, -3 * math.pi / 4, 0.0, math.pi / 2, math.pi / 4)
 UR5_READY = (0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)
@@ -212,14 +213,4 @@ def ur5_push_wall(**static) -> Scenario:
     return _scenario("ur5_push_wall", arm, wall, UR5_ADMITTANCE, ref, UR5_READY, 4.0, 2e-3, **static)
 
 
-SCENARIOS = {
-    "panda_hold": (panda_hold, "Panda, joint PD + gravity compensation, back to the ready pose from 0.2 rad off (free motion)"),
-    "panda_touch_table": (panda_touch_table, "Panda, joint PD + gravity compensation to a pose 2 cm below the table: comes to rest on it"),
-    "panda_press_table": (panda_press_table, "Panda, Cartesian impedance + PI force loop, from 5 cm above the table to 10 N"),
-    "panda_press_shaped": (panda_press_shaped, "Panda, the press's impedance with inertia shaping (6 kg, 0.25 kg m² on every task axis), to 10 N"),
-    "panda_wipe_table": (panda_wipe_table, "Panda, operational-space hybrid control: a 10 cm circle at 0.25 Hz on the table at 5 N"),
-    "panda_wipe_impedance": (panda_wipe_impedance, "Panda, Cartesian impedance + PI force loop: the same circle at 5 N"),
-    "ur5_hold": (ur5_hold, "UR5, joint PD + gravity compensation, back to the ready pose from 0.2 rad off (free motion)"),
-    "ur5_touch_table": (ur5_touch_table, "UR5, joint PD + gravity compensation to a pose 2 cm below the table: comes to rest on it"),
-    "ur5_push_wall": (ur5_push_wall, "UR5, admittance at 500 Hz around its joint servo, pushing a wall 4 cm ahead with 20 N"),
-}
+SCENARIOS = {name: (globals()[name], source) for name, source in catalog.ROBOTS.items()}

@@ -14,10 +14,9 @@ from diffforce.control import controllers
 from diffforce.control.controllers import Model
 from diffforce.control.signals import Reference
 from diffforce.errors import InputError
+from diffforce.modes import CONTROL_TIMINGS, INTEGRATORS  # noqa: F401 (re-exported)
 from diffforce.physics.plant import Plant
 
-INTEGRATORS = ("rk4", "semi_implicit_euler")
-CONTROL_TIMINGS = ("continuous", "sampled")
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
