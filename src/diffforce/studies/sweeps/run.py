@@ -7,6 +7,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from diffforce import _io
 from diffforce.errors import ConfigError, InputError
 from diffforce.studies import runs
 from diffforce.studies.config import reader
@@ -36,6 +37,7 @@ def run(cfg: dict | str | Path, out, resume: bool = False, chunk: int | None = N
         allow_large: bool = False) -> SweepResult:
     """Run (or resume) the sweep of a config (a parsed TOML dict or a .toml path) into out/:
     chunks/*.parquet, sweep.csv and sweep.json. One run at a time owns out/ (a lock)."""
+    _io.output_folder(out, "--out", create=False)  # before any work: a file, a loop of links in the way
     cfg = reader.load(cfg) if isinstance(cfg, str | Path) else cfg
     sweep = sweep_from_config(cfg)
     if chunk is not None:
@@ -56,15 +58,15 @@ def _repair(sweep: Sweep, store: RowStore, progress: bool) -> None:
     bad = store.damaged()
     if bad and jax.process_count() > 1:
         raise InputError(f"{bad[0][2]} is damaged: resume in a single process to recompute its rows")
-    for lo, hi, path in bad:
-        print(f"{path} is damaged (unreadable, or its values do not match their checksum): recomputing rows {lo}..{hi - 1}")
+    for lo, hi, path, why in bad:
+        print(f"{path} is damaged ({why}): recomputing rows {lo}..{hi - 1}")
         path.unlink()
         run_chunks(sweep, lo, lambda first, columns: store.put(first, columns, csv=False), progress, stop=hi)
     store.wait()
 
 
 def _run(sweep: Sweep, cfg: dict, folder: runs.RunFolder, resume: bool, progress: bool) -> SweepResult:
-    store = RowStore(folder.path, sweep.columns)
+    store = RowStore(folder.path, sweep.columns, folder.digest)
     writer = jax.process_index() == 0
     start, unstable_before, invalid_before = 0, 0, 0
     saved = {}
