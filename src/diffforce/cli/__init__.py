@@ -9,7 +9,7 @@ import sys
 import warnings
 from pathlib import Path
 
-from diffforce import _io, _xla
+from diffforce import _io, _xla, progress
 from diffforce.errors import InputError
 from diffforce.modes import CONTROL_TIMINGS, MODEL_RULES
 from diffforce.simulation.catalog import ALL as SCENARIOS
@@ -262,7 +262,8 @@ def _run(args) -> int:
         if isinstance(args.run, str):
             from diffforce.cli import commands
             args.run = getattr(commands, args.run)
-        args.run(args)
+        with progress.fold_xla_alarms():
+            args.run(args)
     except InputError as err:  # the user's mistakes (usage, configs, parameters, folders)
         print(f"diffforce {args.command}: error: {err}", file=sys.stderr)
         return 2

@@ -18,6 +18,7 @@ from tqdm import tqdm
 
 from diffforce.errors import ConfigError, InputError
 from diffforce import _io
+from diffforce.progress import phase, terminal
 from diffforce.simulation.parameters import get_param, knot_names, table
 from diffforce.simulation.validation import check_plants
 from diffforce.studies import runs
@@ -146,7 +147,8 @@ class TuneResult:
 
     task: the Task tuned; initial and final (the best accepted evaluation): `Point`s; stopped: why
     it stopped; counts: every evaluation by kind, and the rollouts; history: every evaluation (loss,
-    parameters, accepted or a line-search trial); compile_s and wall_s apart; stability: the tuned
+    parameters, accepted or a line-search trial); compile_s and wall_s apart; report_s: the report's
+    time (None until it is made: result.json is written first without it); stability: the tuned
     controller's margin on each plant and the interval of each varied parameter over which it stays
     stable (margins.report); warnings: what `simulate` would refuse about the tuned parameters on
     some plant, and where they are close to losing stability."""
@@ -164,6 +166,7 @@ class TuneResult:
     versions: dict
     stability: dict | None
     warnings: list
+    report_s: float | None = None  # the stability report's time, compile included (None: not made yet)
 
     @property
     def evaluations(self) -> int:
@@ -196,6 +199,7 @@ class TuneResult:
             "wall_s": self.wall_s,
             "versions": self.versions,
             "stability": self.stability,
+            "report_s": self.report_s,
             "warnings": self.warnings,
         }
 
@@ -288,11 +292,13 @@ def _tune(task: Task, settings: dict, digest: str, folder: runs.RunFolder | None
             print(f"no checkpoint in {folder.path}: starting from the initial gains")
 
     t0 = time.perf_counter()
-    evaluate = value_and_grad(task.loss, mode).lower(jnp.asarray(opt.ask(state))).compile()
+    with phase(f"{task.name}: compiling the loss's value and gradient ({mode} mode, {task.n_plants} plant(s))", progress):
+        evaluate = value_and_grad(task.loss, mode).lower(jnp.asarray(opt.ask(state))).compile()
     compile_s = time.perf_counter() - t0
     t_start = time.perf_counter() - wall
     best = min(history, key=lambda h: h["loss"]) if history else None
-    bar = tqdm(total=settings["steps"], initial=len(history), desc=task.name, disable=not progress, unit="eval")
+    bar = tqdm(total=settings["steps"], initial=len(history), desc=f"{task.name}: evaluations", disable=not progress,
+               unit="eval", file=terminal())
     stop_reason = _should_stop(history, state, opt, settings) if history else None
     while stop_reason is None and len(history) < settings["steps"]:
         x = opt.ask(state)
@@ -320,7 +326,6 @@ def _tune(task: Task, settings: dict, digest: str, folder: runs.RunFolder | None
 
     wall_s = time.perf_counter() - t_start  # the tuning itself; the report below is apart
     best_values = np.asarray(best["gains"])
-    report = margins.report(task, best_values) if stability else None
     result = TuneResult(
         task=task,
         initial=Point(dict(zip(task.gains, task.initial.tolist())), history[0]["loss"], 1),
@@ -331,12 +336,24 @@ def _tune(task: Task, settings: dict, digest: str, folder: runs.RunFolder | None
                      if settings["optimizer"] != "lbfgs" else {}),
         gradient=f"{mode} mode of the loss in log-gains",
         counts=counts, history=history, compile_s=compile_s, wall_s=wall_s,
-        versions=runs.versions(), stability=report,
-        warnings=_final_checks(task, best_values) + (margins.warnings_of(report) if report else []))
+        versions=runs.versions(), stability=None, report_s=None, warnings=_final_checks(task, best_values))
+    # the tuned gains are on disk before the report starts: an interrupted report loses nothing of them
+    _write(folder, result)
+    if stability:
+        t0 = time.perf_counter()
+        with phase(f"{task.name}: stability report (margins on {task.n_plants} plant(s), the stable range of "
+                   f"{', '.join(task.batch) or 'k_e'})", progress):
+            report = margins.report(task, best_values)
+        result = dataclasses.replace(result, stability=report, report_s=time.perf_counter() - t0,
+                                     warnings=result.warnings + margins.warnings_of(report))
+        _write(folder, result)
+    return result
+
+
+def _write(folder: runs.RunFolder | None, result: TuneResult) -> None:
     if folder is not None:
         folder.write_json(RESULT, result.to_json())
         _io.atomic_write_text(folder / GAINS, result.to_yaml())
-    return result
 
 
 def _final_checks(task: Task, values: np.ndarray) -> list[str]:
