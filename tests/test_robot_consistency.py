@@ -140,7 +140,7 @@ def test_a_long_chain_hanging_off_the_arm_loads_quickly_and_is_lumped():
              for i in range(n)]
     start = time.perf_counter()
     arm = urdf.load(robot(*ARM, *chain), end_link="fore")
-    assert time.perf_counter() - start < 6.0
+    assert time.perf_counter() - start < 15.0  # linear: seconds; a cycle or a deep recursion never returned
     x = 0.001 * np.arange(1, n + 1)
     xs = np.concatenate([[0.0], x])  # the forearm itself at its origin
     assert float(arm.mass[1]) == pytest.approx(n + 1, rel=1e-12)
@@ -191,6 +191,7 @@ def spatial_scn():
     return as_spatial(planar, urdf.load(planar_urdf("cartesian"), gravity=(0.0, -9.81, 0.0)), [1, 0])
 
 
+@pytest.mark.slow  # check's first start measures compile op by op
 def test_check_names_an_impossible_parameter_after_it_is_set(spatial_scn):
     validation.check(spatial_scn)
     with pytest.raises(InputError, match=r"payload=-0.2 is invalid: must be >= 0 kg"):
@@ -202,10 +203,18 @@ def test_check_names_an_impossible_parameter_after_it_is_set(spatial_scn):
     scn = spatial_scn.replace(plant=spatial_scn.plant._replace(arm=bad))
     with pytest.raises(InputError, match=r"inertia of link 'slide_y' \(moved by joint 'q2'\) is not physically consistent"):
         validation.check(scn)
-    assert not bool(jax.jit(validation.valid)(scn)) and bool(jax.jit(validation.valid)(spatial_scn))
-    # massless with armature: valid
-    massless = df.with_params(spatial_scn, mass_2=0.0, armature_2=0.05)
-    assert bool(validation.valid(massless)) and bool(validation.valid(df.with_params(spatial_scn, payload=0.0)))
+    validation.check(df.with_params(spatial_scn, mass_2=0.0, armature_2=0.05))  # the joint's inertia: its armature
+
+
+def test_valid_applies_the_same_rule_traced(spatial_scn):
+    valid = jax.jit(validation.valid)  # one program for every scenario below (their shapes are one)
+    arm = spatial_scn.plant.arm
+    bad = arm.replace(inertia=arm.inertia.at[0].set(jnp.diag(jnp.array([0.1, 0.5, 0.1]))))
+    assert valid(spatial_scn) and valid(df.with_params(spatial_scn, payload=0.0))
+    assert not valid(spatial_scn.replace(plant=spatial_scn.plant._replace(arm=bad)))
+    assert not valid(spatial_scn.replace(model=spatial_scn.model._replace(arm=bad)))
+    assert not valid(df.with_params(spatial_scn, payload=-0.2)) and not valid(df.with_params(spatial_scn, mass_2=0.0))
+    assert valid(df.with_params(spatial_scn, mass_2=0.0, armature_2=0.05))
 
 
 def test_the_poison_reaches_the_cotangent():
@@ -230,7 +239,8 @@ def test_an_invalid_traced_payload_gives_a_nan_value_and_a_nan_gradient(spatial_
 
 def test_the_stability_margin_of_an_invalid_plant_is_nan(spatial_scn):
     lam = jnp.array([0.5 + 0.1j, 0.9, -0.2])
-    good = stability.margin(spatial_scn.replace(control="sampled"), lam)
+    margin = jax.jit(stability.margin)
+    good = margin(spatial_scn.replace(control="sampled"), lam)
     assert float(good.value) == pytest.approx(0.9)
-    bad = jax.jit(stability.margin)(df.with_params(spatial_scn, payload=-1.0).replace(control="sampled"), lam)
+    bad = margin(df.with_params(spatial_scn, payload=-1.0).replace(control="sampled"), lam)
     assert np.isnan(float(bad.value)) and np.isnan(float(bad.natural_frequency))

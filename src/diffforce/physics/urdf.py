@@ -14,7 +14,11 @@ the chain into a `SpatialArm`:
   the URDF has no rotor inertia, so `armature` is a parameter (0 unless given).
 
 Unsupported content is an InputError naming it: a floating or planar joint on the path, a mimic
-joint on the path, a second root, a link moved by a joint but carrying no mass at all.
+joint on the path, a second root, a link moved by a joint but carrying no mass at all (unless the
+joint has armature). So is what no robot can be, each found before any walk of the tree: malformed
+XML (the parser's message and line; no entity is expanded or fetched, a DOCTYPE is refused), a joint
+naming a link not defined, a link with two parents, a cycle, and a link whose own inertial is no
+body's (spatial.consistent_inertia), checked before it is lumped into another.
 """
 import contextlib
 import logging
