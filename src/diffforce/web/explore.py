@@ -363,7 +363,8 @@ class Page:
                                     value=(options or ["(none shipped)"])[0], width=300, css_classes=["df-config"])
         self.upload = FileInput(accept=".toml", title="or upload a config", width=300)
         self.uploaded = None  # (file name, base64 content) once the user picks a file
-        self.upload.on_change("value", lambda attr, old, new: self._uploaded(self.upload.filename, new))
+        # the browser sends the file, then its name, in one message: read both once all of it is applied
+        self.upload.on_change("value", lambda attr, old, new: self.doc.add_next_tick_callback(self._read_upload))
         self.tune_steps = Spinner(title="evaluations", low=1, high=10000, step=1, value=30, width=100, css_classes=["df-steps"])
         self.tune_button = Button(label="tune from these gains", button_type="primary", width=180, css_classes=["df-tune"])
         self.tune_button.on_click(self._start_tune)
@@ -630,6 +631,13 @@ class Page:
         if self.config_select.value not in self.configs:
             raise InputError(f"no tuning config for {self.ex.base.name} is shipped: upload one")
         return reader.load(self.configs[self.config_select.value])
+
+    def _read_upload(self):
+        try:
+            name = self.upload.filename
+        except ValueError:  # bokeh's UnsetValueError: a browser that sent no name
+            name = "(no name)"
+        self._uploaded(name, self.upload.value)
 
     def _uploaded(self, name, content):
         """Read the picked file at once: what is wrong with it shows before anyone presses tune."""
