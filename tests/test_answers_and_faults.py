@@ -96,7 +96,7 @@ def test_tuned_gains_report_where_they_lose_stability(tmp_path):
     result = df.tune(TUNING / "hybrid_slanted_robust.toml", tmp_path / "run", progress=False)
     report = result.stability
     assert [p["k_e"] for p in report["plants"]] == [500.0, 1000.0, 2000.0] and all(p["stable"] for p in report["plants"])
-    low, high = report["ranges"]["k_e"]["stable"]
+    low, high = report["ranges"]["k_e"]["stable_from"], report["ranges"]["k_e"]["stable_to"]
     tuned = result.task.tuned(result.final_values)
     radius = lambda k: float(df.stability.margin(df.vary(tuned, {"k_e": k})).value) - 1.0
     np.testing.assert_allclose(high, brentq(radius, 2000.0, 1e4, xtol=1e-9), rtol=1e-8)
@@ -109,10 +109,12 @@ def test_tuned_gains_report_where_they_lose_stability(tmp_path):
     assert all(v["tuned"] for v in saved["gains"].values())  # the planar hybrid law has just these four
     assert all(v["unit"] == fields[k].unit for k, v in saved["gains"].items())
     assert saved["controller"] == "HybridGains" and saved["model"] == {"k_e_model": 1000.0}
-    assert saved["stability"]["stable_ranges"]["k_e"]["stable"][1] == high and saved["warnings"] == result.warnings
+    assert saved["stability"]["ranges"]["k_e"]["stable_to"] == high and saved["warnings"] == result.warnings
+    assert saved["stability"]["ranges"]["k_e"]["stable_from"].startswith("below the searched range (5 N/m)")
+    assert set(saved["stability"]) == set(json.loads((tmp_path / "run" / "result.json").read_text())["stability"])
     # with a margin term the same task stays stable far beyond it, for a few per cent more J
     margin = df.tune(TUNING / "hybrid_slanted_robust_margin.toml", progress=False)
-    assert margin.stability["ranges"]["k_e"]["stable"][1] > 5 * 2000.0 and not margin.warnings
+    assert margin.stability["ranges"]["k_e"]["stable_to"] > 5 * 2000.0 and not margin.warnings
     canonical = float(jax.jit(result.task.loss)(result.task.encode(margin.final_values)))
     assert result.final.loss < canonical < 1.1 * result.final.loss
 

@@ -133,12 +133,12 @@ def test_strict_json_writes_non_finite_numbers_as_null(tmp_path):
 
 
 def test_a_tuning_report_says_not_found_where_no_fixed_point_was_found():
-    rep = {"margin": "spectral_radius", "level": 1.0,
+    rep = {"margin": "spectral_radius", "stable_below": 1.0,
            "plants": [{"k_e": 500.0, "spectral_radius": float("nan"), "damping_ratio": float("nan"),
                        "natural_frequency": float("nan"), "stable": None},
                       {"k_e": 2000.0, "spectral_radius": 0.9, "damping_ratio": 0.5, "natural_frequency": 3.0, "stable": True}],
-           "ranges": {"k_e": {"training": [500.0, 2000.0], "status": margins.UNKNOWN, "stable": None,
-                              "searched": [5.0, 2e5], "log": True}}}
+           "ranges": {"k_e": {"unit": "N/m", "training": [500.0, 2000.0], "status": margins.UNKNOWN, "stable_from": None,
+                              "stable_to": None, "searched": [5.0, 2e5], "log": True}}}
     warned = " ".join(margins.warnings_of(rep))
     text = margins.summary(rep)
     assert "unstable" not in warned and "unknown" in warned and "k_e=500" in warned

@@ -243,10 +243,11 @@ class MarginKind(NamedTuple):
     name: str
     level: float
     label: str
+    unit: str
 
 
-MARGIN_KINDS = {"continuous": MarginKind("spectral_abscissa", 0.0, "max Re s [1/s]"),
-                "sampled": MarginKind("spectral_radius", 1.0, "max |z| [-]")}
+MARGIN_KINDS = {"continuous": MarginKind("spectral_abscissa", 0.0, "max Re s [1/s]", "1/s"),
+                "sampled": MarginKind("spectral_radius", 1.0, "max |z| [-]", "1")}
 
 
 @jax.tree_util.register_dataclass

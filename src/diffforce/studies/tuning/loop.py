@@ -218,11 +218,10 @@ class TuneResult:
                "training_plants": [dict(zip(task.batch, (float(v[i]) for v in task.batch.values())))
                                    for i in range(task.n_plants)] if task.batch else [],
                "loss": {"initial": self.initial.loss, "final": self.final.loss}}
-        if self.stability is not None:
+        if self.stability is not None:  # the report's own keys, each open end said in words
             rep = self.stability
-            doc["stability"] = {"margin": rep["margin"], "stable_below": rep["level"],
-                                "plants": rep["plants"],
-                                "stable_ranges": {k: {"training": r["training"], "status": r["status"], "stable": r["stable"]}
+            doc["stability"] = {**rep, "ranges": {k: {**r, "stable_from": margins.open_end(r, "from"),
+                                                      "stable_to": margins.open_end(r, "to")}
                                                   for k, r in rep["ranges"].items()}}
         doc["warnings"] = self.warnings
         return msgspec.yaml.encode(doc).decode()

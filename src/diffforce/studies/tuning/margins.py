@@ -31,14 +31,15 @@ STABLE, UNSTABLE, UNKNOWN = "stable", "unstable inside the training range", "unk
 
 
 def report(task, values) -> dict:
-    """{"margin", "level", "plants": per plant its parameters, margin and verdict, "ranges": per
-    varied parameter its training range, the stable interval and the search}.
+    """{"margin": what it measures, "stable_below": the level, "units", "plants": per plant its
+    parameters, margin and verdict, "ranges": per varied parameter its unit, training range, status,
+    stable interval and search}: the keys of result.json, gains.yaml and the command's lines alike.
 
     A plant's "stable" is True, False, or None where the linearisation found no fixed point (its
     margin is then NaN, written as null): not found is never reported as unstable. A range's
-    "status" is STABLE (with "stable": [low, high], an end None where it reaches beyond "searched"),
-    UNSTABLE (unstable on some plant inside the training range) or UNKNOWN (no margin found at some
-    value inside it, with "stable" None in both)."""
+    "status" is STABLE (with "stable_from" and "stable_to", None where the interval reaches beyond
+    "searched"), UNSTABLE (unstable on some plant inside the training range) or UNKNOWN (no margin
+    found at some value inside it); the ends are None unless the status is STABLE."""
     plants = task.plants(jnp.asarray(values))
     n = task.n_plants
     # measured padded to the searches' size: the same compiled program as theirs (minutes for a robot)
@@ -74,10 +75,22 @@ def report(task, values) -> dict:
             low = max(low, grid[0] if a is None else a)
             high = min(high, grid[-1] if b is None else b)
         searched = [float(grid[0]), float(grid[-1])]
-        stable = ([None if low <= grid[0] else float(low), None if high >= grid[-1] else float(high)]
-                  if status == STABLE else None)
-        ranges[parameter] = {"training": [lo, hi], "status": status, "stable": stable, "searched": searched, "log": log}
-    return {"margin": kind.name, "level": kind.level, "plants": rows, "ranges": ranges}
+        ok = status == STABLE
+        ranges[parameter] = {"unit": table(tuned)[parameter].unit, "training": [lo, hi], "status": status,
+                             "stable_from": float(low) if ok and low > grid[0] else None,
+                             "stable_to": float(high) if ok and high < grid[-1] else None,
+                             "searched": searched, "log": log}
+    units = {kind.name: kind.unit, "damping_ratio": "1", "natural_frequency": "rad/s",
+             **{k: table(tuned)[k].unit for k in task.batch}}
+    return {"margin": kind.name, "stable_below": kind.level, "units": units, "plants": rows, "ranges": ranges}
+
+
+def open_end(r: dict, end: str) -> str | float:
+    """A range's stable_from or stable_to as a reader needs it: the value, or where the search ended."""
+    value, (s0, s1) = r[f"stable_{end}"], r["searched"]
+    if value is not None:
+        return value
+    return f"below the searched range ({s0:.4g} {r['unit']})" if end == "from" else f"beyond the searched range ({s1:.4g} {r['unit']})"
 
 
 def warnings_of(rep: dict) -> list[str]:
@@ -99,7 +112,7 @@ def warnings_of(rep: dict) -> list[str]:
         if r["status"] == UNKNOWN:
             out.append(f"the stability over the training range of {p} is unknown: no fixed point found at some {p} in it")
             continue
-        a, b = r["stable"]
+        a, b = r["stable_from"], r["stable_to"]
         # near: within NEAR of the range as a ratio (positive parameters), else within NEAR - 1 of its width
         width = (NEAR - 1) * (hi - lo)
         if b is not None and (b < NEAR * hi if r.get("log", True) else b - hi < width):
@@ -122,7 +135,7 @@ def summary(rep: dict) -> str:
     if found:
         worst = min(found, key=lambda r: r["damping_ratio"])
         lines = [f"stability of the tuned gains: {name} from {min(r[name] for r in found):.6g} to "
-                 f"{max(r[name] for r in found):.6g} over the plants (stable below {rep['level']:g}); least damped: "
+                 f"{max(r[name] for r in found):.6g} over the plants (stable below {rep['stable_below']:g}); least damped: "
                  f"{_plant(worst, rep)}, damping ratio {worst['damping_ratio']:.3g}"]
     else:
         lines = ["stability of the tuned gains: unknown (no fixed point of the linearised loop found on any plant)"]
@@ -130,12 +143,10 @@ def summary(rep: dict) -> str:
         lines.append(f"  no fixed point found on {len(rep['plants']) - len(found)} of {len(rep['plants'])} plants: "
                      "their stability is unknown")
     for p, r in rep["ranges"].items():
-        (lo, hi), (s0, s1) = r["training"], r["searched"]
+        lo, hi = r["training"]
         if r["status"] != STABLE:
             lines.append(f"  {p}: {r['status']} (training {lo:g}..{hi:g})")
             continue
-        a, b = r["stable"]
-        low = f"below the searched range ({s0:.4g})" if a is None else f"{a:.6g}"
-        high = f"beyond the searched range ({s1:.4g})" if b is None else f"{b:.6g}"
-        lines.append(f"  stable on every plant for {p} from {low} to {high} (training {lo:g}..{hi:g})")
+        low, high = (v if isinstance(v, str) else f"{v:.6g} {r['unit']}" for v in (open_end(r, "from"), open_end(r, "to")))
+        lines.append(f"  stable on every plant for {p} from {low} to {high} (training {lo:g}..{hi:g} {r['unit']})")
     return "\n".join(lines)
