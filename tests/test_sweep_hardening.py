@@ -175,3 +175,8 @@ def test_sweep_outputs_through_a_symlink_loop_are_one_line_errors_before_any_wor
 def test_the_python_api_checks_out_before_any_work(loop):
     with pytest.raises(InputError, match=r"--out='.*a/s': '.*a' is a symbolic link to nothing"):
         sweep_run.run(config(), loop / "a" / "s", progress=False)
+    (loop / "s").mkdir()
+    (loop / "s" / "chunks").symlink_to("c")
+    (loop / "s" / "c").symlink_to("chunks")
+    with pytest.raises(InputError, match=r"--out='.*s/chunks': '.*s/chunks' is a symbolic link to nothing"):
+        sweep_run.run(config(), loop / "s", progress=False)

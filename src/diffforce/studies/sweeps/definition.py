@@ -295,13 +295,15 @@ def _duration(hours: float) -> str:
 def check_size(sweep: Sweep, out, allow_large: bool = False) -> dict:
     """Refuse a sweep that would not fit on the disk, or beyond LIMITS (run time, rows, memory)
     unless allow_large."""
+    import os
     import shutil
     est = estimate(sweep, jax.device_count())
-    where = Path(out).resolve()
+    out = Path(os.path.abspath(out))  # not resolve(): it raises on a loop of symbolic links
+    where = out
     while not where.exists():
         where = where.parent
     free = shutil.disk_usage(where).free
-    if where == Path(out).resolve():  # a resumed sweep's own files are part of what it needs
+    if where == out:  # a resumed sweep's own files are part of what it needs
         free += sum(f.stat().st_size for f in where.rglob("*") if f.is_file())
     said = (f"{est['rows']:,} rows × {est['steps']:,} steps × {est['passes']} pass(es), about {est['bytes'] / 1e9:.3g} GB "
             f"on disk, {est['memory'] / 1e9:.3g} GB of memory and {_duration(est['hours'])} on a 2-core CPU at "

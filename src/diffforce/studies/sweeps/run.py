@@ -37,7 +37,8 @@ def run(cfg: dict | str | Path, out, resume: bool = False, chunk: int | None = N
         allow_large: bool = False) -> SweepResult:
     """Run (or resume) the sweep of a config (a parsed TOML dict or a .toml path) into out/:
     chunks/*.parquet, sweep.csv and sweep.json. One run at a time owns out/ (a lock)."""
-    _io.output_folder(out, "--out", create=False)  # before any work: a file, a loop of links in the way
+    for folder in (Path(out), RowStore(out, []).chunks):  # before any work: a file, a loop of links in the way
+        _io.output_folder(folder, "--out", create=False)
     cfg = reader.load(cfg) if isinstance(cfg, str | Path) else cfg
     sweep = sweep_from_config(cfg)
     if chunk is not None:
