@@ -58,14 +58,19 @@ def _load(source):
     first (safe settings, the parser's own message and line where it is malformed)."""
     import yourdfpy
     from lxml import etree
-    text = source.decode("utf-8", "replace") if isinstance(source, bytes) else str(source)
-    if text.lstrip().startswith("<"):
-        what, data = "text", text.encode("utf-8") if not isinstance(source, bytes) else source  # lxml refuses str
-    else:  # with an encoding declaration
+    text = str(source)
+    if isinstance(source, bytes):
+        what, data = "text", source
+    elif text.lstrip().startswith("<"):  # bytes: lxml refuses a str with an encoding declaration
+        what, data = "text", text.encode("utf-8")
+    else:
         path = Path(source)
         if not path.is_file():
             raise InputError(f"URDF file {text!r} does not exist")
-        what, data = repr(text), path.read_bytes()
+        try:
+            what, data = repr(text), path.read_bytes()
+        except OSError as err:
+            raise InputError(f"cannot read the URDF file {text!r}: {err.strerror or err}") from None
     try:
         root = etree.fromstring(data, parser=etree.XMLParser(**_PARSER))
     except etree.XMLSyntaxError as err:
