@@ -104,23 +104,54 @@ def summary_row(name: str, traj) -> dict:
     }
 
 
+RECOMPUTED = "recomputed"  # the column that says why a row kept from an earlier run was not recomputed
+
+
 def markdown_table(rows) -> str:
-    head = list(rows[0])
+    head = list(dict.fromkeys(h for r in rows for h in r))
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    lines += ["| " + " | ".join(str(r[h]) for h in head) + " |" for r in rows]
+    lines += ["| " + " | ".join(str(r.get(h, "")) for h in head) + " |" for r in rows]
     return "\n".join(lines) + "\n"
+
+
+def read_table(text: str) -> list[dict]:
+    """The rows of a table markdown_table wrote (an unreadable line is no row)."""
+    lines = [line.strip() for line in text.splitlines() if line.strip().startswith("|")]
+    if len(lines) < 2:
+        return []
+    cells = lambda line: [c.strip() for c in line.strip("|").split("|")]
+    head = cells(lines[0])
+    return [dict(zip(head, c)) for c in map(cells, lines[2:]) if len(c) == len(head)]
+
+
+def merged_rows(rows: list[dict], earlier: list[dict], why: dict[str, str]) -> list[dict]:
+    """The rows of this run, and every row of an earlier table whose scenario this run did not
+    recompute, kept with the reason in a column RECOMPUTED (why[name], else that it was not asked
+    for); in the catalogue's order. A table is never shortened by a partial run."""
+    done = {r["scenario"] for r in rows}
+    kept = [{**{k: v for k, v in r.items() if k != RECOMPUTED},
+             RECOMPUTED: f"no: {why.get(r['scenario'], 'not among the scenarios of the last run')}; values of an earlier run"}
+            for r in earlier if r.get("scenario") and r["scenario"] not in done]
+    if not kept:
+        return rows
+    order = {name: i for i, name in enumerate(SCENARIOS)}
+    every = [{**r, RECOMPUTED: "yes"} for r in rows] + kept
+    return sorted(every, key=lambda r: order.get(r["scenario"], len(order)))
 
 
 def run(out, names=None) -> str:
     """Simulate every named scenario (or those of `names`), draw its figure into out/ and write
-    out/summary.md; returns the table."""
+    out/summary.md; returns the table. Rows of out/summary.md this run does not recompute (the
+    robots without their descriptions, or scenarios not in `names`) stay, marked (merged_rows)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    rows = []
+    rows, why = [], {}
     names = list(names or SCENARIOS)
     if not robots.available() and any(n in robots.SCENARIOS for n in names):
+        why = {n: "example-robot-data is not installed (pip install 'diffforce[robots]')" for n in robots.SCENARIOS}
         names = [n for n in names if n not in robots.SCENARIOS]
-        print("the robot scenarios (Panda, UR5) need their descriptions: pip install 'diffforce[robots]'; skipped")
+        print("the robot scenarios (Panda, UR5) need their descriptions: pip install 'diffforce[robots]'; skipped "
+              f"(their rows of {out / 'summary.md'} are kept, marked as not recomputed)")
     for name in names:
         scn = scenario(name)
         traj = simulate(scn)
@@ -131,7 +162,9 @@ def run(out, names=None) -> str:
             plots.plot_response(traj, title, out / file, drawing(scn, traj) if scn.plant.arm.can_be_singular else None)
         rows.append(summary_row(name, traj))
         print(f"wrote {out / file}")
-    table = markdown_table(rows)
-    _io.atomic_write_text(out / "summary.md", table)
-    print(f"wrote {out / 'summary.md'}\n")
+    summary = out / "summary.md"
+    earlier = read_table(summary.read_text(encoding="utf-8")) if summary.is_file() else []
+    table = markdown_table(merged_rows(rows, earlier, why)) if rows or earlier else ""
+    _io.atomic_write_text(summary, table)
+    print(f"wrote {summary}\n")
     return table
