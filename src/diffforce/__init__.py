@@ -50,6 +50,7 @@ _EXPORTS = {
     "sweep": ("diffforce.studies.sweeps.run", "run"),
     **dict.fromkeys(("TuneResult", "tune"), ("diffforce.studies.tuning.loop",)),
     "Task": ("diffforce.studies.tuning.task",),
+    "identify": ("diffforce.identification.command",),
 }
 
 __all__ = [
@@ -63,7 +64,7 @@ __all__ = [
     "scenario", "simulate", "valid", "vary", "with_knots", "with_params",
     # scoring and studies, and their results
     "Explorer", "Margin", "SettlingCurve", "StabilityCurve", "SweepResult", "Task", "TuneResult", "losses", "metrics",
-    "settling_curve", "stability", "sweep", "terms", "tune",
+    "settling_curve", "stability", "sweep", "terms", "tune", "identify",
     # errors and process settings
     "InputError", "configure",
 ]

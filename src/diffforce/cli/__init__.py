@@ -137,6 +137,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--figures", help="folder for the figures (default: --out)")
     p.add_argument("--allow-large", action="store_true", help="run sweeps beyond 10^9 rows or 24 h of expected run time")
     p.set_defaults(run="sweep")
+
+    p = sub.add_parser("identify", help="identify the arm (and a surface) from the robot's own logs: inertials, friction, "
+                       "offsets, with standard errors (docs/identify.md)")
+    from diffforce.identification.command import add_arguments
+    add_arguments(p)
     return parser
 
 

@@ -211,31 +211,38 @@ def arm_of(lay: Layout, theta):
     return arm, offset
 
 
-def physical(lay: Layout, theta) -> dict:
-    """The physical parameters of θ, flat (name -> scalar, JAX): per identified link mass, com_x..z
-    and the inertia about the com (ixx, iyy, izz, ixy, ixz, iyz); per joint damping, friction,
-    offset (and armature), and the payload."""
+def physical(lay: Layout, theta) -> tuple[list, list]:
+    """The physical parameters of θ: (names, values (JAX scalars)): per identified link mass,
+    com_x..z and the inertia about the com (ixx, iyy, izz, ixy, ixz, iyz); per joint damping,
+    friction, offset (and armature), and the payload."""
     arm, offset = arm_of(lay, theta)
-    out = {}
+    names, values = [], []
     for link in lay.links:
         name = lay.prior.links[link]
-        out[f"{name}.mass"] = arm.mass[link]
-        for i, c in enumerate("xyz"):
-            out[f"{name}.com_{c}"] = arm.com[link, i]
         I = arm.inertia[link]
-        for key, (i, j) in zip(("ixx", "iyy", "izz", "ixy", "ixz", "iyz"), ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))):
-            out[f"{name}.{key}"] = I[i, j]
+        names += [f"{name}.{k}" for k in ("mass", "com_x", "com_y", "com_z", "ixx", "iyy", "izz", "ixy", "ixz", "iyz")]
+        values += [arm.mass[link], *arm.com[link], I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]]
     for j in range(lay.prior.dof):
-        out[f"damping_{j + 1}"] = arm.damping[j]
-        out[f"friction_{j + 1}"] = arm.friction[j]
-        out[f"offset_{j + 1}"] = offset[j]
-        if lay.armature:
-            out[f"armature_{j + 1}"] = arm.armature[j]
+        for key, x in (("damping", arm.damping), ("friction", arm.friction), ("offset", offset),
+                       *((("armature", arm.armature),) if lay.armature else ())):
+            names.append(f"{key}_{j + 1}")
+            values.append(x[j])
     if lay.payload:
-        out["payload_mass"] = arm.payload_mass
-        for i, c in enumerate("xyz"):
-            out[f"payload_{c}"] = arm.payload_com[i]
-    return out
+        names += ["payload_mass", "payload_x", "payload_y", "payload_z"]
+        values += [arm.payload_mass, *arm.payload_com]
+    return names, values
+
+
+def physical_function(lay: Layout):
+    """(names, f): f(θ) the physical parameters' values (k,), compiled."""
+    names = []
+
+    def values(th):
+        found, out = physical(lay, th)
+        names[:] = found  # the names, while tracing
+        return jnp.stack(out)
+    f = compiled(values, jnp.asarray(lay.theta0))
+    return names, f
 
 
 class Problem:
@@ -319,9 +326,10 @@ def fit(lay: Layout, q, dq, ddq, tau, iterations: int = 100) -> dict:
         top = np.argsort(-np.abs(v))[:3]
         weak.append(dict(information=float(value[k]), parameters={lay.names[i]: round(float(v[i]), 4) for i in top}))
     theta = jnp.asarray(theta)
-    values = compiled(lambda th: physical(lay, th), theta)(theta)
-    G = np.asarray(compiled(jax.jacfwd(lambda th: jnp.stack(list(physical(lay, th).values()))), theta)(theta))
+    names, values = physical_function(lay)
+    G = np.asarray(compiled(jax.jacfwd(lambda th: jnp.stack(physical(lay, th)[1])), theta)(theta))
     se = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", G, cov, G), 0.0))
     return dict(theta=np.asarray(theta), cov=cov, sigma=sigma, iterations=first + second, problem=problem,
-                values={k: float(v) for k, v in values.items()}, standard_errors=dict(zip(values, map(float, se))),
+                values=dict(zip(names, map(float, values(theta)))), standard_errors=dict(zip(names, map(float, se))),
+                prior_values=dict(zip(names, map(float, values(jnp.asarray(lay.theta0))))),
                 poorly_excited=weak, unexcited=int(np.sum(value < 1.0)))
