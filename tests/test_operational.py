@@ -17,7 +17,6 @@ from diffforce.physics import solids, spatial, urdf
 from diffforce.simulation import robots, spatial_system
 from planar_urdf import as_spatial, planar_urdf
 
-pytest.importorskip("yourdfpy")
 pytest.importorskip("cmeel")  # example-robot-data's runtime: where it is missing, the robots are
 
 

@@ -15,7 +15,6 @@ from diffforce.physics import spatial, urdf
 from diffforce.simulation import validation
 from planar_urdf import as_spatial, planar_urdf
 
-pytest.importorskip("yourdfpy")
 
 
 def link(name, mass=1.0, inertia=(0.1, 0.1, 0.1, 0.0, 0.0, 0.0)):
@@ -134,7 +133,6 @@ def test_a_long_chain_hanging_off_the_arm_loads_quickly_and_is_lumped():
     """20000 links of 1 kg, 1 mm apart along x from the forearm's frame, lumped into it (no
     recursion): their mass, centre of mass (the mean of the points) and inertia about it (a row of
     point masses: Σ m (x - x̄)² about y and z, plus each link's own 0.1 kg m²)."""
-    import yourdfpy  # noqa: F401  (its import is not the load's time)
     n = 20000
     chain = [link(f"c{i}") + joint(f"cj{i}", "fore" if i == 0 else f"c{i - 1}", f"c{i}", "revolute", "0.001 0 0")
              for i in range(n)]
@@ -149,7 +147,7 @@ def test_a_long_chain_hanging_off_the_arm_loads_quickly_and_is_lumped():
     np.testing.assert_allclose(np.diag(np.asarray(arm.inertia[1])), 0.1 * (n + 1) + np.array([0.0, spread, spread]), rtol=1e-10)
 
 
-def test_a_string_with_an_encoding_declaration_loads_and_yourdfpy_stays_quiet(caplog):
+def test_a_string_with_an_encoding_declaration_loads_and_nothing_is_logged(caplog):
     path = urdf.robot_description("panda_description/urdf/panda.urdf") if _robots() else None
     text = path.read_text() if path else robot(*ARM)
     body = text[text.index("?>") + 2:] if text.lstrip().startswith("<?xml") else text
@@ -159,7 +157,7 @@ def test_a_string_with_an_encoding_declaration_loads_and_yourdfpy_stays_quiet(ca
         arm = urdf.load(declared, end_link=end)
         with pytest.raises(InputError):
             urdf.load(declared.replace("</robot>", "<link name='x'></robot>"), end_link=end)
-    assert not [r for r in caplog.records if r.name.startswith("yourdfpy")]
+    assert not caplog.records
     np.testing.assert_array_equal(np.asarray(arm.mass), np.asarray(urdf.load(path or text, end_link=end).mass))
 
 

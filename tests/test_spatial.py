@@ -21,6 +21,8 @@ ROBOTS = {  # example-robot-data file, end link
     "panda": ("panda_description/urdf/panda.urdf", "panda_link8"),  # the flange; the hand hangs from it
     "ur5": ("ur_description/urdf/ur5_robot.urdf", "tool0"),
     "kinova": ("kinova_description/robots/kinova.urdf", "j2s6s200_end_effector"),
+    "ur3": ("ur_description/urdf/ur3_robot.urdf", "tool0"),
+    "ur10": ("ur_description/urdf/ur10_robot.urdf", "tool0"),
 }
 
 
@@ -276,3 +278,14 @@ def test_the_joints_feel_the_tip_force_as_the_gradient_of_the_springs_energy(pan
         tau = spatial.tool_jacobian(panda, q)[:3].T @ f
         energy = lambda q: 0.5 * 2e4 * table.depth(tip(q)) ** 2
         np.testing.assert_allclose(tau, -jax.grad(energy)(q), rtol=1e-10, atol=1e-12)
+
+
+def test_urdf_origins_are_rotated_by_fixed_axis_roll_pitch_yaw_as_pinocchio_reads_them():
+    from diffforce.physics.urdf import _origin
+    from lxml import etree
+    rng = np.random.default_rng(3)
+    for r, p, y in rng.uniform(-np.pi, np.pi, size=(50, 3)).tolist():
+        xyz = rng.normal(size=3).tolist()
+        T = _origin(etree.fromstring(f'<origin xyz="{xyz[0]!r} {xyz[1]!r} {xyz[2]!r}" rpy="{r!r} {p!r} {y!r}"/>'), "test")
+        np.testing.assert_allclose(T[:3, :3], pin.rpy.rpyToMatrix(r, p, y), atol=1e-14)
+        np.testing.assert_allclose(T[:3, 3], xyz, atol=0)

@@ -14,7 +14,6 @@ from diffforce.physics import urdf
 from diffforce.simulation import spatial_system
 from planar_urdf import as_spatial, planar_urdf
 
-pytest.importorskip("yourdfpy")
 pytest.importorskip("cmeel")  # example-robot-data's runtime (the Panda)
 
 

@@ -1,8 +1,9 @@
 """Spatial arms from URDF (docs/spec.md §12): a fixed-base serial chain from its root link to an end link.
 
-Parsing is yourdfpy's (a maintained URDF reader with no mesh loading needed: it reads links, joints,
-inertials, limits, dynamics and mimics into plain objects in a few milliseconds); this module turns
-the chain into a `SpatialArm`:
+The XML is read by lxml (safe settings below); the elements a dynamics model needs (links with their
+<inertial>, joints with type, parent, child, <origin>, <axis>, <limit>, <dynamics>, <mimic>) are
+read here into plain tuples, and nothing else (meshes, visuals, collisions, transmissions, Gazebo
+tags) is looked at. This module turns the chain into a `SpatialArm`:
 
 - the revolute, continuous and prismatic joints on the path from the root to `end_link` become the
   arm's joints; fixed joints on it fold into the next joint's placement or into the tool;
@@ -17,12 +18,12 @@ Unsupported content is an InputError naming it: a floating or planar joint on th
 joint on the path, a second root, a link moved by a joint but carrying no mass at all (unless the
 joint has armature). So is what no robot can be, each found before any walk of the tree: malformed
 XML (the parser's message and line; no entity is expanded or fetched, a DOCTYPE is refused), a joint
-naming a link not defined, a link with two parents, a cycle, and a link whose own inertial is no
-body's (spatial.consistent_inertia), checked before it is lumped into another.
+naming a link not defined, a link with two parents, a cycle, and a link moved by the arm whose own
+inertial is no body's (spatial.consistent_inertia), checked before it is lumped into another.
 """
-import contextlib
-import logging
 from pathlib import Path
+from types import SimpleNamespace
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -38,25 +39,9 @@ MOVABLE = ("revolute", "continuous", "prismatic")
 _PARSER = dict(resolve_entities=False, no_network=True, load_dtd=False, huge_tree=False, remove_blank_text=True)
 
 
-@contextlib.contextmanager
-def _quiet(*names):
-    """yourdfpy's own log lines (its fallback parser's errors, unknown tags) silenced: what goes
-    wrong is our InputError's one line."""
-    loggers = [logging.getLogger(name) for name in names]
-    before = [logger.disabled for logger in loggers]
-    for logger in loggers:
-        logger.disabled = True
-    try:
-        yield
-    finally:
-        for logger, was in zip(loggers, before):
-            logger.disabled = was
-
-
 def _load(source):
-    """yourdfpy's Robot (links and joints) of a URDF file path or XML text, parsed by lxml here
-    first (safe settings, the parser's own message and line where it is malformed)."""
-    import yourdfpy
+    """The Robot (links and joints) of a URDF file path or XML text, parsed by lxml with safe
+    settings (the parser's own message and line where it is malformed)."""
     from lxml import etree
     text = str(source)
     if isinstance(source, bytes):
@@ -80,13 +65,114 @@ def _load(source):
                          "(entities are not expanded)")
     if root.tag != "robot":
         raise InputError(f"the URDF {what}'s root element is <{root.tag}>: must be <robot>")
-    etree.strip_tags(root, etree.Comment)
-    etree.cleanup_namespaces(root)
+    return _robot(root, what)
+
+
+class Inertial(NamedTuple):
+    mass: float
+    origin: np.ndarray  # 4×4: the centre of mass and the inertia's axes in the link's frame
+    inertia: np.ndarray  # 3×3 about the centre of mass [kg m²]
+
+
+class Link(NamedTuple):
+    name: str
+    inertial: Inertial | None
+
+
+class Joint(NamedTuple):
+    name: str
+    type: str
+    parent: str
+    child: str
+    origin: np.ndarray  # 4×4: the joint frame in the parent link's frame
+    axis: np.ndarray | None
+    limit: SimpleNamespace | None  # lower, upper, velocity, effort (None where not given)
+    dynamics: SimpleNamespace | None  # damping, friction
+    mimic: SimpleNamespace | None  # joint
+
+
+class Robot(NamedTuple):
+    name: str
+    links: list
+    joints: list
+
+
+def _numbers(element, attribute: str, count: int, default, where: str) -> np.ndarray:
+    text = element.get(attribute) if element is not None else None
+    if text is None:
+        return np.asarray(default, float)
     try:
-        with _quiet("yourdfpy", "yourdfpy.urdf", "trimesh"):
-            return yourdfpy.URDF._parse_robot(xml_element=root)
-    except Exception as err:  # yourdfpy raises many types for malformed content
-        raise InputError(f"cannot read the URDF {what}: {type(err).__name__}: {err}") from None
+        values = np.array([float(v) for v in text.split()])
+    except ValueError:
+        values = np.zeros(0)
+    if values.shape != (count,) or not np.all(np.isfinite(values)):
+        raise InputError(f"{where}: {attribute}={text!r} must be {count} finite number(s)")
+    return values
+
+
+def _origin(element, where: str) -> np.ndarray:
+    """The 4×4 transform of an <origin xyz rpy>: R = Rz(yaw) Ry(pitch) Rx(roll), URDF's fixed axes."""
+    xyz = _numbers(element, "xyz", 3, np.zeros(3), where)
+    r, p, y = _numbers(element, "rpy", 3, np.zeros(3), where)
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    T = np.eye(4)
+    T[:3, :3] = [[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                 [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                 [-sp, cp * sr, cp * cr]]
+    T[:3, 3] = xyz
+    return T
+
+
+def _optional(element, names: tuple, where: str) -> SimpleNamespace | None:
+    if element is None:
+        return None
+    return SimpleNamespace(**{n: (None if element.get(n) is None else float(_numbers(element, n, 1, 0.0, where)[0]))
+                              for n in names})
+
+
+def _robot(root, what: str) -> Robot:
+    """The links and joints of a <robot> element."""
+    name = root.get("name", "")
+    links, joints = [], []
+    for el in root.findall("link"):
+        link = el.get("name")
+        if not link:
+            raise InputError(f"the URDF {what} has a <link> without a name")
+        where = f"link {link!r}"
+        inertial = el.find("inertial")
+        if inertial is not None:
+            mass = inertial.find("mass")
+            I = inertial.find("inertia")
+            values = {k: float(_numbers(I, k, 1, 0.0, f"{where} <inertia>")[0])
+                      for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
+            tensor = np.array([[values["ixx"], values["ixy"], values["ixz"]],
+                               [values["ixy"], values["iyy"], values["iyz"]],
+                               [values["ixz"], values["iyz"], values["izz"]]])
+            inertial = Inertial(float(_numbers(mass, "value", 1, 0.0, f"{where} <mass>")[0]),
+                                _origin(inertial.find("origin"), f"{where} <inertial><origin>"), tensor)
+        links.append(Link(link, inertial))
+    for el in root.findall("joint"):
+        joint = el.get("name")
+        if not joint:
+            raise InputError(f"the URDF {what} has a <joint> without a name")
+        where = f"joint {joint!r}"
+        parent, child = el.find("parent"), el.find("child")
+        if parent is None or child is None or not parent.get("link") or not child.get("link"):
+            raise InputError(f"{where} lacks <parent link=...> or <child link=...>")
+        kind = el.get("type")
+        if kind not in (*MOVABLE, "fixed", "floating", "planar"):
+            raise InputError(f"{where} has type {kind!r}: a URDF joint is revolute, continuous, prismatic, fixed, "
+                             "floating or planar")
+        axis = el.find("axis")
+        axis = None if axis is None else _numbers(axis, "xyz", 3, (1.0, 0.0, 0.0), f"{where} <axis>")
+        if axis is not None and kind in MOVABLE and not np.linalg.norm(axis) > 0:
+            raise InputError(f"{where}: <axis xyz> is zero: a moving joint needs a direction")
+        mimic = el.find("mimic")
+        joints.append(Joint(joint, kind, parent.get("link"), child.get("link"), _origin(el.find("origin"), where), axis,
+                            _optional(el.find("limit"), ("lower", "upper", "velocity", "effort"), f"{where} <limit>"),
+                            _optional(el.find("dynamics"), ("damping", "friction"), f"{where} <dynamics>"),
+                            None if mimic is None else SimpleNamespace(joint=mimic.get("joint"))))
+    return Robot(name, links, joints)
 
 
 def _inertial(link) -> tuple[float, np.ndarray, np.ndarray]:
@@ -99,7 +185,7 @@ def _inertial(link) -> tuple[float, np.ndarray, np.ndarray]:
 
 
 def _check_inertials(links: dict) -> None:
-    """The physical-consistency rule (spatial.consistent_inertia) on every link's own inertial,
+    """The physical-consistency rule (spatial.consistent_inertia) on every moving link's own inertial,
     before any is lumped into another (a negative mass would hide in its parent's sum): mass >= 0
     (0: no body, and then no inertia), the inertia a real body's."""
     names = list(links)
@@ -166,6 +252,21 @@ def _tree(robot) -> tuple[dict, dict, dict, str]:
     return links, by_child, children, roots[0]
 
 
+def _moving(path: list, children: dict, on_path: set) -> list:
+    """The links whose bodies the arm's dynamics carries: the path's links from the first moving
+    joint on, and everything hanging from them off the path. Links fixed to the base (the root and
+    what hangs from it before the first joint, a mobile robot's other limbs) never move: their
+    inertials are not the arm's and are not checked."""
+    first = next((k for k, j in enumerate(path) if j.type in MOVABLE), len(path))
+    stack = [j.child for j in path[first:]]
+    found = []
+    while stack:
+        name = stack.pop()
+        found.append(name)
+        stack.extend(j.child for j in children.get(name, []) if j.child not in on_path)
+    return found
+
+
 def _lump(a, b):
     """Two bodies' (mass, com, inertia about the com), in one frame, as one."""
     (m1, c1, I1), (m2, c2, I2) = a, b
@@ -223,7 +324,6 @@ def load(source, end_link: str | None = None, tool=None, armature=None, gravity=
     """
     robot = _load(source)
     links, by_child, children, root = _tree(robot)
-    _check_inertials(links)
     if end_link is None:
         leaves = [name for name in links if name not in children]
         if len(leaves) != 1:
@@ -248,6 +348,7 @@ def load(source, end_link: str | None = None, tool=None, armature=None, gravity=
         if j.type in MOVABLE and j.mimic is not None:
             raise InputError(f"joint {j.name!r} mimics {j.mimic.joint!r}: mimic joints on the arm are not supported")
 
+    _check_inertials({name: links[name] for name in _moving(path, children, on_path)})
     origin = lambda j: np.asarray(j.origin if j.origin is not None else np.eye(4), float)
     subtree_body = _subtree_bodies(links, children, on_path, origin).__getitem__
 

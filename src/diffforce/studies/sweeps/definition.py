@@ -23,6 +23,7 @@ from diffforce.simulation.rollout import combine, rollout
 from diffforce.simulation.scenario import Scenario
 from diffforce.simulation.validation import SINGULAR, STABLE_STEP, check, computable, step_rate, valid
 from diffforce.errors import ConfigError, InputError
+from diffforce.studies import budget
 from diffforce.studies.config import reader, schema
 
 # Metrics of each channel written by default, and those that may be asked for as well.
@@ -236,40 +237,15 @@ def sweep_from_config(cfg: dict) -> Sweep:
 LIMITS = {"rows": 10**9, "hours": 24.0, "memory_share": 0.5}  # memory: a share of this machine's
 CSV_BYTES_PER_CELL = 20  # shortest round-trip floats, measured on sweep.csv files
 CHUNK_FILE_BYTES = 8192  # a Parquet file's footer and its file system blocks, beyond its values
-# Rollout steps per second (one pass of one row) of a sweep on a 2-core CPU, two devices of LANES
-# lanes each, by the kind of arm. Planar arms: benchmarks/bench_sweep.py (twice its two-pass
-# rollout_steps_per_s, benchmarks/results/sweep.json). A spatial arm's step costs about in
-# proportion to its joints: benchmarks/bench_spatial.py's 7-joint Panda batched on 2 CPU devices
-# (batched_steps_per_s, benchmarks/results/spatial.json) times 7, per joint.
-PLANAR_STEP_RATE = 2e8
-SPATIAL_JOINT_STEP_RATE = 2.1e6  # steps/s × joints
 # A chunk's columns are held about this many times at once: the devices' result, its host copy,
 # and the chunk being written while the next one computes.
 CHUNK_COPIES = 3
-# A lane's working memory in doubles per joint squared: above what XLA's compiled evaluator
-# reports as its temporaries per lane (memory_analysis) for the planar arms and the Panda.
-LANE_WORDS = 32
 
 
 def machine_memory() -> int:
     """This machine's physical memory [bytes]."""
     import os
     return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-
-
-def step_rate_of(scn: Scenario) -> tuple[float, str]:
-    """Planned rollout steps per second of one row's pass, and what kind of system gave it."""
-    if spatial_system.is_spatial(scn):
-        dof = scn.plant.arm.dof
-        return SPATIAL_JOINT_STEP_RATE / dof, f"a {dof}-joint spatial arm (benchmarks/bench_spatial.py)"
-    return PLANAR_STEP_RATE, "a planar arm (benchmarks/bench_sweep.py)"
-
-
-def lane_state_bytes(scn: Scenario) -> int:
-    """A bound on the working memory of one lane (a row being advanced): its state, the integrator's
-    stages and the dynamics' matrices."""
-    dof = scn.plant.arm.dof if spatial_system.is_spatial(scn) else 2
-    return 8 * LANE_WORDS * dof * dof
 
 
 def estimate(sweep: Sweep, devices: int = 1) -> dict:
@@ -279,17 +255,13 @@ def estimate(sweep: Sweep, devices: int = 1) -> dict:
     rows, cells = sweep.n_rows, sweep.n_rows * len(sweep.columns)
     files = -(-rows // sweep.chunk)
     steps = sweep.base.steps * sweep.base.substeps  # substeps counted: each is a step of the integrator
-    rate, source = step_rate_of(sweep.base)
+    rate, source = budget.step_rate(sweep.base)
     chunk = -(-min(sweep.chunk, rows) // devices) * devices
     lanes = devices * min(sweep.lanes, chunk // devices)
     return {"rows": rows, "steps": steps, "passes": sweep.passes, "rate": rate, "rate_source": source,
             "bytes": cells * (8 + CSV_BYTES_PER_CELL) + files * CHUNK_FILE_BYTES,
-            "memory": CHUNK_COPIES * chunk * len(sweep.columns) * 8 + lanes * lane_state_bytes(sweep.base),
+            "memory": CHUNK_COPIES * chunk * len(sweep.columns) * 8 + lanes * budget.lane_state_bytes(sweep.base),
             "hours": rows * steps * sweep.passes / rate / 3600}
-
-
-def _duration(hours: float) -> str:
-    return f"{hours:.3g} h" if hours < 48 else f"{hours / 24:.3g} days"
 
 
 def check_size(sweep: Sweep, out, allow_large: bool = False) -> dict:
@@ -306,7 +278,7 @@ def check_size(sweep: Sweep, out, allow_large: bool = False) -> dict:
     if where == out:  # a resumed sweep's own files are part of what it needs
         free += sum(f.stat().st_size for f in where.rglob("*") if f.is_file())
     said = (f"{est['rows']:,} rows × {est['steps']:,} steps × {est['passes']} pass(es), about {est['bytes'] / 1e9:.3g} GB "
-            f"on disk, {est['memory'] / 1e9:.3g} GB of memory and {_duration(est['hours'])} on a 2-core CPU at "
+            f"on disk, {est['memory'] / 1e9:.3g} GB of memory and {budget.duration_text(est['hours'])} on a 2-core CPU at "
             f"{est['rate']:.3g} steps/s ({est['rate_source']})")
     if est["bytes"] > free:
         raise ConfigError(f"the sweep needs {said}, but {where} has {free / 1e9:.3g} GB free")
