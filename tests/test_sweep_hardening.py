@@ -134,7 +134,7 @@ def test_a_chunk_beyond_the_machines_memory_is_refused(tmp_path, monkeypatch):
     rows = 2_000_000
     sweep = definition.Sweep(df.scenario("stiffness_slanted", duration=0.01),
                              (definition.Axis("kp", low=2.0, high=50.0),), samples=rows, chunk=rows)
-    monkeypatch.setattr(definition, "machine_memory", lambda: 2**29)
+    monkeypatch.setattr(definition.budget, "machine_memory", lambda: 2**29)
     chunk_bytes = rows * len(sweep.columns) * 8  # its columns alone, held once
     assert chunk_bytes > 0.5 * 2**29
     with pytest.raises(ConfigError, match=r"--chunk, or --allow-large"):

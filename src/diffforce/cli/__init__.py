@@ -77,6 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, help="the most evaluations of value and gradient, line-search trials "
                    "included (default: the config's [tune] steps)")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
+    p.add_argument("--allow-large", action="store_true", help="run tunings planned beyond 24 h or half the memory")
     p.set_defaults(run="tune")
 
     p = sub.add_parser("settling", help="settling time and its exact derivative against the plant's k_e")

@@ -152,7 +152,7 @@ def reproduce_command(args) -> None:
 
 
 def tune(args) -> None:
-    result = tuning.tune(args.config, args.out, steps=args.steps, resume=args.resume)
+    result = tuning.tune(args.config, args.out, steps=args.steps, resume=args.resume, allow_large=args.allow_large)
     task, out = result.task, Path(args.out)
     initial, final = result.initial_values, result.final_values
     plots.plot_loss_history(result.history, task.name, out / f"tuning_{task.name}_loss.png")

@@ -36,7 +36,8 @@ FIGURES = {  # scenario -> (file name, title)
     "ur5_push_wall": ("fig_ur5_push_wall.png", "UR5: admittance at 500 Hz, pushing a wall with 20 N"),
 }
 FRAMES = (0.0, 1.5, 3.0, 4.5, 10.0)  # instants at which the revolute arm is drawn [s]
-ROBOT_FRAMES = 4  # instants at which a spatial arm is drawn, evenly over its horizon
+ROBOT_FRAMES = 4  # the most instants at which a spatial arm is drawn
+POSE_APART = 0.02  # [m] a drawn pose differs from every other drawn one by more than this at some point
 
 
 def drawing(scn, traj) -> dict:
@@ -58,19 +59,45 @@ def drawing(scn, traj) -> dict:
     return {"links": np.asarray(points(jnp.asarray(q))), "times": np.asarray(FRAMES), "surface": line, "inside": inside}
 
 
+def nice_step(span: float, parts: int = 40) -> float:
+    """The smallest of 1, 2, 2.5, 5 x 10^k that divides span into at most `parts` (a round time step)."""
+    rough = span / parts
+    decade = 10.0 ** np.floor(np.log10(rough))
+    return float(next(m * decade for m in (1.0, 2.0, 2.5, 5.0, 10.0) if m * decade >= rough * (1 - 1e-9)))
+
+
+def distinct_instants(poses: np.ndarray, most: int = ROBOT_FRAMES, apart: float = POSE_APART) -> list[int]:
+    """Indices of up to `most` poses (frames, points, 3) that differ: the first and the last, then the
+    pose farthest from those chosen (the largest distance of a point) while it is more than
+    `apart` [m] from each; in time order. An arm that barely moves is drawn once or twice, not
+    overdrawn."""
+    gap = lambda i, chosen: min(np.max(np.linalg.norm(poses[i] - poses[j], axis=-1)) for j in chosen)
+    chosen = [0] + ([len(poses) - 1] if len(poses) > 1 and gap(len(poses) - 1, [0]) > apart else [])
+    while len(chosen) < most:
+        far = max(range(len(poses)), key=lambda i: gap(i, chosen))
+        if gap(far, chosen) <= apart:
+            break
+        chosen.append(far)
+    return sorted(chosen)
+
+
 def robot_drawing(scn, traj) -> dict:
     """What plots.plot_robot_response draws: the arm's joint origins and tool point at a few
-    instants, the tool's path, and a patch of the plane around it."""
+    instants of distinct poses (on a round time grid), the tool's path, and a patch of the plane
+    around it."""
     arm = scn.plant.arm
     n = arm.dof
     t = np.asarray(traj["t"])
-    k = np.linspace(0, len(t) - 1, ROBOT_FRAMES).round().astype(int)
+    grid = np.arange(0.0, t[-1] + 1e-9, nice_step(t[-1]))
+    k = np.unique(np.searchsorted(t, grid - 1e-9).clip(0, len(t) - 1))
     q = np.stack([np.asarray(traj[f"q{i + 1}"]) for i in range(n)], axis=1)
 
     def points(qi):
         (_, origins), (_, tip) = spatial.forward_kinematics(arm, qi)
         return jnp.concatenate([jnp.zeros((1, 3)), origins, tip[None]])
     links = np.asarray(jax.vmap(points)(jnp.asarray(q[k])))
+    keep = distinct_instants(links)
+    links, k = links[keep], k[keep]
     path = np.stack([np.asarray(traj[c]) for c in "xyz"], axis=1)
     surface = scn.plant.surface
     normal, offset = np.asarray(surface.normal), float(surface.offset)

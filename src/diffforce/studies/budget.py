@@ -25,6 +25,12 @@ LANE_WORDS = 32
 LIMIT_HOURS = 24.0
 
 
+def machine_memory() -> int:
+    """This machine's physical memory [bytes]."""
+    import os
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
 def kind_of(scn) -> str:
     return "spatial" if spatial_system.is_spatial(scn) else "planar"
 

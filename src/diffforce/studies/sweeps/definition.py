@@ -242,12 +242,6 @@ CHUNK_FILE_BYTES = 8192  # a Parquet file's footer and its file system blocks, b
 CHUNK_COPIES = 3
 
 
-def machine_memory() -> int:
-    """This machine's physical memory [bytes]."""
-    import os
-    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-
-
 def estimate(sweep: Sweep, devices: int = 1) -> dict:
     """Rows, integrator steps per row, the step rate planned and its source, bytes on disk (Parquet
     chunks plus sweep.csv), memory (a chunk's columns and every lane's state) and expected run time
@@ -287,7 +281,7 @@ def check_size(sweep: Sweep, out, allow_large: bool = False) -> dict:
     if est["rows"] > LIMITS["rows"] or est["hours"] > LIMITS["hours"]:
         raise ConfigError(f"the sweep needs {said}: beyond {LIMITS['rows']:,} rows or {LIMITS['hours']:g} h; "
                           "sample fewer rows or a shorter duration, or pass --allow-large to run it anyway")
-    memory = machine_memory()
+    memory = budget.machine_memory()
     if est["memory"] > LIMITS["memory_share"] * memory:
         raise ConfigError(f"the sweep needs {said}: beyond {LIMITS['memory_share']:.0%} of this machine's "
                           f"{memory / 1e9:.3g} GB; pass a smaller --chunk, or --allow-large to run it anyway")

@@ -21,7 +21,7 @@ from diffforce import _io
 from diffforce.progress import phase, terminal
 from diffforce.simulation.parameters import get_param, knot_names, table
 from diffforce.simulation.validation import check_plants
-from diffforce.studies import runs
+from diffforce.studies import budget, runs
 from diffforce.studies.config import reader, schema
 from diffforce.studies.tuning import margins, optimize
 from diffforce.studies.tuning.task import Task, task_from_config
@@ -241,7 +241,7 @@ def gains_document(base, values: dict) -> dict:
 
 
 def tune(cfg: dict | str | Path, out=None, steps: int | None = None, resume: bool = False, progress: bool = True,
-         stability: bool = True, on_evaluation=None) -> TuneResult:
+         stability: bool = True, on_evaluation=None, allow_large: bool = False) -> TuneResult:
     """Run the tuning task of a config (a parsed TOML dict, or the path of a .toml file).
 
     Returns the `TuneResult`: initial and final (best) parameters and losses, why it stopped,
@@ -252,7 +252,8 @@ def tune(cfg: dict | str | Path, out=None, steps: int | None = None, resume: boo
     is one; L-BFGS spends one per line-search trial). stability=False leaves out the stability
     report of the tuned gains (`result.stability` is then None), for loops of many short runs.
     on_evaluation(entry, best), called after each evaluation with its history entry and the best
-    so far, may return True to stop there (stopped: "caller").
+    so far, may return True to stop there (stopped: "caller"). A run planned beyond
+    budget.LIMIT_HOURS or half the machine's memory is refused with its estimate unless allow_large.
     """
     cfg = reader.load(cfg) if isinstance(cfg, str | Path) else cfg
     task, settings = task_and_settings(cfg)
@@ -260,11 +261,32 @@ def tune(cfg: dict | str | Path, out=None, steps: int | None = None, resume: boo
         if steps < 1:
             raise ConfigError(f"--steps={steps!r} must be >= 1")
         settings["steps"] = steps
+    check_size(task, settings, allow_large)
     digest = runs.digest({**cfg, "_settings": {k: v for k, v in settings.items() if k != "steps"}})
     if out is None:
         return _tune(task, settings, digest, None, False, progress, stability, on_evaluation)
     with runs.RunFolder(out, "tuning run", digest).owned() as folder:
         return _tune(task, settings, digest, folder, resume, progress, stability, on_evaluation)
+
+
+def check_size(task: Task, settings: dict, allow_large: bool = False) -> dict:
+    """The run's planned time and memory (studies/budget.py), refused beyond the limits unless
+    allow_large: a horizon of 10⁹ s or a dt of 10⁻¹² s is named before anything compiles."""
+    reverse = gradient_mode(settings["gradient"], len(task.gains)) == "reverse"
+    est = budget.tuning(task.base, settings["steps"], task.n_plants * task.passes, reverse)
+    memory = budget.machine_memory()
+    said = (f"{settings['steps']} evaluations × {task.n_plants * task.passes} rollouts × {est['steps']:,} steps "
+            f"(duration {task.base.duration:g} s at dt {float(task.base.dt):g} s) take about "
+            f"{budget.duration_text(est['hours'])} at {est['rate']:.3g} steps/s ({est['rate_source']}) and "
+            f"{est['memory'] / 1e9:.3g} GB of memory")
+    if not allow_large and est["hours"] > budget.LIMIT_HOURS:
+        raise ConfigError(f"the tuning run needs {said}: beyond {budget.LIMIT_HOURS:g} h; shorten duration, lengthen "
+                          "dt or lower [tune] steps, or pass --allow-large to run it anyway")
+    if not allow_large and est["memory"] > 0.5 * memory:
+        raise ConfigError(f"the tuning run needs {said}: beyond half of this machine's {memory / 1e9:.3g} GB; "
+                          "shorten duration or lengthen dt (a reverse-mode gradient keeps a state per step), or pass "
+                          "--allow-large to run it anyway")
+    return est
 
 
 CHECKPOINT, RESULT, GAINS = "checkpoint.json", "result.json", "gains.yaml"
