@@ -117,3 +117,12 @@ def test_log_cholesky_round_trip_and_consistency():
         assert m > 0 and moments.min() > 0
         assert all(moments[k] <= moments[(k + 1) % 3] + moments[(k + 2) % 3] for k in range(3))
         np.testing.assert_allclose(inertia.from_body(m, c, I, floor=0.0), theta, rtol=1e-7, atol=1e-9)
+
+
+def test_the_example_config_is_valid():
+    from diffforce.identification.command import Config
+    from diffforce.studies.config import reader
+    from diffforce.studies.config.schema import decode
+    root = __import__("pathlib").Path(__file__).resolve().parents[1]
+    cfg = decode(reader.load(root / "identify" / "panda.toml"), Config)
+    assert cfg.armature == 0.0 and cfg.end_link == "panda_hand"
