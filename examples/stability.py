@@ -14,9 +14,10 @@ df.configure()
 scn = df.with_params(df.scenario("stiffness_slanted", control="sampled", delay=4), kv=330.0)
 k_e = np.geomspace(1000.0, 30000.0, 9)  # plant stiffness [N/m]
 curve = df.stability.stability_curve(scn, k_e)
-print(" k_e [N/m]  spectral radius  damping ratio")
+# a radius just below 1 is stable: 1 - radius in scientific notation tells 0.99999 from 1
+print(" k_e [N/m]  spectral radius  1 - radius  damping ratio")
 for ke, r, z in zip(curve.k_e, curve.margin.value, curve.margin.damping_ratio):
-    print(f"{ke:10.0f}  {r:15.4f}  {z:13.3f}" + ("  unstable" if r >= 1 else ""))
+    print(f"{ke:10.0f}  {r:15.8f}  {1 - r:10.2e}  {z:13.3f}" + ("  unstable" if r >= 1 else ""))
 for b in curve.boundaries:  # each solved exactly between the grid points that bracket it
     print(f"stability {'lost' if b.lost else 'regained'} at k_e = {b.value:.8g} N/m (to {b.tolerance:.0e} relative)")
 (b,) = curve.boundaries

@@ -39,7 +39,7 @@ def plot_traces(axes, traj, label: str, style: dict | None = None, desired: bool
 
 def save(fig, path, dtype: str = "float64") -> None:
     for ax in fig.axes:
-        if ax.get_legend_handles_labels()[0] and not (ax.name == "3d" and ax.get_legend()):  # a 3-D legend is placed by hand
+        if ax.get_legend_handles_labels()[0] and ax.get_legend() is None:  # a legend placed by hand stays
             ax.legend(fontsize=8, loc="best")
     stamp(fig, dtype)
     fig.tight_layout()
@@ -75,8 +75,7 @@ def plot_arm(ax, drawing: dict) -> None:
     the surface [m], the environment on the side drawing["inside"] (a point [m]) lies on."""
     surface = np.asarray(drawing["surface"])
     ax.plot(surface[:, 0], surface[:, 1], color="0.35", lw=2.5, label="surface", solid_capstyle="butt")
-    ax.text(*np.asarray(drawing["inside"]), "environment\n(spring $k_e$)", color="0.35", fontsize=8, ha="center",
-            va="center", style="italic")
+    _environment_label(ax, surface, np.asarray(drawing["inside"]))
     links, times = np.asarray(drawing["links"]), np.asarray(drawing["times"])
     colors = plt.cm.viridis(np.linspace(0.0, 0.85, len(times)))
     for pts, t, c in zip(links, times, colors):
@@ -90,12 +89,31 @@ def plot_arm(ax, drawing: dict) -> None:
     ax.grid(alpha=0.3)
 
 
+def _environment_label(ax, surface: np.ndarray, inside: np.ndarray) -> None:
+    """"environment (spring k_e)" along the surface, just off it on the side of the point `inside`:
+    written parallel to the surface, it never crosses it; the axes are widened to hold it."""
+    fine = np.concatenate([a + np.linspace(0.0, 1.0, 50, endpoint=False)[:, None] * (b - a)
+                           for a, b in zip(surface[:-1], surface[1:])] + [surface[-1:]])
+    surface = fine  # its point nearest `inside`, also between the points given
+    i = int(np.argmin(np.linalg.norm(surface - inside, axis=1)))
+    a, b = surface[max(i - 1, 0)], surface[min(i + 1, len(surface) - 1)]
+    tangent = (b - a) / np.linalg.norm(b - a)
+    normal = np.array([-tangent[1], tangent[0]])
+    normal *= np.sign(normal @ (inside - surface[i])) or 1.0
+    angle = np.degrees(np.arctan2(tangent[1], tangent[0]))
+    angle = (angle + 90.0) % 180.0 - 90.0  # never upside down
+    up = np.array([-np.sin(np.radians(angle)), np.cos(np.radians(angle))])  # the text's own up, once rotated
+    ax.text(*(surface[i] + 0.05 * normal), "environment (spring $k_e$)", color="0.35", fontsize=8, style="italic",
+            rotation=angle, rotation_mode="anchor", ha="center", va="bottom" if normal @ up > 0 else "top")
+    ax.plot(*(surface[i] + 0.3 * normal), alpha=0.0)  # room for it inside the axes
+
+
 def plot_robot_response(traj, title: str, path, drawing: dict) -> None:
     """A spatial arm's rollout: the arm in 3-D at a few instants with the surface (drawing: "links"
     (frames, joints + 2, 3) base, joint origins and tool point [m], "times" [s], "surface" (4, 3)
     corners of the surface patch drawn, "path" (k, 3) the tool point's path); beside it the joint
     positions, the normal force and the tool's height and tangent error."""
-    fig = plt.figure(figsize=(13, 7.5))
+    fig = plt.figure(figsize=(13.5, 7.5))
     grid = fig.add_gridspec(3, 2, width_ratios=(1.1, 1), hspace=0.35, wspace=0.28)
     fig.suptitle(title, fontsize=11)
     t = np.asarray(traj["t"])
@@ -104,17 +122,16 @@ def plot_robot_response(traj, title: str, path, drawing: dict) -> None:
     for i in range(n):
         ax_q.plot(t, np.asarray(traj[f"q{i + 1}"]), lw=1.2, label=f"$q_{i + 1}$")
     ax_q.set_ylabel("joint position [rad]")
-    ax_q.legend(fontsize=7, ncol=4, loc="best")
+    ax_q.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)  # beside, never on a curve
     ax_f = fig.add_subplot(grid[1, 1], sharex=ax_q)
     ax_f.plot(t, np.asarray(traj["f_n"]), "C0", lw=1.5, label="$f_n$")
     if np.any(np.asarray(traj["f_d"]) != 0):
         ax_f.plot(t, np.asarray(traj["f_d"]), "C0--", lw=1, label="$f_d$")
     ax_f.set_ylabel("normal force [N]")
-    ax_f.legend(fontsize=8, loc="best")
     ax_h = fig.add_subplot(grid[2, 1], sharex=ax_q)
-    ax_h.plot(t, 1e3 * np.asarray(traj["h"]), "C2", lw=1.5, label="tip height above the surface $h$")
+    ax_h.plot(t, 1e3 * np.asarray(traj["h"]), "C2", lw=1.5, label="tip height above the surface h")
     ax_h.plot(t, 1e3 * np.asarray(traj["e_t"]), "C3", lw=1.2, label="tangent error $e_t$")
-    ax_h.set_ylabel("[mm]")
+    ax_h.set_ylabel("height h, tangent error $e_t$ [mm]")
     ax_h.set_xlabel("time t [s]")
     ax_h.legend(fontsize=8, loc="best")
     for ax in (ax_q, ax_f, ax_h):
@@ -131,7 +148,7 @@ def plot_robot_response(traj, title: str, path, drawing: dict) -> None:
     ax3.plot(path_[:, 0], path_[:, 1], path_[:, 2], color="C3", lw=1, label="tool path")
     colors = plt.cm.viridis(np.linspace(0.0, 0.85, len(drawing["times"])))
     for pts, when, c in zip(np.asarray(drawing["links"]), drawing["times"], colors):
-        ax3.plot(pts[:, 0], pts[:, 1], pts[:, 2], "-o", color=c, lw=2, ms=3, label=f"t = {when:g} s")
+        ax3.plot(pts[:, 0], pts[:, 1], pts[:, 2], "-o", color=c, lw=2, ms=3, label=f"t = {round(when, 3):g} s")
     ax3.scatter([0], [0], [0], marker="^", color="k", s=40, label="base")
     everything = np.concatenate([np.asarray(drawing["links"]).reshape(-1, 3), corners])
     centre, radius = everything.mean(axis=0), 0.55 * np.max(np.ptp(everything, axis=0))
@@ -142,7 +159,7 @@ def plot_robot_response(traj, title: str, path, drawing: dict) -> None:
     ax3.set_xlabel("x [m]")
     ax3.set_ylabel("y [m]")
     ax3.set_zlabel("z [m]")
-    ax3.set_title("arm (joint origins and tool point) and surface (grey)", fontsize=10)
+    ax3.set_title("arm (joint origins and tool point) at instants of distinct poses,\nand the surface (grey)", fontsize=10)
     ax3.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.06), ncol=3)
     save(fig, path)
 
@@ -183,16 +200,19 @@ def plot_tuning_responses(task, initial_gains, final_gains, before, after, path)
     fig, axes = plt.subplots(2 * rows, cols, figsize=(4.2 * cols, 2.9 * 2 * rows) if not from_above
                              else (4.2 * cols, 3.6 * 2 * rows), sharex=not from_above, squeeze=False)
     log = task.log_scaled
+    from diffforce.simulation.parameters import table
+    units = {name: field.unit for name, field in table(task.base).items()}
+    value = lambda name, v, digits: f"{name} = {v:.{digits}g}" + (f" {units[name]}" if units.get(name) else "")
 
     def fmt(g):
         g = np.asarray(g)
-        text = ", ".join(f"{k}={v:.3g}" for k, v, is_gain in zip(task.gains, g, log) if is_gain)
+        text = ", ".join(value(k, v, 3) for k, v, is_gain in zip(task.gains, g, log) if is_gain)
         return text + (f" and {int((~log).sum())} reference knots" if (~log).any() else "")
 
     fig.suptitle(f"Tuning {task.name}: before ({fmt(initial_gains)})\nafter ({fmt(final_gains)})", fontsize=10)
     shaped = bool((~log).any())
     for i in range(n):
-        label = ", ".join(f"{k}={float(v[i]):.4g}" for k, v in task.batch.items()) or task.base.name
+        label = ", ".join(value(k, float(v[i]), 4) for k, v in task.batch.items()) or task.base.name
         ax_v, ax_f = axes[2 * (i // 3), i % 3], axes[2 * (i // 3) + 1, i % 3]
         t = np.asarray(before["t"][i])
         for traj, style, name in ((before, dict(color="C3", lw=1.2), "before"), (after, dict(color="C0", lw=1.6), "after")):
@@ -226,9 +246,21 @@ def plot_tuning_responses(task, initial_gains, final_gains, before, after, path)
     save(fig, path)
 
 
+JUMP_POINTS = 5  # the fewest k_e samples on which a jump of t_s is told from its slope between them
+
+
+def shaded_jumps(curve) -> np.ndarray:
+    """The intervals [k_i, k_i+1] the settling figure shades as a jump: where settling is gained or
+    lost, and, on curves of at least JUMP_POINTS samples, where SettlingCurve.jumps finds one (on
+    fewer, every interval spans so much of k_e that the slope cannot tell a jump from a bend)."""
+    lost = curve.settled[1:] != curve.settled[:-1]
+    return lost | curve.jumps() if len(curve.k_e) >= JUMP_POINTS else lost
+
+
 def plot_settling(curve, path) -> None:
-    """A SettlingCurve: t_s against k_e (log axis) with its derivative as the sensitivity dt_s/d ln k_e; jumps marked."""
-    k, ts, ok, jump_after = curve.k_e, curve.t_s, curve.settled, curve.jumps()
+    """A SettlingCurve: t_s against k_e (log axis) with its derivative as the sensitivity dt_s/d ln k_e; the
+    intervals where t_s jumps shaded (shaded_jumps)."""
+    k, ts, ok, jump_after = curve.k_e, curve.t_s, curve.settled, shaded_jumps(curve)
     scenario, channel, metric, k_e_model = curve.scenario.name, curve.channel, curve.metric, curve.assumed_k_e
     fig, (ax, ax_d) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
     what = "settling time (2 % band)" if metric == "step" else "tracking-error settling time"
@@ -240,7 +272,10 @@ def plot_settling(curve, path) -> None:
     ax_d.semilogx(k[ok], (k * curve.dts_dke)[ok], "C1.-", ms=3, lw=1, label=r"exact $k_e\,dt_s/dk_e$ (implicit function theorem)")
     for i in np.flatnonzero(jump_after):
         for a in (ax, ax_d):
-            a.axvspan(k[i], k[i + 1], color="C3", alpha=0.25, lw=0, label="jump (peak enters/leaves band)" if i == np.flatnonzero(jump_after)[0] else None)
+            a.axvspan(k[i], k[i + 1], color="C3", alpha=0.25, lw=0,
+                      label="t_s jumps in between (peak enters/leaves band)" if i == np.flatnonzero(jump_after)[0] else None)
+    if len(k) < JUMP_POINTS:
+        ax.set_title(f"{len(k)} values of k_e: too few to tell where t_s jumps (none shaded)", fontsize=8)
     ax.set_ylabel("$t_s$ [s]")
     ax_d.set_ylabel(r"$dt_s/d\ln k_e$ [s]")
     ax_d.set_xlabel("plant environment stiffness $k_e$ [N/m]")
@@ -423,27 +458,65 @@ def _held_note(scn) -> str:
     return f"{scn.name}, {what}; references held at their final values, linearised in contact"
 
 
+def s_plane(z: np.ndarray, dt: float) -> np.ndarray:
+    """Sampled poles z as the continuous s = ln z / T they stand for (principal branch, |Im s| <= pi/T):
+    poles near z = 1, where a slow sampled loop has them all, spread out; NaN for z = 0 (a pure delay)."""
+    z = np.asarray(z, complex)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(np.abs(z) > 1e-300, np.log(np.where(z == 0, 1.0, z)) / dt, np.nan)
+
+
+def _s_axes(ax, s: np.ndarray) -> None:
+    """The s-plane's boundary, and symmetric-log axes where the poles span decades (Re s from the slow
+    modes near 0 to a fast one's -1/T scale), linear within 1 1/s of the axes."""
+    ax.axvline(0.0, color="C3", lw=1, ls="--", label="Re s = 0 (stability boundary)")
+    finite = s[np.isfinite(s)]
+    for values, setter in ((finite.real, ax.set_xscale), (finite.imag, ax.set_yscale)):
+        if values.size and np.max(np.abs(values)) > 50.0:
+            setter("symlog", linthresh=1.0)
+    ax.set_xlabel("Re s [1/s]")
+    ax.set_ylabel("Im s [1/s]")
+    ax.grid(alpha=0.3, which="both")
+
+
 def plot_poles(curve, path) -> None:
-    """Poles of a StabilityCurve in the complex plane (the z-plane for sampled control), coloured by plant k_e."""
+    """Poles of a StabilityCurve coloured by plant k_e: in the s-plane for continuous control; for
+    sampled control in the z-plane and beside it in the s-plane (s = ln z / T), where poles that all
+    sit near z = 1 can be read."""
     from matplotlib.colors import LogNorm
     lam, k, scn = curve.poles, curve.k_e, curve.scenario
-    fig, ax = plt.subplots(figsize=(6.8, 5.2))
-    sc = ax.scatter(lam.real.ravel(), lam.imag.ravel(), c=np.repeat(k, lam.shape[1]), cmap="viridis", s=10,
-                    norm=LogNorm(k.min(), max(k.max(), k.min() * 1.0001)))
-    if scn.control == "sampled":
+    colour = dict(c=np.repeat(k, lam.shape[1]), cmap="viridis", s=10, norm=LogNorm(k.min(), max(k.max(), k.min() * 1.0001)))
+    sampled = scn.control == "sampled"
+    fig, axes = plt.subplots(1, 2 if sampled else 1, figsize=(12.5, 5.4) if sampled else (6.8, 5.2), squeeze=False,
+                             layout="constrained")
+    if sampled:
+        ax = axes[0, 0]
+        sc = ax.scatter(lam.real.ravel(), lam.imag.ravel(), **colour)
         ax.add_patch(plt.Circle((0, 0), 1.0, fill=False, color="C3", lw=1, ls="--", label="|z| = 1 (stability boundary)"))
         ax.set_xlabel("Re z [-]")
         ax.set_ylabel("Im z [-]")
         ax.set_aspect("equal")
+        ax.set_title("z-plane", fontsize=9)
+        ax.grid(alpha=0.3)
+        dt = float(scn.dt)
+        s = s_plane(lam, dt).ravel()
+        ax_s = axes[0, 1]
+        ax_s.scatter(s.real, s.imag, **colour)
+        at_zero = int(np.sum(~np.isfinite(s)))
+        ax_s.set_title(f"s-plane: s = ln z / T, T = {1e3 * dt:g} ms" + (f" ({at_zero} poles at z = 0, a pure delay, not drawn)"
+                                                                       if at_zero else ""), fontsize=9)
+        _s_axes(ax_s, s)
     else:
-        ax.axvline(0.0, color="C3", lw=1, ls="--", label="Re s = 0 (stability boundary)")
-        ax.set_xlabel("Re s [1/s]")
-        ax.set_ylabel("Im s [1/s]")
-    fig.colorbar(sc, ax=ax, label="plant stiffness $k_e$ [N/m]")
-    ax.set_title(f"Closed-loop poles against plant stiffness\n{_held_note(scn)}", fontsize=9)
-    ax.legend(fontsize=8, loc="upper left")
-    ax.grid(alpha=0.3)
-    save(fig, path)
+        ax_s = axes[0, 0]
+        sc = ax_s.scatter(lam.real.ravel(), lam.imag.ravel(), **colour)
+        _s_axes(ax_s, lam.ravel())
+    fig.colorbar(sc, ax=axes[0].tolist(), label="plant stiffness $k_e$ [N/m]")
+    fig.suptitle(f"Closed-loop poles against plant stiffness\n{_held_note(scn)}", fontsize=9)
+    for ax in axes[0]:
+        ax.legend(fontsize=8, loc="upper left")
+    stamp(fig)
+    _io.save_figure(fig, path, dpi=120)  # a constrained layout, not save's tight one: the colour bar spans the panels
+    plt.close(fig)
 
 
 def plot_margin(curve, path) -> None:
