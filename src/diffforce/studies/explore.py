@@ -213,7 +213,8 @@ class Responses(NamedTuple):
     first, then the family.
 
     lines: {channel key: (t (p, 2·BUCKETS), y (p, 2·BUCKETS))} for v, v_d, f_n, f_d, thinned by
-    `envelope`; metrics: {channel: {metric: (p,)}} of metrics.step_metrics on the full samples;
+    `envelope`; metrics: {channel: {metric: (p,)}} of metrics.step_metrics on the full samples, and
+    largest_error (max |y - y_d| until a divergence) and rms_error (sqrt(ise / duration));
     diverged_at: (p,) [s] (inf: never); valid: (p,) the parameters obey their rules; step_ok: (p,)
     the step-size rule holds; start_depth: (p,) [m] how deep the start is inside the surface;
     frames: (FRAMES,) times [s] and (FRAMES, joints + 2, 2) poses of the current plant's arm;
@@ -243,6 +244,7 @@ class Stability(NamedTuple):
 
 
 LINE_KEYS = ("v", "v_d", "f_n", "f_d")
+ERROR_KEYS = {"position": ("v", "v_d"), "force": ("f_n", "f_d")}  # channel: response, reference
 
 
 def _start_depth(s: Scenario):
@@ -283,6 +285,10 @@ class Explorer:
         self._padded = -(-plants // self._mesh.size) * self._mesh.size
         self._responses = jax.jit(self._responses_program)
         self._stability = jax.jit(self._stability_program)
+
+    def field_unit(self, name: str) -> str:
+        """The unit of a parameter of the scenario's table ("" for a pure number)."""
+        return table(self.base)[name].unit
 
     @property
     def names(self) -> list[str]:
@@ -348,6 +354,9 @@ class Explorer:
             shown = {k: jnp.where(traj["t"] < t_div, traj[k], jnp.nan) for k in LINE_KEYS}
             lines = {k: envelope(traj["t"], shown[k]) for k in LINE_KEYS}
             m = {ch: metrics.trajectory_metrics(traj, ch) for ch in metrics.CHANNELS}
+            for ch, (y, y_d) in ERROR_KEYS.items():  # how far a channel held at (or tracking) its reference is off
+                error = jnp.where(traj["t"] < t_div, jnp.abs(traj[y] - traj[y_d]), jnp.nan)
+                m[ch] = {**m[ch], "largest_error": jnp.nanmax(error), "rms_error": jnp.sqrt(m[ch]["ise"] / self.base.duration)}
             q = jnp.stack([traj[k] for k in _joint_keys(s)[:len(_joint_keys(s)) // 2]], axis=1)[frame_idx]
             ok = jnp.all(jnp.isfinite(q))
             frames = jax.vmap(lambda qi: _arm_points(s, self.view, qi))(jnp.where(ok, q, jnp.asarray(self.base.q0)))

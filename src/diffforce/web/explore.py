@@ -37,6 +37,7 @@ from bokeh.plotting import figure  # noqa: E402
 from bokeh.server.server import Server  # noqa: E402
 
 from diffforce.errors import InputError, UsageError  # noqa: E402
+from diffforce.simulation import catalog, spatial_system  # noqa: E402
 from diffforce.studies.config import reader  # noqa: E402
 from diffforce.studies.explore import FRAMES, Explorer, Responses, Stability  # noqa: E402
 from diffforce.studies.tuning import loop as tuning  # noqa: E402
@@ -47,8 +48,15 @@ POLES = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix=
 POLES_AFTER_S = 0.25
 COLORS = {"position": "#1f77b4", "force": "#d62728"}
 CHANNEL_KEYS = {"position": ("v", "v_d", "tangent position v [m]"), "force": ("f_n", "f_d", "normal force f_n [N]")}
-METRICS = (("settling", "settling time", "s"), ("overshoot", "overshoot", "%"), ("peak", "peak", None),
-           ("peak_time", "peak at", "s"), ("final", "final value", None))
+STEP_METRICS = (("settling", "settling time"), ("overshoot", "overshoot"), ("peak", "peak"), ("peak_time", "peak at"),
+                ("final", "final value"))
+# a channel held at its reference, or tracking a moving one: how far it is off, not a step's shape
+ERROR_METRICS = (("settling", "settling time"), ("largest_error", "largest error"), ("rms_error", "RMS error"),
+                 ("final_error", "final error"))
+INSTRUCTIONS = ("Move a slider or type a value (Enter): the responses, metrics and poles redraw for the current plant "
+                "(colour) and its family (grey). Export the gains under the sliders, or tune from them at the bottom right.")
+PAGE_WIDTH = 1340  # [px] the page fits a 1366 px wide screen
+KNOBS_WIDTH, SLIDER_WIDTH, PLOT_WIDTH = 330, 215, 490  # [px] the sliders' column, a slider, a response plot
 
 # Run in the browser: stamp each change, and time the frame after the redraw the server sends.
 STAMP_JS = "window.diffforce.t0 = performance.now();"
@@ -199,6 +207,19 @@ def _one_line(err: Exception) -> str:
     return " ".join(text.split())
 
 
+def is_step(t, y, ref, tolerance=0.01) -> bool:
+    """Whether a response (t, y) with reference ref is a step to a set point: the reference holds its
+    final value over the horizon's second half (within 2 % of the step) and the response starts more
+    than `tolerance` (0.01 m or N, the tracking band) from it."""
+    t, y, ref = (np.asarray(a, float) for a in (t, y, ref))
+    ok = np.isfinite(t) & np.isfinite(ref)
+    if not ok.any() or not np.isfinite(y[0]):
+        return False
+    target, late = ref[ok][-1], ok & (t >= 0.5 * t[ok][-1])
+    moved = abs(target - y[0])
+    return bool(moved > tolerance and np.ptp(ref[late]) <= 0.02 * moved)
+
+
 def _fmt(value, digits=4) -> str:
     return f"{value:.{digits}g}" if math.isfinite(value) else ("never" if value > 0 else "-inf")
 
@@ -209,13 +230,15 @@ class Page:
     def __init__(self, doc, compiled: Compiled, compiles: Compiles, configs: dict[str, Path]):
         self.doc, self.compiled, self.compiles, self.configs = doc, compiled, compiles, configs
         self.ex = compiled.explorer
+        # a robot's tool moves by millimetres: its position in mm, a planar arm's in m
+        self.position_unit, self.position_scale = ("mm", 1e3) if spatial_system.is_spatial(self.ex.base) else ("m", 1.0)
         self.values = self.ex.initial()
         self.shown_values = None  # the values whose results are on screen
         self.running, self.dirty, self.quiet, self.missed_stability = False, False, False, False
         self.poles_busy = False
         self.tuning = None
         # fixed sizes: a text change then redraws the Div alone, not the page's layout
-        self.status = Div(text="", css_classes=["df-status"], width=1400, height=38)
+        self.status = Div(text="", css_classes=["df-status"], width=PAGE_WIDTH, height=24)
         self._build()
         # the first run starts once the browser shows the page: its redraw is then one the page sees
         self.said = 0
@@ -232,23 +255,34 @@ class Page:
         self.setup = CustomJS(code=SETUP_JS)
         self.doc.js_on_event("document_ready", self.setup)
         self.knob_rows = {k.name: self._knob_row(k) for k in self.ex.knobs}
-        groups = [("gain", "Gains"), ("plant", "Plant (the real system)"), ("model", "Model (what the controller assumes)")]
+        groups = [("gain", "Gains"), ("plant", "Plant (real)"), ("model", "Model (assumed)")]
         panels = [TabPanel(title=title, child=column([self.knob_rows[k.name]["row"] for k in self.ex.knobs if k.group == g]))
                   for g, title in groups if any(k.group == g for k in self.ex.knobs)]
-        knobs = column(Tabs(tabs=panels), self._export_panel(), width=470)
+        knobs = column(Tabs(tabs=panels), self._export_panel(), width=KNOBS_WIDTH)
         self._figures()
         self.redraws = 0
-        fam = self.ex.family
-        title = Div(text=markup("<h2 style='margin:4px 0'>diffforce explore: {}</h2><div>{}, {} control, horizon {} s; "
-                                "family: {} plants, {} {} to {} (the model kept)</div>", self.ex.base.name,
-                                type(self.ex.base.gains).__name__, self.ex.base.control, f"{self.ex.base.duration:g}",
-                                len(fam.values), fam.name, f"{fam.values[0]:.4g}", f"{fam.values[-1]:.4g}"),
-                    sizing_mode="stretch_width")
+        title = Div(text=self._header(), width=PAGE_WIDTH, css_classes=["df-header"])
         plots = column(row(self.fig["position"], self.fig["force"]), row(self.metrics, self.fig["poles"], self.fig["margin"]),
                        row(column(self.fig["arm"], self.scrub), self._tune_panel()))
-        self.doc.add_root(column(title, self.status, row(knobs, plots)))
+        self.doc.add_root(column(title, self.status, row(knobs, plots), width=PAGE_WIDTH))
         self.doc.add_root(self.redraw)
         self.doc.title = f"diffforce explore: {self.ex.base.name}"
+
+    def _header(self) -> Html:
+        """The plant the page shows (scenario, arm, surface, controller, timing, family) and what to do."""
+        b, fam = self.ex.base, self.ex.family
+        arm = b.plant.arm
+        arm_text = f"{arm.name} ({arm.dof} joints)" if spatial_system.is_spatial(b) else type(arm).__name__
+        surface = type(b.plant.surface).__name__.lower()
+        timing = (f"sampled at {1 / float(b.dt):g} Hz" + (f", {b.delay} periods delay" if b.delay else "")
+                  if b.control == "sampled" else "continuous")
+        unit = self.ex.field_unit(fam.name)
+        return markup("<h2 style='margin:2px 0'>diffforce explore: {}</h2><div>{}</div><div style='font-size:12px'>"
+                      "arm: {}; surface: {} (k_e {} N/m); controller: {} ({} control); horizon {} s; family (grey): {} "
+                      "plants, {} {} to {} {} (the controller's model kept)</div><div class='df-instructions' "
+                      "style='margin-top:3px;color:#06c'><b>{}</b></div>", b.name, catalog.ALL.get(b.name, ""), arm_text,
+                      surface, f"{float(b.plant.contact.k_e):.4g}", type(b.gains).__name__, timing, f"{b.duration:g}",
+                      len(fam.values), fam.name, f"{fam.values[0]:.4g}", f"{fam.values[-1]:.4g}", unit, INSTRUCTIONS)
 
     def _knob_row(self, knob):
         unit = f" [{knob.field.unit}]" if knob.field.unit else ""
@@ -256,22 +290,23 @@ class Page:
             slider = Slider(start=math.log10(knob.lo), end=math.log10(knob.hi), value=math.log10(knob.value),
                             step=(math.log10(knob.hi) - math.log10(knob.lo)) / 400, title=f"{knob.name}{unit} (log)",
                             format=CustomJSTickFormatter(code="return Number(Math.pow(10, tick).toPrecision(4)).toString();"),
-                            width=250, css_classes=[f"df-slider-{knob.name}"])
+                            width=SLIDER_WIDTH, css_classes=[f"df-slider-{knob.name}"])
         else:
             slider = Slider(start=knob.lo, end=knob.hi, value=knob.value, step=(knob.hi - knob.lo) / 400,
-                            title=f"{knob.name}{unit}", format="0[.]0000", width=250, css_classes=[f"df-slider-{knob.name}"])
-        box = TextInput(value=f"{knob.value:.6g}", width=95, css_classes=[f"df-box-{knob.name}"], description=knob.field.help)
-        note = Div(text="", width=110, css_classes=[f"df-note-{knob.name}"], styles={"color": "#b00", "font-size": "11px"})
+                            title=f"{knob.name}{unit}", format="0[.]0000", width=SLIDER_WIDTH, css_classes=[f"df-slider-{knob.name}"])
+        box = TextInput(value=f"{knob.value:.6g}", width=90, css_classes=[f"df-box-{knob.name}"], description=knob.field.help)
+        note = Div(text="", width=KNOBS_WIDTH - 20, css_classes=[f"df-note-{knob.name}"],
+                   styles={"color": "#b00", "font-size": "11px"})
         stamp = CustomJS(code=SETUP_JS + STAMP_JS)
         slider.js_on_change("value", stamp)
         box.js_on_change("value", stamp)
         slider.on_change("value", lambda attr, old, new, k=knob: self._slid(k, new))
         box.on_change("value", lambda attr, old, new, k=knob: self._typed(k, new))
-        return {"row": row(slider, box, note), "slider": slider, "box": box, "note": note, "knob": knob}
+        return {"row": column(row(slider, box), note), "slider": slider, "box": box, "note": note, "knob": knob}
 
     def _figures(self):
         self.fig = {}
-        self.metrics = Div(text="", width=360, height=290, css_classes=["df-metrics"])
+        self.metrics = Div(text="", width=330, height=300, css_classes=["df-metrics"])
         # A source per length (a line glyph draws only part of a column padded with NaN), not per
         # line: each source is a message the browser applies and draws apart, 15-30 ms apiece
         self.src = {name: ColumnDataSource({c: [] for c in columns}) for name, columns in SOURCES.items()}
@@ -284,7 +319,8 @@ class Page:
         self.painted.on_change("tags", lambda attr, old, new: self._painted())
         fam = self.ex.family
         for channel, (key, ref, label) in CHANNEL_KEYS.items():
-            f = figure(width=520, height=300, x_axis_label="time t [s]", y_axis_label=label, title=f"{channel} response",
+            label = label.replace("[m]", f"[{self.position_unit}]")
+            f = figure(width=PLOT_WIDTH, height=300, x_axis_label="time t [s]", y_axis_label=label, title=f"{channel} response",
                        tools="pan,wheel_zoom,box_zoom,reset,save")
             lines = self.src["lines"]
             f.line(f"{channel}_t", f"{channel}_y", source=self.src["family"], color="#999999", alpha=0.55, line_width=1,
@@ -298,8 +334,8 @@ class Page:
             self.fig[channel] = f
         kind = "sampled" if self.ex.base.control == "sampled" else "continuous"
         f = figure(width=300, height=300, title="poles of the held loop (current plant)", match_aspect=True,
-                   x_axis_label="Re z" if kind == "sampled" else "Re s [1/s]",
-                   y_axis_label="Im z" if kind == "sampled" else "Im s [1/s]", tools="pan,wheel_zoom,box_zoom,reset,save")
+                   x_axis_label="Re z [-]" if kind == "sampled" else "Re s [1/s]",
+                   y_axis_label="Im z [-]" if kind == "sampled" else "Im s [1/s]", tools="pan,wheel_zoom,box_zoom,reset,save")
         if kind == "sampled":
             phi = np.linspace(0, 2 * np.pi, 361)
             f.line(np.cos(phi), np.sin(phi), color="black", line_dash="dashed", legend_label="|z| = 1 (boundary)")
@@ -310,8 +346,9 @@ class Page:
         f.scatter("re", "im", source=self.src["poles"], marker="x", size=9, color="#9467bd", line_width=2)
         self.fig["poles"] = f
         log_x = bool(np.all(fam.values > 0) and fam.values[-1] / fam.values[0] > 20)
-        f = figure(width=300, height=300, x_axis_type="log" if log_x else "linear", title="stability margin over the family",
-                   x_axis_label=f"plant {fam.name}", y_axis_label="max |z| [-]" if kind == "sampled" else "max Re s [1/s]",
+        unit = self.ex.field_unit(fam.name)
+        f = figure(width=330, height=300, x_axis_type="log" if log_x else "linear", title="stability margin over the family",
+                   x_axis_label=f"plant {fam.name}" + (f" [{unit}]" if unit else " [-]"), y_axis_label="max |z| [-]" if kind == "sampled" else "max Re s [1/s]",
                    tools="pan,wheel_zoom,box_zoom,reset,save")
         f.add_layout(Span(location=1.0 if kind == "sampled" else 0.0, dimension="width", line_color="black", line_dash="dashed"))
         self.src["margin"] = ColumnDataSource({"x": [], "y": []})
@@ -350,8 +387,8 @@ class Page:
         self.src["frames"].js_on_change("data", pose)
 
     def _export_panel(self):
-        self.export_text = PreText(text="", width=460, height=160, css_classes=["df-export"])
-        buttons = [Button(label=label, width=140, css_classes=[f"df-export-{kind}"]) for kind, label in
+        self.export_text = PreText(text="", width=KNOBS_WIDTH - 10, height=160, css_classes=["df-export"])
+        buttons = [Button(label=label, width=(KNOBS_WIDTH - 30) // 3, css_classes=[f"df-export-{kind}"]) for kind, label in
                    (("gains", "--gains text"), ("toml", "TOML snippet"), ("yaml", "result YAML"))]
         for b, kind in zip(buttons, ("gains", "toml", "yaml")):
             b.on_click(lambda kind=kind: self._export(kind))
@@ -371,7 +408,7 @@ class Page:
         self.use_button = Button(label="use the tuned gains", width=180, disabled=True, css_classes=["df-use-tuned"])
         self.use_button.on_click(self._use_tuned)
         self.tune_status = Div(text="", width=420, css_classes=["df-tune-status"])
-        f = figure(width=420, height=200, title="tuning loss", x_axis_label="evaluation", y_axis_label="loss J",
+        f = figure(width=420, height=200, title="tuning loss", x_axis_label="evaluation (count)", y_axis_label="loss J [-]",
                    y_axis_type="log", tools="pan,wheel_zoom,box_zoom,reset,save")
         self.src["loss"] = ColumnDataSource({"n": [], "loss": [], "best": []})
         f.scatter("n", "loss", source=self.src["loss"], size=4, color="#999999", legend_label="each evaluation")
@@ -527,8 +564,9 @@ class Page:
         fam = self.ex.family
         lines, family = {}, {}
         for channel, (key, ref, _) in CHANNEL_KEYS.items():
-            t, y = r.lines[key]
-            tr, yr = r.lines[ref]
+            scale = self.position_scale if channel == "position" else 1.0
+            (t, y), (tr, yr) = r.lines[key], r.lines[ref]
+            y, yr = scale * y, scale * yr
             family |= {f"{channel}_t": _joined(t[1:]), f"{channel}_y": _joined(y[1:])}
             lines |= {f"{channel}_ref_t": tr[0], f"{channel}_ref_y": yr[0], f"{channel}_t": t[0], f"{channel}_y": y[0]}
         frames = r.frames
@@ -552,9 +590,10 @@ class Page:
         seconds = self.compiled.seconds
         poles = f"poles {seconds['stability']:.1f} s" if "stability" in seconds else "poles still compiling"
         n = self.compiles.count
-        compiled = markup("compiled once at start (responses {} s, {}); <span data-compiles='{}'>{} XLA compilations</span> "
-                          "in all; this answer computed in <span data-computed-ms='{}'>{} ms</span>",
-                          f"{seconds.get('responses', 0):.1f}", poles, n, n, f"{ms:.1f}", f"{ms:.0f}")
+        # what compiled is the server's concern, not the plant's: kept in the page (tests, benchmarks), not shown
+        compiled = markup("answered in <span data-computed-ms='{}'>{} ms</span><span hidden data-compiles='{}'>; compiled "
+                          "once at start (responses {} s, {}); {} XLA compilations in all</span>", f"{ms:.1f}", f"{ms:.0f}",
+                          n, f"{seconds.get('responses', 0):.1f}", poles, n)
         self.redraws += 1
         status = markup("{}<span data-redraw='{}'></span>", joined("; ", notes + [compiled]), self.redraws)
         # REDRAW_JS writes both as the Divs' innerHTML: `safe` is the rule there too
@@ -568,28 +607,37 @@ class Page:
         show(self.status, markup("{}<span data-said='{}'></span>", message, self.said))
 
     def _metrics_html(self, r: Responses) -> Html:
+        """The current plant's metrics per channel: a step's shape (settling, overshoot, peak) where the
+        channel steps to a set point (`is_step`), else how far it is off its reference (largest, RMS
+        and final error); the position in the page's unit."""
         rows = []
         for channel in ("position", "force"):
             m = {k: float(v[0]) for k, v in r.metrics[channel].items()}
-            unit = "m" if channel == "position" else "N"
+            scale, unit = (self.position_scale, self.position_unit) if channel == "position" else (1.0, "N")
             settling = m[self.ex.settling_metric]
-            step = abs(m["final"] - float(r.lines[CHANNEL_KEYS[channel][0]][1][0][0]))
+            key, ref, _ = CHANNEL_KEYS[channel]
+            step = is_step(r.lines[key][0][0], r.lines[key][1][0], r.lines[ref][1][0])
             cells = {"settling": f"{_fmt(settling)} s" if math.isfinite(settling) else "never",
-                     "overshoot": f"{m['overshoot']:.3g} %" if step > 0.01 else "n/a (no step)",
-                     "peak": f"{m['peak']:.4g} {unit}", "peak_time": f"{m['peak_time']:.4g} s",
-                     "final": f"{m['final']:.4g} {unit}"}
+                     "overshoot": f"{m['overshoot']:.3g} %", "peak": f"{scale * m['peak']:.4g} {unit}",
+                     "peak_time": f"{m['peak_time']:.4g} s", "final": f"{scale * m['final']:.4g} {unit}",
+                     "largest_error": f"{scale * m['largest_error']:.3g} {unit}",
+                     "rms_error": f"{scale * m['rms_error']:.3g} {unit}",
+                     "final_error": f"{scale * abs(m['steady_state_error']):.3g} {unit}"}
             keys = {"settling": self.ex.settling_metric}
-            rows.append(markup("<tr><th colspan=2 style='text-align:left;color:{}'>{}</th></tr>", COLORS[channel], channel))
-            for key, label, _ in METRICS:
-                rows.append(markup("<tr><td>{}</td><td data-key='{}.{}'>{}</td></tr>", label, channel, keys.get(key, key),
-                                   cells[key]))
-        fam_ts = r.metrics["position"][self.ex.settling_metric][1:]
+            what = "step to its set point" if step else "held at or tracking its reference"
+            rows.append(markup("<tr><th colspan=2 style='text-align:left;color:{}'>{} <span style='font-weight:normal;"
+                               "color:#555'>({})</span></th></tr>", COLORS[channel], channel, what))
+            for name, label in STEP_METRICS if step else ERROR_METRICS:
+                rows.append(markup("<tr><td>{}</td><td data-key='{}.{}'>{}</td></tr>", label, channel, keys.get(name, name),
+                                   cells[name]))
+        fam_ts = r.metrics["force"][self.ex.settling_metric][1:]
         done = fam_ts[np.isfinite(fam_ts)]
-        spread = (f"family position settling: {done.min():.3g} to {done.max():.3g} s" if done.size else
-                  "no family plant settles") + (f" ({len(fam_ts) - done.size} never)" if done.size < len(fam_ts) else "")
-        band = "2 % band" if self.ex.settling_metric == "settling_time" else "|error| < 0.01"
-        return markup("<b>current plant</b> (settling: {}, as <code>diffforce settling</code>)<table style='font-size:12px'>"
-                      "{}</table><div style='font-size:11px'>{}</div>", band, joined("", rows), spread)
+        spread = (f"family force settling: {done.min():.3g} to {done.max():.3g} s" if done.size else
+                  "no family plant's force settles") + (f" ({len(fam_ts) - done.size} never)" if done.size < len(fam_ts) else "")
+        band = ("2 % band" if self.ex.settling_metric == "settling_time" else
+                f"|error| < 0.01 ({0.01 * self.position_scale:g} mm, 0.01 N)" if self.position_scale != 1 else "|error| < 0.01 m or N")
+        return markup("<b>current plant</b> (settling: {}, as <code>diffforce settling</code>)<table style='font-size:12px;border-spacing:0;line-height:1.25'>"
+                      "{}</table><div style='font-size:11px'>{}</div>", band, joined("", rows), spread)  # noqa: E501
 
     def _draw_stability(self, s: Stability):
         lam = s.poles
