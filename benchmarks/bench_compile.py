@@ -14,6 +14,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from diffforce import _io  # strict JSON: non-finite numbers as null
+
 ROOT = Path(__file__).resolve().parents[1]
 COMMANDS = {
     "simulate": ["simulate", "hybrid_slanted", "--out", "{out}/traj.csv"],
@@ -46,7 +48,7 @@ def main():
     for name, r in results.items():
         print(f"| `diffforce {name}` | {fmt(r['first'])} | {fmt(r['second'])} |")
     out = ROOT / "benchmarks" / "results" / "compile.json"
-    out.write_text(json.dumps(results, indent=2))
+    _io.write_json(out, results)
 
 
 if __name__ == "__main__":

@@ -65,6 +65,7 @@ def compute_only(name, knob, repeats=10):
     code = f"""
 import time, json, numpy as np
 import diffforce as df
+from diffforce import _io  # noqa: E402  (strict JSON: non-finite numbers as null)
 df.runtime.configure(cpu_devices="cores")
 from diffforce.simulation.library import scenario
 from diffforce.studies.explore import Explorer
@@ -129,7 +130,7 @@ def main(moves=30, only=None):
     out = Path(__file__).parent / "results" / "explore.json"
     if only is not None and out.exists():  # one case measured again: the others' results stay
         results["cases"] = {**json.loads(out.read_text())["cases"], **results["cases"]}
-    out.write_text(json.dumps(results, indent=1))
+    _io.write_json(out, results)
     print(f"wrote {out}")
 
 

@@ -82,7 +82,7 @@ def main():
         rms_tau=dict(prior=result["prior"]["validation"]["rms_tau"], identified=result["identified"]["validation"]["rms_tau"]),
         consistent=result["consistent"], cores=os.cpu_count(), machine=platform.processor() or platform.machine())
     (HERE / "results").mkdir(exist_ok=True)
-    (HERE / "results" / "identify.json").write_text(json.dumps(out, indent=2) + "\n")
+    _io.write_json(HERE / "results" / "identify.json", out)
     print(json.dumps(out, indent=2))
 
 

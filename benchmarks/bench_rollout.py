@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import diffforce as df  # first: it configures XLA before JAX starts its backend
+from diffforce import _io  # noqa: E402  (strict JSON: non-finite numbers as null)
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -136,10 +137,10 @@ def main():
                  for task, r in arms.items()])
     out = Path(__file__).parent / "results" / "rollout.json"
     out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps({"results": results, "arms": arms, "jax": jax.__version__, "scipy": scipy.__version__,
+    _io.write_json(out, {"results": results, "arms": arms, "jax": jax.__version__, "scipy": scipy.__version__,
                                "numpy": np.__version__, "python": platform.python_version(),
                                "machine": platform.machine(), "cpus": os.cpu_count(),
-                               "xla_flags": os.environ.get("XLA_FLAGS", "")}, indent=2))
+                               "xla_flags": os.environ.get("XLA_FLAGS", "")})
 
 
 if __name__ == "__main__":

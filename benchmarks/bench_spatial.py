@@ -31,6 +31,7 @@ import time
 from pathlib import Path
 
 import diffforce  # noqa: F401  (first: it configures XLA before JAX starts its backend)
+from diffforce import _io  # noqa: E402  (strict JSON: non-finite numbers as null)
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -196,8 +197,8 @@ def gradients() -> dict:
     print_table(f"Panda impedance press, 0.6 s at 1 kHz, {len(GAINS)} gains, float64 (best of {REPEATS})",
                 ["function", "compile", "run", "/ loss"],
                 [[k, f"{v['compile_s']:.1f} s", f"{1e3 * v['run_s']:.1f} ms", f"{v['run_s'] / base:.1f}×"] for k, v in out.items()])
-    (Path(__file__).parent / "results" / "spatial_gradients.json").write_text(
-        json.dumps({"gains": GAINS, "steps": scn.steps, **out, "jax": jax.__version__}, indent=2) + "\n")
+    _io.write_json(Path(__file__).parent / "results" / "spatial_gradients.json",
+                   {"gains": GAINS, "steps": scn.steps, **out, "jax": jax.__version__})
     return out
 
 
@@ -337,11 +338,11 @@ def main():
     print(f"MJX float64 end state vs MuJoCo C: {mjx_gap:.1e} rad")
     assert agree < 1e-8 and float(np.max(np.abs(q_api - q_ours))) < 1e-10
     out = Path(__file__).parent / "results" / "spatial.json"
-    out.write_text(json.dumps({"steps": STEPS, "dt": DT, "per_step_s": {k: v[0] / STEPS for k, v in rows.items()},
+    _io.write_json(out, {"steps": STEPS, "dt": DT, "per_step_s": {k: v[0] / STEPS for k, v in rows.items()},
                                "compile_s": compile_s, "final_difference_pinocchio_rad": agree,
                                "lanes": LANES, "batched": batches, "mujoco_rollout_steps_per_s": mj_batch,
                                "mjx_vs_mujoco_rad": mjx_gap, "adam": adam,
-                               "jax": jax.__version__}, indent=2) + "\n")
+                               "jax": jax.__version__})
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ import os
 
 os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={len(os.sched_getaffinity(0))}")
 from diffforce import _xla  # noqa: E402
+from diffforce import _io  # noqa: E402  (strict JSON: non-finite numbers as null)
 
 _xla.configure(_xla.NO_GRADIENT_OPTIONS)
 
@@ -188,10 +189,10 @@ def main():
                   f"{m['rollout_steps_per_s']:.3g} |")
     out = Path(__file__).parent / "results" / "sweep.json"
     out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps({"throughput": results, "numpy_agreement": err, "float32_vs_float64": f32,
+    _io.write_json(out, {"throughput": results, "numpy_agreement": err, "float32_vs_float64": f32,
                                "end_to_end": e2e, "memory": memory, "jax": jax.__version__,
                                "numpy": np.__version__, "python": platform.python_version(),
-                               "cpus": len(os.sched_getaffinity(0)), "xla_flags": os.environ.get("XLA_FLAGS")}, indent=2))
+                               "cpus": len(os.sched_getaffinity(0)), "xla_flags": os.environ.get("XLA_FLAGS")})
 
 
 if __name__ == "__main__":

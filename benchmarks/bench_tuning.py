@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import diffforce  # noqa: F401  (first: it configures XLA before JAX starts its backend)
+from diffforce import _io  # noqa: E402  (strict JSON: non-finite numbers as null)
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -213,7 +214,7 @@ def main():
           f"(before: {memory['before_mib']:.0f} MiB)")
     out = ROOT / "benchmarks" / "results" / "tuning.json"
     out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps({"tasks": results, "gradient_memory": memory, "versions": runs.versions()}, indent=2))
+    _io.write_json(out, {"tasks": results, "gradient_memory": memory, "versions": runs.versions()})
 
 
 def robot():
@@ -224,7 +225,7 @@ def robot():
         jax.config.update("jax_compilation_cache_dir", str(cache))
     r = bench_task(ROBOT_TASK, ROBOT_TARGET, budget=ROBOT_BUDGET, seeds=(1,), everything=False)
     out = ROOT / "benchmarks" / "results" / "robot_tuning.json"
-    out.write_text(json.dumps({"tasks": {ROBOT_TASK: r}, "versions": runs.versions()}, indent=2))  # first: 40 min of work
+    _io.write_json(out, {"tasks": {ROBOT_TASK: r}, "versions": runs.versions()})  # first: 40 min of work
     print_task(ROBOT_TASK, r)
 
 

@@ -249,3 +249,26 @@ def test_a_tuning_run_beyond_a_day_is_refused_with_its_estimate_before_compiling
 
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+
+
+def strict_json(path):
+    def refuse(token):
+        raise AssertionError(f"{path}: non-standard JSON token {token}")
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
+def test_every_json_file_the_commands_write_is_strict(capsys, tmp_path):
+    """tune (result.json with its stability report, checkpoint.json) and sweep (sweep.json, a row of
+    it diverging) through the command line, and every JSON file committed in the repository; the
+    writer's handling of NaN and ±Infinity is test_strict_json_writes_non_finite_numbers_as_null's."""
+    from test_tuning import small_cfg
+    small_cfg(tmp_path, "adam", steps=2)
+    assert cli.main(["tune", str(tmp_path / "small.toml"), "--out", str(tmp_path / "t")]) == 0
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text('scenario = "stiffness_slanted"\nduration = 0.2\ncontrol = "sampled"\ndelay = 4\n'
+                     '[axes]\nkv = [10.0, 9000.0]\n')  # kv = 9000 with a 4 ms delay diverges: NaN metrics
+    assert cli.main(["sweep", str(sweep), "--out", str(tmp_path / "s")]) == 0
+    written = [*(tmp_path / "t").glob("*.json"), *(tmp_path / "s").glob("*.json")]
+    assert {p.name for p in written} >= {"result.json", "checkpoint.json", "sweep.json"}
+    for path in [*written, *ROOT.glob("figures/*.json"), *ROOT.glob("benchmarks/results/*.json")]:
+        strict_json(path)
