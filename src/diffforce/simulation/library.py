@@ -8,7 +8,7 @@ from diffforce.control.controllers import HybridGains, Model, StiffnessGains
 from diffforce.errors import InputError
 from diffforce.control.signals import Reference, signal
 from diffforce.physics import arms, contact as contact_lib, surfaces
-from diffforce.simulation import catalog, robots
+from diffforce.simulation import catalog, robots, scenario_file
 from diffforce.simulation.scenario import Plant, Scenario, steps_for
 
 
@@ -100,14 +100,18 @@ SCENARIOS |= robots.SCENARIOS  # the Panda and the UR5 from URDF (docs/spec.md �
 
 
 def scenario(name: str, duration: float | None = None, dt: float | None = None, **static) -> Scenario:
-    """The named scenario of docs/spec.md §3.
+    """The named scenario of docs/spec.md §3, or a scenario file: a name ending in .toml is a path
+    (docs/scenarios.md).
 
     duration [s] and dt [s] change the horizon and the period (duration a whole multiple of dt;
     default 10 s and 1 ms); static options (integrator, control, delay, substeps, spring) as keywords.
     """
-    if name not in SCENARIOS:
-        raise InputError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
-    scn = SCENARIOS[name][0](**static)
+    if scenario_file.is_file_name(name):
+        scn = scenario_file.load(name, **static)
+    elif name not in SCENARIOS:
+        raise InputError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}, or a path to a .toml scenario file")
+    else:
+        scn = SCENARIOS[name][0](**static)
     if dt is not None or duration is not None:
         dt = float(scn.dt) if dt is None else dt
         duration = scn.duration if duration is None else duration

@@ -38,6 +38,7 @@ class Scenario:
         substeps: integrator steps per period, for stiff environments (static).
         spring: "one_sided" (pushes only, default) or "two_sided" (the seed's eq. (1) literally).
         name: label of the scenario (static).
+        source: the resolved [robot] table of the scenario file it came from (static; to_file).
     """
 
     plant: Plant
@@ -54,9 +55,22 @@ class Scenario:
     substeps: int = dataclasses.field(default=1, metadata=dict(static=True))
     spring: str = dataclasses.field(default="one_sided", metadata=dict(static=True))
     name: str = dataclasses.field(default="custom", metadata=dict(static=True))
+    # the [robot] table of the scenario file it was read from (JSON), for to_file; None otherwise
+    source: str | None = dataclasses.field(default=None, metadata=dict(static=True), repr=False)
 
     def replace(self, **changes) -> "Scenario":
         return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def from_file(cls, path, **static) -> "Scenario":
+        """The scenario of a scenario file (docs/scenarios.md); static options replace the file's."""
+        from diffforce.simulation import scenario_file
+        return scenario_file.load(path, **static)
+
+    def to_file(self, path, robot: dict | None = None, description: str | None = None):
+        """Write this robot scenario as a scenario file that reads back to the same values."""
+        from diffforce.simulation import scenario_file
+        return scenario_file.to_file(self, path, robot, description)
 
     @property
     def duration(self) -> float:
