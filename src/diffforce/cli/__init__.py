@@ -12,7 +12,7 @@ from pathlib import Path
 from diffforce import _io, _xla, progress
 from diffforce.errors import InputError
 from diffforce.modes import CONTROL_TIMINGS, MODEL_RULES
-from diffforce.simulation.catalog import ALL as SCENARIOS
+from diffforce.simulation.catalog import ALL as SCENARIOS, ROBOTS
 
 
 class Parser(argparse.ArgumentParser):
@@ -28,9 +28,17 @@ class Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
+def scenario_name(text: str) -> str:
+    """NAME: a built-in scenario, or a path to a scenario file (docs/scenarios.md), by its .toml ending."""
+    if text in SCENARIOS or text.endswith(".toml"):
+        return text
+    raise argparse.ArgumentTypeError(f"invalid choice: {text!r}: must be a built-in scenario ({', '.join(SCENARIOS)}) "
+                                     "or a path to a .toml scenario file")
+
+
 def _name(p, what: str = "a built-in scenario") -> None:
-    p.add_argument("name", choices=list(SCENARIOS), metavar="NAME", help=f"{what}: one of {', '.join(SCENARIOS)} "
-                   "(`diffforce scenarios` says what each is)")
+    p.add_argument("name", type=scenario_name, metavar="NAME", help=f"{what}: one of {', '.join(SCENARIOS)} "
+                   "(`diffforce scenarios` says what each is), or a scenario file FILE.toml (docs/scenarios.md)")
 
 
 def _changes(p, set_help: str = "parameter changes, e.g. k_e=3000,k_e_model=1000,m1=2 (a plant parameter sets the "
@@ -50,7 +58,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--debug", action="store_true", help=f"print the traceback of an internal error (or set {DEBUG}=1)")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    sub.add_parser("scenarios", help="list the built-in scenarios and their source in the seed").set_defaults(run=list_scenarios)
+    p = sub.add_parser("scenarios", help="list the built-in scenarios and their source in the seed, or write one as a file")
+    p.add_argument("--export", metavar="NAME", help="write the built-in robot scenario NAME as a scenario file "
+                   f"(one of {', '.join(ROBOTS)}; docs/scenarios.md)")
+    p.add_argument("--out", help="with --export: the file to write (default: NAME.toml here)")
+    p.set_defaults(run=list_scenarios)
 
     p = sub.add_parser("parameters", help="a scenario's horizon and parameters by name: value, unit, valid range, meaning")
     _name(p)
@@ -147,9 +159,29 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def list_scenarios(args) -> None:
+    if args.export is not None:
+        export_scenario(args.export, args.out)
+        return
+    if args.out is not None:
+        raise InputError(f"--out={args.out!r} needs --export NAME")
     width = max(map(len, SCENARIOS))
     for name, source in SCENARIOS.items():
         print(f"{name:<{width}}  {source}")
+
+
+def export_scenario(name: str, out: str | None) -> None:
+    """Write a built-in robot scenario's shipped file (no JAX: the file is copied as shipped)."""
+    from diffforce import _io
+    from diffforce.simulation.scenario_file import shipped
+    if name not in ROBOTS:
+        raise InputError(f"--export={name!r}: not a built-in robot scenario; allowed: {', '.join(ROBOTS)} (the planar "
+                         "seed scenarios are Python, not files)")
+    target = Path(out if out is not None else f"{name}.toml")
+    if target.is_dir():
+        raise InputError(f"--out={str(target)!r} is a directory: name the file to write")
+    _io.output_folder(target.parent if str(target.parent) else Path("."), "--out", create=False)
+    _io.atomic_write_text(target, shipped(name).read_text())
+    print(f"wrote {target}: the scenario {name} (`diffforce simulate {target} --out traj.csv` runs it)")
 
 
 NO_JAX = ("scenarios",)  # commands that answer without JAX
@@ -204,7 +236,8 @@ def _multi_output_fusion(args) -> bool:
     from diffforce.simulation import catalog
     try:
         with open(args.config, "rb") as file:
-            return tomllib.load(file).get("scenario") not in catalog.ROBOTS
+            name = tomllib.load(file).get("scenario")
+        return not (name in catalog.ROBOTS or str(name).endswith(".toml"))  # a scenario file is a robot's
     except (OSError, ValueError, RecursionError, AttributeError):  # TOMLDecodeError is a ValueError
         return True
 

@@ -21,7 +21,11 @@ def load(path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"config file {str(path)!r} does not exist")
-    return parse(path.read_bytes(), str(path))
+    cfg = parse(path.read_bytes(), str(path))
+    batch = cfg.get("batch")
+    if isinstance(batch, dict) and isinstance(batch.get("from"), str):  # a result.json beside the config
+        cfg["batch"] = {**batch, "from": str(path.parent / Path(batch["from"]).expanduser())}
+    return cfg
 
 
 def parse(data: bytes, where: str) -> dict:

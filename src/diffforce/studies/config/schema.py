@@ -20,7 +20,8 @@ from diffforce.simulation.scenario import CONTROL_TIMINGS, INTEGRATORS
 
 PositiveInt = Annotated[int, Meta(ge=1)]
 NonNegativeInt = Annotated[int, Meta(ge=0)]
-ScenarioName = Literal[tuple(SCENARIOS)]  # type: ignore[valid-type]
+# A built-in scenario's name or a scenario file's path (FILE.toml, relative to the config: reader.load)
+ScenarioName = str
 # Names that become file names inside --out: no folder separators, no "..", no hidden files.
 FileStem = Annotated[str, Meta(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", max_length=100)]
 ImageFile = Annotated[str, Meta(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*\.(png|pdf|svg)$", max_length=100)]
@@ -59,6 +60,11 @@ class Base(Table, kw_only=True):
     set: dict[str, float] = {}
     # what the controller's model does while [batch] or [axes] vary the plant (parameters.vary)
     model: Literal[MODEL_RULES] = "fixed"  # type: ignore[valid-type]
+
+    def __post_init__(self):
+        if self.scenario not in SCENARIOS and not self.scenario.endswith(".toml"):
+            raise ValueError(f"key scenario = {self.scenario!r}: Invalid enum value {self.scenario!r}; allowed: "
+                             f"{', '.join(SCENARIOS)}, or a path to a .toml scenario file")
 
 
 # ---------------------------------------------------------------------------------------------
