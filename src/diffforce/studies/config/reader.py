@@ -25,6 +25,8 @@ def load(path) -> dict:
     batch = cfg.get("batch")
     if isinstance(batch, dict) and isinstance(batch.get("from"), str):  # a result.json beside the config
         cfg["batch"] = {**batch, "from": str(path.parent / Path(batch["from"]).expanduser())}
+    if isinstance(cfg.get("scenario"), str) and cfg["scenario"].endswith(".toml"):  # a scenario file beside the config
+        cfg["scenario"] = str(path.parent / Path(cfg["scenario"]).expanduser())
     return cfg
 
 
