@@ -9,7 +9,7 @@ import numpy as np
 from diffforce import _io, plots
 from diffforce.analysis import stability
 from diffforce.cli import reproduce
-from diffforce.control.controllers import StiffnessGains
+from diffforce.control import laws
 from diffforce.errors import UsageError
 from diffforce.simulation.library import scenario
 from diffforce.simulation.parameters import get_param, table, value_of, with_params
@@ -171,7 +171,7 @@ def tune(args) -> None:
 def settling_command(args) -> None:
     scn = configured(args)
     k_e = parse_ke(args.ke)
-    metric = args.metric or ("step" if isinstance(scn.gains, StiffnessGains) else "tracking")
+    metric = args.metric or laws.settling_metric(scn.gains)
     _io.output_folder(args.out, create=False)
     curve = settling.settling_curve(scn, args.channel, k_e, metric, model=args.model, where="--ke")  # checks every plant first
     out = _io.output_folder(args.out)

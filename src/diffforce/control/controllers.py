@@ -5,8 +5,11 @@ controller believes about the arm, the surface and the contact, set apart from t
 """
 from typing import NamedTuple
 
+import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
+from diffforce.errors import InputError
 from diffforce.control.signals import Reference
 from diffforce.fields import NON_NEGATIVE, POSITIVE, Field
 from diffforce.physics import arms, surfaces
@@ -94,10 +97,65 @@ def hybrid_torque(gains: HybridGains, model: Model, ref: Reference, t, q, dq, f)
     return tau, {"v_d": v_d, "f_d": f_d}
 
 
+class PlanarLaw:
+    """A control law of the planar arms: its gains type, its torque and its step-size rule (the
+    stiffness [N/m] and damping [N s/m] the closed loop presents against the tool's smallest mass m,
+    validation.step_rate). A new law is a subclass plus a line in LAWS."""
+
+    gains: type
+    settles = "tracking"  # the settling metric that fits it: "step" (to a set point) or "tracking"
+
+    @staticmethod
+    def torque(gains, model: Model, ref: Reference, t, q, dq, f):
+        raise NotImplementedError
+
+    @staticmethod
+    def rates(gains, m, k_e, b_e, k_e_model) -> tuple:
+        raise NotImplementedError
+
+    @staticmethod
+    def check_start(gains, model: Model, q0) -> None:
+        """An InputError where the law cannot start at q0 (eager; the arm's own checks are validation's)."""
+
+
+class Stiffness(PlanarLaw):
+    gains = StiffnessGains
+    settles = "step"
+    torque = staticmethod(stiffness_torque)
+
+    @staticmethod
+    def rates(g, m, k_e, b_e, k_e_model):
+        return k_e + g.kp, b_e + g.kv
+
+
+class Hybrid(PlanarLaw):
+    gains = HybridGains
+    torque = staticmethod(hybrid_torque)
+
+    @staticmethod
+    def rates(g, m, k_e, b_e, k_e_model):
+        # the loops close at the gains times m; the depth's stiffness kNp k_e/k_e_model, its damping
+        # kNv (ḟ_n is manufactured with the model's k_e)
+        ratio = k_e / k_e_model
+        return m * jnp.maximum(g.kTp, ratio * g.kNp) + k_e, m * jnp.maximum(g.kTv, g.kNv) + b_e
+
+    @staticmethod
+    def check_start(g, model, q0):
+        det = float(np.linalg.det(np.asarray(surfaces.jacobian(model.task, Vec2.of(q0)))))
+        if abs(det) < 1e-9:
+            raise InputError(f"q0={np.asarray(q0).tolist()!r}: the task Jacobian is singular (det J = {det:.3g}); the "
+                             "hybrid controller needs J⁻¹")
+
+
+LAWS: dict[type, type[PlanarLaw]] = {law.gains: law for law in (Stiffness, Hybrid)}
+
+
+def law_of(gains) -> type[PlanarLaw]:
+    if type(gains) not in LAWS:
+        raise NotImplementedError(f"no planar law for gains of type {type(gains).__name__}")
+    return LAWS[type(gains)]
+
+
 def torque(gains: Gains, model: Model, ref: Reference, t, q, dq, f):
     """(τ: joint forces [N], desired values) of the law the gains' type selects."""
-    if isinstance(gains, StiffnessGains):
-        return stiffness_torque(gains, model, ref, t, q, dq, f)
-    if isinstance(gains, HybridGains):
-        return hybrid_torque(gains, model, ref, t, q, dq, f)
-    raise NotImplementedError(f"controller for gains of type {type(gains).__name__} not implemented")
+    return law_of(gains).torque(gains, model, ref, t, q, dq, f)

@@ -14,7 +14,7 @@ vector of R_d Rᵀ to third order, in world axes.
 Laws with memory (a force integral, the admittance's virtual mass, the servo's joint reference)
 carry a state that the rollout updates once per control period, as a controller on the robot does.
 """
-from typing import NamedTuple
+from typing import NamedTuple, Union
 
 import jax
 import jax.numpy as jnp
@@ -184,12 +184,6 @@ class AdmittanceGains(NamedTuple):
                 Field("k_a", ("k_a",), "N/m", "admittance's virtual stiffness toward the height reference", NON_NEGATIVE),
                 Field("w_i", ("w_i",), "rad/s", "bandwidth of the inner joint position servo", POSITIVE))
 
-
-SpatialGains = (JointPDGains | SpatialStiffnessGains | ImpedanceGains | ShapedImpedanceGains | OperationalHybridGains
-                | AdmittanceGains)
-SPATIAL_LAWS = (JointPDGains, SpatialStiffnessGains, ImpedanceGains, ShapedImpedanceGains, OperationalHybridGains,
-                AdmittanceGains)
-FORCE_INTEGRAL = (ImpedanceGains, ShapedImpedanceGains, OperationalHybridGains)  # laws whose state is ∫(f_d - f_n) dt
 
 # Damped least squares of the admittance's IK: λ [m] keeps its step bounded near singularities.
 IK_DAMPING = 1e-3
@@ -384,45 +378,165 @@ def _ik_step(model, ref, q_c, target):
     return q_c + _mtv(J, spatial.solve_spd(A, e))
 
 
-LAWS = {JointPDGains: _joint_pd, SpatialStiffnessGains: _stiffness, ImpedanceGains: _impedance, ShapedImpedanceGains: _impedance,
-        OperationalHybridGains: _hybrid, AdmittanceGains: _admittance}
-
-
-def torque(gains: SpatialGains, model, ref: SpatialReference, t, q, dq, contact: TipContact, state):
-    """(τ: joint torques [N m or N], desired values) of the law the gains' type selects."""
-    return LAWS[type(gains)](gains, model, ref, t, q, dq, contact, state)
-
-
 # ----------------------------------------------------------------------------------------------
-# Controller memory, updated once per control period dt at the sample (t, q, q̇, contact)
+# The registry: one class per law, holding everything the rest of diffforce asks of it
 
-def initial_state(gains: SpatialGains, model, ref: SpatialReference, q0, dq0):
-    """The state at t = 0: a zero force integral; the admittance at rest at the arm's pose."""
-    dtype = q0.dtype
-    if isinstance(gains, FORCE_INTEGRAL):
-        return jnp.zeros((), dtype)
-    if isinstance(gains, AdmittanceGains):
+class StartInertia(NamedTuple):
+    """What a law's step-rate rule may use, at the scenario's start (validation.step_rate): the
+    smallest mass the tool presents m [kg] (1/tr(J_v M⁻¹ J_vᵀ)), each joint's own inertia M_ii, the
+    plant's and the model's k_e [N/m]."""
+
+    m: Array
+    M_ii: Array
+    k_e: Array
+    k_e_model: Array
+
+
+class Law:
+    """A control law of spatial arms. A new law is a subclass naming its `gains` type (a NamedTuple
+    of arrays with `fields()`: name, unit, rule and meaning of each gain) and its `torque`, plus, where
+    it has memory, `init` and `update`, and its `rates`; then one line in LAWS."""
+
+    gains: type
+    settles = "tracking"  # the settling metric that fits it: "step" (to a set point) or "tracking"
+
+    @staticmethod
+    def torque(g, model, ref: SpatialReference, t, q, dq, contact: TipContact, state):
+        """(τ: joint torques [N m or N], desired values by sample column)."""
+        raise NotImplementedError
+
+    @staticmethod
+    def init(g, model, ref: SpatialReference, q0, dq0):
+        """The memory at t = 0 (a pytree; () for none)."""
+        return ()
+
+    @staticmethod
+    def update(g, model, ref: SpatialReference, t, q, dq, contact: TipContact, state, dt):
+        """The memory for the period starting at t, from the sample at t (before `torque` uses it)."""
+        return state
+
+    @staticmethod
+    def rates(g, start: StartInertia) -> tuple:
+        """(stiffness [N/m] and damping [N s/m] the law adds along the contact's normal, the rates
+        [1/s] of its own loops): the step-size rule's share of the law (validation.step_rate)."""
+        return 0.0, 0.0, []
+
+
+def _integral_init(g, model, ref, q0, dq0):
+    return jnp.zeros((), q0.dtype)
+
+
+def _integral_update(g, model, ref, t, q, dq, contact, state, dt):
+    """∫(f_d - f_n) dt: in contact it integrates, the current sample's error included; off the
+    surface it neither winds up on the approach nor holds a negative value (left by an impact's
+    force peak) that would keep the tool off the surface for good: there it only returns to zero."""
+    step = state + (ref.force(t) - contact.normal_force) * dt
+    return jnp.where(contact.normal_force > 0, step, jnp.minimum(step, jnp.maximum(state, 0.0)))
+
+
+class JointPD(Law):
+    gains = JointPDGains
+    torque = staticmethod(_joint_pd)
+
+    @staticmethod
+    def rates(g, start):
+        return 0.0, 0.0, [jnp.max(jnp.sqrt(g.kp / start.M_ii)), jnp.max(g.kd / start.M_ii)]
+
+
+class Stiffness6D(Law):
+    gains = SpatialStiffnessGains
+    torque = staticmethod(_stiffness)
+
+    @staticmethod
+    def rates(g, start):
+        return jnp.max(g.kp_t), jnp.max(g.kv_t), []
+
+
+class Impedance(Law):
+    gains = ImpedanceGains
+    torque = staticmethod(_impedance)
+    init = staticmethod(_integral_init)
+    update = staticmethod(_integral_update)
+
+    @staticmethod
+    def rates(g, start):
+        return jnp.max(g.k_t), 0.0, [2 * jnp.maximum(g.zeta_t, 1.0) * jnp.sqrt(jnp.max(g.k_t) / start.m)]
+
+
+class ShapedImpedance(Impedance):
+    gains = ShapedImpedanceGains
+
+    @staticmethod
+    def rates(g, start):  # the tool moves as the shaped inertia
+        m_t, m_r = jnp.min(g.m_t), jnp.min(g.m_r)
+        return 0.0, 0.0, [2 * jnp.maximum(g.zeta_t, 1.0) * jnp.sqrt(jnp.max(g.k_t) / m_t),
+                                     2 * jnp.maximum(g.zeta_r, 1.0) * jnp.sqrt(jnp.max(g.k_r) / m_r),
+                                     jnp.sqrt((start.k_e + jnp.max(g.k_t)) / m_t)]
+
+
+class OperationalHybrid(Law):
+    gains = OperationalHybridGains
+    torque = staticmethod(_hybrid)
+    init = staticmethod(_integral_init)
+    update = staticmethod(_integral_update)
+
+    @staticmethod
+    def rates(g, start):
+        # the depth's loop: stiffness kNp k_e/k_e_model, damping kNv (ḟ is manufactured from the
+        # model's k_e, so the true k_e does not scale the damping)
+        ratio = start.k_e / start.k_e_model
+        return 0.0, 0.0, [jnp.sqrt(jnp.maximum(jnp.maximum(g.kTp, g.kRp), ratio * g.kNp)),
+                          jnp.maximum(jnp.maximum(g.kTv, g.kRv), g.kNv)]
+
+
+class Admittance(Law):
+    gains = AdmittanceGains
+    torque = staticmethod(_admittance)
+
+    @staticmethod
+    def init(g, model, ref, q0, dq0):
+        """At rest at the arm's own pose."""
         s = tool_state(model, ref, q0, dq0)
-        return AdmittanceState(s.h, jnp.zeros((), dtype), q0, jnp.zeros_like(q0))
-    return ()
+        return AdmittanceState(s.h, jnp.zeros((), q0.dtype), q0, jnp.zeros_like(q0))
 
-
-def update_state(gains: SpatialGains, model, ref: SpatialReference, t, q, dq, contact: TipContact, state, dt):
-    """The state for the period starting at t + dt, from the measurements at t."""
-    if isinstance(gains, FORCE_INTEGRAL):
-        f_err = ref.force(t) - contact.normal_force
-        # Conditional integration: in contact it integrates; off the surface it neither winds up on
-        # the approach nor holds a negative value (left by an impact's force peak) that would keep
-        # the tool off the surface for good: there it only returns towards zero.
-        step = state + f_err * dt
-        return jnp.where(contact.normal_force > 0, step, jnp.minimum(step, jnp.maximum(state, 0.0)))
-    if isinstance(gains, AdmittanceGains):
-        # semi-implicit Euler of the virtual mass-spring-damper over the period
+    @staticmethod
+    def update(g, model, ref, t, q, dq, contact, state, dt):
+        # semi-implicit Euler of the virtual mass-spring-damper over the period, then one IK step
+        # from the previous joint reference (docs/spec.md §12.4)
         h_d = ref.height(t)
-        ddh = (contact.normal_force - ref.force(t) - gains.d_a * state.dh_c - gains.k_a * (state.h_c - h_d)) / gains.m_a
+        ddh = (contact.normal_force - ref.force(t) - g.d_a * state.dh_c - g.k_a * (state.h_c - h_d)) / g.m_a
         dh_c = state.dh_c + dt * ddh
         h_c = state.h_c + dt * dh_c
         target = task_point(model, ref, ref.position(t + dt), ref.lateral(t + dt), h_c)
         q_c = _ik_step(model, ref, state.q_c, target)
         return AdmittanceState(h_c, dh_c, q_c, (q_c - state.q_c) / dt)
-    return state
+
+    @staticmethod
+    def rates(g, start):
+        return 0.0, 0.0, [2 * g.w_i]
+
+
+LAWS: dict[type, type[Law]] = {law.gains: law for law in (JointPD, Stiffness6D, Impedance, ShapedImpedance,
+                                                           OperationalHybrid, Admittance)}
+SPATIAL_LAWS = tuple(LAWS)  # the gains types of every law
+SpatialGains = Union[SPATIAL_LAWS]  # noqa: UP007 (a union of the registry's types, for annotations)
+
+
+def law_of(gains) -> type[Law]:
+    """The law a gains object selects (its type)."""
+    return LAWS[type(gains)]
+
+
+def torque(gains: SpatialGains, model, ref: SpatialReference, t, q, dq, contact: TipContact, state):
+    """(τ: joint torques [N m or N], desired values) of the law the gains' type selects."""
+    return law_of(gains).torque(gains, model, ref, t, q, dq, contact, state)
+
+
+def initial_state(gains: SpatialGains, model, ref: SpatialReference, q0, dq0):
+    """The law's memory at t = 0."""
+    return law_of(gains).init(gains, model, ref, q0, dq0)
+
+
+def update_state(gains: SpatialGains, model, ref: SpatialReference, t, q, dq, contact: TipContact, state, dt):
+    """The memory for the period starting at t + dt, from the measurements at t."""
+    return law_of(gains).update(gains, model, ref, t, q, dq, contact, state, dt)

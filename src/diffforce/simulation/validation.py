@@ -6,7 +6,7 @@ import numpy as np
 from jax import Array
 
 from diffforce.control import operational
-from diffforce.control.controllers import HybridGains, StiffnessGains
+from diffforce.control import controllers
 from diffforce.errors import InputError
 from diffforce.fields import POSITIVE
 from diffforce.physics import arms, contact as contact_lib, spatial, surfaces
@@ -151,10 +151,7 @@ def check(scn: Scenario, step_size: bool = True) -> Scenario:
                     raise InputError(f"q0={q0.tolist()!r} starts {depth:.4g} m inside the plant surface (an initial spring "
                                      f"force of {float(part.contact.k_e) * depth:.4g} N): start on or outside it (at most "
                                      f"{START_DEPTH} m inside)")
-        if isinstance(scn.gains, HybridGains):
-            det = float(np.linalg.det(np.asarray(surfaces.jacobian(scn.model.task, Vec2.of(q0)))))
-            if abs(det) < 1e-9:
-                raise InputError(f"q0={q0.tolist()!r}: the task Jacobian is singular (det J = {det:.3g}); the hybrid controller needs J⁻¹")
+        controllers.law_of(scn.gains).check_start(scn.gains, scn.model, q0)
     return scn
 
 
@@ -290,13 +287,7 @@ def step_rate(scn: Scenario) -> Array:
     k_e, b_e = scn.plant.contact.k_e, scn.plant.contact.damping
     b_e = jnp.zeros_like(k_e) if b_e is None else b_e
     m = smallest_task_mass(scn.plant.arm, Vec2.of(scn.q0))
-    g = scn.gains
-    if isinstance(g, StiffnessGains):
-        stiff, damp = k_e + g.kp, b_e + g.kv
-    else:  # the depth's loop: stiffness kNp k_e/k_e_model; damping kNv (ḟ_n from the model's k_e)
-        ratio = k_e / scn.model.contact.k_e
-        stiff = m * jnp.maximum(g.kTp, ratio * g.kNp) + k_e
-        damp = m * jnp.maximum(g.kTv, g.kNv) + b_e
+    stiff, damp = controllers.law_of(scn.gains).rates(scn.gains, m, k_e, b_e, scn.model.contact.k_e)
     return jnp.maximum(jnp.sqrt(stiff / m), damp / m) * scn.dt / scn.substeps
 
 
@@ -320,25 +311,9 @@ def _spatial_step_rate(scn: Scenario) -> Array:
     M_ii = jnp.diagonal(M)
     k_e, b_e = scn.plant.contact.k_e, scn.plant.contact.damping
     stiff, damp = k_e, (jnp.zeros_like(k_e) if b_e is None else b_e)
-    rates = [jnp.max(arm.damping / M_ii)]
-    if isinstance(g, operational.JointPDGains):
-        rates += [jnp.max(jnp.sqrt(g.kp / M_ii)), jnp.max(g.kd / M_ii)]
-    elif isinstance(g, operational.SpatialStiffnessGains):
-        stiff, damp = stiff + jnp.max(g.kp_t), damp + jnp.max(g.kv_t)
-    elif isinstance(g, operational.ImpedanceGains):
-        stiff = stiff + jnp.max(g.k_t)
-        rates += [2 * jnp.maximum(g.zeta_t, 1.0) * jnp.sqrt(jnp.max(g.k_t) / m)]
-    elif isinstance(g, operational.ShapedImpedanceGains):  # the tool moves as the shaped inertia
-        m_t, m_r = jnp.min(g.m_t), jnp.min(g.m_r)
-        rates += [2 * jnp.maximum(g.zeta_t, 1.0) * jnp.sqrt(jnp.max(g.k_t) / m_t),
-                  2 * jnp.maximum(g.zeta_r, 1.0) * jnp.sqrt(jnp.max(g.k_r) / m_r), jnp.sqrt((k_e + jnp.max(g.k_t)) / m_t)]
-    elif isinstance(g, operational.OperationalHybridGains):
-        # the depth's loop: stiffness kNp k_e/k_e_model, damping kNv (ḟ is manufactured from the
-        # model's k_e, so the true k_e does not scale the damping)
-        ratio = k_e / scn.model.contact.k_e
-        rates += [jnp.sqrt(jnp.maximum(jnp.maximum(g.kTp, g.kRp), ratio * g.kNp)), jnp.maximum(jnp.maximum(g.kTv, g.kRv), g.kNv)]
-    elif isinstance(g, operational.AdmittanceGains):
-        rates += [2 * g.w_i]
+    law_stiff, law_damp, law_rates = operational.law_of(g).rates(g, operational.StartInertia(m, M_ii, k_e, scn.model.contact.k_e))
+    stiff, damp = stiff + law_stiff, damp + law_damp
+    rates = [jnp.max(arm.damping / M_ii), *law_rates]
     rates += [jnp.sqrt(stiff / m), damp / m]
     return jnp.max(jnp.stack(rates)) * scn.dt / scn.substeps
 

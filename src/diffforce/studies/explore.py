@@ -19,7 +19,7 @@ import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
 from diffforce.analysis import metrics, stability
-from diffforce.control.controllers import StiffnessGains
+from diffforce.control import laws
 from diffforce.errors import InputError
 from diffforce.fields import Field
 from diffforce.physics import spatial, surfaces
@@ -276,7 +276,7 @@ class Explorer:
         self.family = family_of(scn, None) if family is None else family
         # settling as `diffforce settling` measures it by default: into a 2 % band for set points
         # (stiffness control), the tracking error below 0.01 otherwise
-        self.settling_metric = "settling_time" if isinstance(scn.gains, StiffnessGains) else "error_settling_time"
+        self.settling_metric = "settling_time" if laws.settling_metric(scn.gains) == "step" else "error_settling_time"
         self.view = _view(scn)
         self.points_per_frame = 3 if not spatial_system.is_spatial(scn) else scn.plant.arm.dof + 2  # base, joints, tool
         devices = jax.devices()
