@@ -221,9 +221,9 @@ def _check_spatial(scn: Scenario, step_size: bool) -> Scenario:
     joint limit, near a singular Jacobian) and the step size."""
     if scn.spring != "one_sided":
         raise InputError(f"spring={scn.spring!r}: a spatial arm's tip contact is one-sided (a surface pushes, never pulls)")
-    if not isinstance(scn.gains, operational.SPATIAL_LAWS):
-        raise InputError(f"gains of type {type(scn.gains).__name__} are a planar law; a spatial arm takes one of "
-                         f"{', '.join(t.__name__ for t in operational.SPATIAL_LAWS)}")
+    if type(scn.gains) not in operational.LAWS:
+        raise InputError(f"gains of type {type(scn.gains).__name__} are no law of spatial arms; a spatial arm takes one "
+                         f"of {', '.join(t.__name__ for t in operational.LAWS)}")
     n = scn.plant.arm.dof
     for who, size in (("model arm", scn.model.arm.dof), ("q0", scn.q0.shape[-1]), ("dq0", scn.dq0.shape[-1]),
                       ("reference posture", scn.reference.posture.shape[-1])):
