@@ -707,6 +707,7 @@ def _gravity():
 
 
 def _start_checks(scn, spec: File, where: str) -> None:
+    import jax
     import jax.numpy as jnp
 
     from diffforce.physics import spatial
@@ -719,7 +720,7 @@ def _start_checks(scn, spec: File, where: str) -> None:
                      f"{reach:.3g} m")
     ref = scn.reference
     t = np.linspace(0.0, scn.duration, min(scn.steps + 1, 2001))
-    c1, c2 = np.asarray(ref.position(jnp.asarray(t))), np.asarray(ref.lateral(jnp.asarray(t)))
+    c1, c2 = (np.asarray(jax.vmap(sig)(jnp.asarray(t))) for sig in (ref.position, ref.lateral))
     points = np.asarray(ref.origin)[None] + c1[:, None] * np.asarray(ref.frame[0]) + c2[:, None] * np.asarray(ref.frame[1])
     far = np.linalg.norm(points - shoulder, axis=1)
     if np.any(far > reach):

@@ -1,0 +1,311 @@
+"""Scenario files (docs/scenarios.md): the built-ins as files and back, robots diffforce does not ship
+(checked against Pinocchio's dynamics of the same URDF), and the one-line errors of bad files."""
+import math
+import shutil
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import diffforce as df
+from diffforce.cli import main
+from diffforce.control.signals import signal
+from diffforce.errors import InputError
+from diffforce.control.controllers import Model
+from diffforce.control.operational import SpatialReference
+from diffforce.physics import contact, solids, spatial, urdf
+from diffforce.physics.plant import Plant
+from diffforce.simulation import catalog, robots, scenario_file
+
+df.configure()
+pytestmark = pytest.mark.skipif(not robots.available(), reason="example-robot-data is not installed")
+
+
+def leaves_equal(a, b):
+    la, ta = jax.tree_util.tree_flatten(a.replace(source=None))
+    lb, tb = jax.tree_util.tree_flatten(b.replace(source=None))
+    return ta == tb and all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb))
+
+
+@pytest.mark.parametrize("name", list(catalog.ROBOTS))
+def test_every_built_in_exports_and_writes_back_to_the_same_arrays(tmp_path, name):
+    exported = tmp_path / f"{name}.toml"
+    assert main(["scenarios", "--export", name, "--out", str(exported)]) == 0
+    built_in = df.scenario(name)
+    assert leaves_equal(df.scenario(str(exported)), built_in)
+    written = built_in.to_file(tmp_path / "written.toml")  # every value explicit
+    assert leaves_equal(df.Scenario.from_file(written), built_in)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(catalog.ROBOTS))
+def test_every_built_in_file_reproduces_its_trajectory(tmp_path, name):
+    scn = df.scenario(name)
+    dt = float(scn.dt)
+    short = dict(duration=20 * dt)
+    main(["scenarios", "--export", name, "--out", str(tmp_path / "a.toml")])
+    ours = df.simulate(df.scenario(name, **short))
+    for again in (df.scenario(str(tmp_path / "a.toml"), **short),
+                  df.scenario(str(scn.to_file(tmp_path / "b.toml")), **short)):
+        theirs = df.simulate(again)
+        for k in ours:
+            np.testing.assert_allclose(theirs[k], ours[k], rtol=0, atol=1e-12, err_msg=k)
+
+
+def test_the_press_file_is_the_press_built_from_its_parts():
+    """panda_press_table's file against the scenario written out of the physics modules by hand."""
+    arm = urdf.load(urdf.robot_description("panda_description/urdf/panda.urdf"), end_link="panda_link8",
+                    tool_length=0.10, armature=0.1)
+    ready = jnp.asarray(robots.PANDA_READY)
+    R, x = spatial.tool_pose(arm, ready)
+    plant = Plant(arm, solids.table(float(x[2]) - 0.05), contact.environment(2e4))
+    ref = SpatialReference(signal(0.0), signal(0.0), signal(0.05, rise=-0.05, rate=6.0), signal(rise=10.0, rate=6.0),
+                              x, jnp.eye(3), R, ready)
+    gains = robots.as_arrays(robots.PANDA_IMPEDANCE)
+    by_hand = df.Scenario(plant=plant, gains=gains, model=Model(*plant), reference=ref, q0=ready,
+                          dq0=jnp.zeros(7), dt=jnp.asarray(1e-3), steps=3000, control="sampled", name="panda_press_table")
+    assert leaves_equal(df.scenario("panda_press_table"), by_hand)
+
+
+def test_shipped_files_and_the_catalogue_agree():
+    names = sorted(p.stem for p in scenario_file.SHIPPED.glob("*.toml"))
+    assert names == sorted(catalog.ROBOTS)
+    for name in names:
+        spec = scenario_file.read(scenario_file.shipped(name))
+        assert (spec.name, spec.description) == (name, catalog.ROBOTS[name])
+
+
+# ---------------------------------------------------------------------------------------------
+# Robots not shipped: each with a hold, a press on a table and a wipe along a polyline
+
+FOUR_JOINTS = """<robot name="four">
+  <link name="base"><inertial><mass value="2"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <link name="l1"><inertial><origin xyz="0 0 0.1"/><mass value="1.5"/><inertia ixx="0.01" iyy="0.01" izz="0.004" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <link name="l2"><inertial><origin xyz="0.2 0 0"/><mass value="1.2"/><inertia ixx="0.002" iyy="0.02" izz="0.02" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <link name="l3"><inertial><origin xyz="0.05 0 0"/><mass value="0.6"/><inertia ixx="0.001" iyy="0.003" izz="0.003" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <link name="l4"><inertial><origin xyz="0.03 0 0"/><mass value="0.3"/><inertia ixx="0.0005" iyy="0.0006" izz="0.0006" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <link name="flange"/>
+  <joint name="yaw" type="revolute"><parent link="base"/><child link="l1"/><axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="100" velocity="3"/></joint>
+  <joint name="pitch" type="revolute"><parent link="l1"/><child link="l2"/><origin xyz="0 0 0.3"/><axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="100" velocity="3"/></joint>
+  <joint name="slide" type="prismatic"><parent link="l2"/><child link="l3"/><origin xyz="0.4 0 0"/><axis xyz="1 0 0"/><limit lower="-0.1" upper="0.2" effort="200" velocity="1"/></joint>
+  <joint name="wrist" type="revolute"><parent link="l3"/><child link="l4"/><origin xyz="0.1 0 0"/><axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="50" velocity="3"/></joint>
+  <joint name="mount" type="fixed"><parent link="l4"/><child link="flange"/><origin xyz="0.06 0 0" rpy="0 3.141592653589793 0"/></joint>
+</robot>
+"""
+
+STIFFNESS = """law = "spatial_stiffness"
+[controller.gains]
+kp_t = [300.0, 300.0, 300.0]
+kv_t = [40.0, 40.0, 40.0]
+kp_r = 0.0
+kv_r = 0.5
+"""
+IMPEDANCE = """law = "impedance"
+[controller.gains]
+k_t = [600.0, 600.0, 600.0]
+k_r = [30.0, 30.0, 30.0]
+zeta_t = 1.0
+zeta_r = 1.0
+k_null = 2.0
+d_null = 0.5
+kf_p = 0.5
+kf_i = 10.0
+"""
+
+
+def robot_table(kind, folder):
+    """The [robot] table of each robot, and its controller for force tasks."""
+    if kind == "kinova":
+        return ("""description = "kinova_description/robots/kinova.urdf"
+end_link = "j2s6s200_end_effector"
+q0 = [0.3, 3.6, 2.2, 2.8, 2.6, 0.3]
+[robot.start]
+xyz = [0.05, -0.45, 0.35]
+rotation = [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]
+""", IMPEDANCE)
+    if kind == "four":
+        (folder / "four.urdf").write_text(FOUR_JOINTS)
+        return 'urdf = "four.urdf"\nq0 = [0.0, 0.4, 0.05, 0.9]\n', STIFFNESS
+    # a UR3 whose URDF lives outside example-robot-data
+    shutil.copy(urdf.robot_description("ur_description/urdf/ur3_robot.urdf"), folder / "my_ur3.urdf")
+    return ('urdf = "my_ur3.urdf"\nend_link = "tool0"\nq0 = [0.0, -1.7, 1.7, -1.57, -1.57, 0.0]\n', IMPEDANCE)
+
+
+TASKS = {
+    "hold": ('law = "joint_pd"\n[controller.gains]\nkp = 50.0\nkd = 5.0\n', "", 0.05, "0.05"),
+    "press": (None, '[reference.force]\ntype = "step"\nvalue = 10.0\nrate = 20.0\n', 0.0, "1.0"),
+    "wipe": (None, '[reference.force]\ntype = "step"\nvalue = 5.0\nrate = 20.0\n[reference.path]\ntype = "polyline"\n'
+             'points = [[0.01, 0.0], [0.01, 0.01]]\nspeed = 0.1\n', 0.0, "0.3"),
+}
+
+
+def scenario_text(kind, task, folder):
+    robot, force_law = robot_table(kind, folder)
+    law, reference, clearance, duration = TASKS[task]
+    return (f"[robot]\n{robot.split('[robot.start]')[0]}armature = 0.05\ndamping = 0.0\nfriction = 0.0\n"
+            f"[robot.tool]\nlength = 0.05\n" + ("[robot.start]" + robot.split("[robot.start]")[1] if "[robot.start]" in robot else "")
+            + f'[surface]\ntype = "table"\nclearance = {clearance}\nk_e = 20000.0\n'
+            + f"[controller]\n{law or force_law}{reference}[horizon]\nduration = {duration}\ndt = 0.001\n")
+
+
+pin = pytest.importorskip("pinocchio")
+
+
+def pinocchio_steps(scn, path, end, traj, every=5):
+    """Largest difference between each sample k+1 and one RK4 step from sample k under the held torque
+    with Pinocchio's ABA of the same URDF (the tip's spring force added through the tool point's Jacobian)."""
+    model = pin.buildModelFromUrdf(str(path))
+    arm = scn.plant.arm
+    lock = [model.getJointId(j) for j in model.names[1:] if j not in arm.names]
+    if lock:
+        model = pin.buildReducedModel(model, lock, pin.neutral(model))
+    model.armature = np.asarray(arm.armature)
+    data, frame = model.createData(), model.getFrameId(end)
+    n, dt = arm.dof, float(scn.dt)
+    surface, k_e = scn.plant.surface, float(scn.plant.contact.k_e)
+
+    def config(theta):
+        return np.concatenate([[t] if model.joints[i + 1].nq == 1 else [math.cos(t), math.sin(t)] for i, t in enumerate(theta)])
+
+    def field(q, v, tau):
+        qp = config(q)
+        pin.forwardKinematics(model, data, qp, v)
+        pin.updateFramePlacements(model, data)
+        M = data.oMf[frame]
+        x = M.translation + float(arm.tool_length) * M.rotation[:, 2]
+        J = pin.computeFrameJacobian(model, data, qp, frame, pin.LOCAL_WORLD_ALIGNED)
+        r = x - M.translation
+        J_x = J[:3] - np.cross(r[None, :], J[3:].T).T  # the tool point's velocity: v + ω × r
+        d = float(surface.depth(jnp.asarray(x))) + float(arm.tip_radius)
+        normal = np.asarray(surface.outward(jnp.asarray(x)))
+        force = (k_e * d if d > 0 else 0.0) * normal
+        return v, pin.aba(model, data, qp, v, tau + J_x.T @ force)
+
+    q = np.stack([np.asarray(traj[f"q{i + 1}"]) for i in range(n)], 1)
+    v = np.stack([np.asarray(traj[f"dq{i + 1}"]) for i in range(n)], 1)
+    tau = np.stack([np.asarray(traj[f"tau{i + 1}"]) for i in range(n)], 1)
+    worst = 0.0
+    for k in range(0, len(q) - 1, every):
+        h, u = dt / scn.substeps, (q[k], v[k])
+        for _ in range(scn.substeps):
+            k1 = field(*u, tau[k])
+            k2 = field(u[0] + h / 2 * k1[0], u[1] + h / 2 * k1[1], tau[k])
+            k3 = field(u[0] + h / 2 * k2[0], u[1] + h / 2 * k2[1], tau[k])
+            k4 = field(u[0] + h * k3[0], u[1] + h * k3[1], tau[k])
+            u = tuple(u[i] + h / 6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]) for i in range(2))
+        worst = max(worst, float(np.max(np.abs(u[0] - q[k + 1]))), float(np.max(np.abs(u[1] - v[k + 1]))))
+    return worst
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["kinova", "four", "ur3_file"])
+@pytest.mark.parametrize("task", list(TASKS))
+def test_robots_not_shipped_agree_with_pinocchio(tmp_path, kind, task):
+    file = tmp_path / f"{kind}_{task}.toml"
+    file.write_text(scenario_text(kind, task, tmp_path))
+    scn = df.scenario(str(file))
+    traj = df.simulate(scn)
+    path = {"kinova": urdf.robot_description("kinova_description/robots/kinova.urdf"), "four": tmp_path / "four.urdf",
+            "ur3_file": tmp_path / "my_ur3.urdf"}[kind]
+    end = {"kinova": "j2s6s200_end_effector", "four": "flange", "ur3_file": "tool0"}[kind]
+    assert pinocchio_steps(scn, path, end, traj) < 1e-10
+    if task == "press":
+        assert abs(float(traj["f_n"][-1]) - 10.0) < 0.3  # within 3 %
+    if task == "wipe":
+        assert float(traj["f_n"][-1]) > 0  # in contact along the path
+    assert np.all(np.isfinite(np.asarray(traj["q1"])))
+
+
+# ---------------------------------------------------------------------------------------------
+# One-line errors, each naming its key
+
+BASE = """[robot]
+description = "ur_description/urdf/ur5_robot.urdf"
+end_link = "tool0"
+q0 = [0.0, -1.5707963267948966, 1.5707963267948966, -1.5707963267948966, -1.5707963267948966, 0.0]
+armature = 0.1
+[robot.tool]
+length = 0.1
+[surface]
+type = "table"
+clearance = 0.05
+k_e = 20000.0
+[controller]
+law = "joint_pd"
+[controller.gains]
+kp = [1500.0, 1500.0, 1000.0, 200.0, 200.0, 100.0]
+kd = [100.0, 100.0, 80.0, 20.0, 20.0, 10.0]
+[horizon]
+duration = 0.1
+dt = 0.002
+"""
+
+
+@pytest.mark.parametrize("change,message", [
+    (('"ur_description/urdf/ur5_robot.urdf"', '"ur_description/urdf/ur55.urdf"'),
+     "key robot.description = 'ur_description/urdf/ur55.urdf': example-robot-data has no"),
+    (('end_link = "tool0"', 'end_link = "hand"'), "key robot.end_link = 'hand': end_link='hand' is not a link"),
+    (("q0 = [0.0, -1.5707963267948966,", "q0 = [-1.5707963267948966,"), "key robot.q0 = .* has 5 values: the arm 'ur5' has 6 joints"),
+    (("clearance = 0.05", "clearance = -0.02"), "key surface.clearance = -0.02 puts the table 0.02 m above the tool tip"),
+    (('law = "joint_pd"', 'law = "pid"'), "key controller.law = 'pid': unknown; allowed: joint_pd, spatial_stiffness"),
+    (("kd = [", "kv = ["), "key controller.gains.kv: unknown gain of joint_pd; allowed: kp, kd, kp_q1"),
+    (("[horizon]", '[reference.path]\ntype = "waypoints"\npoints = [[0.01, 0.0], [0.02, 0.0]]\ntimes = [0.05, 0.02]\n[horizon]'),
+     r"key reference.path.times = \[0.05, 0.02\]: times must increase"),
+    (("[horizon]", '[reference.path]\ntype = "csv"\nfile = "path.csv"\n[horizon]'),
+     "key reference.path.file = 'path.csv': its columns are \\['time', 'x'\\]; must be t, x, y"),
+    (("q0 = [0.0, -1.5707963267948966,", "q0 = [9.0, -1.5707963267948966,"),
+     r"key robot.q0\[0\] = 9 is beyond the limits"),
+    (("[horizon]", '[reference.path]\ntype = "line"\nto = [3.0, 0.0]\ntime = 0.05\n[horizon]'),
+     r"\[reference.path\]: at t = .* beyond its reach"),
+    (("clearance = 0.05", "clearance = 5.0"), r"\[surface\]: the surface is .* beyond its reach"),
+    (("length = 0.1", "length = 0.1\npayload = 200.0"), "key robot.q0: the gravity load alone at q0 needs"),
+    (("armature = 0.1", "armature = 0.1\ncolour = 3"), r"\[robot\]: Object contains unknown field `colour`"),
+])
+def test_bad_files_are_one_line_naming_the_key(tmp_path, change, message):
+    (tmp_path / "path.csv").write_text("time,x\n0,0\n")
+    file = tmp_path / "cell.toml"
+    assert change[0] in BASE
+    file.write_text(BASE.replace(change[0], change[1], 1))
+    with pytest.raises(InputError, match=message) as err:
+        df.scenario(str(file))
+    assert "\n" not in str(err.value) and str(file) in str(err.value)
+
+
+def test_a_file_is_taken_wherever_a_name_is(tmp_path, capsys):
+    file = tmp_path / "cell.toml"
+    file.write_text(BASE)
+    assert main(["parameters", str(file)]) == 0
+    assert "kp_q1" in capsys.readouterr().out
+    assert main(["simulate", str(file), "--duration", "0.01", "--out", str(tmp_path / "t.csv")]) == 0
+    assert (tmp_path / "t.csv").read_text().count("\n") == 7  # the header and the samples at 0, 2, 4, 6, 8 and 10 ms
+
+
+def test_the_parser_names_the_scenarios_for_a_bad_name(capsys):
+    with pytest.raises(SystemExit):
+        main(["simulate", "nope", "--out", "x.csv"])
+    err = capsys.readouterr().err
+    assert "invalid choice: 'nope'" in err and "panda_hold" in err and ".toml" in err and err.count("\n") == 1
+
+
+def test_a_config_takes_a_scenario_file_relative_to_itself(tmp_path):
+    from diffforce.studies.config import reader, schema
+    (tmp_path / "cells").mkdir()
+    (tmp_path / "cells" / "cell.toml").write_text(BASE)
+    (tmp_path / "tune.toml").write_text('scenario = "cells/cell.toml"\n')
+    cfg = reader.load(tmp_path / "tune.toml")
+    assert cfg["scenario"] == str(tmp_path / "cells" / "cell.toml")
+    decoded = schema.msgspec.convert({**cfg, "set": {}}, schema.Base)
+    assert leaves_equal(reader.base_scenario(decoded), df.scenario(cfg["scenario"], control="continuous"))
+
+
+def test_waypoints_are_reached_at_their_times_with_a_smooth_law(tmp_path):
+    file = tmp_path / "cell.toml"
+    file.write_text(BASE.replace("[horizon]", '[reference.path]\ntype = "waypoints"\npoints = [[0.02, 0.0], [0.02, 0.03]]\n'
+                                 'times = [0.04, 0.08]\n[horizon]'))
+    ref = df.scenario(str(file)).reference
+    t = jnp.array([0.0, 0.02, 0.04, 0.06, 0.08, 0.2])
+    ref = ref._replace(position=jax.vmap(ref.position), lateral=jax.vmap(ref.lateral))
+    smooth = lambda s: s**3 * (10 - 15 * s + 6 * s**2)
+    np.testing.assert_allclose(ref.position(t), [0, 0.02 * smooth(0.5), 0.02, 0.02, 0.02, 0.02], atol=2e-6)
+    np.testing.assert_allclose(ref.lateral(t), [0, 0, 0, 0.03 * smooth(0.5), 0.03, 0.03], atol=2e-6)
