@@ -53,3 +53,19 @@ def test_every_built_in_scenario_has_a_registered_law_with_a_finite_step_rate(na
     assert type(scn.gains) in registry
     from diffforce.simulation.validation import step_rate
     assert np.isfinite(float(step_rate(scn))) and float(step_rate(scn)) > 0
+
+
+@pytest.mark.parametrize("joint", [7, 5])
+@pytest.mark.parametrize("bad", [1e7, np.nan])
+def test_a_robot_whose_wrist_alone_diverges_is_reported_diverged(joint, bad):
+    """The divergence check (analysis/metrics.py, the `stable` of every sweep row and metric) reads
+    every joint's position and velocity, not the planar arm's two: a Panda trajectory with only one
+    wrist joint's velocity gone (beyond |x| < 10⁶, or NaN) is not stable."""
+    pytest.importorskip("cmeel")
+    df.configure()
+    traj = {k: np.asarray(v) for k, v in df.simulate(df.scenario("panda_hold", duration=0.05)).items()}
+    assert bool(df.metrics.trajectory_metrics(traj, "position")["stable"])
+    broken = dict(traj, **{f"dq{joint}": traj[f"dq{joint}"].copy()})
+    broken[f"dq{joint}"][-10:] = bad
+    assert not bool(df.metrics.trajectory_metrics(broken, "position")["stable"])
+    assert set(df.metrics.joint_state_columns(traj)) == {*(f"q{i}" for i in range(1, 8)), *(f"dq{i}" for i in range(1, 8))}

@@ -13,6 +13,7 @@ fraction of the band, of the nearest such peak (the excursion before the last en
 peak after it); the derivative holds only while it stays away from 0.
 """
 import functools
+import re
 from typing import NamedTuple
 
 import jax
@@ -25,6 +26,14 @@ from diffforce.simulation.scenario import Scenario
 
 # channel -> (sample key of the response, sample key of its reference)
 CHANNELS = {"position": ("v", "v_d"), "force": ("f_n", "f_d")}
+JOINT_STATE = re.compile(r"d?q\d+")  # the sample columns of the joints' positions and velocities
+
+
+def joint_state_columns(sample) -> list[str]:
+    """The names of every joint's position and velocity in a sample: q1..qn, dq1..dqn."""
+    return [k for k in sample if JOINT_STATE.fullmatch(k)]
+
+
 # A state beyond this many metres (or m/s) is taken as diverged.
 DIVERGED = 1e6
 
@@ -122,8 +131,9 @@ def step_metrics(channel: str, bands: "Bands") -> Reducer:
             return jnp.where(hit, acc.t_prev + (t - acc.t_prev) * frac, current)
 
         higher = p > acc.peak_progress
-        # on scalars: a stacked (4,) array inside the time step would split XLA's fused loop body
-        state = [jnp.abs(s[k]) for k in ("q1", "q2", "dq1", "dq2")]
+        # every joint's position and velocity, whatever the arm (a Panda's wrist diverging alone is a
+        # divergence); on scalars: a stacked array inside the time step would split XLA's fused loop body
+        state = [jnp.abs(s[k]) for k in joint_state_columns(s)]
         finite = functools.reduce(jnp.logical_and, [jnp.isfinite(x) for x in state])
         bounded = functools.reduce(jnp.logical_and, [x < DIVERGED for x in state])
         return _Acc(
