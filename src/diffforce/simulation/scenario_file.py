@@ -939,6 +939,8 @@ def _type_name(t) -> str:
     if isinstance(t, I.ListType):
         n = f"{t.min_length} " if t.min_length and t.min_length == t.max_length else ""
         return f"list of {n}{_type_name(t.item_type)}"
+    if isinstance(t, I.StructType):
+        return "table (as [surface])"
     if isinstance(t, I.DictType):
         return f"table of {_type_name(t.value_type)}"
     return {I.FloatType: "number", I.IntType: "integer", I.StrType: "string", I.BoolType: "boolean"}.get(type(t), type(t).__name__)
