@@ -96,4 +96,11 @@ def shipped(name: str, **static) -> Scenario:
     return scenario_file.load(scenario_file.shipped(name), **static)
 
 
-SCENARIOS = {name: (functools.partial(shipped, name), source) for name, source in catalog.ROBOTS.items()}
+def _builder(name: str):
+    def build(**static) -> Scenario:
+        return shipped(name, **static)
+    build.__name__ = build.__qualname__ = name
+    return build
+
+
+SCENARIOS = {name: (_builder(name), source) for name, source in catalog.ROBOTS.items()}
