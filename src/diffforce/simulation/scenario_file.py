@@ -150,7 +150,7 @@ class Path2(Table, kw_only=True):
     speed: Annotated[Positive | None, _doc("[m/s] a polyline's speed along each segment (its mean, with the smooth law)")] = None
     file: Annotated[str | None, _doc("a CSV with the header t,x,y (s, m, m), relative to the scenario file")] = None
     law: Annotated[Literal[LAWS_OF_TIME], _doc("between points: smooth (5th-order, at rest at each point) or "  # type: ignore[valid-type]
-                                               "linear (csv default: linear)")] = "smooth"
+                                               "linear (a csv is always linear)")] = "smooth"
     c1: Annotated[Profile | None, _doc("signals: the path along t1")] = None
     c2: Annotated[Profile | None, _doc("signals: the path along t2")] = None
 
@@ -545,7 +545,7 @@ def _path(p: Path2, where: str, h: float, folder: Path):
             _fail(where, f"key {key}: a csv path needs file")
         t, xy = _csv_points(p.file, folder, where)
         times, points = list(_increasing(t, f"{key}.file's t", where)), xy.tolist()
-        law = "linear" if "law" not in p.__struct_fields__ or p.law == "smooth" and p.type == "csv" else p.law
+        law = "linear"  # samples of a recorded path: straight between them
         if times[0] > 0:
             times, points = [0.0, *times], [[0.0, 0.0], *points]
     pts = np.asarray(points, float)
