@@ -113,3 +113,32 @@ def columns(log, forces=()):
     for f in forces:
         cols[f] = log["f"]
     return cols
+
+
+PANDA = "panda_description/urdf/panda.urdf"
+
+
+def panda_logs(folder, samples=3000, seed=0, noise_tau=0.05):
+    """A synthetic Panda log (train.csv; the scenarios' chain to panda_link8, the hand lumped into
+    link 7): link 7 heavier by 20 % with its centre of mass shifted, viscous and Coulomb friction,
+    torques from the project's inverse dynamics along a Fourier trajectory, with noise. Returns
+    the true arm."""
+    import jax
+    from diffforce import _io
+    from diffforce.physics import spatial, urdf
+    prior = urdf.load(urdf.robot_description(PANDA), end_link="panda_link8")
+    n = prior.dof
+    rng = np.random.default_rng(seed)
+    truth = prior.replace(mass=prior.mass.at[6].multiply(1.2), com=prior.com.at[6].add(0.01),
+                          damping=np.full(n, 0.2), friction=np.full(n, 0.3))
+    w = 2 * np.pi * np.array([0.15, 0.3, 0.45, 0.7])
+    a, b = rng.normal(size=(2, n, 4)) * 0.25 / np.arange(1, 5)
+    t = np.arange(samples) * 1e-3
+    arg = t[:, None, None] * w
+    q = np.asarray(0.5 * (prior.lower + prior.upper)) + np.sum(a * np.sin(arg) + b * np.cos(arg), -1)
+    dq = np.sum(w * (a * np.cos(arg) - b * np.sin(arg)), -1)
+    ddq = np.sum(-w ** 2 * (a * np.sin(arg) + b * np.cos(arg)), -1)
+    tau = np.asarray(jax.jit(jax.vmap(lambda x, v, c: spatial.inverse_dynamics(truth, x, v, c)))(q, dq, ddq))
+    tau = tau + rng.normal(0, noise_tau, q.shape)
+    _io.write_csv(folder / "train.csv", columns(dict(t=t, q=q, dq=dq, tau=tau)))
+    return truth

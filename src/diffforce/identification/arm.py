@@ -328,8 +328,10 @@ def fit(lay: Layout, q, dq, ddq, tau, iterations: int = 100) -> dict:
     theta = jnp.asarray(theta)
     names, values = physical_function(lay)
     G = np.asarray(compiled(jax.jacfwd(lambda th: jnp.stack(physical(lay, th)[1])), theta)(theta))
-    se = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", G, cov, G), 0.0))
+    physical_cov = G @ cov @ G.T
+    se = np.sqrt(np.maximum(np.diag(physical_cov), 0.0))
     return dict(theta=np.asarray(theta), cov=cov, sigma=sigma, iterations=first + second, problem=problem,
+                covariance=dict(names=list(names), matrix=(0.5 * (physical_cov + physical_cov.T)).tolist()),
                 values=dict(zip(names, map(float, values(theta)))), standard_errors=dict(zip(names, map(float, se))),
                 prior_values=dict(zip(names, map(float, values(jnp.asarray(lay.theta0))))),
                 poorly_excited=weak, unexcited=int(np.sum(value < 1.0)))

@@ -107,7 +107,7 @@ def run(cfg: Config, out=None) -> dict:
         samples=dict(training=len(train["t"]), validation=0 if valid is None else len(valid["t"]),
                      training_segments=len(train["segments"]), validation_segments=0 if valid is None else len(valid["segments"])),
         noise_tau=fitted["sigma"].tolist(),
-        values=fitted["values"], standard_errors=fitted["standard_errors"],
+        values=fitted["values"], standard_errors=fitted["standard_errors"], covariance=fitted["covariance"],
         prior_values=fitted["prior_values"],
         prior=errors["prior"], identified=errors["identified"],
         consistent=[bool(a and b) for a, b in zip(np.asarray(mass_ok), np.asarray(inertia_ok))],

@@ -97,9 +97,35 @@ class Tune(Table, kw_only=True):
     window: PositiveInt = 5
 
 
+# [batch]: values per parameter name (Values), or the plants of an identification (FromIdentification).
+# msgspec takes one table type per union, so the table is read loosely here and the identification's
+# keys decoded by identified_batch; values_of checks the named lists.
+BatchValue = Union[list[Union[float, str]], dict[str, list[Union[int, float]]], str, float]
+
+
+class FromIdentification(Table, kw_only=True):
+    """[batch] from = "DIR/result.json": plants at the identified mean ± sigma standard errors."""
+
+    from_: str = msgspec.field(name="from")  # an identification's result.json, relative to the config
+    sigma: Positive = 1.0  # standard errors either side (samples: the covariance times sigma²)
+    parameters: Annotated[list[str], Meta(min_length=1)] | None = None  # scenario names; default every identified one
+    design: Literal["axes", "corners"] = "axes"
+    samples: PositiveInt | None = None  # draws from the covariance instead of a design
+    seed: int = 0
+
+
+class _Batch(Table, kw_only=True):
+    batch: FromIdentification
+
+
+def identified_batch(batch: dict) -> FromIdentification | None:
+    """The [batch] table (as parsed) as FromIdentification when it has `from`, else None."""
+    return decode({"batch": batch}, _Batch).batch if "from" in batch else None
+
+
 class TuneConfig(Base, kw_only=True):
     task: FileStem = "task"
-    batch: dict[str, Values] = {}
+    batch: dict[str, BatchValue] = {}
     loss: Loss
     tune: Tune
 

@@ -88,8 +88,16 @@ class Task:
 def task_from_config(cfg: dict) -> tuple[Task, schema.TuneConfig]:
     """(Task, the decoded config) from a parsed TOML config; ConfigError names a bad key, its value and the rule."""
     c, base = reader.decode_study(cfg, schema.TuneConfig)
-    reader.check_keys(c.batch, parameter_names(base), "[batch]")
-    batch = {k: reader.values_of(v, f"[batch] {k}") for k, v in c.batch.items()}
+    identified = schema.identified_batch(cfg.get("batch", {}))
+    if identified is not None:
+        # the identified mean is the plant and the model, the batch its ± sigma plants ([set] still wins)
+        from diffforce.identification import plants as identified_plants
+        result = identified_plants.read(identified.from_)
+        base = with_params(identified_plants.apply(base, result), **c.set)
+        batch = identified_plants.batch(base, result, identified)
+    else:
+        reader.check_keys(c.batch, parameter_names(base), "[batch]")
+        batch = {k: reader.values_of(v, f"[batch] {k}") for k, v in c.batch.items()}
     if len({len(v) for v in batch.values()}) > 1:
         raise ConfigError("[batch]: all lists must have the same length (plants are zipped, not crossed)")
     plants = len(next(iter(batch.values()))) if batch else 1
