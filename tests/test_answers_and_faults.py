@@ -101,7 +101,7 @@ def test_tuned_gains_report_where_they_lose_stability(tmp_path):
     radius = lambda k: float(df.stability.margin(df.vary(tuned, {"k_e": k})).value) - 1.0
     np.testing.assert_allclose(high, brentq(radius, 2000.0, 1e4, xtol=1e-9), rtol=1e-8)
     assert low is None and 2000.0 < high < 2500.0  # stability lost just beyond the stiffest training plant
-    assert any("loses stability at k_e = 2143" in w for w in result.warnings)
+    assert any(f"loses stability at k_e = {high:.6g}" in w for w in result.warnings)
     # gains.yaml: the gains in their units, the model's k_e, the margins and the warning, as deployed
     saved = yaml.safe_load((tmp_path / "run" / "gains.yaml").read_text())
     fields = df.parameter_table(tuned)

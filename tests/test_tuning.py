@@ -225,7 +225,7 @@ def test_the_canonical_task_reaches_its_target_in_few_counted_evaluations(tmp_pa
     result = tuning.tune(config.load(CANONICAL), tmp_path, progress=False)
     first_hit = next(h["evaluation"] for h in result.history if h["loss"] <= 0.03)
     assert first_hit <= 20 and result.counts["value_and_grad_reverse"] == result.evaluations <= 60
-    assert result.final.loss < 0.0284 and result.stopped == "converged"  # docs/spec.md §5: best known ≈ 0.0283
+    assert result.final.loss < 0.0284 and result.stopped.startswith(("converged", "stalled"))  # docs/spec.md §5: best known ≈ 0.0283
 
 
 # Known minima, every optimiser path (as optax tests its optimisers): the projected L-BFGS, and the
@@ -365,3 +365,27 @@ def test_lbfgs_steps_are_capped_and_never_ask_a_rejected_point_again():
         state, _ = opt.tell(state, *near(asked[-1]))
     assert len({tuple(a) for a in asked}) == len(asked), "a point was evaluated twice"
     np.testing.assert_allclose(opt.current(state)[0], 4.92, atol=1e-6)
+
+
+def test_the_tuner_stops_when_it_stalls_on_the_recorded_stall():
+    """The Panda press run of issue #35: J reached 41.123 at the 3rd evaluation and the next 27 stayed
+    between 41.123 and 41.129, mostly line-search trials. With rtol 1e-4 over a window of 5
+    evaluations the tuner stops at the 8th, saying why; a run still improving does not stop."""
+    settings = {"target": None, "gtol": 0.0, "window": 5, "rtol": 1e-4, "patience": None}
+
+    class NoOptimiser:
+        lo = hi = None
+        converged = staticmethod(lambda state: False)
+        current = staticmethod(lambda state: (None, None, None))
+    rng = np.random.default_rng(35)
+    losses = [70.20, 52.4, 41.123, *rng.uniform(41.123, 41.129, 27)]
+    accepted = [True, True, True] + [bool(k % 4 == 0) for k in range(27)]
+    history, stopped = [], None
+    for k, (loss, ok) in enumerate(zip(losses, accepted)):
+        history.append({"evaluation": k + 1, "loss": float(loss), "gains": [], "accepted": ok})
+        stopped = tuning._should_stop(history, None, NoOptimiser, settings)
+        if stopped:
+            break
+    assert len(history) == 8 and stopped.startswith("stalled") and "line-search trials included" in stopped
+    improving = [{"evaluation": k + 1, "loss": 100.0 * 0.9 ** k, "gains": [], "accepted": True} for k in range(30)]
+    assert all(tuning._should_stop(improving[:k], None, NoOptimiser, settings) is None for k in range(1, 31))

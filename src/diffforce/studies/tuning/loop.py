@@ -399,9 +399,14 @@ def _should_stop(history, state, opt, settings) -> str | None:
     if x is not None and optimize.projected_gradient_norm(x, g, opt.lo, opt.hi) <= settings["gtol"]:
         return "gradient"
     accepted = [h["loss"] for h in finite if h["accepted"]]
-    w = settings["window"]
-    if settings["rtol"] and len(accepted) > w and accepted[-w - 1] - accepted[-1] <= settings["rtol"] * abs(accepted[-1]):
+    w, rtol = settings["window"], settings["rtol"]
+    if rtol and len(accepted) > w and accepted[-w - 1] - accepted[-1] <= rtol * abs(accepted[-1]):
         return "converged"
+    if rtol and len(history) > w:  # the best so far, over every evaluation (line-search trials too)
+        best_then = min((h["loss"] for h in finite if h["evaluation"] <= len(history) - w), default=np.inf)
+        if np.isfinite(best_then) and best_then - best <= rtol * abs(best):
+            return (f"stalled: the best loss fell by at most rtol = {rtol:g} of itself over the last {w} evaluations, "
+                    "line-search trials included")
     patience = settings["patience"]
     if patience and finite:
         best_at = min(finite, key=lambda h: h["loss"])["evaluation"]
