@@ -245,10 +245,17 @@ def identify() -> str:
             + table(["validation RMS torque error [N m]", "prior (the URDF)", "identified"], rows) + _source("bench_identify.py", "identify"))
 
 
+def scenario_format() -> str:
+    """The scenario file format's reference (docs/scenarios.md), from its schema."""
+    sys.path.insert(0, str(ROOT / "src"))
+    from diffforce.simulation.scenario_file import format_reference
+    return format_reference()
+
+
 GENERATORS = {"cli": cli, "summary": summary, "tuning-results": tuning_results, "rollout": rollout, "arms": arms,
               "sweep": sweep, "spatial": spatial, "spatial-batched": spatial_batched, "spatial-gradients": spatial_gradients,
               "tuning-methods": tuning_methods, "robot-tuning": robot_tuning, "explore": explore, "compile": compile_times,
-              "identify": identify}
+              "identify": identify, "scenario-format": scenario_format}
 
 
 def pages() -> list[Path]:
