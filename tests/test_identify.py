@@ -142,7 +142,7 @@ def test_config_form_with_a_bad_key(run, tmp_path, capsys):
 def test_surface_spring_and_offset_from_a_press(run, tmp_path):
     """A press on a table at z = 0.25 m: the tool pushed down through it and back; the force is
     the spring law k_e d + b_e ḋ on the penetration d from Pinocchio's forward kinematics, with
-    noise. The fit recovers k_e, b_e and the offset."""
+    noise. The fit recovers k_e, b_e and the offset (the equation-error fit: this log has no torques)."""
     folder, _ = run
     model = pin.buildModelFromUrdf(str(folder / "arm3.urdf"))
     data = model.createData()
@@ -165,7 +165,7 @@ def test_surface_spring_and_offset_from_a_press(run, tmp_path):
     _io.write_csv(tmp_path / "press.csv", cols)
     config = tmp_path / "id.toml"
     config.write_text(f'robot = "{folder / "arm3.urdf"}"\nlogs = ["{folder / "train.csv"}"]\narmature = 0.0\n'
-                      f'[surface]\nlogs = ["{tmp_path / "press.csv"}"]\nthreshold = 2.0\n')
+                      f'[surface]\nlogs = ["{tmp_path / "press.csv"}"]\nthreshold = 2.0\nmethod = "equation_error"\n')
     assert main(["identify", str(config), "--out", str(tmp_path / "o")]) == 0
     fit = json.loads((tmp_path / "o" / "result.json").read_text())["surface"]
     for key, true in (("k_e", k_e), ("b_e", b_e), ("offset", offset)):

@@ -9,7 +9,7 @@ identified model on training and validation data, the poorly excited directions)
 use) and DIR/torques.png (measured against predicted torque per joint). docs/identify.md.
 """
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import msgspec
 import numpy as np
@@ -28,6 +28,9 @@ class Surface(Struct, forbid_unknown_fields=True):
     logs: list[str] = []  # default: the arm's logs
     normal: list[float] = msgspec.field(default_factory=lambda: [0.0, 0.0, 1.0])
     threshold: float | None = None  # [N]; default 5 % of the largest force
+    method: Literal["output_error", "equation_error"] = "output_error"
+    window: Annotated[int, Meta(ge=5)] = 100  # samples per simulated window of the output-error fit
+    substeps: Annotated[int, Meta(ge=1)] = 1  # integrator steps per sample (stiff surfaces)
 
 
 class Config(Struct, forbid_unknown_fields=True):
@@ -114,14 +117,14 @@ def run(cfg: Config, out=None) -> dict:
         poorly_excited=fitted["poorly_excited"], unexcited_directions=fitted["unexcited"],
         iterations=fitted["iterations"], settings=msgspec.to_builtins(cfg))
     if cfg.surface is not None:
-        result["surface"] = _surface(cfg, identified, n)
+        result["surface"] = _surface(cfg, identified, n, fitted["values"])
     if folder is not None:
         _write(folder, source, cfg, result, identified, lay, problems, theta, train, valid)
     result["arm"] = identified
     return result
 
 
-def _surface(cfg: Config, arm, n: int) -> dict:
+def _surface(cfg: Config, arm, n: int, values: dict) -> dict:
     from diffforce.identification import logs, smoothing, surface
     files = cfg.surface.logs or cfg.logs
     segs = [s for f in files for s in logs.segments(f, logs.read(f, n, cfg.columns), cfg.gap)]
@@ -129,7 +132,14 @@ def _surface(cfg: Config, arm, n: int) -> dict:
     f_n = None if data is None else surface.normal_force(data["force"], cfg.surface.normal)
     if f_n is None:
         raise InputError(f"surface: logs {', '.join(files)} have no force columns (f_n, or fx, fy and fz)")
-    return surface.fit(arm, data["q"], data["dq"], f_n, cfg.surface.normal, cfg.surface.threshold)
+    start = surface.fit(arm, data["q"], data["dq"], f_n, cfg.surface.normal, cfg.surface.threshold)
+    if cfg.surface.method == "equation_error":
+        return start
+    offsets = [values[f"offset_{j + 1}"] for j in range(n)]
+    fitted = surface.output_error(arm, data["t"], data["q"], data["dq"], data["tau"], f_n, start, cfg.surface.normal,
+                                  offsets, cfg.surface.window, cfg.surface.substeps)
+    return dict(fitted, normal=start["normal"], contact_samples=start["contact_samples"], threshold=start["threshold"],
+                method="output error: the force of the arm simulated under the logged torques", equation_error=start)
 
 
 def _write(folder, source, cfg, result, arm, lay, problems, theta, train, valid):

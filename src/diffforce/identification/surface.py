@@ -1,8 +1,10 @@
-"""The surface's spring from a contact segment: k_e, b_e and the plane's offset, from the logged
-force and the tool point's motion (forward kinematics of the logged q, q̇).
+"""The surface's spring from a contact segment: k_e, b_e and the plane's offset, from the
+logged force, the tool point's motion and the joint torques.
 
-An equation-error fit of the spring law along the logged motion (not an output-error fit through a
-simulated rollout): for a plane {x : n·x = offset} with the environment on the -n side of it,
+Two fits. `output_error` (the default, `method = "output_error"`) simulates the arm under the logged
+torques through the project's plant and fits the simulated force to the logged one, differentiating
+the rollout (below). It starts from `fit`, an equation-error fit of the spring law along the logged
+motion: for a plane {x : n·x = offset} with the environment on the -n side of it,
 penetration d = offset - n·p - tip_radius and the law f_n = k_e d + b_e ḋ holds on every sample in
 contact. That is linear in (k_e, k_e·offset, b_e):
 
@@ -55,8 +57,96 @@ def fit(arm: spatial.SpatialArm, q, dq, f_n, normal=(0.0, 0.0, 1.0), threshold: 
     cov = (resid @ resid / dof) * np.linalg.inv(X.T @ X)
     offset = a / k_e
     grad = np.array([1.0 / k_e, -a / k_e ** 2, 0.0])  # d offset / d (a, k_e, b_e)
+    G = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], grad])  # d (k_e, b_e, offset) / d (a, k_e, b_e)
     return dict(k_e=float(k_e), b_e=float(b_e), offset=float(offset), normal=n.tolist(),
                 standard_errors=dict(k_e=float(np.sqrt(cov[1, 1])), b_e=float(np.sqrt(cov[2, 2])),
                                      offset=float(np.sqrt(grad @ cov @ grad))),
-                rms_force=float(np.sqrt(np.mean(resid ** 2))), contact_samples=int(contact.sum()),
+                covariance=dict(names=["k_e", "b_e", "offset"], matrix=(G @ cov @ G.T).tolist()),
+                rms_force=float(np.sqrt(np.mean(resid ** 2))), contact_samples=int(contact.sum()), threshold=float(threshold),
                 method="equation error: the spring law fitted along the logged motion")
+
+
+def _window_force(arm, normal, params, q0, dq0, tau, h, substeps: int):
+    """f_n (w,) at each sample of one window, simulated from (q0, q̇0) under the logged torques τ (w, n)
+    held over each step h (w,): the project's plant (spatial_system.field: the arm's forward
+    dynamics with the tip's contact) integrated by RK4 in `substeps` steps per sample."""
+    from types import SimpleNamespace
+    from diffforce.physics import contact as contact_lib, solids
+    from diffforce.physics.plant import Plant
+    from diffforce.simulation import spatial_system
+    from diffforce.simulation.integrators import rk4
+    k_e, b_e, offset = params
+    plant = Plant(arm, solids.HalfSpace(normal, offset), contact_lib.environment(k_e, b_e))
+    system = SimpleNamespace(plant=plant)
+
+    def step(state, inputs):
+        q, dq = state
+        torque, dt = inputs
+        f_n = spatial_system.measure(system, q, dq).normal_force
+        field = spatial_system.field(system, torque, None)
+        for _ in range(substeps):
+            q, dq = rk4(field, 0.0, q, dq, dt / substeps, as_loop=True)
+        return (q, dq), f_n
+    return jax.lax.scan(step, (q0, dq0), (tau, h))[1]
+
+
+def output_error(arm: spatial.SpatialArm, t, q, dq, tau, f_n, start: dict, normal=(0.0, 0.0, 1.0),
+                 offsets=None, window: int = 100, substeps: int = 1, iterations: int = 30) -> dict:
+    """k_e, b_e and the plane's offset by output error: the force of the arm simulated under the
+    logged torques, against the logged f_n, by Levenberg–Marquardt from the equation-error fit
+    `start`. The contact samples are cut into windows of `window` samples, each simulated from its
+    logged first state (multiple shooting: an arm driven open loop by measured torques drifts);
+    the residual's Jacobian is the rollout's forward-mode derivative. Standard errors σ² (JᵀJ)⁻¹."""
+    n = jnp.asarray(normal, float) / np.linalg.norm(normal)
+    threshold = start.get("threshold", 0.05 * np.max(np.abs(f_n)))
+    contact = np.asarray(f_n) > threshold
+    dt = np.diff(np.asarray(t, float), append=np.nan)
+    steady = dt < 5 * np.nanmedian(dt)  # no gap (a segment's end) inside a window
+    starts, k = [], 0
+    while k + window <= len(t):  # disjoint windows in contact
+        if contact[k:k + window].all() and steady[k:k + window - 1].all():
+            starts.append(k)
+            k += window
+        else:
+            k += 1
+    if not starts:
+        raise InputError(f"surface: no {window} consecutive samples in contact (force above {threshold:g} N) for the "
+                         "output-error fit (log a longer press, or lower surface.window)")
+    rows = np.array([np.arange(k, k + window) for k in starts])
+    tau = np.asarray(tau, float) - (0.0 if offsets is None else np.asarray(offsets, float))
+    q0, dq0 = jnp.asarray(np.asarray(q)[rows[:, 0]]), jnp.asarray(np.asarray(dq)[rows[:, 0]])
+    T, H, F = jnp.asarray(tau[rows]), jnp.asarray(dt[rows]), np.asarray(f_n, float)[rows]
+    keys = ["k_e", "b_e", "offset"]
+    p0 = np.array([start["k_e"], max(start.get("b_e", 0.0), 0.0), start["offset"]])
+    scale = np.array([abs(p0[0]), max(abs(p0[1]), 1.0), 1e-3])  # a step of 1 in each: comparable changes
+
+    def simulated(x):
+        p = jnp.asarray(x) * scale
+        one = lambda a, b, c, d: _window_force(arm, n, (p[0], p[1], p[2]), a, b, c, d, substeps)
+        return jax.vmap(one)(q0, dq0, T, H)
+    resid = jax.jit(lambda x: (simulated(x) - F).ravel())
+    jac = jax.jit(jax.jacfwd(lambda x: (simulated(x) - F).ravel()))
+    x = p0 / scale
+    r = np.asarray(resid(x))
+    cost, lam = r @ r, 1e-3
+    for _ in range(iterations):
+        J = np.asarray(jac(x))
+        A, g = J.T @ J, J.T @ r
+        step = np.linalg.solve(A + lam * np.diag(np.diag(A)), -g)
+        r_new = np.asarray(resid(x + step))
+        if np.isfinite(r_new).all() and r_new @ r_new < cost:
+            done = cost - r_new @ r_new <= 1e-10 * cost
+            x, r, cost, lam = x + step, r_new, r_new @ r_new, max(lam / 5, 1e-12)
+            if done:
+                break
+        else:
+            lam *= 10
+            if lam > 1e10:
+                break
+    J = np.asarray(jac(x))
+    sigma2 = cost / max(len(r) - 3, 1)
+    cov = sigma2 * np.linalg.inv(J.T @ J) * np.outer(scale, scale)
+    values = dict(zip(keys, map(float, x * scale)))
+    se = dict(zip(keys, map(float, np.sqrt(np.diag(cov)))))
+    return dict(**values, standard_errors=se, covariance=dict(names=keys, matrix=cov.tolist()),
+                rms_force=float(np.sqrt(cost / len(r))), windows=len(starts), window_samples=window)
