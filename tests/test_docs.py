@@ -3,6 +3,7 @@ cites its own specification, whose sections exist."""
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -53,6 +54,11 @@ def test_the_specification_lists_every_parameter_as_the_code_declares_it():
                 # a spatial arm's per-joint rows are documented once, as NAME_i (kp_qi for joint PD)
                 name = re.sub(r"(_q?)\d+$", r"\1i", f.name) if part in PER_JOINT else f.name
                 declared[(part, name)] = (f.unit or "-", f.rule.text if f.rule else "finite")
+    from diffforce.control import operational
+    for gains in operational.LAWS:  # every registered law, in a built-in scenario or not
+        for f in gains(*(np.zeros(7) for _ in gains._fields)).fields():
+            name = re.sub(r"(_q?)\d+$", r"\1i", f.name) if gains.__name__ in PER_JOINT else f.name
+            declared[(gains.__name__, name)] = (f.unit or "-", f.rule.text if f.rule else "finite")
     assert documented == declared
 
 

@@ -518,6 +518,8 @@ class Admittance(Law):
 
 LAWS: dict[type, type[Law]] = {law.gains: law for law in (JointPD, Stiffness6D, Impedance, ShapedImpedance,
                                                            OperationalHybrid, Admittance)}
+from diffforce.control import deployed  # noqa: E402,F401  (the deployed controllers' laws register into LAWS)
+
 SPATIAL_LAWS = tuple(LAWS)  # the gains types of every law
 SpatialGains = Union[SPATIAL_LAWS]  # noqa: UP007 (a union of the registry's types, for annotations)
 
