@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import diffforce as df
-from diffforce.simulation.rollout import controlled
+from diffforce.simulation.planar_system import controlled
 from diffforce.physics.vec import Vec2
 import oracle as ref
 

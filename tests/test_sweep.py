@@ -13,6 +13,7 @@ import pytest
 from diffforce import _io, plots
 from diffforce.analysis import metrics
 from diffforce.simulation import spatial_system
+from diffforce.simulation.system import system_of
 from diffforce.studies.config import reader as config
 from diffforce.studies.sweeps import evaluation
 from diffforce.studies.sweeps import definition as sweep
@@ -270,7 +271,7 @@ def test_the_committed_sweep_configs_parse():
     for path in sorted(root.glob("*.toml")):
         s = sweep.sweep_from_config(config.load(path))
         # studies, not toys: the planar arms' sweeps run thousands of rows, a robot's hundreds (3 s each)
-        assert s.n_rows >= (256 if spatial_system.is_spatial(s.base) else 64 * 64) and s.figures, path
+        assert s.n_rows >= (256 if system_of(s.base) is spatial_system else 64 * 64) and s.figures, path
 
 
 @pytest.mark.slow

@@ -302,7 +302,7 @@ def test_malformed_nested_keys(tmp_path):
         tuning.task_and_settings(cfg)
     cfg = small_cfg(tmp_path)
     cfg["batch"]["k_e"] = [1.0, "x"]
-    with pytest.raises(config.ConfigError, match=r"key batch.k_e\[1\] = 'x': Expected `float`, got `str`"):
+    with pytest.raises(config.ConfigError, match=r"\[batch\] k_e: \[1.0, 'x'\] must be a non-empty list of numbers"):
         tuning.task_and_settings(cfg)
     with pytest.raises(config.ConfigError, match="does not exist"):
         config.load(tmp_path / "missing.toml")

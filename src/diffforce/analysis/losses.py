@@ -12,9 +12,8 @@ from jax.nn import softplus
 
 from diffforce.analysis.metrics import CHANNELS
 from diffforce.errors import InputError
-from diffforce.physics import arms, spatial
-from diffforce.physics.vec import Vec2
 from diffforce.simulation.rollout import Reducer, Sample
+from diffforce.simulation.system import system_of
 
 Term = Callable[[Sample], Array]
 # the channels a tracking term can follow: the metrics' channels and a spatial arm's second tangent
@@ -60,7 +59,7 @@ def effort(weight: float, arm) -> Term:
     a planar arm or a spatial one, any number of joints)."""
     def term(s):
         q, tau = _joints(s, "q"), _joints(s, "tau")
-        g = spatial.gravity(arm, jnp.stack(q)) if isinstance(arm, spatial.SpatialArm) else arms.gravity(arm, Vec2(*q))
+        g = system_of(arm).gravity(arm, q)
         return weight * sum((t - g[i]) ** 2 for i, t in enumerate(tau))
     return term
 
@@ -78,7 +77,7 @@ def saturation(arm, weight: float = 1.0, softness: float = 0.01) -> Term:
     """weight·Σ_i hinge(|τ_cmd,i|/τ_max,i - 1, softness): the squared relative excess of each joint's
     commanded torque over its effort limit (τ_max from the URDF), smooth over `softness` (a fraction
     of the limit). The applied torque is already clipped, so the command is what the term sees."""
-    if not isinstance(arm, spatial.SpatialArm):
+    if not system_of(arm).effort_limited:
         raise InputError("the saturation term needs an arm with effort limits (a spatial arm from URDF); "
                          "for a planar arm use torque_limit")
     if not softness > 0:

@@ -31,14 +31,15 @@ from jax import Array
 
 from jax.flatten_util import ravel_pytree
 
-from diffforce.control.signals import Reference, signal
 from diffforce.fields import POSITIVE
 from diffforce.physics import surfaces
 from diffforce.physics.vec import Vec2, solve2
 from diffforce.simulation.parameters import get_param, table, vary, with_params
 from diffforce.errors import InputError
-from diffforce.simulation import spatial_system
-from diffforce.simulation.rollout import advance, controlled, inverse_mass, poisoned, spatial_step, vector_field
+from diffforce.simulation import planar_system, spatial_system
+from diffforce.simulation.planar_system import advance, controlled, inverse_mass, vector_field
+from diffforce.simulation.rollout import poisoned
+from diffforce.simulation.system import system_of
 from diffforce.simulation.scenario import Scenario
 from diffforce.simulation.validation import MAX_SUBSTEPS, accurate_substeps, check_plants, valid
 
@@ -50,11 +51,7 @@ def held(scn: Scenario, at=None) -> Scenario:
     """The scenario with both references held constant at their values at time `at` (default: the
     end of the horizon)."""
     t = scn.dt * scn.steps if at is None else jnp.asarray(at, scn.dt.dtype)
-    ref = scn.reference
-    if spatial_system.is_spatial(scn):
-        return scn.replace(reference=ref._replace(**{part: signal(offset=getattr(ref, part)(t))
-                                                     for part in ("position", "lateral", "height", "force")}))
-    return scn.replace(reference=Reference(signal(offset=ref.position(t)), signal(offset=ref.force(t))))
+    return system_of(scn).held(scn, t)
 
 
 def _guess(scn: Scenario) -> Vec2:
@@ -125,7 +122,7 @@ def period_map(scn: Scenario):
     """(x0, Φ, pack) of a spatial arm's held loop: its state at t = 0, flattened, the map
     x_k -> x_(k+1) over one control period (the rollout's own tick and integration), and
     pack(q, q̇, memory) -> x with the delay line full of the command at that state."""
-    kind = spatial_step(scn)
+    kind = spatial_system.step(scn)
     t = scn.dt * scn.steps
     sampled = scn.control == "sampled"
     d = scn.delay if sampled else 0
@@ -152,7 +149,7 @@ def _approach(scn: Scenario):
     """(q, q̇, memory) where the loop is at the end of its horizon, its references moving as in the
     rollout, without delay."""
     free = scn.replace(delay=0)
-    kind = spatial_step(free)
+    kind = spatial_system.step(free)
     sampled = free.control == "sampled"
 
     def step(carry, k):
@@ -184,7 +181,7 @@ def spatial_fixed_point(scn: Scenario, moving: Scenario | None = None) -> tuple[
     guess = jax.lax.scan(lambda y, _: (free_period(y), None), free_pack(*_approach(scn if moving is None else moving)),
                          length=scn.steps)[0]
     n = scn.q0.shape[0]
-    unravel_memory = ravel_pytree(spatial_step(free).initial_state(free))[1]
+    unravel_memory = ravel_pytree(spatial_system.step(free).initial_state(free))[1]
     residual = lambda y: free_period(y) - y
 
     # least squares: a state that does not act (an integral whose gain is 0) makes ∂Φ/∂x - I singular
@@ -231,8 +228,10 @@ def _spatial_poles(scn: Scenario, moving: Scenario) -> Array:
 def poles(scn: Scenario) -> Array:
     """Eigenvalues of the held loop's linearisation: of A (continuous) or of the one-period map (sampled)."""
     moving, scn = scn, held(scn)
-    if spatial_system.is_spatial(scn):
-        return _spatial_poles(scn, moving)
+    return {planar_system: _planar_poles, spatial_system: _spatial_poles}[system_of(scn)](scn, moving)
+
+
+def _planar_poles(scn: Scenario, moving: Scenario) -> Array:
     matrix = sampled_matrix(scn) if scn.control == "sampled" else continuous_matrix(scn)
     return jnp.linalg.eigvals(matrix)
 

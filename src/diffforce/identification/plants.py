@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from diffforce.errors import ConfigError
-from diffforce.physics.spatial import SpatialArm
+from diffforce.simulation import spatial_system
+from diffforce.simulation.system import system_of
 from diffforce.simulation.parameters import parameter_names, with_params
 from diffforce.simulation.scenario import Scenario
 
@@ -66,7 +67,7 @@ def named(result: dict) -> dict[str, tuple[str, float, float]]:
 
 def check_robot(base: Scenario, result: dict, where: str) -> None:
     arm = base.plant.arm
-    if not isinstance(arm, SpatialArm):
+    if system_of(arm) is not spatial_system:
         raise ConfigError(f"{where}: scenario {base.name!r} has no URDF robot (its arm is {type(arm).__name__}); "
                           f"the identification is of {result.get('robot')!r}")
     ours, theirs = list(arm.names), list(result["joints"])

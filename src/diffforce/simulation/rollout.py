@@ -1,11 +1,9 @@
-"""Equations of motion, integrators and the `lax.scan` rollout.
+"""The `lax.scan` rollout, for any kind of plant (its System's Step: simulation/system.py).
 
 A rollout visits the samples t_k = k·dt, k = 0..N. Each sample is a flat dict of scalars named as
-the CSV columns of `diffforce simulate`: t, q1, q2, dq1, dq2, u, v, f_n, f_t, tau1, tau2, v_d, f_d
-(and u_d for stiffness control; manipulability for arms that can reach a singular J, such as the
-revolute arm: |det J_p| over its largest value). It either stacks them into a
-trajectory or feeds them to a `Reducer`, which keeps only what it accumulates (no per-step
-storage): metrics and losses are reducers.
+the CSV columns of `diffforce simulate` (planar_system.COLUMNS, spatial_system.columns). It either
+stacks them into a trajectory or feeds them to a `Reducer`, which keeps only what it accumulates
+(no per-step storage): metrics and losses are reducers.
 """
 import warnings
 from typing import Any, Callable, NamedTuple
@@ -15,13 +13,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from diffforce.control import controllers
 from diffforce.control.signals import knot_windows
-from diffforce.physics import arms, contact as contact_lib, surfaces
-from diffforce.physics.vec import Vec2, inverse2, matvec, solve2
-from diffforce.simulation import spatial_system
-from diffforce.simulation.integrators import INTEGRATOR_STEPS
 from diffforce.simulation.scenario import Scenario
+from diffforce.simulation.system import system_of
 from diffforce.simulation.validation import SINGULAR, check, computable
 
 Sample = dict[str, Array]
@@ -47,123 +41,6 @@ def combine(**reducers: Reducer) -> Reducer:
                    lambda acc: {k: r.finalize(acc[k]) for k, r in reducers.items()})
 
 
-def inverse_mass(scn: Scenario):
-    """M⁻¹ of the plant's arm where M is constant (the Cartesian arm: its diagonal, since its joints
-    are orthogonal), else None (M(q) is solved in every stage). Computed once per rollout: a
-    division by a traced value inside the time step splits XLA's fused kernel (measured 7× slower
-    than multiplying by the reciprocal), and multiplying by known zeros off the diagonal cost 30 %."""
-    arm = scn.plant.arm
-    if not arm.constant_mass:
-        return None
-    M = arms.mass_matrix(arm, Vec2.of(scn.q0))
-    return Vec2(1.0 / M[0][0], 1.0 / M[1][1]) if arm.diagonal_mass else inverse2(M)
-
-
-def accelerations(scn: Scenario, q: Vec2, dq: Vec2, tau: Vec2, inv_mass) -> tuple[Vec2, Vec2]:
-    """Joint accelerations q̈ from M q̈ + V_m q̇ + G + F(q̇) + Jᵀ f = τ, and the contact force f [N]."""
-    plant = scn.plant
-    f = contact_lib.contact_force(plant.contact, plant.task, q, dq, scn.spring)
-    return _solve_mass(scn, q, tau - _passive(scn, q, dq, f), inv_mass), f
-
-
-def _solve_mass(scn: Scenario, q, rhs, inv_mass) -> Vec2:
-    if inv_mass is None:
-        return solve2(arms.mass_matrix(scn.plant.arm, q), rhs)
-    return rhs * inv_mass if scn.plant.arm.diagonal_mass else matvec(inv_mass, rhs)
-
-
-def _passive(scn: Scenario, q, dq, f) -> Vec2:
-    """V_m q̇ + G + F(q̇) + Jᵀ f of the plant."""
-    arm = scn.plant.arm
-    return (arms.coriolis(arm, q, dq) + arms.gravity(arm, q) + arms.friction(arm, dq)
-            + surfaces.transpose_apply(scn.plant.task, q, f))
-
-
-def controlled(scn: Scenario, t: Array, q: Vec2, dq: Vec2):
-    """(τ, f, desired) of the controller at state (q, dq) and time t."""
-    f = contact_lib.contact_force(scn.plant.contact, scn.plant.task, q, dq, scn.spring)
-    tau, desired = controllers.torque(scn.gains, scn.model, scn.reference, t, q, dq, f)
-    return tau, f, desired
-
-
-def vector_field(scn: Scenario, held_tau, inv_mass):
-    """(t, q, dq) -> (dq, q̈): continuous control when held_tau is None, else zero-order hold."""
-    def field(t, q, dq):
-        if held_tau is None:
-            tau, f, _ = controlled(scn, t, q, dq)
-            return dq, _solve_mass(scn, q, tau - _passive(scn, q, dq, f), inv_mass)
-        return dq, accelerations(scn, q, dq, held_tau, inv_mass)[0]
-    return field
-
-
-def advance(scn: Scenario, t, q, dq, held_tau, inv_mass):
-    """Integrate a planar arm over one period dt in `substeps` steps."""
-    return _substeps(scn, vector_field(scn, held_tau, inv_mass), t, q, dq, as_loop=False)
-
-
-def _substeps(scn: Scenario, field, t, q, dq, as_loop: bool):
-    step = INTEGRATOR_STEPS[scn.integrator]
-    h = scn.dt * (1 / scn.substeps)
-    if as_loop and scn.substeps > 1:  # a spatial arm's step is large: one copy of it in the graph
-        return jax.lax.fori_loop(0, scn.substeps, lambda i, x: step(field, t + i * h, *x, h, as_loop), (q, dq))
-    for i in range(scn.substeps):  # static and small: unrolled
-        q, dq = step(field, t + i * h, q, dq, h, as_loop)
-    return q, dq
-
-
-def _sample(scn: Scenario, t, q, dq, tau, f, desired) -> Sample:
-    u, v = scn.plant.task.h(q)
-    sample = {"t": t, "q1": q[0], "q2": q[1], "dq1": dq[0], "dq2": dq[1], "u": u, "v": v,
-              "f_n": f[0], "f_t": f[1], "tau1": tau[0], "tau2": tau[1], **desired}
-    if scn.plant.arm.can_be_singular:  # how far from a singular J_p: the rollout's own flag
-        sample["manipulability"] = arms.manipulability(scn.plant.arm, q)
-    return sample
-
-
-class _Step(NamedTuple):
-    """What the rollout's loop needs from a kind of plant (planar or spatial), as functions of the
-    scenario: the controller's memory, its torque (unsaturated command, applied, the contact and
-    the desired values), one period of integration and the sample's columns."""
-
-    initial_state: Callable
-    control: Callable  # (t, q, dq, state) -> (state', command, contact, desired)
-    applied: Callable  # command -> what the actuators give
-    advance: Callable  # (t, q, dq, held_tau | None, state) -> (q, dq)
-    sample: Callable  # (t, q, dq, applied, command, contact, desired) -> Sample
-    state0: Callable  # scn -> (q0, dq0)
-    # Whether t_0 is observed before the loop (a second compiled copy of the controller and the
-    # sample) or by a first step that keeps the initial state (one copy, a select per step): small
-    # planar steps run 27 % faster peeled, a spatial arm's compile time is mostly those copies.
-    peel_first: bool
-
-
-def _planar_step(scn: Scenario) -> _Step:
-    inv_mass = inverse_mass(scn)
-
-    def control(s, t, q, dq, state):
-        tau, f, desired = controlled(s, t, q, dq)
-        return state, tau, f, desired
-    return _Step(lambda s: (), control, lambda s, tau: tau,
-                 lambda s, t, q, dq, held, state: advance(s, t, q, dq, held, inv_mass),
-                 lambda s, t, q, dq, tau, command, f, desired: _sample(s, t, q, dq, tau, f, desired),
-                 lambda s: (Vec2.of(s.q0), Vec2.of(s.dq0)), peel_first=True)
-
-
-def spatial_step(scn: Scenario) -> _Step:
-    def control(s, t, q, dq, state):
-        contact = spatial_system.measure(s, q, dq)
-        state = spatial_system.update_state(s, t, q, dq, contact, state)
-        tau, desired = spatial_system.commanded(s, t, q, dq, contact, state)
-        return state, tau, contact, desired
-
-    def advance_spatial(s, t, q, dq, held, state):
-        held = None if held is None else spatial_system.saturate(s, held)
-        return _substeps(s, spatial_system.field(s, held, state), t, q, dq, as_loop=True)
-
-    return _Step(spatial_system.initial_state, control, spatial_system.saturate, advance_spatial, spatial_system.sample,
-                 lambda s: (s.q0, s.dq0), peel_first=False)
-
-
 def rollout(scn: Scenario, reducer: Reducer | None = None):
     """Simulate the scenario over [0, steps·dt]; pure and jittable.
 
@@ -172,7 +49,7 @@ def rollout(scn: Scenario, reducer: Reducer | None = None):
     """
     sampled = scn.control == "sampled"
     dtype = scn.q0.dtype
-    kind = (spatial_step if spatial_system.is_spatial(scn) else _planar_step)(scn)
+    kind = system_of(scn).step(scn)
 
     delayed = sampled and scn.delay > 0
     peel = kind.peel_first

@@ -799,8 +799,9 @@ def document(scn, robot: dict | None = None, description: str | None = None) -> 
     """The file of a spatial Scenario as a dict, every value explicit (its arrays as they are)."""
     from diffforce.physics import solids
     from diffforce.simulation.parameters import table, value_of
-    from diffforce.simulation.spatial_system import is_spatial
-    if not is_spatial(scn):
+    from diffforce.simulation import spatial_system
+    from diffforce.simulation.system import system_of
+    if system_of(scn) is not spatial_system:
         raise InputError(f"scenario {scn.name!r} is a planar arm's: only robot (URDF) scenarios are written as files")
     if robot is None:
         if scn.source is None:

@@ -1,5 +1,6 @@
-"""The time step of a spatial arm (docs/spec.md §12): what the rollout's loop needs from a plant
-whose arm is a `SpatialArm` and whose surface a solid (physics/solids.py).
+"""Spatial arms as a System (simulation/system.py; docs/spec.md §12): what the rollout's loop, the
+checks and the studies need from a plant whose arm is a `SpatialArm` and whose surface a solid
+(physics/solids.py).
 
     (M(q) + armature) q̈ + C(q, q̇) q̇ + G(q) + friction(q̇) = sat(τ) + J_v(q)ᵀ F_c
 
@@ -8,13 +9,78 @@ F_c is the tip contact's force on the arm; sat clips the command to the plant's 
 state; the laws are in control/operational.py.
 """
 import jax.numpy as jnp
+import numpy as np
+from jax import Array
 
 from diffforce.control import operational
+from diffforce.control.signals import signal
+from diffforce.errors import InputError
 from diffforce.physics import solids, spatial
+from diffforce.simulation import validation
+from diffforce.simulation.integrators import integrate_period
+from diffforce.simulation.scenario import Scenario
+from diffforce.simulation.system import Step
 
 
-def is_spatial(scn) -> bool:
-    return isinstance(scn.plant.arm, spatial.SpatialArm)
+ARM = spatial.SpatialArm
+NAME = "spatial"
+effort_limited = True  # the URDF's effort limits clip every command
+START_DEPTH = validation.SPATIAL_START_DEPTH
+POSITION_UNIT = ("mm", 1e3)  # a robot's tool moves millimetres
+study_columns = ("saturated_s",)  # how long any joint's command was beyond its effort limit
+
+
+def dof(arm) -> int:
+    return arm.dof
+
+
+def gravity(arm, q):
+    return spatial.gravity(arm, jnp.stack(list(q)) if isinstance(q, tuple | list) else q)
+
+
+def held(scn, t):
+    """The scenario with every reference held at its value at t."""
+    ref = scn.reference
+    return scn.replace(reference=ref._replace(**{part: signal(offset=getattr(ref, part)(t))
+                                                 for part in ("position", "lateral", "height", "force")}))
+
+
+def columns(traj) -> list[str]:
+    """A spatial arm's CSV columns: time, joints, the tool, the contact, then the saturation flags."""
+    n = sum(1 for k in traj if k.startswith("tau") and k[3:].isdigit())
+    joints = [f"{name}{i + 1}" for name in ("q", "dq", "tau") for i in range(n)]
+    tool = ["x", "y", "z", "c1", "c2", "h", "c1_d", "c2_d", "h_d", "h_c", "v", "v_d", "e_t", "f_n", "f_t", "f_d", "depth",
+            "manipulability"]
+    order = ["t", *joints, *tool, *(f"sat{i + 1}" for i in range(n))]
+    return [k for k in order if k in traj] + [k for k in traj if k not in order]
+
+
+def sample_width(arm) -> int:
+    """How many columns a sample has (for memory estimates before a rollout)."""
+    return 20 + 4 * arm.dof
+
+
+def valid_bodies(scn) -> Array:
+    """The plant's and the model's bodies physically consistent (spatial.consistent_bodies), traced."""
+    ok = jnp.ones((), bool)
+    for _, arm in _spatial_arms(scn):
+        ok = ok & jnp.all(jnp.stack([jnp.all(part) for part in spatial.consistent_bodies(arm)]))
+    return ok
+
+
+def step(scn) -> Step:
+    """What the rollout's loop needs: the controller measures, updates its memory, commands."""
+    def control(s, t, q, dq, state):
+        contact = measure(s, q, dq)
+        state = update_state(s, t, q, dq, contact, state)
+        tau, desired = commanded(s, t, q, dq, contact, state)
+        return state, tau, contact, desired
+
+    def advance(s, t, q, dq, held_tau, state):
+        held_tau = None if held_tau is None else saturate(s, held_tau)
+        return integrate_period(s, field(s, held_tau, state), t, q, dq, as_loop=True)
+
+    return Step(initial_state, control, saturate, advance, sample, lambda s: (s.q0, s.dq0), peel_first=False)
 
 
 def _contact(scn, q, dq, kinematics):
@@ -87,3 +153,97 @@ def sample(scn, t, q, dq, tau, command, contact: solids.TipContact, desired) -> 
     out.update({f"sat{i + 1}": (jnp.abs(command[i]) > limit[i]).astype(t.dtype) for i in range(n)})
     out.update({f"tau_cmd{i + 1}": command[i] for i in range(n)})  # before saturation: a loss's saturation term
     return out
+
+
+def _spatial_arms(scn: Scenario):
+    """(suffix, arm) of the plant's and the model's spatial arms (none for a planar scenario)."""
+    if isinstance(scn.plant.arm, ARM):
+        yield "", scn.plant.arm
+    if isinstance(scn.model.arm, ARM):
+        yield "_model", scn.model.arm
+
+
+def _check_consistency(scn: Scenario) -> None:
+    """The physical-consistency rule (spatial.consistent_bodies) on concrete arms, with a message
+    naming the parameter or the link that breaks it (valid() applies the same rule traced)."""
+    for who, arm in _spatial_arms(scn):
+        parts = [validation.concrete(getattr(arm, key)) for key in ("mass", "inertia", "armature", "payload_mass")]
+        if any(v is None for v in parts):
+            continue
+        mass, inertia, armature, payload = parts
+        mass_ok, inertia_ok, payload_ok = spatial.consistent_bodies(
+            arm.replace(mass=mass, inertia=inertia, armature=armature, payload_mass=payload))
+        if not np.all(payload_ok):
+            raise InputError(f"payload{who}={float(np.min(payload))!r} is invalid: must be >= 0 kg")
+        for bad, ok in ((0, mass_ok), (1, inertia_ok)):
+            if np.all(ok):
+                continue
+            at = tuple(np.argwhere(~np.broadcast_to(ok, mass.shape))[0])
+            i, link = at[-1], f"link {arm.links[at[-1]]!r} (moved by joint {arm.names[at[-1]]!r})"
+            if bad == 0:
+                raise InputError(f"mass_{i + 1}{who}={mass[at].item()!r} kg of {link} is invalid: must be > 0 kg, or 0 "
+                                 f"where armature_{i + 1}{who} > 0 (={armature[at].item()!r}) and the link has no inertia")
+            I = inertia[at]
+            raise InputError(f"the inertia of {link}{' in the model' if who else ''} is not physically consistent: its "
+                             f"principal moments are {np.linalg.eigvalsh(0.5 * (I + I.T)).tolist()} kg m² "
+                             f"(symmetric part); it must be {spatial.CONSISTENCY}")
+
+
+def check(scn: Scenario, step_size: bool = True) -> Scenario:
+    """check() for a spatial arm, after validation's common checks: sizes, parameter rules, the
+    bodies' physical consistency, the start (inside the surface, beyond a joint limit, near a
+    singular Jacobian) and the step size."""
+    if scn.spring != "one_sided":
+        raise InputError(f"spring={scn.spring!r}: a spatial arm's tip contact is one-sided (a surface pushes, never pulls)")
+    if type(scn.gains) not in operational.LAWS:
+        raise InputError(f"gains of type {type(scn.gains).__name__} are no spatial law (a planar law?); a spatial arm takes one "
+                         f"of {', '.join(t.__name__ for t in operational.LAWS)}")
+    n = scn.plant.arm.dof
+    for who, size in (("model arm", scn.model.arm.dof), ("q0", scn.q0.shape[-1]), ("dq0", scn.dq0.shape[-1]),
+                      ("reference posture", scn.reference.posture.shape[-1])):
+        if size != n:
+            raise InputError(f"{who} has {size} joints; the plant arm {scn.plant.arm.name!r} has {n}")
+    validation.check_static(scn)
+    values = validation.check_values(scn)
+    _check_consistency(scn)
+    q0 = validation.concrete(scn.q0)
+    if q0 is not None and q0.ndim == 1:
+        arm = scn.plant.arm
+        lower, upper = np.asarray(arm.lower), np.asarray(arm.upper)
+        for i in np.flatnonzero((q0 < lower - 1e-12) | (q0 > upper + 1e-12)):
+            raise InputError(f"q0[{i}]={q0[i]:.6g} is beyond the limits [{lower[i]:.6g}, {upper[i]:.6g}] of joint "
+                             f"{arm.names[i]!r}")
+        contact = measure(scn, scn.q0, scn.dq0)
+        depth = float(contact.depth)
+        if depth > START_DEPTH:
+            raise InputError(f"q0 starts the tool tip {depth:.4g} m inside the plant surface (an initial spring force of "
+                             f"{float(contact.normal_force):.4g} N): start on or outside it (at most {START_DEPTH} m inside)")
+        for who, part in (("plant", scn.plant), ("model", scn.model)):
+            reach = float(spatial.manipulability(part.arm, scn.q0))
+            if not reach >= validation.SINGULAR:
+                raise InputError(f"q0 is {reach:.3g} from a singular configuration of the {who} arm (manipulability, "
+                                 f"at least {validation.SINGULAR} needed): start away from it")
+    if step_size:
+        validation.check_step_size(scn, values["dt"])
+    return scn
+
+
+
+
+def step_rate(scn: Scenario) -> Array:
+    """The step-size rule of a spatial arm at its start (validation.step_rate): the contact spring (and the controller's own
+    stiffness along the normal) against the smallest mass the tool presents, 1/tr(J_v M⁻¹ J_vᵀ) (a
+    lower bound of the smallest eigenvalue of the task-space inertia, without an eigen-solver); the
+    joint-level rates of the gains, the joint damping against each joint's own inertia M_ii."""
+    arm, g, q = scn.plant.arm, scn.gains, scn.q0
+    M = spatial.mass_matrix(arm, q)
+    J = spatial.tool_jacobian(arm, q)[:3]
+    m = 1.0 / jnp.sum(J * spatial.solve_spd(M, J.T).T)
+    M_ii = jnp.diagonal(M)
+    k_e, b_e = scn.plant.contact.k_e, scn.plant.contact.damping
+    stiff, damp = k_e, (jnp.zeros_like(k_e) if b_e is None else b_e)
+    law_stiff, law_damp, law_rates = operational.law_of(g).rates(g, operational.StartInertia(m, M_ii, k_e, scn.model.contact.k_e))
+    stiff, damp = stiff + law_stiff, damp + law_damp
+    rates = [jnp.max(arm.damping / M_ii), *law_rates]
+    rates += [jnp.sqrt(stiff / m), damp / m]
+    return jnp.max(jnp.stack(rates)) * scn.dt / scn.substeps

@@ -11,7 +11,7 @@ The rates are those the benchmarks measure on the project's 2-core CPU (benchmar
 - a value and gradient costs a multiple of the loss: benchmarks/bench_tuning.py (the planar tasks'
   reverse mode, tuning.json) and `bench_spatial.py gradients` (spatial_gradients.json).
 """
-from diffforce.simulation import spatial_system
+from diffforce.simulation.system import system_of
 
 PLANAR_STEP_RATE = 2e8  # steps/s, batched
 PLANAR_SINGLE_STEP_RATE = 2.2e7  # steps/s, one rollout
@@ -32,11 +32,11 @@ def machine_memory() -> int:
 
 
 def kind_of(scn) -> str:
-    return "spatial" if spatial_system.is_spatial(scn) else "planar"
+    return system_of(scn).NAME
 
 
 def dof(scn) -> int:
-    return scn.plant.arm.dof if spatial_system.is_spatial(scn) else 2
+    return system_of(scn).dof(scn.plant.arm)
 
 
 def step_rate(scn, batched: bool = True) -> tuple[float, str]:

@@ -18,7 +18,7 @@ import numpy as np
 
 from diffforce.analysis import metrics, stability as stability_lib
 from diffforce.simulation.parameters import parameter_names, vary
-from diffforce.simulation import spatial_system
+from diffforce.simulation.system import system_of
 from diffforce.simulation.rollout import combine, rollout
 from diffforce.simulation.scenario import Scenario
 from diffforce.simulation.validation import SINGULAR, STABLE_STEP, check, computable, step_rate, valid
@@ -102,7 +102,7 @@ class Sweep:
     def columns(self) -> list[str]:
         metric_columns = [f"{c}_{m}" for c in metrics.CHANNELS for m in self.metrics]
         singular = ["singular"] if self.base.plant.arm.can_be_singular else []
-        saturated = ["saturated_s"] if spatial_system.is_spatial(self.base) else []
+        saturated = list(system_of(self.base).study_columns)
         return ["row", *self.names, *metric_columns, "stable", *self.margin_columns, "dt_ok", "valid", *singular,
                 *saturated]
 
@@ -159,7 +159,7 @@ class Sweep:
         singular = scn.plant.arm.can_be_singular
         if singular:  # how close the arm came to a singular J_p
             reducers["reach"] = metrics.least("manipulability")
-        if spatial_system.is_spatial(scn):  # how long any joint's command was beyond its effort limit
+        if system_of(scn).effort_limited:  # how long any joint's command was beyond its effort limit
             reducers["saturated"] = metrics.saturation_time(scn.plant.arm.dof)
         result = rollout(scn, combine(**reducers))
         # Rows are checked one by one (the axes' combinations included): an invalid row, or one
