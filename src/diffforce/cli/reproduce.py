@@ -1,4 +1,5 @@
-"""`diffforce reproduce`: the seed's figures and a summary table of every named scenario."""
+"""`diffforce reproduce`: the seed's figures and a summary table of every named scenario, and of
+the scenario files it is given."""
 import math
 from pathlib import Path
 
@@ -8,10 +9,11 @@ import numpy as np
 
 from diffforce import _io, plots
 from diffforce.physics import spatial, surfaces
-from diffforce.simulation.spatial_system import is_spatial
 from diffforce.physics.vec import Vec2
 from diffforce.analysis import metrics
 from diffforce.simulation import robots
+from diffforce.errors import InputError
+from diffforce.simulation import scenario_file
 from diffforce.simulation.library import SCENARIOS, scenario
 from diffforce.simulation.rollout import simulate
 
@@ -115,11 +117,13 @@ def _fmt(value, settled=True, unit="s"):
     return f"{value:.3f} {unit}" if settled and math.isfinite(value) else "never"
 
 
-def summary_row(name: str, traj) -> dict:
-    """The summary table's row of a named scenario's trajectory."""
+def summary_row(name: str, traj, kind: str | None = None) -> dict:
+    """The summary table's row of a scenario's trajectory; kind: the scenario's name where the row's
+    is a file's path (an exported built-in then gets the built-in's columns)."""
     m = {ch: jax.tree.map(float, metrics.trajectory_metrics(traj, ch)) for ch in metrics.CHANNELS}
     # step settling is defined for set points (a force to press with), not for tracking
-    step = "stiffness" in name or name in ("panda_press_table", "panda_press_shaped", "ur5_push_wall")
+    kind = name if kind is None else kind
+    step = "stiffness" in kind or kind in ("panda_press_table", "panda_press_shaped", "ur5_push_wall")
     return {
         "scenario": name,
         "f_n(T) [N]": f"{m['force']['final']:.6f}",
@@ -166,28 +170,44 @@ def merged_rows(rows: list[dict], earlier: list[dict], why: dict[str, str]) -> l
     return sorted(every, key=lambda r: order.get(r["scenario"], len(order)))
 
 
+def figure_of(name: str, scn) -> tuple[str, str]:
+    """(file name, title) of a scenario's figure: a built-in's from FIGURES, a scenario file's
+    fig_file_STEM.png (never a built-in's figure) titled with its path and description."""
+    if not scenario_file.is_file_name(name):
+        return FIGURES[name]
+    description = scenario_file.read(name).description
+    return f"fig_file_{Path(name).stem}.png", f"{name}: {description or scn.name}"
+
+
 def run(out, names=None) -> str:
-    """Simulate every named scenario (or those of `names`), draw its figure into out/ and write
-    out/summary.md; returns the table. Rows of out/summary.md this run does not recompute (the
-    robots without their descriptions, or scenarios not in `names`) stay, marked (merged_rows)."""
+    """Simulate every named scenario (or those of `names`: built-ins, or scenario files FILE.toml),
+    draw its figure into out/ and write out/summary.md; returns the table. A file's row is named by
+    its path. Rows of out/summary.md this run does not recompute (the robots without their
+    descriptions, or scenarios not in `names`) stay, marked (merged_rows)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows, why = [], {}
-    names = list(names or SCENARIOS)
+    names = list(dict.fromkeys(names or SCENARIOS))
+    stems = {}
+    for name in filter(scenario_file.is_file_name, names):  # two files would draw into one figure
+        other = stems.setdefault(Path(name).stem, name)
+        if other != name:
+            raise InputError(f"scenario files {other!r} and {name!r} have the same name {Path(name).stem!r}: their "
+                             f"figures would both be fig_file_{Path(name).stem}.png; rename one, or run them apart")
     if not robots.available() and any(n in robots.SCENARIOS for n in names):
         why = {n: "example-robot-data is not installed (pip install 'diffforce[robots]')" for n in robots.SCENARIOS}
         names = [n for n in names if n not in robots.SCENARIOS]
         print("the robot scenarios (Panda, UR5) need their descriptions: pip install 'diffforce[robots]'; skipped "
               f"(their rows of {out / 'summary.md'} are kept, marked as not recomputed)")
-    for name in names:
-        scn = scenario(name)
+    loaded = {name: scenario(name) for name in names}  # every file read (and its faults said) before any runs
+    for name, scn in loaded.items():
         traj = simulate(scn)
-        file, title = FIGURES[name]
-        if is_spatial(scn):
+        file, title = figure_of(name, scn)
+        if isinstance(scn.plant.arm, spatial.SpatialArm):
             plots.plot_robot_response(traj, title, out / file, robot_drawing(scn, traj))
         else:
             plots.plot_response(traj, title, out / file, drawing(scn, traj) if scn.plant.arm.can_be_singular else None)
-        rows.append(summary_row(name, traj))
+        rows.append(summary_row(name, traj, scn.name))
         print(f"wrote {out / file}")
     summary = out / "summary.md"
     earlier = read_table(summary.read_text(encoding="utf-8")) if summary.is_file() else []

@@ -10,7 +10,9 @@ never compiles again. The plants run one after another on each device, split ove
 Nothing here knows about the browser: web/explore.py draws what these return.
 """
 import dataclasses
+import json
 import math
+from pathlib import Path
 from typing import NamedTuple
 
 import jax
@@ -73,6 +75,11 @@ class Knob:
         return None
 
 
+def is_spatial(scn: Scenario) -> bool:
+    """Whether the scenario's arm is a URDF robot's (drawn from the side, its position in mm)."""
+    return isinstance(scn.plant.arm, spatial.SpatialArm)
+
+
 def _knob(scn: Scenario, field: Field, group: str) -> Knob:
     value = float(value_of(scn, field))
     positive = field.rule is not None and field.rule.text in ("> 0", ">= 0")
@@ -80,7 +87,7 @@ def _knob(scn: Scenario, field: Field, group: str) -> Knob:
         return Knob(field, group, value, value / SPAN, value * SPAN, True)
     if positive:  # starts at 0 (an integral switched off, no payload): a linear slider from 0
         return Knob(field, group, value, 0.0, 10.0, False)
-    span = 0.1 if field.unit == "m" and spatial_system.is_spatial(scn) else max(0.5, 0.25 * abs(value))
+    span = 0.1 if field.unit == "m" and is_spatial(scn) else max(0.5, 0.25 * abs(value))
     return Knob(field, group, value, value - span, value + span, False)
 
 
@@ -146,7 +153,7 @@ def envelope(t, y, buckets: int = BUCKETS):
 
 
 def _joint_keys(scn: Scenario):
-    n = scn.plant.arm.dof if spatial_system.is_spatial(scn) else 2
+    n = scn.plant.arm.dof if is_spatial(scn) else 2
     return [f"q{i + 1}" for i in range(n)] + [f"dq{i + 1}" for i in range(n)]
 
 
@@ -166,7 +173,7 @@ class View(NamedTuple):
 
 
 def _view(scn: Scenario) -> View:
-    if not spatial_system.is_spatial(scn):
+    if not is_spatial(scn):
         return View(None)
     (_, _), (_, tip) = spatial.forward_kinematics(scn.plant.arm, scn.q0)
     horizontal = np.array([float(tip[0]), float(tip[1]), 0.0])
@@ -248,7 +255,7 @@ ERROR_KEYS = {"position": ("v", "v_d"), "force": ("f_n", "f_d")}  # channel: res
 
 
 def _start_depth(s: Scenario):
-    if spatial_system.is_spatial(s):
+    if is_spatial(s):
         return spatial_system.measure(s, s.q0, s.dq0).depth
     return s.plant.task.depth(Vec2.of(s.q0))
 
@@ -260,17 +267,20 @@ class Explorer:
         scn: the scenario (checked); its values are where the knobs start.
         plant: the plant parameters that get knobs (each with its model twin where it has one).
         family: the plants drawn beside the current one (`family_of`).
+        file: the scenario file scn was read from (None for a built-in): what the exports name.
     """
 
-    def __init__(self, scn: Scenario, plant: tuple[str, ...] | None = None, family: Family | None = None):
+    def __init__(self, scn: Scenario, plant: tuple[str, ...] | None = None, family: Family | None = None,
+                 file: str | Path | None = None):
         self.base = check(scn)
+        self.file = None if file is None else Path(file).expanduser().resolve()
         steps = scn.steps * scn.substeps
         if steps > MAX_STEPS:  # before anything compiles: such a page would never answer
             per = f" of {scn.substeps} substeps each ({steps} in all)" if scn.substeps != 1 else ""
             raise InputError(f"--duration={scn.duration:g} s at --dt={float(scn.dt):g} s is {scn.steps} steps{per}; the "
                              f"explorer re-runs them at every change and allows at most {MAX_STEPS}: shorten "
                              "--duration or lengthen --dt")
-        kind = "spatial" if spatial_system.is_spatial(scn) else "planar"
+        kind = "spatial" if is_spatial(scn) else "planar"
         present = [n for n in PLANT_DEFAULTS[kind] if n in table(scn) and value_of(scn, table(scn)[n]) is not None]
         self.knobs = knobs_of(scn, tuple(present) if plant is None else tuple(plant))
         self.family = family_of(scn, None) if family is None else family
@@ -278,13 +288,26 @@ class Explorer:
         # (stiffness control), the tracking error below 0.01 otherwise
         self.settling_metric = "settling_time" if laws.settling_metric(scn.gains) == "step" else "error_settling_time"
         self.view = _view(scn)
-        self.points_per_frame = 3 if not spatial_system.is_spatial(scn) else scn.plant.arm.dof + 2  # base, joints, tool
+        self.points_per_frame = 3 if not is_spatial(scn) else scn.plant.arm.dof + 2  # base, joints, tool
         devices = jax.devices()
         plants = 1 + len(self.family.values)
         self._mesh = Mesh(np.array(devices[:min(len(devices), plants)]), ("plants",))
         self._padded = -(-plants // self._mesh.size) * self._mesh.size
         self._responses = jax.jit(self._responses_program)
         self._stability = jax.jit(self._stability_program)
+
+    @property
+    def scenario_ref(self) -> str:
+        """How a config names this scenario: a file by its absolute path (a config saved anywhere
+        reads it: an absolute path stays itself beside the config), a built-in by its name."""
+        return str(self.file) if self.file is not None else self.base.name
+
+    def names_this(self, scenario) -> bool:
+        """Whether a config's `scenario` (as `reader.load` gives it: a file's path joined to the
+        config's folder) is this one."""
+        if self.file is None or not isinstance(scenario, str) or not scenario.endswith(".toml"):
+            return self.file is None and scenario == self.base.name
+        return Path(scenario).expanduser().resolve() == self.file
 
     def field_unit(self, name: str) -> str:
         """The unit of a parameter of the scenario's table ("" for a pure number)."""
@@ -321,7 +344,7 @@ class Explorer:
     def flagged(self, r: Responses) -> bool:
         """Whether the compiled program saw the current plant break a rule (a parameter's, or the
         start too deep inside the surface): then `diagnose` says which."""
-        limit = SPATIAL_START_DEPTH if spatial_system.is_spatial(self.base) else START_DEPTH
+        limit = SPATIAL_START_DEPTH if is_spatial(self.base) else START_DEPTH
         return not (bool(r.valid[0]) and r.start_depth[0] <= limit)
 
     def _vector(self, values: dict):
@@ -408,7 +431,8 @@ class Explorer:
         """The knobs as a tuning config takes them: the scenario and its timing, the plant and model
         values that moved in [set] (`moved_plant`), the gains as the tuner's start in [tune.initial]."""
         b = self.base
-        lines = [f'scenario = "{b.name}"', f"duration = {b.duration!r}", f"dt = {float(b.dt)!r}", f'control = "{b.control}"']
+        lines = [f"scenario = {json.dumps(self.scenario_ref, ensure_ascii=False)}",  # a JSON string is a TOML one
+                 f"duration = {b.duration!r}", f"dt = {float(b.dt)!r}", f'control = "{b.control}"']
         lines += [f"delay = {b.delay}"] if b.delay else []
         lines += [f"substeps = {b.substeps}"] if b.substeps != 1 else []
         moved = self.moved_plant(values)

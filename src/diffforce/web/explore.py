@@ -37,9 +37,10 @@ from bokeh.plotting import figure  # noqa: E402
 from bokeh.server.server import Server  # noqa: E402
 
 from diffforce.errors import InputError, UsageError  # noqa: E402
-from diffforce.simulation import catalog, spatial_system  # noqa: E402
+from diffforce.plots import s_plane  # noqa: E402
+from diffforce.simulation import catalog, scenario_file  # noqa: E402
 from diffforce.studies.config import reader  # noqa: E402
-from diffforce.studies.explore import FRAMES, Explorer, Responses, Stability  # noqa: E402
+from diffforce.studies.explore import FRAMES, Explorer, Responses, Stability, is_spatial  # noqa: E402
 from diffforce.studies.tuning import loop as tuning  # noqa: E402
 
 # One thread runs the responses, one the poles: a slow linearisation never holds up the responses.
@@ -140,17 +141,21 @@ class Compiles:
             self.count += 1
 
 
-def shipped_configs(scenario_name: str, folders=None) -> dict[str, Path]:
-    """The tuning configs whose scenario is this one, from ./tuning and the source checkout's tuning/."""
-    folders = folders or [Path.cwd() / "tuning", Path(__file__).resolve().parents[3] / "tuning"]
+def shipped_configs(explorer: Explorer, folders=None) -> dict[str, Path]:
+    """The tuning configs whose scenario is this one (`Explorer.names_this`), from ./tuning, the
+    source checkout's tuning/ and a scenario file's own folder (where its configs sit beside it)."""
+    folders = folders or [Path.cwd() / "tuning", Path(__file__).resolve().parents[3] / "tuning",
+                          *([explorer.file.parent] if explorer.file is not None else [])]
     found = {}
     for folder in folders:
         for path in sorted(folder.glob("*.toml")) if folder.is_dir() else []:
+            if path.resolve() == explorer.file:
+                continue  # the scenario file itself
             try:
                 cfg = reader.load(path)
             except (OSError, InputError):  # not offered; `diffforce tune` on it says what is wrong
                 continue
-            if cfg.get("scenario") == scenario_name:
+            if explorer.names_this(cfg.get("scenario")):
                 found.setdefault(path.name, path)
     return found
 
@@ -231,7 +236,7 @@ class Page:
         self.doc, self.compiled, self.compiles, self.configs = doc, compiled, compiles, configs
         self.ex = compiled.explorer
         # a robot's tool moves by millimetres: its position in mm, a planar arm's in m
-        self.position_unit, self.position_scale = ("mm", 1e3) if spatial_system.is_spatial(self.ex.base) else ("m", 1.0)
+        self.position_unit, self.position_scale = ("mm", 1e3) if is_spatial(self.ex.base) else ("m", 1.0)
         self.values = self.ex.initial()
         self.shown_values = None  # the values whose results are on screen
         self.running, self.dirty, self.quiet, self.missed_stability = False, False, False, False
@@ -266,21 +271,27 @@ class Page:
                        row(column(self.fig["arm"], self.scrub), self._tune_panel()))
         self.doc.add_root(column(title, self.status, row(knobs, plots), width=PAGE_WIDTH))
         self.doc.add_root(self.redraw)
-        self.doc.title = f"diffforce explore: {self.ex.base.name}"
+        self.doc.title = f"diffforce explore: {self.ex.file.name if self.ex.file else self.ex.base.name}"
 
     def _header(self) -> Html:
         """The plant the page shows (scenario, arm, surface, controller, timing, family) and what to do."""
         b, fam = self.ex.base, self.ex.family
         arm = b.plant.arm
-        arm_text = f"{arm.name} ({arm.dof} joints)" if spatial_system.is_spatial(b) else type(arm).__name__
+        arm_text = f"{arm.name} ({arm.dof} joints)" if is_spatial(b) else type(arm).__name__
         surface = type(b.plant.surface).__name__.lower()
         timing = (f"sampled at {1 / float(b.dt):g} Hz" + (f", {b.delay} periods delay" if b.delay else "")
                   if b.control == "sampled" else "continuous")
         unit = self.ex.field_unit(fam.name)
+        if self.ex.file is not None:  # the file's name as the title, its path and its own description under it
+            what = markup("<span class='df-file'>scenario file {}</span>: {}", str(self.ex.file),
+                          scenario_file.read(self.ex.file).description or b.name)
+            title = self.ex.file.name
+        else:
+            what, title = catalog.ALL.get(b.name, ""), b.name
         return markup("<h2 style='margin:2px 0'>diffforce explore: {}</h2><div>{}</div><div style='font-size:12px'>"
                       "arm: {}; surface: {} (k_e {} N/m); controller: {} ({} control); horizon {} s; family (grey): {} "
                       "plants, {} {} to {} {} (the controller's model kept)</div><div class='df-instructions' "
-                      "style='margin-top:3px;color:#06c'><b>{}</b></div>", b.name, catalog.ALL.get(b.name, ""), arm_text,
+                      "style='margin-top:3px;color:#06c'><b>{}</b></div>", title, what, arm_text,
                       surface, f"{float(b.plant.contact.k_e):.4g}", type(b.gains).__name__, timing, f"{b.duration:g}",
                       len(fam.values), fam.name, f"{fam.values[0]:.4g}", f"{fam.values[-1]:.4g}", unit, INSTRUCTIONS)
 
@@ -332,15 +343,11 @@ class Page:
             f.legend.location = "bottom_right"
             f.legend.label_text_font_size = "9pt"
             self.fig[channel] = f
-        kind = "sampled" if self.ex.base.control == "sampled" else "continuous"
+        # sampled poles in the s-plane (s = ln z / T) too, as plots.plot_poles draws them: in the z-plane
+        # a robot's all sit at z = 1 (issue 38); the boundary is Re s = 0 either way
         f = figure(width=300, height=300, title="poles of the held loop (current plant)", match_aspect=True,
-                   x_axis_label="Re z [-]" if kind == "sampled" else "Re s [1/s]",
-                   y_axis_label="Im z [-]" if kind == "sampled" else "Im s [1/s]", tools="pan,wheel_zoom,box_zoom,reset,save")
-        if kind == "sampled":
-            phi = np.linspace(0, 2 * np.pi, 361)
-            f.line(np.cos(phi), np.sin(phi), color="black", line_dash="dashed", legend_label="|z| = 1 (boundary)")
-        else:
-            f.add_layout(Span(location=0, dimension="height", line_color="black", line_dash="dashed"))
+                   x_axis_label="Re s [1/s]", y_axis_label="Im s [1/s]", tools="pan,wheel_zoom,box_zoom,reset,save")
+        f.add_layout(Span(location=0, dimension="height", line_color="black", line_dash="dashed"))
         self.src["poles"] = ColumnDataSource({"re": [], "im": []})
         self.src["poles"].js_on_change("data", CustomJS(code=SETUP_JS + "window.diffforce.poles = (window.diffforce.poles || 0) + 1;"))
         f.scatter("re", "im", source=self.src["poles"], marker="x", size=9, color="#9467bd", line_width=2)
@@ -348,9 +355,9 @@ class Page:
         log_x = bool(np.all(fam.values > 0) and fam.values[-1] / fam.values[0] > 20)
         unit = self.ex.field_unit(fam.name)
         f = figure(width=330, height=300, x_axis_type="log" if log_x else "linear", title="stability margin over the family",
-                   x_axis_label=f"plant {fam.name}" + (f" [{unit}]" if unit else " [-]"), y_axis_label="max |z| [-]" if kind == "sampled" else "max Re s [1/s]",
+                   x_axis_label=f"plant {fam.name}" + (f" [{unit}]" if unit else " [-]"), y_axis_label="max Re s [1/s]",
                    tools="pan,wheel_zoom,box_zoom,reset,save")
-        f.add_layout(Span(location=1.0 if kind == "sampled" else 0.0, dimension="width", line_color="black", line_dash="dashed"))
+        f.add_layout(Span(location=0.0, dimension="width", line_color="black", line_dash="dashed"))
         self.src["margin"] = ColumnDataSource({"x": [], "y": []})
         self.src["margin_now"] = ColumnDataSource({"x": [], "y": []})
         f.line("x", "y", source=self.src["margin"], color="#555555")
@@ -640,13 +647,21 @@ class Page:
                       "{}</table><div style='font-size:11px'>{}</div>", band, joined("", rows), spread)  # noqa: E501
 
     def _draw_stability(self, s: Stability):
-        lam = s.poles
+        lam, margin, family = s.poles, s.margin, s.family_margins
+        note = ""
+        if s.kind == "spectral_radius":  # sampled: s = ln z / T, and max Re s = ln(max |z|) / T
+            dt = float(self.ex.base.dt)
+            lam = s_plane(lam, dt)
+            with np.errstate(divide="ignore"):
+                margin, family = np.log(margin) / dt, np.log(family) / dt
+            at_zero = int(np.sum(~np.isfinite(lam)))
+            note = f" ({at_zero} at z = 0 not drawn)" if at_zero else ""
         self.src["poles"].data = {"re": np.real(lam), "im": np.imag(lam)}
-        self.src["margin"].data = {"x": self.ex.family.values, "y": s.family_margins}
+        self.src["margin"].data = {"x": self.ex.family.values, "y": family}
         now = float(self.values.get(self.ex.family.name, np.nan))
-        self.src["margin_now"].data = {"x": [now], "y": [s.margin]}
+        self.src["margin_now"].data = {"x": [now], "y": [margin]}
         verdict = "stable" if s.margin < s.level else "UNSTABLE"
-        self.fig["poles"].title.text = f"poles: {'max |z|' if s.kind == 'spectral_radius' else 'max Re s'} {s.margin:.5g}, {verdict}"
+        self.fig["poles"].title.text = f"poles: max Re s {float(margin):.4g} 1/s, {verdict}{note}"
 
     # -- export and tuning ----------------------------------------------------------------------
     def _export(self, kind):
@@ -660,7 +675,7 @@ class Page:
             self.export_text.text = self.ex.toml_snippet(v)
         else:
             gains = {k.name: v[k.name] for k in self.ex.knobs if k.group == "gain" and v[k.name] != k.value}
-            doc = {"controller": type(self.ex.base.gains).__name__, "scenario": self.ex.base.name,
+            doc = {"controller": type(self.ex.base.gains).__name__, "scenario": self.ex.scenario_ref,
                    "gains": tuning.gains_document(self.ex.base, gains),
                    "plant": {k.name: v[k.name] for k in self.ex.knobs if k.group == "plant"},
                    "model": {k.name: v[k.name] for k in self.ex.knobs if k.group == "model"}}
@@ -677,7 +692,7 @@ class Page:
                 raise InputError(f"{where}: the browser sent no readable file; pick it again") from None
             return reader.parse(data, where)
         if self.config_select.value not in self.configs:
-            raise InputError(f"no tuning config for {self.ex.base.name} is shipped: upload one")
+            raise InputError(f"no tuning config for {self.ex.scenario_ref} is shipped: upload one")
         return reader.load(self.configs[self.config_select.value])
 
     def _read_upload(self):
@@ -703,8 +718,8 @@ class Page:
             return
         try:
             cfg = self._config()
-            if cfg.get("scenario") != self.ex.base.name:
-                raise InputError(f"the config tunes scenario {cfg.get('scenario')!r}, this page shows {self.ex.base.name!r}")
+            if not self.ex.names_this(cfg.get("scenario")):
+                raise InputError(f"the config tunes scenario {cfg.get('scenario')!r}, this page shows {self.ex.scenario_ref!r}")
             if not isinstance(self.tune_steps.value, int) or self.tune_steps.value < 1:
                 raise InputError(f"evaluations = {self.tune_steps.value!r}: give a whole number >= 1")
             tune = cfg.get("tune")
@@ -798,7 +813,7 @@ def serve(explorer: Explorer, port: int = 5006, address: str = "127.0.0.1", read
     logging.basicConfig(level=logging.WARNING, format="diffforce explore: %(levelname)s: %(message)s")  # callbacks' errors
     port = _free_port(address, port)
     compiled, compiles = Compiled(explorer), Compiles()
-    configs = shipped_configs(explorer.base.name)
+    configs = shipped_configs(explorer)
     def page(doc):
         try:
             Page(doc, compiled, compiles, configs)
@@ -822,7 +837,7 @@ def serve(explorer: Explorer, port: int = 5006, address: str = "127.0.0.1", read
     server.start()
     url = f"http://{'127.0.0.1' if address in ('127.0.0.1', '0.0.0.0') else address}:{port}/"
     threading.Thread(target=compiled.compile, daemon=True, name="diffforce-compile").start()
-    print(f"diffforce explore: serving {explorer.base.name} at {url} (compiling; the page shows progress); "
+    print(f"diffforce explore: serving {explorer.scenario_ref} at {url} (compiling; the page shows progress); "
           "Ctrl-C stops", flush=True)
     if ready is not None:
         ready(url)
