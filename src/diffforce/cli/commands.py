@@ -14,14 +14,13 @@ from diffforce.errors import UsageError
 from diffforce.simulation.library import scenario
 from diffforce.simulation.parameters import get_param, table, value_of, with_params
 from diffforce.simulation.rollout import simulate
-from diffforce.simulation.spatial_system import is_spatial
+from diffforce.simulation.system import system_of
 from diffforce.simulation.scenario import Scenario
 from diffforce.simulation.validation import check
 from diffforce.studies import settling
 from diffforce.studies.sweeps import run as sweep_run
 from diffforce.studies.tuning import loop as tuning, margins
 
-TRAJECTORY_COLUMNS = ("t", "q1", "q2", "dq1", "dq2", "u", "v", "f_n", "f_t", "tau1", "tau2", "v_d", "f_d", "u_d", "manipulability")
 MEMORY_SHARE = 0.5  # a trajectory may take at most this share of the machine's memory
 
 
@@ -116,31 +115,22 @@ def _shown(value) -> str:
     return "absent" if value is None else f"{float(value):.6g}"
 
 
-def spatial_columns(n: int, traj) -> list[str]:
-    """A spatial arm's CSV columns: time, joints, the tool, the contact, then the saturation flags."""
-    joints = [f"{name}{i + 1}" for name in ("q", "dq", "tau") for i in range(n)]
-    tool = ["x", "y", "z", "c1", "c2", "h", "c1_d", "c2_d", "h_d", "h_c", "v", "v_d", "e_t", "f_n", "f_t", "f_d", "depth",
-            "manipulability"]
-    order = ["t", *joints, *tool, *(f"sat{i + 1}" for i in range(n))]
-    return [k for k in order if k in traj] + [k for k in traj if k not in order]
-
-
 def simulate_command(args) -> None:
     scn = configured(args, control=args.control)
     writable_file(args.out)
-    spatial_arm = is_spatial(scn)
-    columns = 20 + 4 * scn.plant.arm.dof if spatial_arm else len(TRAJECTORY_COLUMNS)
+    system = system_of(scn)
+    columns = system.sample_width(scn.plant.arm)
     need = (scn.steps + 1) * columns * 8 * 4  # the stored samples, with XLA's and the CSV's copies
     if need > MEMORY_SHARE * _physical_memory():
         raise UsageError(f"--duration {scn.duration:g} s at dt {float(scn.dt):g} s is {float(scn.steps):.3g} samples, about "
                          f"{need / 2**30:.3g} GiB to store, beyond {MEMORY_SHARE:.0%} of this machine's memory: "
                          "shorten the horizon or lengthen dt")
     traj = simulate(scn)
-    keys = spatial_columns(scn.plant.arm.dof, traj) if spatial_arm else [k for k in TRAJECTORY_COLUMNS if k in traj]
+    keys = system.columns(traj)
     _io.write_csv(args.out, {k: np.asarray(traj[k]) for k in keys})
     print(f"wrote {args.out}: {scn.steps + 1} samples of {args.name}, f_n(T) = {float(traj['f_n'][-1]):.6f} N, "
           f"v(T) = {float(traj['v'][-1]):.6f} m")
-    if spatial_arm:
+    if system.effort_limited:
         held = {name: float(np.sum(np.asarray(traj[f"sat{i + 1}"]))) * float(scn.dt)
                 for i, name in enumerate(scn.plant.arm.names)}
         if any(held.values()):
