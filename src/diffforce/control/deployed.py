@@ -188,7 +188,8 @@ operational.LAWS[FrankaCartesianImpedanceGains] = FrankaCartesianImpedance
 def franka_gains(**given) -> FrankaCartesianImpedanceGains:
     """The gains with the package's defaults (the cfg's and the header's) where not given."""
     values = {name: default for name, default, _, _ in FRANKA_RECONFIGURE}
-    values.update(filter_params=FRANKA_FILTER_PARAMS, delta_tau_max=FRANKA_DELTA_TAU_MAX, **given)
+    values.update(filter_params=FRANKA_FILTER_PARAMS, delta_tau_max=FRANKA_DELTA_TAU_MAX)
+    values.update(given)
     return FrankaCartesianImpedanceGains(**{k: jnp.asarray(float(v)) for k, v in values.items()})
 
 

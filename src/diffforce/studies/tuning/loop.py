@@ -375,6 +375,11 @@ def _write(folder: runs.RunFolder | None, result: TuneResult) -> None:
     if folder is not None:
         folder.write_json(RESULT, result.to_json())
         _io.atomic_write_text(folder / GAINS, result.to_yaml())
+        # a deployed law's own parameter file beside gains.yaml (control/deployed.py, docs/deployed.md)
+        from diffforce.control import deployed
+        from diffforce.simulation.parameters import with_params
+        for name, text in (deployed.ros_parameters(with_params(result.task.base, **result.final.gains)) or {}).items():
+            _io.atomic_write_text(folder / name, text)
 
 
 def _final_checks(task: Task, values: np.ndarray) -> list[str]:
