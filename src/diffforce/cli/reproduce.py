@@ -16,6 +16,7 @@ from diffforce.errors import InputError
 from diffforce.simulation import scenario_file
 from diffforce.simulation.library import SCENARIOS, scenario
 from diffforce.simulation.rollout import simulate
+from diffforce.simulation.system import system_of
 
 FIGURES = {  # scenario -> (file name, title)
     "stiffness_slanted": ("fig_9_2_7.png", "Stiffness control on the slanted plane (seed Fig. 9.2.7)"),
@@ -203,7 +204,7 @@ def run(out, names=None) -> str:
     for name, scn in loaded.items():
         traj = simulate(scn)
         file, title = figure_of(name, scn)
-        if isinstance(scn.plant.arm, spatial.SpatialArm):
+        if system_of(scn).NAME == "spatial":
             plots.plot_robot_response(traj, title, out / file, robot_drawing(scn, traj))
         else:
             plots.plot_response(traj, title, out / file, drawing(scn, traj) if scn.plant.arm.can_be_singular else None)

@@ -31,7 +31,8 @@ from diffforce.simulation import spatial_system
 from diffforce.simulation.parameters import MODEL_SUFFIX, table, value_of, vary
 from diffforce.simulation.rollout import rollout
 from diffforce.simulation.scenario import Scenario
-from diffforce.simulation.validation import SPATIAL_START_DEPTH, STABLE_STEP, START_DEPTH, check, step_rate, valid
+from diffforce.simulation.system import system_of
+from diffforce.simulation.validation import STABLE_STEP, check, step_rate, valid
 
 FAMILY_SIZE = 8
 BUCKETS = 260  # per drawn line (2 samples each, about a pixel of a plot's width): its smallest and largest, so no peak is lost
@@ -77,7 +78,7 @@ class Knob:
 
 def is_spatial(scn: Scenario) -> bool:
     """Whether the scenario's arm is a URDF robot's (drawn from the side, its position in mm)."""
-    return isinstance(scn.plant.arm, spatial.SpatialArm)
+    return system_of(scn).NAME == "spatial"
 
 
 def _knob(scn: Scenario, field: Field, group: str) -> Knob:
@@ -280,7 +281,7 @@ class Explorer:
             raise InputError(f"--duration={scn.duration:g} s at --dt={float(scn.dt):g} s is {scn.steps} steps{per}; the "
                              f"explorer re-runs them at every change and allows at most {MAX_STEPS}: shorten "
                              "--duration or lengthen --dt")
-        kind = "spatial" if is_spatial(scn) else "planar"
+        kind = system_of(scn).NAME
         present = [n for n in PLANT_DEFAULTS[kind] if n in table(scn) and value_of(scn, table(scn)[n]) is not None]
         self.knobs = knobs_of(scn, tuple(present) if plant is None else tuple(plant))
         self.family = family_of(scn, None) if family is None else family
@@ -344,7 +345,7 @@ class Explorer:
     def flagged(self, r: Responses) -> bool:
         """Whether the compiled program saw the current plant break a rule (a parameter's, or the
         start too deep inside the surface): then `diagnose` says which."""
-        limit = SPATIAL_START_DEPTH if is_spatial(self.base) else START_DEPTH
+        limit = system_of(self.base).START_DEPTH
         return not (bool(r.valid[0]) and r.start_depth[0] <= limit)
 
     def _vector(self, values: dict):

@@ -39,6 +39,7 @@ from bokeh.server.server import Server  # noqa: E402
 from diffforce.errors import InputError, UsageError  # noqa: E402
 from diffforce.plots import s_plane  # noqa: E402
 from diffforce.simulation import catalog, scenario_file  # noqa: E402
+from diffforce.simulation.system import system_of  # noqa: E402
 from diffforce.studies.config import reader  # noqa: E402
 from diffforce.studies.explore import FRAMES, Explorer, Responses, Stability, is_spatial  # noqa: E402
 from diffforce.studies.tuning import loop as tuning  # noqa: E402
@@ -236,7 +237,7 @@ class Page:
         self.doc, self.compiled, self.compiles, self.configs = doc, compiled, compiles, configs
         self.ex = compiled.explorer
         # a robot's tool moves by millimetres: its position in mm, a planar arm's in m
-        self.position_unit, self.position_scale = ("mm", 1e3) if is_spatial(self.ex.base) else ("m", 1.0)
+        self.position_unit, self.position_scale = system_of(self.ex.base).POSITION_UNIT
         self.values = self.ex.initial()
         self.shown_values = None  # the values whose results are on screen
         self.running, self.dirty, self.quiet, self.missed_stability = False, False, False, False
