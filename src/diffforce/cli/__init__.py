@@ -81,10 +81,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("reproduce", help="the seed's figures, the robots' figures and a summary table (or those of "
                        "the scenarios named)")
-    p.add_argument("scenarios", nargs="*", type=scenario_name, metavar="NAME|FILE.toml",
-                   help="only these: built-in scenarios or scenario files (docs/scenarios.md; a file's figure is "
-                        "fig_file_STEM.png, drawn as a robot's, its row named by its path); the other rows of summary.md "
-                        "are kept, marked as not recomputed (default: every built-in)")
+    p.add_argument("scenarios", nargs="*", type=scenario_name, metavar="SCENARIO",
+                   help="only these: built-in scenarios (NAME) or scenario files (FILE.toml, docs/scenarios.md; a "
+                        "file's figure is fig_file_STEM.png, drawn as a robot's, its row named by its path); the other "
+                        "rows of summary.md are kept, marked as not recomputed (default: every built-in)")
     p.add_argument("--out", default="figures", help="folder for the figures and summary.md (default: figures)")
     p.set_defaults(run="reproduce_command")
 
