@@ -200,7 +200,7 @@ def _arm_id(arm) -> str:
 
 def ros_parameters(scn) -> dict | None:
     """{file name: YAML text} the deployed law of scn's gains loads on the robot; None for other laws."""
-    law = operational.law_of(scn.gains)
+    law = operational.LAWS.get(type(scn.gains))  # a planar law has none
     if getattr(law, "ros", None) != "franka_ros":
         return None
     g = scn.gains
