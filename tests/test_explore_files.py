@@ -79,7 +79,7 @@ def test_a_file_s_page_draws_its_values_and_its_poles_in_the_s_plane(tmp_path):
             assert t.size > 100 and t[-1] == pytest.approx(0.3)
             np.testing.assert_allclose(f_d, FORCE * (1 - np.exp(-RATE * t)), atol=1e-9)  # the file's step, closed form
             labels = axis_labels(page)
-            assert "Re s [1/s]" in labels and "Im s [1/s]" in labels and not any(" z " in f" {x} " for x in labels)
+            assert "Re s [1/s]" in labels and "Im s [1/s]" in labels and not any(x.startswith(("Re z", "Im z", "max |z|")) for x in labels)
             assert labels.count("max Re s [1/s]") == 1  # the family's margin, in the same s-plane terms
             poles = page.evaluate("""() => { for (const doc of Bokeh.documents) for (const m of doc._all_models.values())
                 if (m.data && m.data.re && m.data.im) return [Array.from(m.data.re), Array.from(m.data.im)]; }""")
