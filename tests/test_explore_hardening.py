@@ -103,7 +103,7 @@ def test_a_typed_hostile_value_shows_as_text_beside_its_box(page):
 
 def test_the_title_and_a_redraw_carry_no_markup_from_their_values(page, monkeypatch):
     title = page.doc.roots[0].children[0]
-    assert_inert(title.text, f"family: 2 plants, {HOSTILE} 500 to 2000")
+    assert_inert(title.text, f"family (grey): 2 plants, {HOSTILE} 500 to 2000")
     # a metric label and the family's name in the redraw REDRAW_JS writes as innerHTML
     monkeypatch.setattr(web, "METRICS", ((*web.METRICS[0][:1], HOSTILE, None), *web.METRICS[1:]))
     page._draw(page.values, fake_responses(page.ex), 0.01)

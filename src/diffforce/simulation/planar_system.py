@@ -50,6 +50,15 @@ def columns(traj) -> list[str]:
     return [k for k in COLUMNS if k in traj]
 
 
+def describe(arm) -> str:
+    return type(arm).__name__
+
+
+def start_depth(scn: Scenario):
+    """How far inside the plant's surface the start is [m] (negative: outside)."""
+    return scn.plant.task.depth(Vec2.of(scn.q0))
+
+
 def sample_width(arm) -> int:
     """How many columns a sample has (for memory estimates before a rollout)."""
     return len(COLUMNS)

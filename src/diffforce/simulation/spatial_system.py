@@ -55,6 +55,15 @@ def columns(traj) -> list[str]:
     return [k for k in order if k in traj] + [k for k in traj if k not in order]
 
 
+def describe(arm) -> str:
+    return f"{arm.name} ({arm.dof} joints)"
+
+
+def start_depth(scn):
+    """How far inside the plant's surface the tool tip starts [m] (negative: outside)."""
+    return measure(scn, scn.q0, scn.dq0).depth
+
+
 def sample_width(arm) -> int:
     """How many columns a sample has (for memory estimates before a rollout)."""
     return 20 + 4 * arm.dof

@@ -5,7 +5,8 @@ for scenarios whose arm is its `ARM`, everything the layers above the physics as
 - `check(scn, step_size)`: the eager checks particular to the system (its sizes, its start: inside
   a surface, beyond a joint limit, near a singularity), after validation's common ones;
 - `step_rate(scn)`: the integrator's step-size rule; `valid_bodies(scn)`: its traced physical rules;
-- `NAME`; `dof(arm)`, `gravity(arm, q)`, `held(scn, t)` (the references held at t, for linearising);
+- `NAME`; `dof(arm)`, `describe(arm)`, `gravity(arm, q)`, `start_depth(scn)`, `held(scn, t)` (the
+  references held at t, for linearising);
 - `columns(traj)`: a trajectory's CSV columns in order; `sample_width(arm)`: how many; and
   `study_columns`: what a sweep row adds; `effort_limited`: whether commands are clipped;
 - `START_DEPTH` [m]: how far inside a surface a start may be; `POSITION_UNIT`: the position

@@ -27,7 +27,6 @@ from diffforce.fields import Field
 from diffforce.physics import spatial, surfaces
 from diffforce.physics.arms import CartesianArm
 from diffforce.physics.vec import Vec2
-from diffforce.simulation import spatial_system
 from diffforce.simulation.parameters import MODEL_SUFFIX, table, value_of, vary
 from diffforce.simulation.rollout import rollout
 from diffforce.simulation.scenario import Scenario
@@ -76,11 +75,6 @@ class Knob:
         return None
 
 
-def is_spatial(scn: Scenario) -> bool:
-    """Whether the scenario's arm is a URDF robot's (drawn from the side, its position in mm)."""
-    return system_of(scn).NAME == "spatial"
-
-
 def _knob(scn: Scenario, field: Field, group: str) -> Knob:
     value = float(value_of(scn, field))
     positive = field.rule is not None and field.rule.text in ("> 0", ">= 0")
@@ -88,7 +82,8 @@ def _knob(scn: Scenario, field: Field, group: str) -> Knob:
         return Knob(field, group, value, value / SPAN, value * SPAN, True)
     if positive:  # starts at 0 (an integral switched off, no payload): a linear slider from 0
         return Knob(field, group, value, 0.0, 10.0, False)
-    span = 0.1 if field.unit == "m" and is_spatial(scn) else max(0.5, 0.25 * abs(value))
+    # a length of a robot's cell (a table's offset) moves by centimetres, a planar task's by a fraction of itself
+    span = 0.1 if field.unit == "m" and system_of(scn).POSITION_UNIT[0] == "mm" else max(0.5, 0.25 * abs(value))
     return Knob(field, group, value, value - span, value + span, False)
 
 
@@ -154,7 +149,7 @@ def envelope(t, y, buckets: int = BUCKETS):
 
 
 def _joint_keys(scn: Scenario):
-    n = scn.plant.arm.dof if is_spatial(scn) else 2
+    n = system_of(scn).dof(scn.plant.arm)
     return [f"q{i + 1}" for i in range(n)] + [f"dq{i + 1}" for i in range(n)]
 
 
@@ -174,7 +169,7 @@ class View(NamedTuple):
 
 
 def _view(scn: Scenario) -> View:
-    if not is_spatial(scn):
+    if system_of(scn).NAME == "planar":  # drawn in its own plane
         return View(None)
     (_, _), (_, tip) = spatial.forward_kinematics(scn.plant.arm, scn.q0)
     horizontal = np.array([float(tip[0]), float(tip[1]), 0.0])
@@ -256,9 +251,7 @@ ERROR_KEYS = {"position": ("v", "v_d"), "force": ("f_n", "f_d")}  # channel: res
 
 
 def _start_depth(s: Scenario):
-    if is_spatial(s):
-        return spatial_system.measure(s, s.q0, s.dq0).depth
-    return s.plant.task.depth(Vec2.of(s.q0))
+    return system_of(s).start_depth(s)
 
 
 class Explorer:
@@ -289,7 +282,7 @@ class Explorer:
         # (stiffness control), the tracking error below 0.01 otherwise
         self.settling_metric = "settling_time" if laws.settling_metric(scn.gains) == "step" else "error_settling_time"
         self.view = _view(scn)
-        self.points_per_frame = 3 if not is_spatial(scn) else scn.plant.arm.dof + 2  # base, joints, tool
+        self.points_per_frame = system_of(scn).dof(scn.plant.arm) + (1 if system_of(scn).NAME == "planar" else 2)  # base, joints, tool
         devices = jax.devices()
         plants = 1 + len(self.family.values)
         self._mesh = Mesh(np.array(devices[:min(len(devices), plants)]), ("plants",))
@@ -312,7 +305,8 @@ class Explorer:
 
     def field_unit(self, name: str) -> str:
         """The unit of a parameter of the scenario's table ("" for a pure number)."""
-        return table(self.base)[name].unit
+        field = table(self.base).get(name)
+        return field.unit if field is not None else ""
 
     @property
     def names(self) -> list[str]:

@@ -41,7 +41,8 @@ from diffforce.plots import s_plane  # noqa: E402
 from diffforce.simulation import catalog, scenario_file  # noqa: E402
 from diffforce.simulation.system import system_of  # noqa: E402
 from diffforce.studies.config import reader  # noqa: E402
-from diffforce.studies.explore import FRAMES, Explorer, Responses, Stability, is_spatial  # noqa: E402
+from diffforce.simulation.system import system_of  # noqa: E402
+from diffforce.studies.explore import FRAMES, Explorer, Responses, Stability  # noqa: E402
 from diffforce.studies.tuning import loop as tuning  # noqa: E402
 
 # One thread runs the responses, one the poles: a slow linearisation never holds up the responses.
@@ -278,7 +279,7 @@ class Page:
         """The plant the page shows (scenario, arm, surface, controller, timing, family) and what to do."""
         b, fam = self.ex.base, self.ex.family
         arm = b.plant.arm
-        arm_text = f"{arm.name} ({arm.dof} joints)" if is_spatial(b) else type(arm).__name__
+        arm_text = system_of(b).describe(arm)
         surface = type(b.plant.surface).__name__.lower()
         timing = (f"sampled at {1 / float(b.dt):g} Hz" + (f", {b.delay} periods delay" if b.delay else "")
                   if b.control == "sampled" else "continuous")
