@@ -68,7 +68,8 @@ def fake_responses(ex: Explorer) -> Responses:
     p, k = 3, 4
     t = np.tile(np.linspace(0, 0.1, k), (p, 1))
     lines = {key: (t, np.ones((p, k))) for key in studies.LINE_KEYS}
-    names = ("settling_time", "error_settling_time", "overshoot", "peak", "peak_time", "final")
+    names = ("settling_time", "error_settling_time", "overshoot", "peak", "peak_time", "final", "largest_error",
+             "rms_error", "steady_state_error")
     m = {ch: {n: np.array([0.05, np.inf, 0.02]) for n in names} for ch in ("position", "force")}
     return Responses(lines, m, np.array([0.05, 0.07, np.inf]), np.ones(p, bool), np.zeros(p, bool), np.zeros(p),
                      np.linspace(0, 0.1, studies.FRAMES), np.zeros((studies.FRAMES, ex.points_per_frame, 2)), np.zeros((2, 2)))
@@ -105,7 +106,9 @@ def test_the_title_and_a_redraw_carry_no_markup_from_their_values(page, monkeypa
     title = page.doc.roots[0].children[0]
     assert_inert(title.text, f"family (grey): 2 plants, {HOSTILE} 500 to 2000")
     # a metric label and the family's name in the redraw REDRAW_JS writes as innerHTML
-    monkeypatch.setattr(web, "METRICS", ((*web.METRICS[0][:1], HOSTILE, None), *web.METRICS[1:]))
+    for table in ("STEP_METRICS", "ERROR_METRICS"):
+        rows = getattr(web, table)
+        monkeypatch.setattr(web, table, ((rows[0][0], HOSTILE), *rows[1:]))
     page._draw(page.values, fake_responses(page.ex), 0.01)
     metrics, status = page.redraw.tags[2:]
     assert_inert(metrics)
