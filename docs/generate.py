@@ -102,7 +102,7 @@ def tuning_results() -> str:
         ranges = stab.get("ranges", {})
         stable = "; ".join(f"{p}: {_range(v)}" for p, v in ranges.items()) or "-"
         rows.append([f"`tuning/{name}.toml`", r["scenario"], f"{r['initial']['loss']:.5g} → {r['final']['loss']:.5g}",
-                     f"{r['evaluations']} ({r['rollouts']} rollouts)", r["stopped"],
+                     f"{r['evaluations']} ({r['rollouts']} rollouts)", r["stopped"].split(":")[0],
                      f"{r['compile_s']:.1f} s / {r['wall_s']:.1f} s", stable])
     return (table(["config", "scenario", "J: start → tuned", "evaluations", "stopped", "compile / evaluations", "stable range (every plant)"], rows)
             + "\n(`python docs/generate.py tunings` runs `diffforce tune` on each config and keeps its files in `figures/`.)\n")
@@ -111,9 +111,9 @@ def tuning_results() -> str:
 def _range(r: dict) -> str:
     if r.get("status", "stable") != "stable":
         return r["status"]
-    unit = r.get("unit", "")
-    low = "below the search" if r.get("stable_from") is None else f"{r['stable_from']:.6g}"
-    high = "beyond the search" if r.get("stable_to") is None else f"{r['stable_to']:.6g}"
+    unit, (s0, s1) = r.get("unit", ""), r["searched"]
+    low = f"below {s0:.3g}" if r.get("stable_from") is None else f"{r['stable_from']:.6g}"
+    high = f"beyond {s1:.3g}" if r.get("stable_to") is None else f"{r['stable_to']:.6g}"
     return f"{low} to {high} {unit}".strip()
 
 

@@ -209,7 +209,12 @@ def plot_tuning_responses(task, initial_gains, final_gains, before, after, path)
         text = ", ".join(value(k, v, 3) for k, v, is_gain in zip(task.gains, g, log) if is_gain)
         return text + (f" and {int((~log).sum())} reference knots" if (~log).any() else "")
 
-    fig.suptitle(f"Tuning {task.name}: before ({fmt(initial_gains)})\nafter ({fmt(final_gains)})", fontsize=10)
+    # wrapped to the figure's width (about 30 characters per panel column): ten gains do not fit one line
+    import textwrap
+    width = max(60, 34 * cols)
+    lines = [*textwrap.wrap(f"Tuning {task.name}: before ({fmt(initial_gains)})", width),
+             *textwrap.wrap(f"after ({fmt(final_gains)})", width)]
+    fig.suptitle("\n".join(lines), fontsize=10)
     shaped = bool((~log).any())
     for i in range(n):
         label = ", ".join(value(k, float(v[i]), 4) for k, v in task.batch.items()) or task.base.name

@@ -17,6 +17,21 @@ _state = threading.local()
 _alarms = {"count": 0}  # XLA alarms seen since the current phase began
 ENABLED = {"on": True}  # library callers (tests, loops of many runs) may switch phases off
 _terminal = {"stream": None}  # the real standard error while fd 2 goes through the alarm filter
+_SYNC = b"\x00diffforce-progress-sync\x00"  # written to fd 2 at a phase's end: the filter has read all before it
+_synced = threading.Event()
+
+
+def _drain() -> None:
+    """Wait until the alarm filter has read everything written to fd 2 so far (a phase's line
+    then counts the alarms its own block caused)."""
+    if _terminal["stream"] is None:
+        return
+    _synced.clear()
+    try:
+        os.write(2, _SYNC + b"\n")
+    except OSError:
+        return
+    _synced.wait(timeout=2.0)
 
 
 def terminal():
@@ -58,6 +73,7 @@ def phase(label: str, enabled: bool = True):
         stop.set()
         if ticker:
             ticker.join()
+        _drain()
         stream.write(("\r" if tty else "") + _line(label, time.perf_counter() - t0, True) + ("\033[K" if tty else "") + "\n")
         stream.flush()
         _state.active = False
@@ -89,11 +105,13 @@ def fold_xla_alarms():
             while chunk := pipe.read(65536):
                 *lines, pending = (pending + chunk).split(b"\n")
                 for line in lines:
-                    if _is_alarm_start(line):
+                    if line == _SYNC:
+                        _synced.set()
+                    elif _is_alarm_start(line):
                         _alarms["count"] += 1
                         stars = 2
-                    elif stars and (line.strip().startswith(b"*") or b"slow compile" in line.lower()):
-                        stars -= line.strip().startswith(b"*")
+                    elif stars and (not line.strip() or line.strip().startswith(b"*") or b"slow compile" in line.lower()):
+                        stars -= line.strip().startswith(b"*")  # its blank line, stars and message: all the alarm's
                     else:
                         stars = 0
                         os.write(saved, line + b"\n")
