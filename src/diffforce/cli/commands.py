@@ -7,6 +7,7 @@ import jax
 import numpy as np
 
 from diffforce import _io, plots
+from diffforce.progress import phase
 from diffforce.analysis import stability
 from diffforce.cli import reproduce
 from diffforce.control import laws
@@ -163,7 +164,9 @@ def settling_command(args) -> None:
     k_e = parse_ke(args.ke)
     metric = args.metric or laws.settling_metric(scn.gains)
     _io.output_folder(args.out, create=False)
-    curve = settling.settling_curve(scn, args.channel, k_e, metric, model=args.model, where="--ke")  # checks every plant first
+    with phase(f"{args.name}: {args.channel} settling time and its derivative at {len(k_e)} plant stiffnesses (compiling, then "
+               "rolling out)"):
+        curve = settling.settling_curve(scn, args.channel, k_e, metric, model=args.model, where="--ke")  # checks every plant first
     out = _io.output_folder(args.out)
     columns = curve.columns(args.check_fd)
     _io.write_csv(out / "settling.csv", columns)
@@ -184,7 +187,8 @@ def stability_command(args) -> None:
             raise UsageError(f"--delay {args.delay} and --delays {args.delays!r}: give one (--delay: poles and margins "
                              "at one delay; --delays: the largest stable k_e at each of several)")
         return _stiffness_limits(args, scn, k_e)
-    curve = stability.stability_curve(scn, k_e, args.model, where="--ke")  # checks every plant first
+    with phase(f"{args.name}: linearising the held loop at {len(k_e)} plant stiffnesses and solving its boundaries"):
+        curve = stability.stability_curve(scn, k_e, args.model, where="--ke")  # checks every plant first
     out = _io.output_folder(args.out)
     poles, margins = curve.tables()
     _io.write_csv(out / "poles.csv", poles)
@@ -211,7 +215,9 @@ def _stiffness_limits(args, scn, k_e) -> None:
         raise UsageError(f"--delays needs --ke to give at least two values to search between, not {args.ke!r}")
     check(scn.replace(control="sampled", delay=max(delays)))  # a delay too long is named as such
     gains = [f.name for f in scn.gains.fields()]
-    limits = stability.stiffness_limits(scn, k_e, delays, gains, args.model)
+    with phase(f"{args.name}: the largest stable k_e for {len(delays)} delay(s) over {len(k_e)} plant stiffnesses, with "
+               f"its derivatives in {len(gains)} gains"):
+        limits = stability.stiffness_limits(scn, k_e, delays, gains, args.model)
     out = _io.output_folder(args.out)
     columns = {"delay": np.array([r.delay for r in limits]),
                "k_e_max": np.array([np.inf if r.k_e is None else r.k_e for r in limits]),
