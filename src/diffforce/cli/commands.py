@@ -1,6 +1,5 @@
 """The commands: each reads its arguments, calls the computation, writes its files and draws its
 figures from the results (docs/spec.md §7)."""
-import os
 from pathlib import Path
 
 import jax
@@ -18,7 +17,7 @@ from diffforce.simulation.rollout import simulate
 from diffforce.simulation.system import system_of
 from diffforce.simulation.scenario import Scenario
 from diffforce.simulation.validation import check
-from diffforce.studies import settling
+from diffforce.studies import budget, settling
 from diffforce.studies.sweeps import run as sweep_run
 from diffforce.studies.tuning import loop as tuning, margins
 
@@ -94,10 +93,6 @@ def configured(args, **static) -> Scenario:
     return with_params(scn, **gains, **parse_assignments(args.set, "--set"))
 
 
-def _physical_memory() -> int:
-    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-
-
 def parameters(args) -> None:
     """The scenario's parameter table: what --set, --gains, [set], [batch] and [axes] take."""
     scn = scenario(args.name)
@@ -122,7 +117,7 @@ def simulate_command(args) -> None:
     system = system_of(scn)
     columns = system.sample_width(scn.plant.arm)
     need = (scn.steps + 1) * columns * 8 * 4  # the stored samples, with XLA's and the CSV's copies
-    if need > MEMORY_SHARE * _physical_memory():
+    if need > MEMORY_SHARE * budget.machine_memory():
         raise UsageError(f"--duration {scn.duration:g} s at dt {float(scn.dt):g} s is {float(scn.steps):.3g} samples, about "
                          f"{need / 2**30:.3g} GiB to store, beyond {MEMORY_SHARE:.0%} of this machine's memory: "
                          "shorten the horizon or lengthen dt")

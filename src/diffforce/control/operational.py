@@ -452,11 +452,16 @@ class Stiffness6D(Law):
         return jnp.max(g.kp_t), jnp.max(g.kv_t), []
 
 
-class Impedance(Law):
-    gains = ImpedanceGains
-    torque = staticmethod(_impedance)
+class ForceIntegralLaw(Law):
+    """A law whose memory is ∫(f_d - f_n) dt, integrated in contact only (_integral_update)."""
+
     init = staticmethod(_integral_init)
     update = staticmethod(_integral_update)
+
+
+class Impedance(ForceIntegralLaw):
+    gains = ImpedanceGains
+    torque = staticmethod(_impedance)
 
     @staticmethod
     def rates(g, start):
@@ -470,15 +475,13 @@ class ShapedImpedance(Impedance):
     def rates(g, start):  # the tool moves as the shaped inertia
         m_t, m_r = jnp.min(g.m_t), jnp.min(g.m_r)
         return 0.0, 0.0, [2 * jnp.maximum(g.zeta_t, 1.0) * jnp.sqrt(jnp.max(g.k_t) / m_t),
-                                     2 * jnp.maximum(g.zeta_r, 1.0) * jnp.sqrt(jnp.max(g.k_r) / m_r),
-                                     jnp.sqrt((start.k_e + jnp.max(g.k_t)) / m_t)]
+                          2 * jnp.maximum(g.zeta_r, 1.0) * jnp.sqrt(jnp.max(g.k_r) / m_r),
+                          jnp.sqrt((start.k_e + jnp.max(g.k_t)) / m_t)]
 
 
-class OperationalHybrid(Law):
+class OperationalHybrid(ForceIntegralLaw):
     gains = OperationalHybridGains
     torque = staticmethod(_hybrid)
-    init = staticmethod(_integral_init)
-    update = staticmethod(_integral_update)
 
     @staticmethod
     def rates(g, start):
