@@ -62,15 +62,19 @@ def trajectory(t, seed=0, amplitude=(1.2, 0.8, 1.0)):
 
 
 def simulate(urdf_text, duration=10.0, dt=1e-3, seed=0, armature=(0.0, 0.0, 0.0), friction=TRUE_FRICTION,
-             slip=0.01, force=None):
+             slip=0.01, force=None, stribeck=(0.0, 0.0, 0.0), stribeck_speed=0.1, substeps=1):
     """MuJoCo (its own URDF import, semi-implicit Euler) under PD + feedforward-free tracking of
-    `trajectory`; Coulomb friction -f tanh(q̇/slip) applied beside the motor (MuJoCo's damping is
+    `trajectory`; Coulomb friction with a Stribeck excess at low speed,
+    -(f + s exp(-(q̇/stribeck_speed)²)) tanh(q̇/slip), applied beside the motor (MuJoCo's damping is
     the URDF's). `force(data, model)`: an extra world force on the last body (a surface), returning
-    what to log. Returns dict of t, q, dq, tau (the motor torque) and the logged force (if any)."""
+    what to log. `substeps` MuJoCo steps per logged sample, the motor torque held and the friction
+    updated in each (a steep friction law needs them: explicit friction rings where its slope times
+    the step outgrows the inertia). Returns dict of t, q, dq, tau (the motor torque) and the
+    logged force (if any)."""
     import mujoco
     text = re.sub(r"<(visual|collision)>.*?</\1>", "", urdf_text, flags=re.S)
     model = mujoco.MjModel.from_xml_string(text)
-    model.opt.timestep = dt
+    model.opt.timestep = dt / substeps
     model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
     model.dof_armature[:] = armature
     data = mujoco.MjData(model)
@@ -84,10 +88,12 @@ def simulate(urdf_text, duration=10.0, dt=1e-3, seed=0, armature=(0.0, 0.0, 0.0)
         mujoco.mj_forward(model, data)
         tau = kp * (qr[k] - data.qpos) + kd * (dqr[k] - data.qvel) + data.qfrc_bias
         log["q"][k], log["dq"][k], log["tau"][k] = data.qpos, data.qvel, tau
-        data.qfrc_applied[:] = tau - np.asarray(friction) * np.tanh(data.qvel / slip)
         if force is not None:
             log["f"][k] = force(model, data)
-        mujoco.mj_step(model, data)
+        for _ in range(substeps):
+            level = np.asarray(friction) + np.asarray(stribeck) * np.exp(-(data.qvel / stribeck_speed) ** 2)
+            data.qfrc_applied[:] = tau - level * np.tanh(data.qvel / slip)
+            mujoco.mj_step(model, data)
     return log
 
 

@@ -137,6 +137,12 @@ def test_config_form_with_a_bad_key(run, tmp_path, capsys):
     assert main(["identify", str(config), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
     assert "windo" in err and "\n" not in err
+    for extra, word in (('friction = "sigmoid"\n', "friction"),
+                        ('[surface]\nmu = true\nmethod = "equation_error"\n', "mu")):
+        config.write_text(f'robot = "{folder / "arm3.urdf"}"\nlogs = ["{folder / "train.csv"}"]\n' + extra)
+        assert main(["identify", str(config), "--out", str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert word in err and "\n" not in err, err
 
 
 def test_surface_spring_and_offset_from_a_press(run, tmp_path):

@@ -31,6 +31,7 @@ class Surface(Struct, forbid_unknown_fields=True):
     method: Literal["output_error", "equation_error"] = "output_error"
     window: Annotated[int, Meta(ge=5)] = 100  # samples per simulated window of the output-error fit
     substeps: Annotated[int, Meta(ge=1)] = 1  # integrator steps per sample (stiff surfaces)
+    mu: bool = False  # fit the friction coefficient too (output error; needs fx, fy, fz and sliding)
 
 
 class Config(Struct, forbid_unknown_fields=True):
@@ -48,6 +49,8 @@ class Config(Struct, forbid_unknown_fields=True):
     armature: Annotated[float, Meta(ge=0)] | None = None  # None: identified from 0; 0: off; > 0: identified from it
     payload: bool = False
     slip_speed: Positive = 0.01  # [rad/s]
+    friction: Literal["coulomb", "stribeck"] = "coulomb"  # "stribeck": plus the static excess at low speed
+    stribeck_speed: Positive | None = None  # [rad/s]; None: identified (arm.stribeck_speed)
     iterations: Annotated[int, Meta(ge=1)] = 100
     prior: dict[str, Positive] = {}  # standard deviations, arm.PRIOR_SCALES
     surface: Surface | None = None
@@ -81,9 +84,12 @@ def run(cfg: Config, out=None) -> dict:
     from diffforce.identification import arm as arm_fit
     from diffforce.identification import logs, smoothing
     from diffforce.physics import spatial, urdf
+    if cfg.surface is not None and cfg.surface.mu and cfg.surface.method == "equation_error":
+        raise InputError("surface.mu = true needs surface.method = \"output_error\" (μ is fitted through simulated sliding)")
     folder = _io.output_folder(out) if out is not None else None
     source = _robot_path(cfg.robot)
-    prior = urdf.load(source, end_link=cfg.end_link, slip_speed=cfg.slip_speed)
+    prior = urdf.load(source, end_link=cfg.end_link, slip_speed=cfg.slip_speed,
+                      **({} if cfg.stribeck_speed is None else dict(stribeck_speed=cfg.stribeck_speed)))
     n = prior.dof
     training, validation = logs.split(cfg.logs, n, cfg.columns, cfg.validate, cfg.validation_fraction, cfg.gap)
     prepare = lambda segs: smoothing.samples(segs, cfg.window, cfg.degree, cfg.smooth_velocity)
@@ -92,9 +98,10 @@ def run(cfg: Config, out=None) -> dict:
         raise InputError(f"logs {', '.join(cfg.logs)}: no segment is longer than the smoothing window "
                          f"({cfg.window} s plus {cfg.degree} samples)")
     lay = arm_fit.layout(prior, cfg.links, armature=cfg.armature != 0.0, payload=cfg.payload, scales=cfg.prior,
-                         armature_prior=cfg.armature)
-    fitted = arm_fit.fit(lay, train["q"], train["dq"], train["ddq"], train["tau"], cfg.iterations)
-    theta = fitted["theta"]
+                         armature_prior=cfg.armature, friction=cfg.friction)
+    fitted = arm_fit.fit(lay, train["q"], train["dq"], train["ddq"], train["tau"], cfg.iterations,
+                         fit_stribeck_speed=cfg.stribeck_speed is None)
+    theta, lay = fitted["theta"], fitted["layout"]
     problems = {"training": fitted["problem"]}
     if valid is not None:
         problems["validation"] = arm_fit.Problem(lay, valid["q"], valid["dq"], valid["ddq"], valid["tau"])
@@ -116,6 +123,10 @@ def run(cfg: Config, out=None) -> dict:
         consistent=[bool(a and b) for a, b in zip(np.asarray(mass_ok), np.asarray(inertia_ok))],
         poorly_excited=fitted["poorly_excited"], unexcited_directions=fitted["unexcited"],
         iterations=fitted["iterations"], settings=msgspec.to_builtins(cfg))
+    if lay.stribeck:
+        speed = fitted["stribeck_speed"]
+        result["stribeck_speed"] = (dict(value=cfg.stribeck_speed, standard_error=0.0, method="fixed by the config")
+                                    if speed is None else dict(speed, method="profile likelihood"))
     if cfg.surface is not None:
         result["surface"] = _surface(cfg, identified, n, fitted["values"])
     if folder is not None:
@@ -136,8 +147,10 @@ def _surface(cfg: Config, arm, n: int, values: dict) -> dict:
     if cfg.surface.method == "equation_error":
         return start
     offsets = [values[f"offset_{j + 1}"] for j in range(n)]
+    force = data["force"]
+    vector = np.stack([force[k] for k in ("fx", "fy", "fz")], axis=1) if all(k in force for k in ("fx", "fy", "fz")) else None
     fitted = surface.output_error(arm, data["t"], data["q"], data["dq"], data["tau"], f_n, start, cfg.surface.normal,
-                                  offsets, cfg.surface.window, cfg.surface.substeps)
+                                  offsets, cfg.surface.window, cfg.surface.substeps, force=vector, mu=cfg.surface.mu)
     return dict(fitted, normal=start["normal"], contact_samples=start["contact_samples"], threshold=start["threshold"],
                 method="output error: the force of the arm simulated under the logged torques", equation_error=start)
 
@@ -149,15 +162,17 @@ def _write(folder, source, cfg, result, arm, lay, problems, theta, train, valid)
     lines = [f"# identified from {', '.join(cfg.logs)}: the arm's parameters by name (diffforce parameters)"]
     for j in range(arm.dof):
         lines.append(f"mass_{j + 1} = {float(arm.mass[j])!r}")
-        for key in ("damping", "friction", "armature"):
+        for key in ("damping", "friction", *(("stribeck",) if lay.stribeck else ()), "armature"):
             lines.append(f"{key}_{j + 1} = {float(getattr(arm, key)[j])!r}")
+    if lay.stribeck:
+        lines.append(f"stribeck_speed = {float(arm.stribeck_speed)!r}")
     if lay.payload:
         lines += [f"payload = {values['payload_mass']!r}"] + [f"payload_{c} = {values[f'payload_{c}']!r}" for c in "xyz"]
     lines.append("[offsets]  # N m per joint, added to the model's torques (no arm parameter)")
     lines += [f"offset_{j + 1} = {values[f'offset_{j + 1}']!r}" for j in range(arm.dof)]
     if "surface" in result:
         s = result["surface"]
-        lines += ["[surface]", f"k_e = {s['k_e']!r}", f"b_e = {s['b_e']!r}", f"offset = {s['offset']!r}"]
+        lines += ["[surface]"] + [f"{k} = {s[k]!r}" for k in ("k_e", "b_e", "offset", "mu") if k in s]
     _io.atomic_write_text(folder / "parameters.toml", "\n".join(lines) + "\n")
     _io.write_json(folder / "result.json", result)
     _figure(folder / "torques.png", lay, problems, theta, train, valid, result)

@@ -22,8 +22,8 @@ from diffforce.simulation.system import system_of
 from diffforce.simulation.parameters import parameter_names, with_params
 from diffforce.simulation.scenario import Scenario
 
-JOINT_KEYS = ("damping", "friction", "armature")  # identified per joint under the scenario's names
-NON_NEGATIVE = ("mass_", "damping_", "friction_", "armature_", "payload", "k_e", "b_e")  # payload_x.. are not
+JOINT_KEYS = ("damping", "friction", "stribeck", "armature")  # identified per joint under the scenario's names
+NON_NEGATIVE = ("mass_", "damping_", "friction_", "stribeck", "armature_", "payload", "k_e", "b_e", "mu")  # payload_x.. are not
 MAX_CORNERS = 12  # 2^12 plants: the tuner's MAX_PLANTS
 
 
@@ -58,10 +58,13 @@ def named(result: dict) -> dict[str, tuple[str, float, float]]:
     if "payload_mass" in values:
         out.update(payload="payload_mass", **{f"payload_{c}": f"payload_{c}" for c in "xyz"})
     rows = {k: (v, float(values[v]), float(se[v])) for k, v in out.items()}
+    speed = result.get("stribeck_speed")
+    if speed:
+        rows["stribeck_speed"] = ("stribeck_speed", float(speed["value"]), float(speed["standard_error"]))
     surface = result.get("surface")
     if surface:
         rows.update({k: (f"surface.{k}", float(surface[k]), float(surface["standard_errors"][k]))
-                     for k in ("k_e", "b_e", "offset")})
+                     for k in ("k_e", "b_e", "offset", "mu") if k in surface})
     return rows
 
 

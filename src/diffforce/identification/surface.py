@@ -1,5 +1,6 @@
-"""The surface's spring from a contact segment: k_e, b_e and the plane's offset, from the
-logged force, the tool point's motion and the joint torques.
+"""The surface's spring from a contact segment: k_e, b_e and the plane's offset (and its friction
+coefficient μ where the tool slides), from the logged force, the tool point's motion and the joint
+torques.
 
 Two fits. `output_error` (the default, `method = "output_error"`) simulates the arm under the logged
 torques through the project's plant and fits the simulated force to the logged one, differentiating
@@ -66,23 +67,25 @@ def fit(arm: spatial.SpatialArm, q, dq, f_n, normal=(0.0, 0.0, 1.0), threshold: 
                 method="equation error: the spring law fitted along the logged motion")
 
 
-def _window_force(arm, normal, params, q0, dq0, tau, h, substeps: int):
-    """f_n (w,) at each sample of one window, simulated from (q0, q̇0) under the logged torques τ (w, n)
-    held over each step h (w,): the project's plant (spatial_system.field: the arm's forward
-    dynamics with the tip's contact) integrated by RK4 in `substeps` steps per sample."""
+def _window_force(arm, normal, params, q0, dq0, tau, h, substeps: int, vector: bool = False):
+    """f_n (w,) at each sample of one window (with `vector` the force on the tool (w, 3), world
+    axes), simulated from (q0, q̇0) under the logged torques τ (w, n) held over each step h (w,): the
+    project's plant (spatial_system.field: the arm's forward dynamics with the tip's contact)
+    integrated by RK4 in `substeps` steps per sample. params: k_e, b_e, offset and, when 4, μ."""
     from types import SimpleNamespace
     from diffforce.physics import contact as contact_lib, solids
     from diffforce.physics.plant import Plant
     from diffforce.simulation import spatial_system
     from diffforce.simulation.integrators import rk4
-    k_e, b_e, offset = params
-    plant = Plant(arm, solids.HalfSpace(normal, offset), contact_lib.environment(k_e, b_e))
+    k_e, b_e, offset, *mu = params
+    plant = Plant(arm, solids.HalfSpace(normal, offset), contact_lib.environment(k_e, b_e, mu[0] if mu else None))
     system = SimpleNamespace(plant=plant)
 
     def step(state, inputs):
         q, dq = state
         torque, dt = inputs
-        f_n = spatial_system.measure(system, q, dq).normal_force
+        contact = spatial_system.measure(system, q, dq)
+        f_n = contact.force if vector else contact.normal_force
         field = spatial_system.field(system, torque, None)
         for _ in range(substeps):
             q, dq = rk4(field, 0.0, q, dq, dt / substeps, as_loop=True)
@@ -90,13 +93,32 @@ def _window_force(arm, normal, params, q0, dq0, tau, h, substeps: int):
     return jax.lax.scan(step, (q0, dq0), (tau, h))[1]
 
 
+def sliding_friction(arm: spatial.SpatialArm, q, dq, force, normal, contact, slip_speed: float = 1e-3) -> float:
+    """μ by equation error, the output-error fit's start: Σ|f_t| / Σ f_n over the samples in
+    contact where the tool slides (tangential speed above 10 slip speeds)."""
+    n = np.asarray(normal, float) / np.linalg.norm(normal)
+    velocity = jax.jit(jax.vmap(lambda x, v: spatial.tool_jacobian(arm, x)[:3] @ v))
+    v = np.asarray(velocity(jnp.asarray(q[contact]), jnp.asarray(dq[contact])))
+    f = np.asarray(force, float)[contact]
+    f_n = f @ n
+    slides = np.linalg.norm(v - np.outer(v @ n, n), axis=1) > 10 * slip_speed
+    if slides.sum() < 10:
+        raise InputError(f"surface.mu: the tool slides in {int(slides.sum())} contact samples (tangential speed above "
+                         f"{10 * slip_speed:g} m/s); fitting μ needs at least 10 (log a wipe, not a press)")
+    f_t = np.linalg.norm(f - np.outer(f_n, n), axis=1)
+    return float(np.sum(f_t[slides]) / np.sum(f_n[slides]))
+
+
 def output_error(arm: spatial.SpatialArm, t, q, dq, tau, f_n, start: dict, normal=(0.0, 0.0, 1.0),
-                 offsets=None, window: int = 100, substeps: int = 1, iterations: int = 30) -> dict:
-    """k_e, b_e and the plane's offset by output error: the force of the arm simulated under the
-    logged torques, against the logged f_n, by Levenberg–Marquardt from the equation-error fit
-    `start`. The contact samples are cut into windows of `window` samples, each simulated from its
-    logged first state (multiple shooting: an arm driven open loop by measured torques drifts);
-    the residual's Jacobian is the rollout's forward-mode derivative. Standard errors σ² (JᵀJ)⁻¹."""
+                 offsets=None, window: int = 100, substeps: int = 1, iterations: int = 30, force=None,
+                 mu: bool = False) -> dict:
+    """k_e, b_e and the plane's offset (with `mu`, the surface's friction coefficient μ too) by
+    output error: the force of the arm simulated under the logged torques, against the logged f_n
+    (with `mu`, against the logged force vector `force` (k, 3), whose tangential part is what
+    measures μ), by Levenberg–Marquardt from the equation-error fit `start`. The contact samples are
+    cut into windows of `window` samples, each simulated from its logged first state (multiple
+    shooting: an arm driven open loop by measured torques drifts); the residual's Jacobian is the
+    rollout's forward-mode derivative. Standard errors σ² (JᵀJ)⁻¹."""
     n = jnp.asarray(normal, float) / np.linalg.norm(normal)
     threshold = start.get("threshold", 0.05 * np.max(np.abs(f_n)))
     contact = np.asarray(f_n) > threshold
@@ -115,14 +137,25 @@ def output_error(arm: spatial.SpatialArm, t, q, dq, tau, f_n, start: dict, norma
     rows = np.array([np.arange(k, k + window) for k in starts])
     tau = np.asarray(tau, float) - (0.0 if offsets is None else np.asarray(offsets, float))
     q0, dq0 = jnp.asarray(np.asarray(q)[rows[:, 0]]), jnp.asarray(np.asarray(dq)[rows[:, 0]])
-    T, H, F = jnp.asarray(tau[rows]), jnp.asarray(dt[rows]), np.asarray(f_n, float)[rows]
+    T, H = jnp.asarray(tau[rows]), jnp.asarray(dt[rows])
     keys = ["k_e", "b_e", "offset"]
-    p0 = np.array([start["k_e"], max(start.get("b_e", 0.0), 0.0), start["offset"]])
-    scale = np.array([abs(p0[0]), max(abs(p0[1]), 1.0), 1e-3])  # a step of 1 in each: comparable changes
+    p0 = [start["k_e"], max(start.get("b_e", 0.0), 0.0), start["offset"]]
+    scale = [abs(p0[0]), max(abs(p0[1]), 1.0), 1e-3]  # a step of 1 in each: comparable changes
+    if mu:
+        if force is None:
+            raise InputError("surface.mu = true needs the wrist force fx, fy, fz in the logs: the tangential force "
+                             "is what measures μ (f_n alone does not)")
+        F = np.asarray(force, float)[rows]
+        keys.append("mu")
+        p0.append(sliding_friction(arm, np.asarray(q), np.asarray(dq), force, normal, contact))
+        scale.append(max(p0[-1], 0.05))
+    else:
+        F = np.asarray(f_n, float)[rows]
+    p0, scale = np.asarray(p0), np.asarray(scale)
 
     def simulated(x):
         p = jnp.asarray(x) * scale
-        one = lambda a, b, c, d: _window_force(arm, n, (p[0], p[1], p[2]), a, b, c, d, substeps)
+        one = lambda a, b, c, d: _window_force(arm, n, tuple(p), a, b, c, d, substeps, vector=mu)
         return jax.vmap(one)(q0, dq0, T, H)
     resid = jax.jit(lambda x: (simulated(x) - F).ravel())
     jac = jax.jit(jax.jacfwd(lambda x: (simulated(x) - F).ravel()))
@@ -144,7 +177,7 @@ def output_error(arm: spatial.SpatialArm, t, q, dq, tau, f_n, start: dict, norma
             if lam > 1e10:
                 break
     J = np.asarray(jac(x))
-    sigma2 = cost / max(len(r) - 3, 1)
+    sigma2 = cost / max(len(r) - len(keys), 1)
     cov = sigma2 * np.linalg.inv(J.T @ J) * np.outer(scale, scale)
     values = dict(zip(keys, map(float, x * scale)))
     se = dict(zip(keys, map(float, np.sqrt(np.diag(cov)))))

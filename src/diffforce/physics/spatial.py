@@ -48,6 +48,9 @@ class SpatialArm:
         damping: (n,) viscous joint friction [N m s/rad or N s/m].
         friction: (n,) Coulomb joint friction [N m or N], smoothed by tanh(q̇/slip_speed).
         slip_speed: velocity scale of that smoothing [rad/s].
+        stribeck: (n,) the static friction's excess over the Coulomb level [N m or N]: the Stribeck
+            term stribeck·exp(-(q̇/stribeck_speed)²)·tanh(q̇/slip_speed) (0: none).
+        stribeck_speed: the velocity over which that excess decays [rad/s].
         tool_rotation, tool_translation: (3, 3), (3,) the tool mount in the last link's frame (the
             flange and any fixed tool transform).
         tool_length: a probe of this length [m] along the mount's z axis; its end is the tool point,
@@ -71,6 +74,8 @@ class SpatialArm:
     damping: Array
     friction: Array
     slip_speed: Array
+    stribeck: Array
+    stribeck_speed: Array
     tool_rotation: Array
     tool_translation: Array
     tool_length: Array
@@ -107,7 +112,8 @@ class SpatialArm:
                 ("mass", "kg", "kg", NON_NEGATIVE, "mass of the link moved by joint {i} ({link})"),
                 ("armature", "kg m²", "kg", NON_NEGATIVE, "rotor inertia reflected to joint {i} ({joint})"),
                 ("damping", "N m s/rad", "N s/m", NON_NEGATIVE, "viscous friction of joint {i} ({joint})"),
-                ("friction", "N m", "N", NON_NEGATIVE, "Coulomb friction of joint {i} ({joint})")):
+                ("friction", "N m", "N", NON_NEGATIVE, "Coulomb friction of joint {i} ({joint})"),
+                ("stribeck", "N m", "N", NON_NEGATIVE, "static friction's excess over Coulomb of joint {i} ({joint})")):
             per_joint += [Field(f"{key}_{i + 1}", (key, i), unit_p if self.prismatic[i] else unit_r,
                                 text.format(i=i + 1, link=self.links[i], joint=self.names[i]), rule)
                           for i in range(self.dof)]
@@ -119,6 +125,8 @@ class SpatialArm:
                 Field("tip_radius", ("tip_radius",), "m", "radius of the probe's spherical tip", NON_NEGATIVE),
                 Field("joint_slip_speed", ("slip_speed",), "rad/s", "velocity scale of the tanh smoothing joint friction",
                       POSITIVE),
+                Field("stribeck_speed", ("stribeck_speed",), "rad/s", "velocity over which the static friction's "
+                      "excess decays (the Stribeck speed)", POSITIVE),
                 Field("g", ("gravity", 2), "m/s²", "gravitational acceleration along world z (-9.81: down)"))
 
 
@@ -428,8 +436,10 @@ def manipulability(arm: SpatialArm, q) -> Array:
 
 
 def joint_friction(arm: SpatialArm, dq) -> Array:
-    """Viscous plus smoothed Coulomb joint friction (n,), opposing the motion."""
-    return arm.damping * dq + arm.friction * jnp.tanh(dq / arm.slip_speed)
+    """Viscous plus smoothed Coulomb joint friction (n,), opposing the motion, with the Stribeck
+    excess of static friction at low speed."""
+    level = arm.friction + arm.stribeck * jnp.exp(-jnp.square(dq / arm.stribeck_speed))
+    return arm.damping * dq + level * jnp.tanh(dq / arm.slip_speed)
 
 
 def inverse_dynamics(arm: SpatialArm, q, dq, ddq) -> Array:

@@ -312,7 +312,8 @@ def _subtree_bodies(links: dict, children: dict, on_path: set, origin) -> dict:
 
 
 def load(source, end_link: str | None = None, tool=None, armature=None, gravity=(0.0, 0.0, -9.81),
-         slip_speed: float = 1e-2, tool_length: float = 0.0, tip_radius: float = 0.0) -> SpatialArm:
+         slip_speed: float = 1e-2, tool_length: float = 0.0, tip_radius: float = 0.0,
+         stribeck_speed: float = 0.1) -> SpatialArm:
     """A SpatialArm from a URDF file path or an XML string.
 
     Arguments:
@@ -321,6 +322,8 @@ def load(source, end_link: str | None = None, tool=None, armature=None, gravity=
             tool point, where the arm touches surfaces, is its origin.
         armature: (n,) rotor inertia per joint [kg m²], or one value for all (default 0).
         tool_length, tip_radius: a probe [m] along the tool frame's z axis and its spherical tip.
+        slip_speed, stribeck_speed: the joint friction's velocity scales [rad/s] (SpatialArm); the
+            Stribeck excess itself starts at 0 (URDF has no place for it).
     """
     robot = _load(source)
     links, by_child, children, root = _tree(robot)
@@ -393,6 +396,7 @@ def load(source, end_link: str | None = None, tool=None, armature=None, gravity=
         mass=f([b[0] for b in bodies]), com=f([b[1] for b in bodies]), inertia=f([b[2] for b in bodies]),
         armature=f(arm_armature), damping=f([dynamic(j, "damping") for j, _ in joints]),
         friction=f([dynamic(j, "friction") for j, _ in joints]), slip_speed=f(slip_speed),
+        stribeck=f(np.zeros(len(joints))), stribeck_speed=f(stribeck_speed),
         tool_rotation=f(tool[:3, :3]), tool_translation=f(tool[:3, 3]), tool_length=f(tool_length),
         tip_radius=f(tip_radius), payload_mass=f(0.0), payload_com=f(np.zeros(3)),
         base_rotation=f(np.eye(3)), base_translation=f(np.zeros(3)), gravity=f(gravity),

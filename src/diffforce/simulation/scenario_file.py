@@ -67,6 +67,9 @@ class Robot(Table, kw_only=True):
                                              "<dynamics damping>: one value or one per joint")] = None
     friction: Annotated[PerJoint | None, _doc("[N m or N] Coulomb joint friction, replacing the URDF's <dynamics "
                                               "friction>: one value or one per joint")] = None
+    stribeck: Annotated[PerJoint | None, _doc("[N m or N] static friction's excess over the Coulomb level, decaying "
+                                              "as exp(-(q̇/stribeck_speed)²): one value or one per joint")] = None
+    stribeck_speed: Annotated[Positive, _doc("[rad/s or m/s] the speed over which the Stribeck excess decays")] = 0.1
     gravity: Annotated[Vec3, _doc("[m/s²] gravitational acceleration in the world")] = msgspec.field(default_factory=lambda: [0.0, 0.0, -9.81])
     tool: Annotated[Tool, _doc("the tool on the end link: [robot.tool]")] = msgspec.field(default_factory=Tool)
     base: Annotated[Pose, _doc("the arm's base in the world: [robot.base]")] = msgspec.field(default_factory=Pose)
@@ -307,8 +310,9 @@ def arm_of(robot: Robot, folder: Path, where: str):
     import jax.numpy as jnp
     n, f = arm.dof, (lambda x: jnp.asarray(np.asarray(x, float)))
     changes = dict(armature=f(_per_joint(robot.armature, n, "armature", where, arm.names)),
-                   payload_mass=f(robot.tool.payload), payload_com=f(robot.tool.payload_xyz))
-    for key in ("damping", "friction"):
+                   payload_mass=f(robot.tool.payload), payload_com=f(robot.tool.payload_xyz),
+                   stribeck_speed=f(robot.stribeck_speed))
+    for key in ("damping", "friction", "stribeck"):
         if getattr(robot, key) is not None:
             changes[key] = f(_per_joint(getattr(robot, key), n, key, where, arm.names))
     base_R = _rotation(robot.base.rpy, robot.base.rotation, f"{where}: [robot.base]", None)
@@ -814,7 +818,8 @@ def document(scn, robot: dict | None = None, description: str | None = None) -> 
     tool.update(length=_floats(arm.tool_length), tip_radius=_floats(arm.tip_radius), payload=_floats(arm.payload_mass),
                 payload_xyz=_floats(arm.payload_com))
     robot.update(q0=_floats(scn.q0), armature=_floats(arm.armature), damping=_floats(arm.damping),
-                 friction=_floats(arm.friction), gravity=_floats(arm.gravity), tool=tool,
+                 friction=_floats(arm.friction), stribeck=_floats(arm.stribeck),
+                 stribeck_speed=_floats(arm.stribeck_speed), gravity=_floats(arm.gravity), tool=tool,
                  base={"xyz": _floats(arm.base_translation), "rotation": _floats(arm.base_rotation)})
     s, env = scn.plant.surface, scn.plant.contact
     if isinstance(s, solids.HalfSpace):
