@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from diffforce import _io
+
 HERE = Path(__file__).resolve().parent
 PANDA = "panda_description/urdf/panda.urdf"
 

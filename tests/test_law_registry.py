@@ -68,4 +68,7 @@ def test_a_robot_whose_wrist_alone_diverges_is_reported_diverged(joint, bad):
     broken = dict(traj, **{f"dq{joint}": traj[f"dq{joint}"].copy()})
     broken[f"dq{joint}"][-10:] = bad
     assert not bool(df.metrics.trajectory_metrics(broken, "position")["stable"])
-    assert set(df.metrics.joint_state_columns(traj)) == {*(f"q{i}" for i in range(1, 8)), *(f"dq{i}" for i in range(1, 8))}
+    from diffforce.simulation import samples
+    typed = samples.from_columns(traj)
+    assert typed.dof == 7 and len(typed.joint_state()) == 14
+    assert all(x is typed.q[i] for i, x in enumerate(typed.joint_state()[:7]))

@@ -12,7 +12,8 @@ from jax.nn import softplus
 
 from diffforce.analysis.metrics import CHANNELS
 from diffforce.errors import InputError
-from diffforce.simulation.rollout import Reducer, Sample
+from diffforce.simulation.rollout import Reducer
+from diffforce.simulation.samples import Sample, has, value
 from diffforce.simulation.system import system_of
 
 Term = Callable[[Sample], Array]
@@ -36,31 +37,21 @@ def tracking(channel: str, scale: float = 1.0, kind: str = "ise") -> Term:
     key, ref = TRACKED[channel]
 
     def term(s: Sample) -> Array:
-        if key not in s:
+        if not has(s, key):
             raise InputError(f"channel={channel!r} needs the sample column {key!r}, which this scenario does not "
                              "produce (the lateral channel is a spatial arm's second tangent coordinate)")
-        e = (s[ref] - s[key]) / scale
-        return {"ise": e**2, "iae": jnp.abs(e), "itae": s["t"] * jnp.abs(e)}[kind]
+        e = (value(s, ref) - value(s, key)) / scale
+        return {"ise": e**2, "iae": jnp.abs(e), "itae": s.t * jnp.abs(e)}[kind]
 
     return term
-
-
-def _joints(s: Sample, prefix: str) -> list:
-    """The sample's per-joint columns q1, q2, ... (or tau1, ...) in order."""
-    out, i = [], 1
-    while f"{prefix}{i}" in s:
-        out.append(s[f"{prefix}{i}"])
-        i += 1
-    return out
 
 
 def effort(weight: float, arm) -> Term:
     """weight·‖τ - G(q)‖², the control effort beyond gravity compensation (G of `arm`, the plant's:
     a planar arm or a spatial one, any number of joints)."""
     def term(s):
-        q, tau = _joints(s, "q"), _joints(s, "tau")
-        g = system_of(arm).gravity(arm, q)
-        return weight * sum((t - g[i]) ** 2 for i, t in enumerate(tau))
+        g = system_of(arm).gravity(arm, s.q)
+        return weight * sum((t - g[i]) ** 2 for i, t in enumerate(s.tau))
     return term
 
 
@@ -70,7 +61,7 @@ def torque_limit(limit: float, weight: float = 1.0, softness: float = 0.1) -> Te
     if not limit > 0:
         raise InputError(f"limit={limit!r} is invalid: must be > 0 N")
     excess = lambda tau: hinge(jnp.abs(tau) - limit, softness)
-    return lambda s: weight * sum(excess(t) for t in _joints(s, "tau"))
+    return lambda s: weight * sum(excess(t) for t in s.tau)
 
 
 def saturation(arm, weight: float = 1.0, softness: float = 0.01) -> Term:
@@ -86,7 +77,7 @@ def saturation(arm, weight: float = 1.0, softness: float = 0.01) -> Term:
     limit = jnp.where(finite, arm.effort_limit, 1.0)
 
     def term(s):
-        tau = jnp.stack(_joints(s, "tau_cmd"))
+        tau = jnp.stack(s.tau_cmd)
         return weight * jnp.sum(jnp.where(finite, hinge(jnp.abs(tau) / limit - 1.0, softness), 0.0))
     return term
 
@@ -101,7 +92,7 @@ def time_average(terms: list[Term], duration) -> Reducer:
     def update(acc, s, w):
         return acc + w * sum(term(s) for term in terms)
 
-    return Reducer(lambda s0: jnp.zeros_like(s0["t"]), update, lambda acc: acc / duration)
+    return Reducer(lambda s0: jnp.zeros_like(s0.t), update, lambda acc: acc / duration)
 
 
 def smooth_peak(channel: str, sharpness: float = 10.0) -> Reducer:
@@ -118,12 +109,12 @@ def smooth_peak(channel: str, sharpness: float = 10.0) -> Reducer:
     key = CHANNELS[channel][0]
 
     def init(s0):
-        m = sharpness * s0[key]
+        m = sharpness * value(s0, key)
         return m, jnp.zeros_like(m), jnp.zeros_like(m)
 
     def update(acc, s, w):
         m, total, duration = acc
-        z = sharpness * s[key]
+        z = sharpness * value(s, key)
         new = jnp.maximum(m, z)
         return new, total * jnp.exp(m - new) + w * jnp.exp(z - new), duration + w
 

@@ -13,25 +13,20 @@ fraction of the band, of the nearest such peak (the excursion before the last en
 peak after it); the derivative holds only while it stays away from 0.
 """
 import functools
-import re
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 from jax import Array
 
-from diffforce.simulation.rollout import Reducer, Sample, combine, rollout
+from diffforce.simulation import samples
+from diffforce.simulation.rollout import Reducer, combine, rollout
+from diffforce.simulation.samples import Sample, value
 from diffforce.errors import InputError
 from diffforce.simulation.scenario import Scenario
 
-# channel -> (sample key of the response, sample key of its reference)
+# channel -> (sample field of the response, sample field of its reference)
 CHANNELS = {"position": ("v", "v_d"), "force": ("f_n", "f_d")}
-JOINT_STATE = re.compile(r"d?q\d+")  # the sample columns of the joints' positions and velocities
-
-
-def joint_state_columns(sample) -> list[str]:
-    """The names of every joint's position and velocity in a sample: q1..qn, dq1..dqn."""
-    return [k for k in sample if JOINT_STATE.fullmatch(k)]
 
 
 # A state beyond this many metres (or m/s) is taken as diverged.
@@ -107,23 +102,23 @@ def step_metrics(channel: str, bands: "Bands") -> Reducer:
     key, ref_key = CHANNELS[channel]
 
     def parts(acc_y0, s: Sample):
-        y, e = s[key], s[ref_key] - s[key]
+        y, e = value(s, key), value(s, ref_key) - value(s, key)
         step = bands.target - acc_y0
         band = bands.threshold * jnp.abs(step)
         safe_step = jnp.where(step == 0, 1.0, step)
         return y, e, jnp.abs(y - bands.target) - band, jnp.abs(e) - bands.tolerance, (y - acc_y0) / safe_step
 
     def init(s0: Sample) -> _Acc:
-        y0 = s0[key]
+        y0 = value(s0, key)
         y, e, g_band, g_err, p = parts(y0, s0)
-        t, zero = s0["t"], jnp.zeros_like(y0)
+        t, zero = s0.t, jnp.zeros_like(y0)
         never = zero + jnp.inf
         return _Acc(y0, _crossing_init(t, g_band), _crossing_init(t, g_err), never, never, p, t,
                     y, t, p, zero, zero, zero, y, e, jnp.ones((), bool), jnp.ones((), bool))
 
     def update(acc: _Acc, s: Sample, w) -> _Acc:
         y, e, g_band, g_err, p = parts(acc.y0, s)
-        t = s["t"]
+        t = s.t
 
         def first_crossing(level, current):
             hit = jnp.isinf(current) & (acc.progress_prev < level) & (p >= level)
@@ -133,7 +128,7 @@ def step_metrics(channel: str, bands: "Bands") -> Reducer:
         higher = p > acc.peak_progress
         # every joint's position and velocity, whatever the arm (a Panda's wrist diverging alone is a
         # divergence); on scalars: a stacked array inside the time step would split XLA's fused loop body
-        state = [jnp.abs(s[k]) for k in joint_state_columns(s)]
+        state = [jnp.abs(x) for x in s.joint_state()]
         finite = functools.reduce(jnp.logical_and, [jnp.isfinite(x) for x in state])
         bounded = functools.reduce(jnp.logical_and, [x < DIVERGED for x in state])
         return _Acc(
@@ -176,10 +171,13 @@ def bands(target, threshold=0.02, tolerance=0.01, like=None) -> Bands:
     return Bands(*(jnp.asarray(v, dtype) for v in (target, threshold, tolerance)))
 
 
-def of_trajectory(traj: dict[str, Array], reducer: Reducer):
-    """Run a reducer over a stored trajectory (leading axis: samples), with left-Riemann weights."""
+def of_trajectory(traj, reducer: Reducer):
+    """Run a reducer over a stored trajectory (a Sample, or its named columns as `df.simulate`
+    returns them; leading axis: samples), with left-Riemann weights."""
+    if isinstance(traj, dict):
+        traj = samples.from_columns(traj)
     first = jax.tree.map(lambda x: x[0], traj)
-    dt = traj["t"][1:] - traj["t"][:-1]
+    dt = traj.t[1:] - traj.t[:-1]
     weights = jnp.concatenate([dt, jnp.zeros_like(dt[:1])])
 
     def body(acc, xs):
@@ -193,27 +191,28 @@ def of_trajectory(traj: dict[str, Array], reducer: Reducer):
 def trajectory_metrics(traj, channel: str, target=None, threshold=0.02, tolerance=0.01):
     """Metrics of a stored trajectory; y_final is the last sample unless target is given."""
     key = CHANNELS[channel][0]
-    target = traj[key][-1] if target is None else target
-    return of_trajectory(traj, step_metrics(channel, bands(target, threshold, tolerance, traj[key])))
+    y = traj[key] if isinstance(traj, dict) else value(traj, key)
+    target = y[-1] if target is None else target
+    return of_trajectory(traj, step_metrics(channel, bands(target, threshold, tolerance, y)))
 
 
 def final_value(channel: str) -> Reducer:
     """Reducer returning the channel's last sample."""
     key = CHANNELS[channel][0]
-    return Reducer(lambda s0: s0[key], lambda acc, s, w: s[key], lambda acc: acc)
+    return Reducer(lambda s0: value(s0, key), lambda acc, s, w: value(s, key), lambda acc: acc)
 
 
 def least(key: str) -> Reducer:
     """Reducer returning the smallest value of a sample key over the rollout (e.g. manipulability),
     NaN samples (after a divergence) left out."""
-    return Reducer(lambda s0: s0[key], lambda acc, s, w: jnp.fmin(acc, s[key]), lambda acc: acc)
+    return Reducer(lambda s0: value(s0, key), lambda acc, s, w: jnp.fmin(acc, value(s, key)), lambda acc: acc)
 
 
 def saturation_time(joints: int) -> Reducer:
     """Reducer returning the time [s] during which any joint's command was beyond its effort limit
     (the samples' sat_i flags of a spatial arm)."""
-    return Reducer(lambda s0: jnp.zeros_like(s0["t"]),
-                   lambda acc, s, w: acc + w * jnp.max(jnp.stack([s[f"sat{i + 1}"] for i in range(joints)])),
+    return Reducer(lambda s0: jnp.zeros_like(s0.t),
+                   lambda acc, s, w: acc + w * jnp.max(jnp.stack([value(s, f"sat{i + 1}") for i in range(joints)])),
                    lambda acc: acc)
 
 

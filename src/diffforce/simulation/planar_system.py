@@ -21,6 +21,7 @@ from diffforce.physics.vec import Vec2, inverse2, matvec, solve2
 from diffforce.simulation import validation
 from diffforce.simulation.integrators import integrate_period
 from diffforce.simulation.scenario import Scenario
+from diffforce.simulation.samples import SCALARS, Sample
 from diffforce.simulation.system import Step
 from diffforce.control.signals import Reference, signal
 
@@ -124,13 +125,12 @@ def advance(scn: Scenario, t, q, dq, held_tau, inv_mass):
     return integrate_period(scn, vector_field(scn, held_tau, inv_mass), t, q, dq, as_loop=False)
 
 
-def _sample(scn: Scenario, t, q, dq, tau, f, desired) -> dict:
+def _sample(scn: Scenario, t, q, dq, tau, f, desired) -> Sample:
     u, v = scn.plant.task.h(q)
-    sample = {"t": t, "q1": q[0], "q2": q[1], "dq1": dq[0], "dq2": dq[1], "u": u, "v": v,
-              "f_n": f[0], "f_t": f[1], "tau1": tau[0], "tau2": tau[1], **desired}
+    extra = {"u": u, **{k: x for k, x in desired.items() if k not in SCALARS}}
     if scn.plant.arm.can_be_singular:  # how far from a singular J_p: the rollout's own flag
-        sample["manipulability"] = arms.manipulability(scn.plant.arm, q)
-    return sample
+        extra["manipulability"] = arms.manipulability(scn.plant.arm, q)
+    return Sample(t, tuple(q), tuple(dq), tuple(tau), None, f[0], f[1], desired["f_d"], v, desired["v_d"], extra)
 
 
 def step(scn: Scenario) -> Step:

@@ -1,9 +1,10 @@
 """The `lax.scan` rollout, for any kind of plant (its System's Step: simulation/system.py).
 
-A rollout visits the samples t_k = k·dt, k = 0..N. Each sample is a flat dict of scalars named as
-the CSV columns of `diffforce simulate` (planar_system.COLUMNS, spatial_system.columns). It either
-stacks them into a trajectory or feeds them to a `Reducer`, which keeps only what it accumulates
-(no per-step storage): metrics and losses are reducers.
+A rollout visits the samples t_k = k·dt, k = 0..N. Each sample is a typed `Sample`
+(simulation/samples.py: the fields every system fills, its own in `extra`). It either stacks them
+into a trajectory or feeds them to a `Reducer`, which keeps only what it accumulates (no per-step
+storage): metrics and losses are reducers. A stored trajectory is returned as named columns
+(samples.columns), the ones `diffforce simulate` writes.
 """
 import warnings
 from typing import Any, Callable, NamedTuple
@@ -14,12 +15,10 @@ import numpy as np
 from jax import Array
 
 from diffforce.control.signals import knot_windows
+from diffforce.simulation.samples import Sample, columns
 from diffforce.simulation.scenario import Scenario
 from diffforce.simulation.system import system_of
 from diffforce.simulation.validation import SINGULAR, check, computable
-
-Sample = dict[str, Array]
-
 
 class Reducer(NamedTuple):
     """A streaming reduction over samples, as a pair of pure functions plus a finaliser.
@@ -44,8 +43,9 @@ def combine(**reducers: Reducer) -> Reducer:
 def rollout(scn: Scenario, reducer: Reducer | None = None):
     """Simulate the scenario over [0, steps·dt]; pure and jittable.
 
-    Returns the trajectory (a dict of arrays with a leading axis of N + 1 samples) when reducer is
-    None, else reducer.finalize of the reduction over all N + 1 samples.
+    Returns the trajectory as named columns (samples.columns: a dict of arrays with a leading axis
+    of N + 1 samples) when reducer is None, else reducer.finalize of the reduction over all N + 1
+    typed samples.
     """
     sampled = scn.control == "sampled"
     dtype = scn.q0.dtype
@@ -107,8 +107,10 @@ def rollout(scn: Scenario, reducer: Reducer | None = None):
     carry, out = jax.lax.scan(jax.checkpoint(step), carry, windows or None, length=scn.steps + (not peel))
     if reducer is not None:
         out = reducer.finalize(carry[-1])
-    elif peel:
-        out = jax.tree.map(lambda x, xs: jnp.concatenate([x[None], xs]), first, out)
+    else:
+        if peel:
+            out = jax.tree.map(lambda x, xs: jnp.concatenate([x[None], xs]), first, out)
+        out = columns(out)
     return poisoned(out, computable(scn))
 
 
@@ -139,7 +141,8 @@ _trajectory = jax.jit(rollout)
 
 
 def simulate(scn: Scenario) -> dict[str, Array]:
-    """Validate the scenario (docs/spec.md §9) and return its trajectory; compiled once per static setup.
+    """Validate the scenario (docs/spec.md §9) and return its trajectory as named columns (t, q1..qn,
+    dq1..dqn, tau1..taun, f_n, ...: samples.columns); compiled once per static setup.
 
     A trajectory that comes near a singular configuration of the arm (manipulability below
     validation.SINGULAR), or diverges, is returned with a warning that says when.

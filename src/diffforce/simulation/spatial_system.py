@@ -16,7 +16,7 @@ from diffforce.control import operational
 from diffforce.control.signals import signal
 from diffforce.errors import InputError
 from diffforce.physics import solids, spatial
-from diffforce.simulation import validation
+from diffforce.simulation import samples, validation
 from diffforce.simulation.integrators import integrate_period
 from diffforce.simulation.scenario import Scenario
 from diffforce.simulation.system import Step
@@ -137,31 +137,27 @@ def update_state(scn, t, q, dq, contact, state):
     return operational.update_state(scn.gains, scn.model, scn.reference, t, q, dq, contact, state, scn.dt)
 
 
-def sample(scn, t, q, dq, tau, command, contact: solids.TipContact, desired) -> dict:
-    """The columns of one sample: joints, the tool in the world and in the task frame, the contact,
-    the desired values, the manipulability, the commanded torques and which joints saturate."""
+def sample(scn, t, q, dq, tau, command, contact: solids.TipContact, desired) -> samples.Sample:
+    """One sample: joints, the tool in the world and in the task frame, the contact, the desired
+    values, the manipulability, the commanded torques and which joints saturate."""
     ref = scn.reference
     state = operational.tool_state(scn.plant, ref, q, dq)  # the true tool, against the plant's surface
-    out = {"t": t}
     n = q.shape[0]
-    for name, values in (("q", q), ("dq", dq), ("tau", tau)):
-        out.update({f"{name}{i + 1}": values[i] for i in range(n)})
-    out.update(x=state.x[0], y=state.x[1], z=state.x[2], c1=state.c[0], c2=state.c[1], h=state.h,
-               f_n=contact.normal_force, f_t=jnp.sqrt(jnp.sum((contact.force - contact.normal_force
-                                                             * scn.plant.surface.outward(state.x)) ** 2)),
-               depth=contact.depth)
-    out.update(desired)
-    out.setdefault("f_d", ref.force(t))
+    f_t = jnp.sqrt(jnp.sum((contact.force - contact.normal_force * scn.plant.surface.outward(state.x)) ** 2))
+    f_d = desired.get("f_d", ref.force(t))
     # the position channel (analysis/metrics.py) is the first tangent coordinate; e_t the whole
     # tangent error, for paths in the plane
-    out["v"], out["v_d"] = state.c[0], desired.get("c1_d", ref.position(t))
+    v_d = desired.get("c1_d", ref.position(t))
     c2_d = desired.get("c2_d", ref.lateral(t))
-    out["e_t"] = jnp.sqrt((out["v_d"] - state.c[0]) ** 2 + (c2_d - state.c[1]) ** 2)
-    out["manipulability"] = spatial.manipulability(scn.plant.arm, q)
+    extra = dict(x=state.x[0], y=state.x[1], z=state.x[2], c1=state.c[0], c2=state.c[1], h=state.h,
+                 depth=contact.depth, **{k: x for k, x in desired.items() if k not in samples.SCALARS})
+    extra["e_t"] = jnp.sqrt((v_d - state.c[0]) ** 2 + (c2_d - state.c[1]) ** 2)
+    extra["manipulability"] = spatial.manipulability(scn.plant.arm, q)
     limit = scn.plant.arm.effort_limit
-    out.update({f"sat{i + 1}": (jnp.abs(command[i]) > limit[i]).astype(t.dtype) for i in range(n)})
-    out.update({f"tau_cmd{i + 1}": command[i] for i in range(n)})  # before saturation: a loss's saturation term
-    return out
+    extra.update({f"sat{i + 1}": (jnp.abs(command[i]) > limit[i]).astype(t.dtype) for i in range(n)})
+    joints = lambda x: tuple(x[i] for i in range(n))
+    return samples.Sample(t, joints(q), joints(dq), joints(tau), joints(command), contact.normal_force, f_t, f_d,
+                  state.c[0], v_d, extra)
 
 
 def _spatial_arms(scn: Scenario):

@@ -29,6 +29,7 @@ from diffforce.physics.arms import CartesianArm
 from diffforce.physics.vec import Vec2
 from diffforce.simulation.parameters import MODEL_SUFFIX, table, value_of, vary
 from diffforce.simulation.rollout import rollout
+from diffforce.simulation.samples import Sample, from_columns
 from diffforce.simulation.scenario import Scenario
 from diffforce.simulation.system import system_of
 from diffforce.simulation.validation import STABLE_STEP, check, step_rate, valid
@@ -148,17 +149,13 @@ def envelope(t, y, buckets: int = BUCKETS):
             jnp.stack([pick(y_, first), pick(y_, second)], axis=1).reshape(-1))
 
 
-def _joint_keys(scn: Scenario):
-    n = system_of(scn).dof(scn.plant.arm)
-    return [f"q{i + 1}" for i in range(n)] + [f"dq{i + 1}" for i in range(n)]
-
-
-def diverged_at(scn: Scenario, traj) -> jax.Array:
-    """The first sample time at which the state is not finite or beyond metrics.DIVERGED; inf if never."""
-    bad = jnp.zeros(traj["t"].shape, bool)
-    for k in _joint_keys(scn):
-        bad = bad | ~jnp.isfinite(traj[k]) | (jnp.abs(traj[k]) >= metrics.DIVERGED)
-    return jnp.min(jnp.where(bad, traj["t"], jnp.inf))
+def diverged_at(traj: Sample) -> jax.Array:
+    """The first sample time at which any joint's state is not finite or beyond metrics.DIVERGED;
+    inf if never."""
+    bad = jnp.zeros(traj.t.shape, bool)
+    for x in traj.joint_state():
+        bad = bad | ~jnp.isfinite(x) | (jnp.abs(x) >= metrics.DIVERGED)
+    return jnp.min(jnp.where(bad, traj.t, jnp.inf))
 
 
 class View(NamedTuple):
@@ -368,14 +365,15 @@ class Explorer:
 
         def one(s):
             traj = rollout(s)
-            t_div = diverged_at(s, traj)
+            sampled = from_columns(traj)
+            t_div = diverged_at(sampled)
             shown = {k: jnp.where(traj["t"] < t_div, traj[k], jnp.nan) for k in LINE_KEYS}
             lines = {k: envelope(traj["t"], shown[k]) for k in LINE_KEYS}
             m = {ch: metrics.trajectory_metrics(traj, ch) for ch in metrics.CHANNELS}
             for ch, (y, y_d) in ERROR_KEYS.items():  # how far a channel held at (or tracking) its reference is off
                 error = jnp.where(traj["t"] < t_div, jnp.abs(traj[y] - traj[y_d]), jnp.nan)
                 m[ch] = {**m[ch], "largest_error": jnp.nanmax(error), "rms_error": jnp.sqrt(m[ch]["ise"] / self.base.duration)}
-            q = jnp.stack([traj[k] for k in _joint_keys(s)[:len(_joint_keys(s)) // 2]], axis=1)[frame_idx]
+            q = jnp.stack(sampled.q, axis=1)[frame_idx]
             ok = jnp.all(jnp.isfinite(q))
             frames = jax.vmap(lambda qi: _arm_points(s, self.view, qi))(jnp.where(ok, q, jnp.asarray(self.base.q0)))
             return (lines, m, t_div, valid(s), step_rate(s) <= STABLE_STEP[s.integrator], _start_depth(s),
