@@ -1,0 +1,31 @@
+"""Laws of controllers deployed on robots, as their packages implement them (docs/deployed.md), and
+the parameter files the robot loads for them (`ros_parameters`, written by `diffforce tune`).
+
+- franka.py: franka_example_controllers' cartesian_impedance_example_controller (ROS 1 rosparam file);
+- mayr.py: Mayr et al.'s cartesian_impedance_controller (ROS 2 controller_manager file);
+- fzi.py: FZI's cartesian_compliance_controller with the forward-dynamics solver (ROS 2 file).
+
+Each law registers its gains type in operational.LAWS on import.
+"""
+from diffforce.control import operational
+from diffforce.control.deployed.franka import (FRANKA_CONTROLLER, FRANKA_DELTA_TAU_MAX, FRANKA_FILTER_PARAMS,  # noqa: F401
+                                               FRANKA_NULLSPACE_START, FRANKA_PINV_DAMPING, FRANKA_RECONFIGURE,
+                                               FRANKA_RECONFIGURE_NODE, FRANKA_TYPE, FrankaCartesianImpedance,
+                                               FrankaCartesianImpedanceGains, FrankaState, _franka_init, _franka_targets,
+                                               franka_command, franka_files, franka_gains, quat_from_matrix, quat_mul,
+                                               read_franka_parameters, slerp)
+from diffforce.control.deployed.fzi import (FZI_CONTROLLER, FZI_DECLARED, FZI_REQUIRED, FziCartesianCompliance,  # noqa: F401
+                                            FziCartesianComplianceGains, FziState, _fzi_init, fzi_command, fzi_files,
+                                            fzi_gains, read_fzi_parameters, servo_torque, virtual_arm)
+from diffforce.control.deployed.mayr import (MAYR_CONTROLLER, MAYR_DECLARED, MAYR_REQUIRED, MayrCartesianImpedance,  # noqa: F401
+                                             MayrCartesianImpedanceGains, MayrState, _mayr_init, filter_step, mayr_command,
+                                             mayr_files, mayr_gains, read_mayr_parameters, rotation_vector)
+
+EXPORTS = {"franka_ros": franka_files, "mayr": mayr_files, "fzi": fzi_files}
+
+
+def ros_parameters(scn) -> dict | None:
+    """{file name: YAML text} the deployed law of scn's gains loads on the robot; None for other laws."""
+    law = operational.LAWS.get(type(scn.gains))  # a planar law has none
+    export = EXPORTS.get(getattr(law, "ros", None))
+    return None if export is None else export(scn)
