@@ -115,6 +115,7 @@ def virtual_arm(arm: spatial.SpatialArm, link_mass) -> spatial.SpatialArm:
     the tool point, no armature or payload."""
     n = arm.dof
     dt = arm.mass.dtype
+    link_mass = jnp.asarray(link_mass, dt)
     c_ee = arm.tool_translation + arm.tool_length * arm.tool_rotation[:, 2]  # tool point, last link's frame
     m_last = link_mass + FZI_EE_MASS
     c_last = c_ee * (FZI_EE_MASS / m_last)
