@@ -134,6 +134,7 @@ def test_strict_json_writes_non_finite_numbers_as_null(tmp_path):
 
 def test_a_tuning_report_says_not_found_where_no_fixed_point_was_found():
     rep = {"margin": "spectral_radius", "stable_below": 1.0,
+           "units": {"spectral_radius": "1", "damping_ratio": "1", "natural_frequency": "rad/s", "k_e": "N/m"},
            "plants": [{"k_e": 500.0, "spectral_radius": float("nan"), "damping_ratio": float("nan"),
                        "natural_frequency": float("nan"), "stable": None},
                       {"k_e": 2000.0, "spectral_radius": 0.9, "damping_ratio": 0.5, "natural_frequency": 3.0, "stable": True}],

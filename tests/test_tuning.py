@@ -3,13 +3,14 @@ import json
 
 import jax
 import jax.numpy as jnp
+import msgspec
 import numpy as np
 import pytest
 from jax.test_util import check_grads
 
 import diffforce as df
 from diffforce.analysis import losses
-from diffforce.studies.config import reader as config
+from diffforce.studies.config import reader as config, schema
 from diffforce.studies.tuning import optimize
 from diffforce.studies.tuning import loop as tuning
 from diffforce.errors import InputError
@@ -311,7 +312,7 @@ def test_malformed_nested_keys(tmp_path):
 @pytest.mark.parametrize("path", sorted((ROOT / "tuning").glob("*.toml")), ids=lambda p: p.name)
 def test_every_shipped_config_parses(path):
     task, settings = tuning.task_and_settings(config.load(path))
-    assert task.n_plants >= 1 and settings["steps"] >= 1
+    assert task.n_plants >= 1 and settings.steps >= 1
 
 
 @pytest.mark.slow
@@ -343,9 +344,9 @@ def test_lbfgs_steps_are_capped_and_never_ask_a_rejected_point_again():
     lo, hi = np.full(3, -5.0), np.full(3, 5.0)
     opt = optimize.Lbfgs(lo, hi)
     state, _ = opt.tell(opt.init(np.zeros(3)), *quadratic(np.zeros(3)))
-    state["s"], state["y"] = [np.full(3, 1e-3)], [np.full(3, 1e-13)]  # curvature 1e-10: a step of ~1e10
+    state = msgspec.structs.replace(state, s=(np.full(3, 1e-3),), y=(np.full(3, 1e-13),))  # curvature 1e-10: a step of ~1e10
     state = opt._next_search(state)
-    assert np.max(np.abs(opt.ask(state) - state["x"])) <= opt.max_step + 1e-12
+    assert np.max(np.abs(opt.ask(state) - state.x)) <= opt.max_step + 1e-12
     cliff = lambda x: (quadratic(x)[0] + 1e9 * float(np.sum(np.maximum(np.abs(x) - 0.01, 0.0) ** 2)),
                        quadratic(x)[1] + 2e9 * np.sign(x) * np.maximum(np.abs(x) - 0.01, 0.0))
     asked = []
@@ -371,7 +372,7 @@ def test_the_tuner_stops_when_it_stalls_on_the_recorded_stall():
     """The Panda press run of issue #35: J reached 41.123 at the 3rd evaluation and the next 27 stayed
     between 41.123 and 41.129, mostly line-search trials. With rtol 1e-4 over a window of 5
     evaluations the tuner stops at the 8th, saying why; a run still improving does not stop."""
-    settings = {"target": None, "gtol": 0.0, "window": 5, "rtol": 1e-4, "patience": None}
+    settings = schema.TunerSettings(target=None, gtol=0.0, window=5, rtol=1e-4, patience=0)
 
     class NoOptimiser:
         lo = hi = None

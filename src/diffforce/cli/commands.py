@@ -250,10 +250,10 @@ def sweep(args) -> None:
         rows = result.table(needed)
         for fig, path in zip(definition.figures, files):
             plots.plot_sweep(rows, definition, fig, path)
-    rate = summary["rollout_steps_per_s"]
-    print(f"{summary['scenario']}: {summary['rows']} rows ({summary['evaluated_rows']} evaluated now, from row "
-          f"{summary['resumed_at_row']}) in {summary['wall_s']:.1f} s (+ {summary['compile_s']:.1f} s compile) on {len(summary['devices'])} device(s)"
-          + (f", {rate:.3g} rollout-steps/s" if rate else "") + f"; {summary['unstable_rows']} rows diverged")
+    rate = summary.rollout_steps_per_s
+    print(f"{summary.scenario}: {summary.rows} rows ({summary.evaluated_rows} evaluated now, from row "
+          f"{summary.resumed_at_row}) in {summary.wall_s:.1f} s (+ {summary.compile_s:.1f} s compile) on {len(summary.devices)} device(s)"
+          + (f", {rate:.3g} rollout-steps/s" if rate else "") + f"; {summary.unstable_rows} rows diverged")
     print(f"wrote {Path(args.out) / 'sweep.csv'}" + "".join(f", {f}" for f in files))
 
 

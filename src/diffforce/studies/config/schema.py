@@ -79,22 +79,51 @@ class Loss(Table, kw_only=True):
     alpha: Annotated[float, Meta(gt=0, le=1)] = 0.5
 
 
-class Tune(Table, kw_only=True):
+OPTIMIZERS = ("lbfgs", "adam", "adamw", "sgd", "rmsprop", "adabelief")  # lbfgs: optimize.Lbfgs; the rest optax's
+DEFAULT_LEARNING_RATE = 0.05
+
+
+class TunerSettings(Table, frozen=True, kw_only=True):
+    """The tuner's settings: the [tune] keys besides what to tune (`Tune` adds gains and initial).
+
+    As decoded, None stands for a default that depends on the optimiser; `resolved()` fills those
+    in, and is what the tuning loop runs with."""
+
+    optimizer: Literal[OPTIMIZERS] = "lbfgs"  # type: ignore[valid-type]
+    learning_rate: Positive | None = None  # first-order optimisers only; DEFAULT_LEARNING_RATE by default
+    schedule: Literal["constant", "cosine", "exponential"] | None = None  # first-order only; constant by default
+    steps: PositiveInt = 300  # evaluations of value and gradient
+    bounds: dict[str, tuple[float, float]] = {}  # [lo, hi] per tuned parameter (else loop.DEFAULT_BOUNDS)
+    target: float | None = None  # stop once the best loss is at most this
+    patience: NonNegativeInt = 0  # stop after this many evaluations without a new best (0: never)
+    checkpoint_every: PositiveInt = 10  # evaluations between checkpoints
+    optimizer_args: dict[str, Union[bool, int, float]] = {}  # the optimiser's own keyword arguments
+    gradient: Literal["auto", "forward", "reverse"] = "auto"  # the mode of the loss's gradient
+    gtol: NonNegative = 1e-8  # stop at a projected gradient's largest component at most this
+    # relative decrease of the loss over `window` accepted steps below which a run has converged:
+    # 1e-4 for lbfgs, 0 (off) for first-order optimisers by default
+    rtol: NonNegative | None = None
+    window: PositiveInt = 5
+
+    @property
+    def first_order(self) -> bool:
+        return self.optimizer != "lbfgs"
+
+    def resolved(self) -> "TunerSettings":
+        """These settings alone (no gains, no initial values), with every default filled in (lbfgs,
+        which ignores learning_rate and schedule, gets them too: a run's digest is made of them all)."""
+        own = {f: getattr(self, f) for f in TunerSettings.__struct_fields__}
+        return TunerSettings(**own | {
+            "learning_rate": DEFAULT_LEARNING_RATE if self.learning_rate is None else self.learning_rate,
+            "schedule": self.schedule or "constant",
+            "rtol": (0.0 if self.first_order else 1e-4) if self.rtol is None else self.rtol})
+
+
+class Tune(TunerSettings, frozen=True, kw_only=True):
+    """The [tune] table: the parameters to tune, where they start, and the tuner's settings."""
+
     gains: Annotated[list[str], Meta(min_length=1)]
     initial: dict[str, float] = {}
-    optimizer: Literal["lbfgs", "adam", "adamw", "sgd", "rmsprop", "adabelief"] = "lbfgs"
-    learning_rate: Positive | None = None  # first-order optimisers only; 0.05 by default
-    schedule: Literal["constant", "cosine", "exponential"] | None = None  # first-order only
-    steps: PositiveInt = 300  # evaluations of value and gradient
-    bounds: dict[str, tuple[float, float]] = {}
-    target: float | None = None
-    patience: NonNegativeInt = 0
-    checkpoint_every: PositiveInt = 10
-    optimizer_args: dict[str, Union[bool, int, float]] = {}
-    gradient: Literal["auto", "forward", "reverse"] = "auto"
-    gtol: NonNegative = 1e-8
-    rtol: NonNegative | None = None  # 1e-4 for lbfgs, off for first-order optimisers
-    window: PositiveInt = 5
 
 
 # [batch]: values per parameter name (Values), or the plants of an identification (FromIdentification).

@@ -9,6 +9,7 @@ import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 from tqdm import tqdm
 
+from diffforce.studies import records
 from diffforce.studies.sweeps.definition import Sweep
 
 MESH_AXIS = "rows"
@@ -110,7 +111,21 @@ def run_chunks(sweep: Sweep, start: int = 0, on_chunk=None, progress: bool = Tru
             "chunk": chunk}
 
 
-def float64_difference(sweep: Sweep, n: int = 64) -> dict:
+class Spread(records.Record, frozen=True):
+    """Relative differences of one metric over the rows compared (None: no row to compare)."""
+
+    max: float | None
+    median: float | None
+
+
+class Float64Difference(records.Record, frozen=True):
+    """A float32 sweep's metrics against float64 (`float64_difference`)."""
+
+    rows: int  # compared
+    relative_difference: dict[str, Spread]  # per metric column
+
+
+def float64_difference(sweep: Sweep, n: int = 64) -> Float64Difference:
     """Largest and median relative difference of a float32 sweep's metrics to float64, over n rows
     spread evenly through the sweep (rows whose float64 value is 0 or not finite are left out)."""
     rows = np.unique(np.linspace(0, sweep.n_rows - 1, min(n, sweep.n_rows)).astype(np.int64))
@@ -123,5 +138,5 @@ def float64_difference(sweep: Sweep, n: int = 64) -> dict:
         lo, hi = (np.asarray(b[k], np.float64) for b in both)
         ok = np.isfinite(hi) & np.isfinite(lo) & (hi != 0)
         rel = np.abs(lo[ok] - hi[ok]) / np.abs(hi[ok])
-        report[k] = {"max": float(rel.max()) if rel.size else None, "median": float(np.median(rel)) if rel.size else None}
-    return {"rows": len(rows), "relative_difference": report}
+        report[k] = Spread(max=float(rel.max()) if rel.size else None, median=float(np.median(rel)) if rel.size else None)
+    return Float64Difference(rows=len(rows), relative_difference=report)

@@ -3,29 +3,66 @@ resumable after the last complete chunk, with a summary in sweep.json. One run o
 import dataclasses
 import time
 from pathlib import Path
+from typing import Any
 
 import jax
+import msgspec
 import numpy as np
 
 from diffforce import _io
 from diffforce.errors import ConfigError, InputError
-from diffforce.studies import runs
+from diffforce.studies import records, runs
 from diffforce.studies.config import reader
 from diffforce.studies.sweeps.definition import Sweep, check_size, sweep_from_config
-from diffforce.studies.sweeps.evaluation import float64_difference, run_chunks
+from diffforce.studies.sweeps.evaluation import Float64Difference, float64_difference, run_chunks
 from diffforce.studies.sweeps.store import RowStore
 
 SUMMARY = "sweep.json"
 
 
+class SweepStart(records.Record, frozen=True):
+    """sweep.json while the rows compute: what the sweep is, and where (a resume reads
+    config_digest and devices back)."""
+
+    config: dict[str, Any]  # the config as parsed
+    config_digest: str  # runs.digest of it, figures left out
+    scenario: str
+    rows: int  # of the whole sweep
+    columns: list[str]  # of sweep.csv and the chunks
+    dtype: str
+    passes: int  # rollouts per row
+    steps: int  # of each rollout
+    devices: list[str]  # the rows are sharded over; a resume needs as many
+    versions: dict[str, str]  # runs.versions
+    complete: bool  # every row is stored
+
+
+class SweepSummary(SweepStart, frozen=True):
+    """sweep.json once the run ends: the start's keys and how the run went."""
+
+    resumed_at_row: int  # the first row this run computed (0: not resumed)
+    evaluated_rows: int  # rows computed by this run
+    chunk: int  # rows per chunk, all devices together (0: none computed)
+    compile_s: float
+    wall_s: float  # computing the rows, compile apart
+    written_s: float  # computing and writing them, compile apart
+    unstable_rows: int  # rows that diverged (stable = 0), over the whole sweep
+    invalid_rows: int  # rows whose plant broke a rule of `valid`
+    rows_per_s: float | None  # of this run (None: it computed none)
+    rollout_steps_per_s: float | None
+    # a float32 sweep's metrics against float64 on a few rows (absent for a float64 sweep)
+    float64_difference: Float64Difference | msgspec.UnsetType = msgspec.UNSET
+
+
 @dataclasses.dataclass(frozen=True)
 class SweepResult:
     """A sweep run into a folder (`run`): its definition, the folder, and the summary written to
-    sweep.json (rows, evaluated rows, where it resumed, diverged and invalid rows, timing, devices)."""
+    sweep.json (a `SweepSummary`: rows, evaluated rows, where it resumed, diverged and invalid
+    rows, timing, devices)."""
 
     sweep: Sweep
     folder: Path
-    summary: dict
+    summary: SweepSummary
 
     def table(self, columns=None) -> dict[str, np.ndarray]:
         """Columns of the rows stored in the folder (all by default), e.g. for figures."""
@@ -94,11 +131,11 @@ def _run(sweep: Sweep, cfg: dict, folder: runs.RunFolder, resume: bool, progress
         from jax.experimental import multihost_utils
         start = int(multihost_utils.broadcast_one_to_all(np.int64(start)))
 
-    meta = {"config": cfg, "config_digest": folder.digest, "scenario": sweep.base.name, "rows": sweep.n_rows,
-            "columns": sweep.columns, "dtype": sweep.dtype, "passes": sweep.passes, "steps": sweep.base.steps,
-            "devices": devices, "versions": runs.versions()}
+    meta = SweepStart(config=cfg, config_digest=folder.digest, scenario=sweep.base.name, rows=sweep.n_rows,
+                      columns=list(sweep.columns), dtype=sweep.dtype, passes=int(sweep.passes), steps=int(sweep.base.steps),
+                      devices=devices, versions=runs.versions(), complete=start >= sweep.n_rows)
     if writer:
-        folder.write_json(SUMMARY, {**meta, "complete": start >= sweep.n_rows})
+        folder.write_json(SUMMARY, records.builtins(meta))
     t0 = time.perf_counter()
     try:
         timing = run_chunks(sweep, start, store.put if writer else None, progress)
@@ -107,14 +144,14 @@ def _run(sweep: Sweep, cfg: dict, folder: runs.RunFolder, resume: bool, progress
     wall = time.perf_counter() - t0  # compute and writing, compile included
 
     evaluated, seconds = timing["rows"], timing["run_s"]
-    summary = {**meta, "complete": True, "resumed_at_row": start, "evaluated_rows": evaluated, "chunk": timing["chunk"],
-               "compile_s": timing["compile_s"], "wall_s": seconds, "written_s": wall - timing["compile_s"],
-               "unstable_rows": unstable_before + timing["unstable_rows"],
-               "invalid_rows": invalid_before + timing["invalid_rows"],
-               "rows_per_s": evaluated / seconds if evaluated else None,
-               "rollout_steps_per_s": evaluated * sweep.base.steps / seconds if evaluated else None}
-    if sweep.dtype != "float64":
-        summary["float64_difference"] = float64_difference(sweep)
+    started = {f: getattr(meta, f) for f in SweepStart.__struct_fields__} | {"complete": True}
+    summary = SweepSummary(
+        **started, resumed_at_row=start, evaluated_rows=evaluated, chunk=timing["chunk"],
+        compile_s=timing["compile_s"], wall_s=seconds, written_s=wall - timing["compile_s"],
+        unstable_rows=unstable_before + timing["unstable_rows"], invalid_rows=invalid_before + timing["invalid_rows"],
+        rows_per_s=evaluated / seconds if evaluated else None,
+        rollout_steps_per_s=evaluated * sweep.base.steps / seconds if evaluated else None,
+        float64_difference=float64_difference(sweep) if sweep.dtype != "float64" else msgspec.UNSET)
     if writer:
-        folder.write_json(SUMMARY, summary)
+        folder.write_json(SUMMARY, records.builtins(summary))
     return SweepResult(sweep, folder.path, summary)

@@ -7,7 +7,7 @@ drawing it is the command line's business (plots.py).
 import dataclasses
 import time
 from pathlib import Path
-from typing import NamedTuple
+from typing import Generic, NamedTuple, TypeVar
 
 import jax
 import jax.numpy as jnp
@@ -21,7 +21,7 @@ from diffforce import _io
 from diffforce.progress import phase, terminal
 from diffforce.simulation.parameters import get_param, knot_names, table
 from diffforce.simulation.validation import check_plants
-from diffforce.studies import budget, runs
+from diffforce.studies import budget, records, runs
 from diffforce.studies.config import reader, schema
 from diffforce.studies.tuning import margins, optimize
 from diffforce.studies.tuning.task import Task, task_from_config
@@ -33,43 +33,28 @@ DEFAULT_BOUNDS = {True: [1e-6, 1e9], False: [-1e6, 1e6]}  # log-scaled gains, co
 FORWARD_MAX_PARAMETERS = 2
 
 
-def task_and_settings(cfg: dict) -> tuple[Task, dict]:
+def task_and_settings(cfg: dict) -> tuple[Task, schema.TunerSettings]:
     """(Task, the tuner's settings) of a parsed TOML config; ConfigError names a bad key, its value and the rule."""
     task, decoded = task_from_config(cfg)
     return task, settings_from_config(decoded, task)
 
 
-def settings_from_config(c: schema.TuneConfig, task: Task) -> dict:
-    """The tuner's settings from a decoded config ([tune]): optimiser, stopping rules, bounds."""
+def settings_from_config(c: schema.TuneConfig, task: Task) -> schema.TunerSettings:
+    """The tuner's settings from a decoded config ([tune]), checked against the task and with every
+    default filled in (schema.TunerSettings.resolved): optimiser, stopping rules, bounds."""
     tune, gains, knots = c.tune, task.gains, set(knot_names(task.base))
-    first_order = tune.optimizer != "lbfgs"
-    if not first_order:
+    if not tune.first_order:
         for key in ("learning_rate", "schedule"):
             if getattr(tune, key) is not None:
                 raise ConfigError(f"[tune]: key {key!r} applies to first-order optimizers; lbfgs chooses its steps "
                                   "by line search (remove the key, or pick e.g. optimizer = \"adam\")")
-    settings = {
-        "optimizer": tune.optimizer,
-        "learning_rate": 0.05 if tune.learning_rate is None else tune.learning_rate,
-        "steps": tune.steps,
-        "schedule": tune.schedule or "constant",
-        "bounds": {k: list(v) for k, v in tune.bounds.items()},
-        "target": tune.target,
-        "patience": tune.patience,
-        "checkpoint_every": tune.checkpoint_every,
-        "optimizer_args": tune.optimizer_args,
-        "gradient": tune.gradient,
-        "gtol": tune.gtol,
-        # relative decrease of the loss over `window` accepted steps below which a run has converged
-        "rtol": (0.0 if first_order else 1e-4) if tune.rtol is None else tune.rtol,
-        "window": tune.window,
-    }
-    _check_optimizer_args(tune.optimizer, settings["optimizer_args"])
-    reader.check_keys(settings["bounds"], gains, "[tune.bounds]")
-    for g, b in settings["bounds"].items():
+    settings = tune.resolved()
+    _check_optimizer_args(settings.optimizer, settings.optimizer_args)
+    reader.check_keys(settings.bounds, gains, "[tune.bounds]")
+    for g, b in settings.bounds.items():
         if not ((g in knots or 0 < b[0]) and b[0] < b[1] and all(np.isfinite(b))):
             rule = "lo < hi" if g in knots else "0 < lo < hi (gains are positive)"
-            raise ConfigError(f"[tune.bounds]: key {g!r} = {b!r} must be [lo, hi] of finite numbers with {rule}")
+            raise ConfigError(f"[tune.bounds]: key {g!r} = {list(b)!r} must be [lo, hi] of finite numbers with {rule}")
         start = float(task.initial[gains.index(g)])
         if not b[0] <= start <= b[1]:
             raise ConfigError(f"[tune.initial]: {g} = {start:g} is outside [tune.bounds] {g} = {list(b)!r}: "
@@ -119,16 +104,16 @@ def value_and_grad(f, mode: str):
     return jax.jit(tuning_value_and_grad)
 
 
-def _optimizer(settings, lo, hi):
-    if settings["optimizer"] == "lbfgs":
-        return optimize.Lbfgs(lo, hi, **settings["optimizer_args"])
-    lr, steps = settings["learning_rate"], settings["steps"]
+def _optimizer(settings: schema.TunerSettings, lo, hi):
+    if not settings.first_order:
+        return optimize.Lbfgs(lo, hi, **settings.optimizer_args)
+    lr, steps = settings.learning_rate, settings.steps
     schedule = {
         "constant": lambda: lr,
         "cosine": lambda: optax.cosine_decay_schedule(lr, steps, alpha=0.05),
         "exponential": lambda: optax.exponential_decay(lr, steps, 0.05),
-    }[settings["schedule"]]()
-    transformation = getattr(optax, settings["optimizer"])(learning_rate=schedule, **settings["optimizer_args"])
+    }[settings.schedule]()
+    transformation = getattr(optax, settings.optimizer)(learning_rate=schedule, **settings.optimizer_args)
     return optimize.FirstOrder(transformation, lo, hi)
 
 
@@ -150,7 +135,7 @@ class TuneResult:
     parameters, accepted or a line-search trial); compile_s and wall_s apart; report_s: the report's
     time (None until it is made: result.json is written first without it); stability: the tuned
     controller's margin on each plant and the interval of each varied parameter over which it stays
-    stable (margins.report); warnings: what `simulate` would refuse about the tuned parameters on
+    stable (a margins.MarginsReport); warnings: what `simulate` would refuse about the tuned parameters on
     some plant, and where they are close to losing stability."""
 
     task: Task
@@ -164,7 +149,7 @@ class TuneResult:
     compile_s: float
     wall_s: float
     versions: dict
-    stability: dict | None
+    stability: margins.MarginsReport | None
     warnings: list
     report_s: float | None = None  # the stability report's time, compile included (None: not made yet)
 
@@ -198,7 +183,7 @@ class TuneResult:
             "compile_s": self.compile_s,
             "wall_s": self.wall_s,
             "versions": self.versions,
-            "stability": self.stability,
+            "stability": None if self.stability is None else records.builtins(self.stability),
             "report_s": self.report_s,
             "warnings": self.warnings,
         }
@@ -219,10 +204,7 @@ class TuneResult:
                                    for i in range(task.n_plants)] if task.batch else [],
                "loss": {"initial": self.initial.loss, "final": self.final.loss}}
         if self.stability is not None:  # the report's own keys, each open end said in words
-            rep = self.stability
-            doc["stability"] = {**rep, "ranges": {k: {**r, "stable_from": margins.open_end(r, "from"),
-                                                      "stable_to": margins.open_end(r, "to")}
-                                                  for k, r in rep["ranges"].items()}}
+            doc["stability"] = margins.document(self.stability)
         doc["warnings"] = self.warnings
         return msgspec.yaml.encode(doc).decode()
 
@@ -260,22 +242,22 @@ def tune(cfg: dict | str | Path, out=None, steps: int | None = None, resume: boo
     if steps is not None:
         if steps < 1:
             raise ConfigError(f"--steps={steps!r} must be >= 1")
-        settings["steps"] = steps
+        settings = msgspec.structs.replace(settings, steps=steps)
     check_size(task, settings, allow_large)
-    digest = runs.digest({**cfg, "_settings": {k: v for k, v in settings.items() if k != "steps"}})
+    digest = runs.digest({**cfg, "_settings": {k: v for k, v in records.builtins(settings).items() if k != "steps"}})
     if out is None:
         return _tune(task, settings, digest, None, False, progress, stability, on_evaluation)
     with runs.RunFolder(out, "tuning run", digest).owned() as folder:
         return _tune(task, settings, digest, folder, resume, progress, stability, on_evaluation)
 
 
-def check_size(task: Task, settings: dict, allow_large: bool = False) -> dict:
+def check_size(task: Task, settings: schema.TunerSettings, allow_large: bool = False) -> dict:
     """The run's planned time and memory (studies/budget.py), refused beyond the limits unless
     allow_large: a horizon of 10⁹ s or a dt of 10⁻¹² s is named before anything compiles."""
-    reverse = gradient_mode(settings["gradient"], len(task.gains)) == "reverse"
-    est = budget.tuning(task.base, settings["steps"], task.n_plants * task.passes, reverse)
+    reverse = gradient_mode(settings.gradient, len(task.gains)) == "reverse"
+    est = budget.tuning(task.base, settings.steps, task.n_plants * task.passes, reverse)
     memory = budget.machine_memory()
-    said = (f"{settings['steps']} evaluations × {task.n_plants * task.passes} rollouts × {est['steps']:,} steps "
+    said = (f"{settings.steps} evaluations × {task.n_plants * task.passes} rollouts × {est['steps']:,} steps "
             f"(duration {task.base.duration:g} s at dt {float(task.base.dt):g} s) take about "
             f"{budget.duration_text(est['hours'])} at {est['rate']:.3g} steps/s ({est['rate_source']}) and "
             f"{est['memory'] / 1e9:.3g} GB of memory")
@@ -293,12 +275,12 @@ CHECKPOINT, RESULT, GAINS = "checkpoint.json", "result.json", "gains.yaml"
 COUNTS = ("loss", "value_and_grad_forward", "value_and_grad_reverse", "jacobian", "rollouts")  # what a run counts
 
 
-def _tune(task: Task, settings: dict, digest: str, folder: runs.RunFolder | None, resume: bool, progress: bool,
+def _tune(task: Task, settings: schema.TunerSettings, digest: str, folder: runs.RunFolder | None, resume: bool, progress: bool,
           stability: bool, on_evaluation=None) -> TuneResult:
-    box = np.array([settings["bounds"].get(g, DEFAULT_BOUNDS[bool(log)]) for g, log in zip(task.gains, task.log_scaled)])
+    box = np.array([settings.bounds.get(g, DEFAULT_BOUNDS[bool(log)]) for g, log in zip(task.gains, task.log_scaled)])
     lo, hi = task.encode(box[:, 0]), task.encode(box[:, 1])
     opt = _optimizer(settings, lo, hi)
-    mode = gradient_mode(settings["gradient"], len(task.gains))
+    mode = gradient_mode(settings.gradient, len(task.gains))
     state = opt.init(task.encode(task.initial))
     counts = dict.fromkeys(COUNTS, 0)
     history, wall = [], 0.0
@@ -318,10 +300,10 @@ def _tune(task: Task, settings: dict, digest: str, folder: runs.RunFolder | None
     compile_s = time.perf_counter() - t0
     t_start = time.perf_counter() - wall
     best = min(history, key=lambda h: h["loss"]) if history else None
-    bar = tqdm(total=settings["steps"], initial=len(history), desc=f"{task.name}: evaluations", disable=not progress,
+    bar = tqdm(total=settings.steps, initial=len(history), desc=f"{task.name}: evaluations", disable=not progress,
                unit="eval", file=terminal())
     stop_reason = _should_stop(history, state, opt, settings) if history else None
-    while stop_reason is None and len(history) < settings["steps"]:
+    while stop_reason is None and len(history) < settings.steps:
         x = opt.ask(state)
         value, grad = (np.asarray(v) for v in evaluate(jnp.asarray(x)))
         counts[f"value_and_grad_{mode}"] += 1
@@ -339,10 +321,9 @@ def _tune(task: Task, settings: dict, digest: str, folder: runs.RunFolder | None
             stop_reason = "caller"
         bar.update(1)
         bar.set_postfix(loss=f"{float(value):.5g}", best=f"{best['loss']:.5g}")
-        if folder is not None and (len(history) % settings["checkpoint_every"] == 0 or stop_reason
-                                   or len(history) == settings["steps"]):
-            folder.write_json(CHECKPOINT, {"config": digest, "state": optimize.to_json(state), "counts": counts,
-                                           "history": history, "wall": time.perf_counter() - t_start})
+        if folder is not None and (len(history) % settings.checkpoint_every == 0 or stop_reason
+                                   or len(history) == settings.steps):
+            folder.write_json(CHECKPOINT, _checkpoint(digest, state, counts, history, time.perf_counter() - t_start))
     bar.close()
 
     wall_s = time.perf_counter() - t_start  # the tuning itself; the report below is apart
@@ -352,9 +333,9 @@ def _tune(task: Task, settings: dict, digest: str, folder: runs.RunFolder | None
         initial=Point(dict(zip(task.gains, task.initial.tolist())), history[0]["loss"], 1),
         final=Point(dict(zip(task.gains, best["gains"])), best["loss"], best["evaluation"]),
         stopped=stop_reason or "steps",
-        optimizer={k: settings[k] for k in ("optimizer", "steps", "gtol", "rtol", "window")}
-                  | ({"learning_rate": settings["learning_rate"], "schedule": settings["schedule"]}
-                     if settings["optimizer"] != "lbfgs" else {}),
+        optimizer={k: getattr(settings, k) for k in ("optimizer", "steps", "gtol", "rtol", "window")}
+                  | ({"learning_rate": settings.learning_rate, "schedule": settings.schedule}
+                     if settings.first_order else {}),
         gradient=f"{mode} mode of the loss in log-gains",
         counts=counts, history=history, compile_s=compile_s, wall_s=wall_s,
         versions=runs.versions(), stability=None, report_s=None, warnings=_final_checks(task, best_values))
@@ -392,19 +373,19 @@ def _final_checks(task: Task, values: np.ndarray) -> list[str]:
     return []
 
 
-def _should_stop(history, state, opt, settings) -> str | None:
+def _should_stop(history, state, opt, settings: schema.TunerSettings) -> str | None:
     """Why to stop after the latest evaluation, or None."""
     finite = [h for h in history if "rejected" not in h]
     best = min((h["loss"] for h in finite), default=np.inf)
-    if settings["target"] is not None and best <= settings["target"]:
+    if settings.target is not None and best <= settings.target:
         return "target"
     if opt.converged(state):
         return "line search found no decrease (converged to rounding)"
     x, f, g = opt.current(state)
-    if x is not None and optimize.projected_gradient_norm(x, g, opt.lo, opt.hi) <= settings["gtol"]:
+    if x is not None and optimize.projected_gradient_norm(x, g, opt.lo, opt.hi) <= settings.gtol:
         return "gradient"
     accepted = [h["loss"] for h in finite if h["accepted"]]
-    w, rtol = settings["window"], settings["rtol"]
+    w, rtol = settings.window, settings.rtol
     if rtol and len(accepted) > w and accepted[-w - 1] - accepted[-1] <= rtol * abs(accepted[-1]):
         return "converged"
     if rtol and len(history) > w:  # the best so far, over every evaluation (line-search trials too)
@@ -412,7 +393,7 @@ def _should_stop(history, state, opt, settings) -> str | None:
         if np.isfinite(best_then) and best_then - best <= rtol * abs(best):
             return (f"stalled: the best loss fell by at most rtol = {rtol:g} of itself over the last {w} evaluations, "
                     "line-search trials included")
-    patience = settings["patience"]
+    patience = settings.patience
     if patience and finite:
         best_at = min(finite, key=lambda h: h["loss"])["evaluation"]
         if history[-1]["evaluation"] - best_at >= patience:
@@ -420,37 +401,48 @@ def _should_stop(history, state, opt, settings) -> str | None:
     return None
 
 
-class _Evaluation(msgspec.Struct, forbid_unknown_fields=False):
+class _Evaluation(msgspec.Struct, forbid_unknown_fields=False, omit_defaults=True):
     """One entry of a checkpoint's history, as `_tune` writes it (a NaN loss is written as null)."""
 
     evaluation: int
     loss: float | None
     gains: list[float]
     accepted: bool
-    rejected: str | None = None
+    rejected: str | None = None  # why, for a non-finite loss or gradient (absent otherwise)
 
 
-class _Checkpoint(msgspec.Struct):
-    """What checkpoint.json must hold for a resume: checked whole before any of it is used."""
+State = TypeVar("State", optimize.LbfgsState, optimize.FirstOrderState)
 
-    config: str
-    state: dict
-    counts: dict[str, int]
+
+class _Checkpoint(msgspec.Struct, Generic[State]):
+    """checkpoint.json: what a resume needs, checked whole before any of it is used."""
+
+    config: str  # the digest of the config and settings (runs.digest)
+    state: State  # the optimiser's state after the last evaluation
+    counts: dict[str, int]  # evaluations by kind, and rollouts (COUNTS)
     history: list[_Evaluation]
-    wall: float
+    wall: float  # seconds of tuning so far
+
+
+def _checkpoint(digest: str, state, counts: dict, history: list, wall: float) -> dict:
+    """checkpoint.json's contents (what `_restore` reads back)."""
+    ckpt = _Checkpoint(config=digest, state=state, counts=counts, history=msgspec.convert(history, list[_Evaluation]),
+                       wall=wall)
+    return records.builtins(ckpt, optimize.encode_array)
 
 
 def _restore(saved: dict, template, path):
     """(optimiser state, counts, history, wall time) of a checkpoint; a damaged one is named."""
     remedy = "remove it to start again"
     try:
-        ckpt = msgspec.convert(saved, _Checkpoint)
-        state = optimize.from_json(ckpt.state, template)
-    except (msgspec.ValidationError, KeyError, TypeError, ValueError) as err:
-        raise ConfigError(f"{path} is damaged ({type(err).__name__}: {err}); {remedy}") from None
-    if set(state) != set(template):
-        raise ConfigError(f"{path} is damaged (its optimiser state has the keys {sorted(state)}, this optimiser's are "
-                          f"{sorted(template)}); {remedy}")
+        ckpt = records.decode(saved, _Checkpoint[type(template)], optimize.decode_array)
+        optimize.check_like(ckpt.state, template)
+    except (msgspec.ValidationError, InputError) as err:
+        what = f"{type(err).__name__}: {err}"
+        if "`$.state" in str(err) or isinstance(err, InputError):
+            what = f"its optimiser state is not this optimiser's {type(template).__name__} ({err})"
+        raise ConfigError(f"{path} is damaged ({what}); {remedy}") from None
+    state = ckpt.state
     missing = [k for k in COUNTS if k not in ckpt.counts]
     if missing or not ckpt.history or [h.evaluation for h in ckpt.history] != list(range(1, len(ckpt.history) + 1)):
         what = f"its counts lack {missing[0]!r}" if missing else "its history is not evaluations 1, 2, ... in order"

@@ -6,11 +6,14 @@ plant, and, for each parameter the batch varies (k_e where it varies none), the 
 the training values over which the loop stays stable on every plant, with its ends solved exactly
 (stability.boundaries).
 """
+from typing import Literal
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from diffforce.analysis import stability
+from diffforce.studies import records
 from diffforce.simulation.parameters import get_param, table
 from diffforce.fields import NON_NEGATIVE, POSITIVE
 
@@ -30,15 +33,44 @@ def _grid(scn, parameter: str, lo: float, hi: float) -> tuple[np.ndarray, bool]:
 STABLE, UNSTABLE, UNKNOWN = "stable", "unstable inside the training range", "unknown"
 
 
-def report(task, values) -> dict:
-    """{"margin": what it measures, "stable_below": the level, "units", "plants": per plant its
-    parameters, margin and verdict, "ranges": per varied parameter its unit, training range, status,
-    stable interval and search}: the keys of result.json, gains.yaml and the command's lines alike.
+class StableRange(records.Record, frozen=True):
+    """Where one varied parameter keeps the tuned loop stable on every training plant."""
+
+    unit: str  # of the parameter
+    training: tuple[float, float]  # the smallest and largest training value
+    status: Literal[STABLE, UNSTABLE, UNKNOWN]  # type: ignore[valid-type]
+    stable_from: float | None  # the interval's ends: None where it reaches beyond `searched`, or unless STABLE
+    stable_to: float | None
+    searched: tuple[float, float]  # the values searched
+    log: bool  # searched on a log scale (a positive parameter)
+
+
+class MarginsReport(records.Record, frozen=True):
+    """The tuned gains' stability (`report`): result.json's and gains.yaml's `stability`."""
+
+    margin: Literal["spectral_abscissa", "spectral_radius"]  # what it measures (stability.MarginKind)
+    stable_below: float  # the level below which it is stable
+    units: dict[str, str]  # of the margin, damping_ratio, natural_frequency and each varied parameter
+    # per training plant: its varied parameters by name, the margin under its own name, damping_ratio,
+    # natural_frequency and stable (True, False, or None: no fixed point found, the margin NaN / null).
+    # Rows, not records: their keys are the batch's parameters and the margin's name.
+    plants: list[dict[str, float | bool | None]]
+    ranges: dict[str, StableRange]  # per varied parameter (k_e where the batch varies none)
+
+
+def read(data) -> MarginsReport:
+    """A report as decoded from result.json (its "stability"), strictly; or the report itself."""
+    return data if isinstance(data, MarginsReport) else records.decode(data, MarginsReport)
+
+
+def report(task, values) -> MarginsReport:
+    """The margin of each training plant and the stable interval of each varied parameter: the keys
+    of result.json, gains.yaml and the command's lines alike.
 
     A plant's "stable" is True, False, or None where the linearisation found no fixed point (its
     margin is then NaN, written as null): not found is never reported as unstable. A range's
-    "status" is STABLE (with "stable_from" and "stable_to", None where the interval reaches beyond
-    "searched"), UNSTABLE (unstable on some plant inside the training range) or UNKNOWN (no margin
+    status is STABLE (with stable_from and stable_to, None where the interval reaches beyond
+    searched), UNSTABLE (unstable on some plant inside the training range) or UNKNOWN (no margin
     found at some value inside it); the ends are None unless the status is STABLE."""
     plants = task.plants(jnp.asarray(values))
     n = task.n_plants
@@ -76,77 +108,87 @@ def report(task, values) -> dict:
             high = min(high, grid[-1] if b is None else b)
         searched = [float(grid[0]), float(grid[-1])]
         ok = status == STABLE
-        ranges[parameter] = {"unit": table(tuned)[parameter].unit, "training": [lo, hi], "status": status,
-                             "stable_from": float(low) if ok and low > grid[0] else None,
-                             "stable_to": float(high) if ok and high < grid[-1] else None,
-                             "searched": searched, "log": log}
+        ranges[parameter] = StableRange(unit=table(tuned)[parameter].unit, training=(lo, hi), status=status,
+                                        stable_from=float(low) if ok and low > grid[0] else None,
+                                        stable_to=float(high) if ok and high < grid[-1] else None,
+                                        searched=tuple(searched), log=bool(log))
     units = {kind.name: kind.unit, "damping_ratio": "1", "natural_frequency": "rad/s",
              **{k: table(tuned)[k].unit for k in task.batch}}
-    return {"margin": kind.name, "stable_below": kind.level, "units": units, "plants": rows, "ranges": ranges}
+    return MarginsReport(margin=kind.name, stable_below=float(kind.level), units=units, plants=rows, ranges=ranges)
 
 
-def open_end(r: dict, end: str) -> str | float:
+def open_end(r: StableRange, end: str) -> str | float:
     """A range's stable_from or stable_to as a reader needs it: the value, or where the search ended."""
-    value, (s0, s1) = r[f"stable_{end}"], r["searched"]
+    value, (s0, s1) = (r.stable_from if end == "from" else r.stable_to), r.searched
     if value is not None:
         return value
-    return f"below the searched range ({s0:.4g} {r['unit']})" if end == "from" else f"beyond the searched range ({s1:.4g} {r['unit']})"
+    return f"below the searched range ({s0:.4g} {r.unit})" if end == "from" else f"beyond the searched range ({s1:.4g} {r.unit})"
 
 
-def warnings_of(rep: dict) -> list[str]:
+def document(rep: MarginsReport) -> dict:
+    """The report as gains.yaml gives it: its own keys, each open end said in words."""
+    doc = records.builtins(rep)
+    for k, r in rep.ranges.items():
+        doc["ranges"][k] |= {"stable_from": open_end(r, "from"), "stable_to": open_end(r, "to")}
+    return doc
+
+
+def warnings_of(rep: MarginsReport | dict) -> list[str]:
     """What a user must know before deploying the gains: an unstable training plant, one whose
-    stability is unknown, or a stable interval that ends close to the training range."""
-    out = []
-    for row in rep["plants"]:
+    stability is unknown, or a stable interval that ends close to the training range (a report,
+    or one decoded from result.json)."""
+    rep, out = read(rep), []
+    for row in rep.plants:
         if row["stable"] is None:
             out.append(f"the linearised loop has no fixed point found on a training plant ({_plant(row, rep)}): its "
                        "stability is unknown, not shown")
         elif not row["stable"]:
             out.append(f"the tuned controller is unstable on a training plant ({_plant(row, rep)}: "
-                       f"{rep['margin']} = {row[rep['margin']]:.6g})")
-    for p, r in rep["ranges"].items():
-        (lo, hi) = r["training"]
-        if r["status"] == UNSTABLE:
+                       f"{rep.margin} = {row[rep.margin]:.6g})")
+    for p, r in rep.ranges.items():
+        (lo, hi) = r.training
+        if r.status == UNSTABLE:
             out.append(f"the tuned controller loses stability inside the training range of {p}")
             continue
-        if r["status"] == UNKNOWN:
+        if r.status == UNKNOWN:
             out.append(f"the stability over the training range of {p} is unknown: no fixed point found at some {p} in it")
             continue
-        a, b = r["stable_from"], r["stable_to"]
+        a, b = r.stable_from, r.stable_to
         # near: within NEAR of the range as a ratio (positive parameters), else within NEAR - 1 of its width
         width = (NEAR - 1) * (hi - lo)
-        if b is not None and (b < NEAR * hi if r.get("log", True) else b - hi < width):
-            beyond = f"only {100 * (b / hi - 1):.3g} %" if r.get("log", True) else f"only {b - hi:.3g}"
+        if b is not None and (b < NEAR * hi if r.log else b - hi < width):
+            beyond = f"only {100 * (b / hi - 1):.3g} %" if r.log else f"only {b - hi:.3g}"
             out.append(f"the tuned controller loses stability at {p} = {b:.6g}, {beyond} beyond the largest training value {hi:g}")
-        if a is not None and (a > lo / NEAR if r.get("log", True) else lo - a < width):
+        if a is not None and (a > lo / NEAR if r.log else lo - a < width):
             out.append(f"the tuned controller loses stability at {p} = {a:.6g}, just below the smallest training value {lo:g}")
     return out
 
 
 def _plant(row, rep) -> str:
-    keys = [k for k in row if k not in (rep["margin"], "damping_ratio", "natural_frequency", "stable")]
+    keys = [k for k in row if k not in (rep.margin, "damping_ratio", "natural_frequency", "stable")]
     return ", ".join(f"{k}={row[k]:g}" for k in keys) or "the base plant"
 
 
-def summary(rep: dict) -> str:
-    """The report in a few lines, as `diffforce tune` prints it."""
-    found = [r for r in rep["plants"] if r["stable"] is not None]
-    name = rep["margin"]
+def summary(rep: MarginsReport | dict) -> str:
+    """The report in a few lines, as `diffforce tune` prints it (a report, or one decoded from result.json)."""
+    rep = read(rep)
+    found = [r for r in rep.plants if r["stable"] is not None]
+    name = rep.margin
     if found:
         worst = min(found, key=lambda r: r["damping_ratio"])
         lines = [f"stability of the tuned gains: {name} from {min(r[name] for r in found):.6g} to "
-                 f"{max(r[name] for r in found):.6g} over the plants (stable below {rep['stable_below']:g}); least damped: "
+                 f"{max(r[name] for r in found):.6g} over the plants (stable below {rep.stable_below:g}); least damped: "
                  f"{_plant(worst, rep)}, damping ratio {worst['damping_ratio']:.3g}"]
     else:
         lines = ["stability of the tuned gains: unknown (no fixed point of the linearised loop found on any plant)"]
-    if len(found) < len(rep["plants"]):
-        lines.append(f"  no fixed point found on {len(rep['plants']) - len(found)} of {len(rep['plants'])} plants: "
+    if len(found) < len(rep.plants):
+        lines.append(f"  no fixed point found on {len(rep.plants) - len(found)} of {len(rep.plants)} plants: "
                      "their stability is unknown")
-    for p, r in rep["ranges"].items():
-        lo, hi = r["training"]
-        if r["status"] != STABLE:
-            lines.append(f"  {p}: {r['status']} (training {lo:g}..{hi:g})")
+    for p, r in rep.ranges.items():
+        lo, hi = r.training
+        if r.status != STABLE:
+            lines.append(f"  {p}: {r.status} (training {lo:g}..{hi:g})")
             continue
-        low, high = (v if isinstance(v, str) else f"{v:.6g} {r['unit']}" for v in (open_end(r, "from"), open_end(r, "to")))
-        lines.append(f"  stable on every plant for {p} from {low} to {high} (training {lo:g}..{hi:g} {r['unit']})")
+        low, high = (v if isinstance(v, str) else f"{v:.6g} {r.unit}" for v in (open_end(r, "from"), open_end(r, "to")))
+        lines.append(f"  stable on every plant for {p} from {low} to {high} (training {lo:g}..{hi:g} {r.unit})")
     return "\n".join(lines)

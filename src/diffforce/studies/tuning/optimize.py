@@ -3,7 +3,7 @@
 `ask(state)` gives the point to evaluate next; `tell(state, value, grad)` takes the loss and its
 gradient there and returns the new state and whether the point was accepted. Nothing else
 evaluates the loss, so every evaluation is counted, none is repeated, and the state (a few small
-arrays, `to_json`/`from_json`) can be checkpointed after any of them: a killed run, resumed, ends
+arrays: `LbfgsState`, `FirstOrderState`; `to_json`/`from_json`) can be checkpointed after any of them: a killed run, resumed, ends
 where an uninterrupted one does, mid-line-search included.
 
 - `Lbfgs`: projected L-BFGS with a backtracking Armijo line search, for box bounds [lo, hi] on the
@@ -14,14 +14,17 @@ where an uninterrupted one does, mid-line-search included.
   a non-finite loss or gradient rejects the step and halves the step size.
 """
 import dataclasses
-import math
-from typing import Any
+from typing import Literal
 
 import jax
+import msgspec
 import numpy as np
 import optax
 
 from diffforce.errors import InputError
+from diffforce.studies import records
+
+replace = msgspec.structs.replace
 
 
 def project(x, lo, hi):
@@ -50,9 +53,43 @@ def _interpolated_step(alpha, f0, slope0, f1, slope1) -> float:
     return float(-slope0 * alpha**2 / (2 * curvature)) if curvature > 0 else 0.5 * alpha
 
 
+Phase = Literal["start", "search"]  # start: the initial point is asked; search: a point has been accepted
+
+
+class LbfgsState(records.Record, frozen=True, eq=False):
+    """Where a projected L-BFGS run stands (arrays (n,) of decision variables); its JSON is the
+    checkpoint's `state`, arrays as {"__array__": values, "dtype"}."""
+
+    phase: Phase
+    trial: np.ndarray  # the point asked next
+    x: np.ndarray | None  # the last accepted point, its loss and gradient (None before the first)
+    f: float | None
+    g: np.ndarray | None
+    s: tuple[np.ndarray, ...]  # curvature pairs: steps and gradient changes, oldest first
+    y: tuple[np.ndarray, ...]
+    direction: np.ndarray | None  # the line search's direction and step length along it
+    alpha: float
+    backtracks: int  # backtracking steps of the current line search
+    failed: bool  # no decrease along steepest descent either: converged to rounding
+
+
+class FirstOrderState(records.Record, frozen=True, eq=False):
+    """Where an optax optimiser stands; its JSON is the checkpoint's `state`. The optax states are
+    kept as their leaves in tree order (the optimiser knows their structure)."""
+
+    phase: Phase
+    trial: np.ndarray  # the point asked next
+    x: np.ndarray | None  # the last accepted point, its loss and gradient (None before the first)
+    f: float | None
+    g: np.ndarray | None
+    scale: float  # of the step: halved at each rejected (non-finite) point
+    opt_state: tuple[np.ndarray, ...]  # the optax state at x
+    next_state: tuple[np.ndarray, ...] | None  # the optax state once the trial is accepted
+
+
 @dataclasses.dataclass
 class Lbfgs:
-    """Projected L-BFGS (settings; the state is a dict of arrays and numbers)."""
+    """Projected L-BFGS (settings; the state is an `LbfgsState`)."""
 
     lo: np.ndarray
     hi: np.ndarray
@@ -61,64 +98,62 @@ class Lbfgs:
     max_backtracks: int = 30
     max_step: float = 2.0  # the largest move of any decision variable in one step (log-gain: a factor e²)
 
-    def init(self, x0) -> dict:
-        return {"phase": "start", "trial": project(np.asarray(x0, float), self.lo, self.hi), "x": None, "f": None,
-                "g": None, "s": [], "y": [], "direction": None, "alpha": 1.0, "backtracks": 0, "failed": False}
+    State = LbfgsState
 
-    def ask(self, state) -> np.ndarray:
-        return state["trial"]
+    def init(self, x0) -> LbfgsState:
+        return LbfgsState(phase="start", trial=project(np.asarray(x0, float), self.lo, self.hi), x=None, f=None, g=None,
+                          s=(), y=(), direction=None, alpha=1.0, backtracks=0, failed=False)
 
-    def tell(self, state, value, grad) -> tuple[dict, bool]:
+    def ask(self, state: LbfgsState) -> np.ndarray:
+        return state.trial
+
+    def tell(self, state: LbfgsState, value, grad) -> tuple[LbfgsState, bool]:
         value, grad = float(value), np.asarray(grad, float)
-        st = dict(state)
-        if st["phase"] == "start":
+        if state.phase == "start":
             if not _finite(value, grad):
                 raise InputError(f"the loss or its gradient is not finite at the initial point (J = {value}): choose other initial gains")
-            st.update(x=st["trial"], f=value, g=grad, phase="search")
-            return self._next_search(st), True
-        x, f, g, trial = st["x"], st["f"], st["g"], st["trial"]
+            return self._next_search(replace(state, x=state.trial, f=value, g=grad, phase="search")), True
+        x, f, g, trial = state.x, state.f, state.g, state.trial
         if _finite(value, grad) and value <= f + self.c1 * float(g @ (trial - x)):
-            s, y = trial - x, grad - g
+            s, y, pairs = trial - x, grad - g, {}
             if s @ y > 1e-10 * np.linalg.norm(s) * np.linalg.norm(y):  # keep H positive definite
-                st["s"], st["y"] = [*st["s"], s][-self.memory:], [*st["y"], y][-self.memory:]
-            st.update(x=trial, f=value, g=grad, backtracks=0)
-            return self._next_search(st), True
+                pairs = {"s": (*state.s, s)[-self.memory:], "y": (*state.y, y)[-self.memory:]}
+            return self._next_search(replace(state, x=trial, f=value, g=grad, backtracks=0, **pairs)), True
         # Backtrack: minimiser of the cubic through f and the slope at x and the trial's value and
         # slope (Nocedal & Wright eq. 3.59: the trial's gradient is paid for), or of the quadratic
         # through the first three where the cubic has no minimiser, kept within [0.1, 0.5] of the
         # step (a non-finite trial just halves it).
-        alpha, slope = st["alpha"], float(g @ (trial - x)) / st["alpha"]
+        alpha, slope = state.alpha, float(g @ (trial - x)) / state.alpha
         new = _interpolated_step(alpha, f, slope, value, float(grad @ (trial - x)) / alpha) \
             if _finite(value, grad) else 0.5 * alpha
-        st["alpha"], st["backtracks"] = float(min(max(new, 0.1 * alpha), 0.5 * alpha)), st["backtracks"] + 1
+        alpha, backtracks = float(min(max(new, 0.1 * alpha), 0.5 * alpha)), state.backtracks + 1
         # The projection can map a shorter step onto the rejected point itself: shorten until it does
         # not, so no evaluation is spent on a point already known.
-        while np.array_equal(project(x + st["alpha"] * st["direction"], self.lo, self.hi), trial) \
-                and st["backtracks"] <= self.max_backtracks:
-            st["alpha"], st["backtracks"] = 0.5 * st["alpha"], st["backtracks"] + 1
-        if st["backtracks"] > self.max_backtracks:
-            if st["s"]:  # the quasi-Newton model misled: forget it and try steepest descent
-                st.update(s=[], y=[], backtracks=0)
-                return self._next_search(st), False
-            st["failed"] = True  # no decrease along steepest descent either: converged to rounding
-        st["trial"] = project(x + st["alpha"] * st["direction"], self.lo, self.hi)
-        return st, False
+        while np.array_equal(project(x + alpha * state.direction, self.lo, self.hi), trial) \
+                and backtracks <= self.max_backtracks:
+            alpha, backtracks = 0.5 * alpha, backtracks + 1
+        failed = state.failed
+        if backtracks > self.max_backtracks:
+            if state.s:  # the quasi-Newton model misled: forget it and try steepest descent
+                return self._next_search(replace(state, s=(), y=(), alpha=alpha, backtracks=0)), False
+            failed = True  # no decrease along steepest descent either: converged to rounding
+        trial = project(x + alpha * state.direction, self.lo, self.hi)
+        return replace(state, alpha=alpha, backtracks=backtracks, failed=failed, trial=trial), False
 
-    def _next_search(self, st) -> dict:
-        x, g = st["x"], st["g"]
+    def _next_search(self, state: LbfgsState) -> LbfgsState:
+        x, g, s, y = state.x, state.g, state.s, state.y
         free = ~(((x <= self.lo) & (g > 0)) | ((x >= self.hi) & (g < 0)))
-        d = -self._inverse_hessian_times(np.where(free, g, 0.0), st["s"], st["y"])
+        d = -self._inverse_hessian_times(np.where(free, g, 0.0), s, y)
         d = np.where(free, d, 0.0)
         if not d @ g < 0:  # not a descent direction: drop the memory
-            st["s"], st["y"], d = [], [], np.where(free, -g, 0.0)
+            s, y, d = (), (), np.where(free, -g, 0.0)
         # Without curvature information the first step moves the largest component by at most 1
         # (a factor e in a gain); afterwards the quasi-Newton step of length 1 is tried first, cut to
         # max_step: a model built across active bounds can ask for steps of 1e10 that the projection
         # would flatten onto a corner of the box (measured on the Panda wipe: 29 evaluations of one point).
         longest = max(float(np.max(np.abs(d))), 1e-300)
-        st["alpha"] = min(1.0, (self.max_step if st["s"] else 1.0) / longest)
-        st["direction"], st["trial"] = d, project(x + st["alpha"] * d, self.lo, self.hi)
-        return st
+        alpha = min(1.0, (self.max_step if s else 1.0) / longest)
+        return replace(state, s=s, y=y, alpha=alpha, direction=d, trial=project(x + alpha * d, self.lo, self.hi))
 
     @staticmethod
     def _inverse_hessian_times(q, s_list, y_list):
@@ -137,96 +172,117 @@ class Lbfgs:
             q += (a - rho * float(y @ q)) * s
         return q
 
-    def current(self, state) -> tuple[np.ndarray, float, np.ndarray]:
-        return state["x"], state["f"], state["g"]
+    def current(self, state: LbfgsState) -> tuple[np.ndarray, float, np.ndarray]:
+        return state.x, state.f, state.g
 
-    def converged(self, state) -> bool:
-        return state["failed"]
+    def converged(self, state: LbfgsState) -> bool:
+        return state.failed
 
 
 @dataclasses.dataclass
 class FirstOrder:
-    """An optax gradient transformation as an ask/tell optimiser, within the bounds [lo, hi]."""
+    """An optax gradient transformation as an ask/tell optimiser, within the bounds [lo, hi]
+    (the state is a `FirstOrderState`)."""
 
     transformation: optax.GradientTransformation
     lo: np.ndarray
     hi: np.ndarray
 
+    State = FirstOrderState
+
     def __post_init__(self):
-        def propose(x, opt_state, grad, scale):
-            updates, opt_state = self.transformation.update(grad, opt_state, x)
-            return jax.numpy.clip(x + scale * updates, self.lo, self.hi), opt_state
+        # the optax state's tree structure, which the state's leaves are put back into
+        self._tree = jax.tree.structure(self.transformation.init(jax.numpy.zeros_like(jax.numpy.asarray(self.lo, float))))
+
+        def propose(x, leaves, grad, scale):
+            updates, opt_state = self.transformation.update(grad, jax.tree.unflatten(self._tree, leaves), x)
+            return jax.numpy.clip(x + scale * updates, self.lo, self.hi), jax.tree.leaves(opt_state)
         self._propose = jax.jit(propose)
 
-    def init(self, x0) -> dict:
+    def init(self, x0) -> FirstOrderState:
         x0 = project(np.asarray(x0, float), self.lo, self.hi)
-        return {"phase": "start", "trial": x0, "x": None, "f": None, "g": None, "scale": 1.0,
-                "opt_state": self.transformation.init(jax.numpy.asarray(x0)), "next_state": None}
+        return FirstOrderState(phase="start", trial=x0, x=None, f=None, g=None, scale=1.0, next_state=None,
+                               opt_state=_host(jax.tree.leaves(self.transformation.init(jax.numpy.asarray(x0)))))
 
-    def ask(self, state) -> np.ndarray:
-        return state["trial"]
+    def ask(self, state: FirstOrderState) -> np.ndarray:
+        return state.trial
 
-    def tell(self, state, value, grad) -> tuple[dict, bool]:
+    def tell(self, state: FirstOrderState, value, grad) -> tuple[FirstOrderState, bool]:
         value, grad = float(value), np.asarray(grad, float)
-        st = dict(state)
-        if st["phase"] == "start" and not _finite(value, grad):
+        if state.phase == "start" and not _finite(value, grad):
             raise InputError(f"the loss or its gradient is not finite at the initial point (J = {value}): choose other initial gains")
         accepted = _finite(value, grad)
         if accepted:
-            if st["next_state"] is not None:
-                st["opt_state"] = st["next_state"]
-            st.update(x=st["trial"], f=value, g=grad, phase="search")
+            state = replace(state, x=state.trial, f=value, g=grad, phase="search",
+                            opt_state=state.opt_state if state.next_state is None else state.next_state)
         else:
-            st["scale"] *= 0.5  # reject: keep the point, halve the step
-        trial, next_state = self._propose(st["x"], st["opt_state"], st["g"], st["scale"])
-        st["trial"], st["next_state"] = np.asarray(trial, float), next_state
-        return st, accepted
+            state = replace(state, scale=state.scale * 0.5)  # reject: keep the point, halve the step
+        trial, next_state = self._propose(state.x, state.opt_state, state.g, state.scale)
+        return replace(state, trial=np.asarray(trial, float), next_state=_host(next_state)), accepted
 
-    def current(self, state):
-        return state["x"], state["f"], state["g"]
+    def current(self, state: FirstOrderState):
+        return state.x, state.f, state.g
 
-    def converged(self, state) -> bool:
+    def converged(self, state: FirstOrderState) -> bool:
         return False
 
 
+def _host(leaves) -> tuple[np.ndarray, ...]:
+    return tuple(np.asarray(leaf) for leaf in leaves)
+
+
 # ---------------------------------------------------------------------------------------------
-# State to and from JSON (checkpoints): arrays as lists of floats, which JSON keeps exactly.
+# State to and from JSON (checkpoints): arrays as {"__array__": values, "dtype"}, whose float
+# values JSON keeps exactly (shortest round-trip decimals); a NaN among them is written as null.
 
-def to_json(state: dict) -> Any:
-    def enc(v):
-        if isinstance(v, dict):
-            return {k: enc(x) for k, x in v.items()}
-        if isinstance(v, list | tuple):
-            return [enc(x) for x in v]
-        if isinstance(v, np.ndarray | jax.Array) or hasattr(v, "dtype"):
-            return {"__array__": np.asarray(v).tolist(), "dtype": str(np.asarray(v).dtype)}
-        if isinstance(v, float) and not math.isfinite(v):
-            return {"__float__": repr(v)}
-        return v
-    out = dict(state)
-    for key in ("opt_state", "next_state"):  # optax states: their leaves, in tree order
-        if out.get(key) is not None:
-            out[key] = [enc(leaf) for leaf in jax.tree.leaves(out[key])]
-    return enc(out)
+def encode_array(obj):
+    """msgspec's enc_hook for a state: arrays tagged with their dtype, NumPy scalars as numbers."""
+    if isinstance(obj, np.ndarray) or (hasattr(obj, "__array__") and not isinstance(obj, np.generic)):
+        arr = np.asarray(obj)
+        return {"__array__": arr.tolist(), "dtype": str(arr.dtype)}
+    return records.encode_hook(obj)
 
 
-def from_json(data, template: dict) -> dict:
-    """The state of `to_json`, with optax states rebuilt on the structure of `template` (an init)."""
-    def dec(v):
-        if isinstance(v, dict) and "__array__" in v:
-            return np.asarray(v["__array__"], dtype=v["dtype"])
-        if isinstance(v, dict) and "__float__" in v:
-            return float(v["__float__"])
-        if isinstance(v, dict):
-            return {k: dec(x) for k, x in v.items()}
-        if isinstance(v, list):
-            return [dec(x) for x in v]
-        return v
-    state = {k: dec(v) for k, v in data.items()}
-    for key in ("opt_state", "next_state"):
-        if state.get(key) is not None:
-            leaves, treedef = jax.tree.flatten(template["opt_state"])
-            if len(state[key]) != len(leaves):
-                raise InputError(f"checkpoint: optimiser state has {len(state[key])} leaves, expected {len(leaves)}")
-            state[key] = jax.tree.unflatten(treedef, [jax.numpy.asarray(a, dtype=l.dtype) for a, l in zip(state[key], leaves)])
+def decode_array(kind, obj):
+    """msgspec's dec_hook for a state: an encoded array back, of its dtype."""
+    if kind is not np.ndarray:
+        raise NotImplementedError(f"cannot read {kind!r} from JSON")
+    if not (isinstance(obj, dict) and set(obj) == {"__array__", "dtype"} and obj["dtype"] in DTYPES):
+        raise ValueError(f"Expected an array as {{\"__array__\": values, \"dtype\": one of {', '.join(DTYPES)}}}")
+    try:  # null (a NaN written as strict JSON) is NaN again
+        return np.asarray(obj["__array__"], dtype=obj["dtype"])
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"Expected an array of {obj['dtype']}: {err}") from None
+
+
+DTYPES = ("float64", "float32", "int32", "int64", "bool")  # of optimiser states' arrays
+
+
+def to_json(state: LbfgsState | FirstOrderState) -> dict:
+    """The state as dicts, lists and numbers (write_json writes it)."""
+    return records.builtins(state, encode_array)
+
+
+def from_json(data, template: LbfgsState | FirstOrderState) -> LbfgsState | FirstOrderState:
+    """The state of `to_json`, as the type of `template` (an init of the same optimiser), strictly
+    (msgspec.ValidationError naming the key path of what is wrong; InputError: `check_like`)."""
+    state = records.decode(data, type(template), decode_array)
+    check_like(state, template)
     return state
+
+
+def check_like(state: LbfgsState | FirstOrderState, template: LbfgsState | FirstOrderState) -> None:
+    """InputError unless the state's arrays have the template's shapes (and its optax leaves their
+    dtypes): a state read back must belong to this optimiser on this many parameters."""
+    shape = template.trial.shape
+    arrays = [("trial", state.trial), ("x", state.x), ("g", state.g), ("direction", getattr(state, "direction", None))] + [
+        (f"{k}[{i}]", a) for k in ("s", "y") for i, a in enumerate(getattr(state, k, ()))]
+    for name, a in arrays:
+        if a is not None and a.shape != shape:
+            raise InputError(f"checkpoint: the optimiser state's {name} has shape {a.shape}, this optimiser's {shape}")
+    for key in ("opt_state", "next_state"):
+        leaves, like = getattr(state, key, None), getattr(template, "opt_state", None)
+        if leaves is not None and [(a.shape, a.dtype) for a in leaves] != [(a.shape, a.dtype) for a in like]:
+            raise InputError(f"checkpoint: the optimiser state's {key} has leaves of shapes and dtypes "
+                             f"{[(a.shape, str(a.dtype)) for a in leaves]}, this optimiser's are "
+                             f"{[(a.shape, str(a.dtype)) for a in like]}")
