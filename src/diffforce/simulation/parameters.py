@@ -40,6 +40,8 @@ def table(scn: Scenario) -> dict[str, Field]:
     """Every parameter of the scenario by name, in order: gains, plant, model, reference knots."""
     rows = _placed(scn.gains.fields(), ("gains",))
     rows += _system_fields(scn.plant, "plant") + _system_fields(scn.model, "model")
+    if scn.sensors is not None:
+        rows += _placed(scn.sensors.fields(), ("sensors",))
     for part, prefix in KNOT_PREFIX.items():
         knots = getattr(scn.reference, part).knots
         if knots is not None:

@@ -149,6 +149,9 @@ def check(scn: Scenario, step_size: bool = True) -> Scenario:
     """check() for a planar arm, after validation's common checks: two links, the parameter rules,
     the ellipse's axes, the references' knots, the step size and the start (the surface's valid
     region, a singular J, a start too far inside the surface, what the law needs)."""
+    if scn.sensors is not None:
+        raise InputError("sensors are an option of robot (URDF) scenarios; the planar arms' loop is the seed's, "
+                         "with ideal sensing")
     for who, arm in (("plant", scn.plant.arm), ("model", scn.model.arm)):
         if len(arm.masses) != 2:
             raise InputError(f"the {who} arm has {len(arm.masses)} links: rollouts and controllers need two "

@@ -39,6 +39,8 @@ class Scenario:
         spring: "one_sided" (pushes only, default) or "two_sided" (the seed's eq. (1) literally).
         name: label of the scenario (static).
         source: the resolved [robot] table of the scenario file it came from (static; to_file).
+        sensors: what a robot's controller measures and its actuators deliver (physics/sensors.py:
+            noise, bias, low-pass, delay, quantisation, torque-rate limit); None: ideal.
     """
 
     plant: Plant
@@ -57,6 +59,7 @@ class Scenario:
     name: str = dataclasses.field(default="custom", metadata=dict(static=True))
     # the [robot] table of the scenario file it was read from (JSON), for to_file; None otherwise
     source: str | None = dataclasses.field(default=None, metadata=dict(static=True), repr=False)
+    sensors: object = None  # physics.sensors.Sensors | None
 
     def replace(self, **changes) -> "Scenario":
         return dataclasses.replace(self, **changes)

@@ -184,6 +184,18 @@ class Horizon(Table, kw_only=True):
     integrator: Annotated[Literal[INTEGRATORS], _doc("rk4 or semi_implicit_euler")] = "rk4"  # type: ignore[valid-type]
 
 
+class Sensors(Table, kw_only=True):
+    force_noise: Annotated[NonNegative, _doc("[N] standard deviation of the wrist force sensor's white noise, per axis")] = 0.0
+    force_bias: Annotated[Vec3, _doc("[N] the wrist force sensor's bias, world axes")] = \
+        msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0])
+    force_cutoff: Annotated[NonNegative, _doc("[Hz] cut-off of its first-order low-pass (0: none)")] = 0.0
+    force_delay: Annotated[int, _doc("[periods] how late the controller reads it", ge=0)] = 0
+    velocity_noise: Annotated[NonNegative, _doc("[rad/s or m/s] standard deviation of the joint velocity noise")] = 0.0
+    velocity_quantum: Annotated[NonNegative, _doc("[rad/s or m/s] quantisation of the joint velocities (0: none)")] = 0.0
+    torque_rate: Annotated[NonNegative, _doc("[N m/s or N/s] the actuators' torque-rate limit (0: none)")] = 0.0
+    seed: Annotated[int, _doc("seed of the noise (a sweep or a tuning batch may range over it)", ge=0)] = 0
+
+
 class File(Table, kw_only=True):
     name: Annotated[str | None, _doc("the scenario's name (default: the file's)")] = None
     description: Annotated[str, _doc("one line: what the scenario is")] = ""
@@ -194,6 +206,8 @@ class File(Table, kw_only=True):
     controller: Annotated[Controller, _doc("[controller]")]
     reference: Annotated[Reference, _doc("[reference]")] = msgspec.field(default_factory=Reference)
     horizon: Annotated[Horizon, _doc("[horizon]")]
+    sensors: Annotated[Sensors | None, _doc("[sensors]: what the controller measures and the actuators deliver, as "
+                                            "a real robot's (needs [controller] control = \"sampled\"; default ideal)")] = None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -633,6 +647,11 @@ def build(spec: File, folder: Path, where: str, name: str, **static):
     q0 = jnp.asarray(q0, float)
     scn = Scenario(plant=plant, gains=gains, model=Model(*plant), reference=ref, q0=q0, dq0=jnp.zeros_like(q0),
                    dt=jnp.asarray(dt, float), steps=steps, name=name, **options)
+    if spec.sensors is not None:
+        from diffforce.physics import sensors
+        if scn.control != "sampled":
+            _fail(where, "[sensors] needs [controller] control = \"sampled\" (a sensor is read once per control period)")
+        scn = scn.replace(sensors=sensors.sensors(**msgspec.structs.asdict(spec.sensors)))
     if ctl.model:
         try:
             scn = with_params(scn, **{f"{k}_model": v for k, v in ctl.model.items()})
@@ -851,9 +870,15 @@ def document(scn, robot: dict | None = None, description: str | None = None) -> 
     if description is None:
         from diffforce.simulation.catalog import ALL
         description = ALL.get(scn.name, "")
-    return {"name": scn.name, "description": description, "robot": robot, "surface": surface, "controller": controller,
-            "reference": reference,
-            "horizon": {"duration": scn.duration, "dt": _floats(scn.dt), "integrator": scn.integrator}}
+    doc = {"name": scn.name, "description": description, "robot": robot, "surface": surface, "controller": controller,
+           "reference": reference,
+           "horizon": {"duration": scn.duration, "dt": _floats(scn.dt), "integrator": scn.integrator}}
+    if scn.sensors is not None:
+        sn = scn.sensors
+        doc["sensors"] = {k: _floats(getattr(sn, k)) for k in ("force_noise", "force_bias", "force_cutoff", "velocity_noise",
+                                                               "velocity_quantum", "torque_rate")}
+        doc["sensors"].update(force_delay=sn.force_delay, seed=int(sn.seed))
+    return doc
 
 
 def to_file(scn, path, robot: dict | None = None, description: str | None = None) -> Path:

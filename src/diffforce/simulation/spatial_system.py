@@ -16,6 +16,7 @@ from diffforce.control import operational
 from diffforce.control.signals import signal
 from diffforce.errors import InputError
 from diffforce.physics import solids, spatial
+from diffforce.physics import sensors as sensors_lib
 from diffforce.simulation import samples, validation
 from diffforce.simulation.integrators import integrate_period
 from diffforce.simulation.scenario import Scenario
@@ -78,12 +79,20 @@ def valid_bodies(scn) -> Array:
 
 
 def step(scn) -> Step:
-    """What the rollout's loop needs: the controller measures, updates its memory, commands."""
+    """What the rollout's loop needs: the controller measures, updates its memory, commands; with
+    sensors (physics/sensors.py) it measures through them and commands through the actuators."""
     def control(s, t, q, dq, state):
         contact = measure(s, q, dq)
-        state = update_state(s, t, q, dq, contact, state)
-        tau, desired = commanded(s, t, q, dq, contact, state)
-        return state, tau, contact, desired
+        if s.sensors is None:
+            state = update_state(s, t, q, dq, contact, state)
+            tau, desired = commanded(s, t, q, dq, contact, state)
+            return state, tau, contact, desired
+        law, memory = state
+        seen, dq_seen, memory = _sensed(s, t, q, dq, contact, memory)
+        law = update_state(s, t, q, dq_seen, seen, law)
+        tau, desired = commanded(s, t, q, dq_seen, seen, law)
+        tau, memory = sensors_lib.actuate(s.sensors, memory, tau, s.dt)
+        return (law, memory), tau, contact, desired  # the sample records the true contact
 
     def advance(s, t, q, dq, held_tau, state):
         held_tau = None if held_tau is None else saturate(s, held_tau)
@@ -99,6 +108,15 @@ def _contact(scn, q, dq, kinematics):
     x = kinematics[1][1]
     dx = jnp.sum(J_v * dq[None, :], axis=1)
     return J_v, solids.tip_contact(scn.plant.surface, scn.plant.contact, x, dx, arm.tip_radius)
+
+
+def _sensed(scn, t, q, dq, contact, memory):
+    """(the contact as the wrist sensor reports it, the joint velocities as measured, the memory)."""
+    k = jnp.round(t / scn.dt).astype(jnp.int32)  # the period's index keys its noise
+    force, dq_seen, memory = sensors_lib.read(scn.sensors, memory, contact.force, dq, scn.dt, k)
+    x = spatial.tool_pose(scn.plant.arm, q)[1]
+    normal = scn.plant.surface.outward(x)
+    return contact._replace(force=force, normal_force=jnp.sum(force * normal)), dq_seen, memory
 
 
 def measure(scn, q, dq) -> solids.TipContact:
@@ -130,7 +148,13 @@ def field(scn, held_tau, state):
 
 
 def initial_state(scn):
-    return operational.initial_state(scn.gains, scn.model, scn.reference, scn.q0, scn.dq0)
+    law = operational.initial_state(scn.gains, scn.model, scn.reference, scn.q0, scn.dq0)
+    if scn.sensors is None:
+        return law
+    contact = measure(scn, scn.q0, scn.dq0)  # the filter starts at the first reading, the actuators at the first command
+    tau0, _ = commanded(scn, jnp.zeros_like(scn.dt), scn.q0, scn.dq0, contact,
+                        update_state(scn, jnp.zeros_like(scn.dt), scn.q0, scn.dq0, contact, law))
+    return law, sensors_lib.initial(scn.sensors, contact.force, tau0)
 
 
 def update_state(scn, t, q, dq, contact, state):
@@ -200,6 +224,9 @@ def check(scn: Scenario, step_size: bool = True) -> Scenario:
     singular Jacobian) and the step size."""
     if scn.spring != "one_sided":
         raise InputError(f"spring={scn.spring!r}: a spatial arm's tip contact is one-sided (a surface pushes, never pulls)")
+    if scn.sensors is not None and scn.control != "sampled":
+        raise InputError(f"sensors need control=\"sampled\" (a sensor is read once per control period); got "
+                         f"control={scn.control!r}")
     if type(scn.gains) not in operational.LAWS:
         raise InputError(f"gains of type {type(scn.gains).__name__} are no spatial law (a planar law?); a spatial arm takes one "
                          f"of {', '.join(t.__name__ for t in operational.LAWS)}")
