@@ -121,6 +121,36 @@ def smooth_peak(channel: str, sharpness: float = 10.0) -> Reducer:
     return Reducer(init, update, lambda acc: (acc[0] + jnp.log(acc[1] / acc[2])) / sharpness)
 
 
+def chatter() -> Reducer:
+    """Reducer of the chatter (1/T) Σ_k ‖τ_cmd,k - τ_cmd,k-1‖² [N² m²/s]: the power of the commanded
+    torque's first difference, a high-pass at the control rate. A smooth command's differences
+    are τ̇·dt, so its chatter vanishes as dt·∫‖τ̇‖²/T; white noise of variance σ² per joint gives
+    2σ²·n/dt, whatever the horizon."""
+    command = lambda s: s.tau if s.tau_cmd is None else s.tau_cmd
+
+    def init(s0):
+        return command(s0), jnp.zeros_like(s0.t), jnp.zeros_like(s0.t)
+
+    def update(acc, s, w):
+        before, total, duration = acc
+        now = command(s)
+        return now, total + sum((a - b) ** 2 for a, b in zip(now, before)), duration + w
+    return Reducer(init, update, lambda acc: acc[1] / acc[2])
+
+
+def impact_ratio(sharpness: float = 10.0) -> Reducer:
+    """Reducer of the impact peak relative to the set-point: the smooth peak of f_n (smooth_peak)
+    over the largest force set-point |f_d| [-]; 1.5: the impact is half again the set-point."""
+    peak = smooth_peak("force", sharpness)
+
+    def init(s0):
+        return peak.init(s0), jnp.abs(s0.f_d)
+
+    def update(acc, s, w):
+        return peak.update(acc[0], s, w), jnp.maximum(acc[1], jnp.abs(s.f_d))
+    return Reducer(init, update, lambda acc: peak.finalize(acc[0]) / acc[1])
+
+
 AGGREGATES = ("mean", "max", "cvar")
 
 

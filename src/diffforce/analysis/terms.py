@@ -110,6 +110,34 @@ class Peak(Term, tag="peak", kw_only=True):
         return self.weight * reduced
 
 
+class Impact(Term, tag="impact", kw_only=True):
+    """The impact peak relative to the force set-point (losses.impact_ratio), penalised above
+    `ratio`: weight·hinge(peak/|f_d|max - ratio, softness)."""
+
+    ratio: Positive = 1.5
+    sharpness: Positive = 10.0  # [1/N] of the smooth peak
+    softness: Positive = 0.05
+
+    def reducer(self, scn, finals):
+        return losses.impact_ratio(self.sharpness)
+
+    def score(self, reduced, scn):
+        return self.weight * losses.hinge(reduced - self.ratio, self.softness)
+
+
+class Chatter(Term, tag="chatter", kw_only=True):
+    """weight·(1/T) Σ_k ‖τ_cmd,k - τ_cmd,k-1‖² (losses.chatter): the high-frequency power of the
+    commanded torque [N² m²/s], what noisy sensing turns into."""
+
+    weight: Positive  # required: its scale against the tracking terms
+
+    def reducer(self, scn, finals):
+        return losses.chatter()
+
+    def score(self, reduced, scn):
+        return self.weight * reduced
+
+
 class Banded(Term, kw_only=True):
     """A term measured against a band around `target`, by default around the last sample."""
 
@@ -162,8 +190,9 @@ class PoleLimit(Term, tag="pole_limit", kw_only=True):
         return self.weight * losses.hinge(stability.margin(scn).value - self.limit, self.softness)
 
 
-TERMS = (Ise, Iae, Itae, Effort, TorqueLimit, Saturation, Peak, Settling, Overshoot, PoleLimit)
-AnyTerm = Ise | Iae | Itae | Effort | TorqueLimit | Saturation | Peak | Settling | Overshoot | PoleLimit
+TERMS = (Ise, Iae, Itae, Effort, TorqueLimit, Saturation, Peak, Impact, Chatter, Settling, Overshoot, PoleLimit)
+AnyTerm = (Ise | Iae | Itae | Effort | TorqueLimit | Saturation | Peak | Impact | Chatter | Settling | Overshoot
+           | PoleLimit)
 
 
 def plant_loss(terms, scn):

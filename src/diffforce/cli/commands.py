@@ -149,6 +149,10 @@ def tune(args) -> None:
           f"in {result.evaluations} evaluations ({result.counts['rollouts']} rollouts, {result.wall_s:.1f} s); "
           f"gains {fmt(result.final.gains)}")
     print(margins.summary(result.stability))  # the command always reports it
+    if result.transients is not None and any(r is not None for r in result.transients["impact_ratio"]):
+        worst = max(r for r in result.transients["impact_ratio"] if r is not None)
+        print(f"transients: impact peak up to {worst:.3g} x the force set-point; chatter up to "
+              f"{max(c for c in result.transients['chatter'] if c is not None):.3g} N² m²/s (result.json: transients)")
     for warning in result.warnings:
         print(f"warning: {warning}")
     print(f"wrote {out / 'result.json'}, {out / f'tuning_{task.name}.png'}, {out / f'tuning_{task.name}_loss.png'}")

@@ -152,6 +152,7 @@ class TuneResult:
     stability: margins.MarginsReport | None
     warnings: list
     report_s: float | None = None  # the stability report's time, compile included (None: not made yet)
+    transients: dict | None = None  # the tuned response's impact ratio and chatter per plant (Task.transients)
 
     @property
     def evaluations(self) -> int:
@@ -185,6 +186,7 @@ class TuneResult:
             "versions": self.versions,
             "stability": None if self.stability is None else records.builtins(self.stability),
             "report_s": self.report_s,
+            "transients": self.transients,
             "warnings": self.warnings,
         }
 
@@ -346,7 +348,8 @@ def _tune(task: Task, settings: schema.TunerSettings, digest: str, folder: runs.
         with phase(f"{task.name}: stability report (margins on {task.n_plants} plant(s), the stable range of "
                    f"{', '.join(task.batch) or 'k_e'})", progress):
             report = margins.report(task, best_values)
-        result = dataclasses.replace(result, stability=report, report_s=time.perf_counter() - t0,
+            transients = task.transients(best_values)
+        result = dataclasses.replace(result, stability=report, report_s=time.perf_counter() - t0, transients=transients,
                                      warnings=result.warnings + margins.warnings_of(report))
         _write(folder, result)
     return result

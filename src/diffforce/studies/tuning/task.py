@@ -21,6 +21,9 @@ from diffforce.studies.config import reader, schema
 MAX_PLANTS = 4096  # plants a tuning [batch] may hold
 
 
+_trajectories = jax.jit(jax.vmap(rollout))
+
+
 @dataclass(frozen=True)
 class Task:
     """A tuning task: a batch of plants, a loss, and the gains to tune."""
@@ -73,8 +76,24 @@ class Task:
         return with_params(self.base, **dict(zip(self.gains, values)))
 
     def trajectories(self, values) -> dict:
-        """Trajectories of every plant for tuned values (n_gains,): arrays (n_plants, steps + 1)."""
-        return jax.jit(jax.vmap(rollout))(self.plants(jnp.asarray(values)))
+        """Trajectories of every plant for tuned values (n_gains,): arrays (n_plants, steps + 1).
+        One compiled program for every call (the report's and the figures' alike)."""
+        return _trajectories(self.plants(jnp.asarray(values)))
+
+    def transients(self, values) -> dict:
+        """The tuned response's transients on every plant (docs/tuning.md): the impact peak over the
+        largest force set-point (max f_n / max |f_d|; None without a set-point), and the chatter
+        (1/T) Σ_k ‖τ_cmd,k - τ_cmd,k-1‖² of the commanded torque [N² m²/s] (losses.chatter)."""
+        traj = {k: np.asarray(v) for k, v in self.trajectories(values).items()}
+        n = sum(1 for k in traj if k.startswith("tau") and k[3:].isdigit())
+        key = "tau_cmd" if "tau_cmd1" in traj else "tau"
+        tau = np.stack([traj[f"{key}{i + 1}"] for i in range(n)], axis=-1)  # (plants, samples, n)
+        set_point = np.max(np.abs(traj["f_d"]), axis=1)
+        ratio = np.where(set_point > 0, np.max(traj["f_n"], axis=1) / np.where(set_point > 0, set_point, 1.0), np.nan)
+        chatter = np.sum(np.diff(tau, axis=1) ** 2, axis=(1, 2)) / self.base.duration
+        none = lambda x: [None if not np.isfinite(v) else float(v) for v in x]
+        return {"impact_ratio": none(ratio), "chatter": none(chatter), "set_point": none(set_point),
+                "units": {"impact_ratio": "", "chatter": "N² m²/s", "set_point": "N"}}
 
     def plant_loss(self, scn: Scenario):
         """Loss of one scenario (terms.plant_loss)."""
