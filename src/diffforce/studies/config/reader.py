@@ -73,8 +73,8 @@ def values_of(declared, where: str) -> np.ndarray:
 def base_scenario(cfg) -> Scenario:
     """The scenario of a decoded config (schema.Base): horizon, timing, knots and fixed changes ([set])."""
     try:
-        scn = scenario(cfg.scenario, cfg.duration, cfg.dt, control=cfg.control, delay=cfg.delay, substeps=cfg.substeps,
-                       integrator=cfg.integrator, spring=cfg.spring)
+        static = {k: v for k in ("control", "delay", "substeps", "integrator", "spring") if (v := getattr(cfg, k)) is not None}
+        scn = scenario(cfg.scenario, cfg.duration, cfg.dt, **static)
         for part in KNOT_PREFIX:
             knots = getattr(cfg.knots, part)
             if knots is not None:

@@ -51,11 +51,13 @@ class Base(Table, kw_only=True):
     scenario: ScenarioName
     duration: Positive | None = None  # [s]; the scenario's own by default
     dt: Positive | None = None  # [s]
-    control: Literal[CONTROL_TIMINGS] = "continuous"  # type: ignore[valid-type]
-    delay: NonNegativeInt = 0
-    substeps: PositiveInt = 1
-    integrator: Literal[INTEGRATORS] = "rk4"  # type: ignore[valid-type]
-    spring: Literal["one_sided", "two_sided"] = "one_sided"
+    # the rollout's static options; None: the scenario's own (a scenario file's [controller] and
+    # [horizon]; a built-in scenario's defaults: continuous, no delay, 1 substep, rk4, one-sided)
+    control: Literal[CONTROL_TIMINGS] | None = None  # type: ignore[valid-type]
+    delay: NonNegativeInt | None = None
+    substeps: PositiveInt | None = None
+    integrator: Literal[INTEGRATORS] | None = None  # type: ignore[valid-type]
+    spring: Literal["one_sided", "two_sided"] | None = None
     knots: KnotsTable = msgspec.field(default_factory=KnotsTable)
     set: dict[str, float] = {}
     # what the controller's model does while [batch] or [axes] vary the plant (parameters.vary)
