@@ -35,7 +35,7 @@ FIGURES = ROOT / "figures"
 REGION = re.compile(r"(<!-- generated: ([\w-]+) -->\n)(.*?)(<!-- end generated -->)", re.S)
 # the shipped tuning configs whose results the docs show, each with the files `tune` writes
 TUNINGS = ("hybrid_slanted_robust", "hybrid_slanted_robust_margin", "stiffness_impact", "revolute_hybrid_wall_robust",
-           "panda_press_robust")
+           "panda_press_robust", "panda_press_franka_sensed")
 
 
 def _load(name: str) -> dict | None:
@@ -276,16 +276,24 @@ def stale() -> list[str]:
 
 
 def run_tunings(names) -> None:
-    """`diffforce tune` on each shipped config, its result.json, gains.yaml and figures kept in figures/."""
+    """`diffforce tune` on each shipped config, its files kept in figures/ (keep)."""
     for name in names:
         with tempfile.TemporaryDirectory() as out:
             subprocess.run([sys.executable, "-m", "diffforce.cli", "tune", str(ROOT / "tuning" / f"{name}.toml"), "--out", out],
                            check=True)
-            for f in Path(out).iterdir():
-                if f.suffix == ".png":
-                    shutil.copy(f, FIGURES / f.name)
-            shutil.copy(Path(out) / "result.json", FIGURES / f"tuning_{name}_result.json")
-            shutil.copy(Path(out) / "gains.yaml", FIGURES / f"tuning_{name}_gains.yaml")
+            keep(Path(out), name)
+
+
+def keep(out: Path, name: str) -> None:
+    """A tune's folder into figures/: its figures, result.json, gains.yaml and any deployed
+    controller's parameter file (the search's checkpoint and lock stay behind)."""
+    for f in out.iterdir():
+        if f.suffix == ".png":
+            shutil.copy(f, FIGURES / f.name)
+        elif f.suffix == ".yaml" and f.name != "gains.yaml":
+            shutil.copy(f, FIGURES / f"tuning_{name}_{f.name}")
+    shutil.copy(out / "result.json", FIGURES / f"tuning_{name}_result.json")
+    shutil.copy(out / "gains.yaml", FIGURES / f"tuning_{name}_gains.yaml")
 
 
 def main() -> int:

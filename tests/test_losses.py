@@ -7,6 +7,7 @@ import pytest
 
 import diffforce as df
 from diffforce.analysis import metrics
+from diffforce.studies.config import schema
 from diffforce.studies.tuning import loop as tuning
 
 STEPS, DT = 800, 1e-3
@@ -94,7 +95,7 @@ def test_a_plant_parameter_sets_the_model_unless_the_model_is_named():
     ("constant", lambda k: 0.1 + 0 * k),
 ])
 def test_schedules_give_the_learning_rates_they_name(schedule, expected):
-    settings = {"optimizer": "sgd", "learning_rate": 0.1, "steps": 20, "schedule": schedule, "optimizer_args": {}}
+    settings = schema.TunerSettings(optimizer="sgd", learning_rate=0.1, steps=20, schedule=schedule).resolved()
     opt = tuning._optimizer(settings, np.full(1, -1e9), np.full(1, 1e9))
     state = opt.init(np.zeros(1))
     steps = []
@@ -118,7 +119,7 @@ def stop_reason(history_losses, **settings):
 
         def current(self, state):
             return np.full(1, 0.5), 0.0, np.full(1, 1.0)
-    return tuning._should_stop(history, None, Flat(), base | settings)
+    return tuning._should_stop(history, None, Flat(), schema.TunerSettings(**base | settings))
 
 
 def test_stopping_rules():

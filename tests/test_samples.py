@@ -45,3 +45,16 @@ def test_columns_sort_joints_numerically_and_missing_fields_are_nan():
     assert np.all(np.isnan(typed.f_n)) and typed.dq == () and typed.tau_cmd is None
     with pytest.raises(KeyError, match="lack t"):
         samples.from_columns({"v": t})
+
+
+def test_a_users_reducer_reads_samples_by_column_name():
+    """df.Reducer's samples read like the columns of df.simulate (s["f_n"], "q2" in s) inside a
+    rollout, and give what the trajectory's columns give."""
+    import jax.numpy as jnp
+    scn = df.scenario("stiffness_slanted", duration=0.2)
+    ise = df.Reducer(lambda s0: jnp.zeros(()), lambda acc, s, w: acc + w * (s["f_d"] - s["f_n"]) ** 2 * ("q2" in s),
+                     lambda acc: acc)
+    traj = df.simulate(scn)
+    f_d, f_n, t = (np.asarray(traj[k]) for k in ("f_d", "f_n", "t"))
+    expected = np.sum(np.diff(t) * (f_d[:-1] - f_n[:-1]) ** 2)
+    assert float(df.rollout(scn, ise)) == pytest.approx(expected, rel=1e-12)

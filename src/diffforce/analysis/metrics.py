@@ -246,12 +246,12 @@ def smooth_settling(channel: str, target, threshold=0.02, sharpness=20.0) -> Red
     key = CHANNELS[channel][0]
 
     def init(s0):
-        return s0[key], jnp.zeros_like(s0[key])
+        return value(s0, key), jnp.zeros_like(value(s0, key))
 
     def update(acc, s, w):
         y0, total = acc
         band = threshold * jnp.abs(target - y0)
-        g = jnp.abs(s[key] - target) - band
+        g = jnp.abs(value(s, key) - target) - band
         # No step (y_final = y_0, e.g. the arm never reached the surface): no band to settle into,
         # so nothing is counted; the guarded denominator keeps the gradient finite.
         inside = jax.nn.sigmoid(sharpness * g / jnp.where(band > 0, band, 1.0))

@@ -7,7 +7,8 @@ pose and saturation flags, a planar arm's u) is in `extra`, by column name. The 
 are tuples of scalars, not arrays: a stacked array inside the time step would split XLA's fused loop
 body (docs/performance.md's rollout benchmark measures it).
 
-`columns` is the one way a sample becomes named columns (`diffforce simulate`'s CSV and Parquet,
+A sample also reads by column name, `s["f_n"]`, as a user's Reducer may. `columns` is the one way a
+sample becomes named columns (`diffforce simulate`'s CSV and Parquet,
 `df.simulate`'s dict: t, q1..qn, dq1..dqn, tau1..taun, the shared fields, then `extra`), and
 `from_columns` its inverse. A trajectory is a Sample whose leaves have a leading axis of samples.
 
@@ -40,6 +41,14 @@ class Sample(NamedTuple):
     @property
     def dof(self) -> int:
         return len(self.q)
+
+    # a sample reads like the dict of its columns too (s["f_n"], s["q3"], "tau_cmd1" in s): what a
+    # user's Reducer written against the columns of `df.simulate` expects
+    def __getitem__(self, key):
+        return value(self, key) if isinstance(key, str) else tuple.__getitem__(self, key)
+
+    def __contains__(self, key) -> bool:
+        return has(self, key) if isinstance(key, str) else tuple.__contains__(self, key)
 
     def joint_state(self) -> tuple:
         """Every joint's position and velocity: what a divergence check reads."""

@@ -346,7 +346,7 @@ def _tune(task: Task, settings: schema.TunerSettings, digest: str, folder: runs.
     if stability:
         t0 = time.perf_counter()
         with phase(f"{task.name}: stability report (margins on {task.n_plants} plant(s), the stable range of "
-                   f"{', '.join(task.batch) or 'k_e'})", progress):
+                   f"{', '.join(p for p in task.batch if p not in margins.UNSEEN) or 'k_e'})", progress):
             report = margins.report(task, best_values)
             transients = task.transients(best_values)
         result = dataclasses.replace(result, stability=report, report_s=time.perf_counter() - t0, transients=transients,

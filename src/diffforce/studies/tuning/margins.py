@@ -63,6 +63,11 @@ def read(data) -> MarginsReport:
     return data if isinstance(data, MarginsReport) else records.decode(data, MarginsReport)
 
 
+# parameters the linearised loop does not see: the sensors' noise enters additively and their
+# quantisation passes straight through (physics/sensors.py), so no stable range is searched in them
+UNSEEN = frozenset({"seed", "force_noise", "velocity_noise", "velocity_quantum"})
+
+
 def report(task, values) -> MarginsReport:
     """The margin of each training plant and the stable interval of each varied parameter: the keys
     of result.json, gains.yaml and the command's lines alike.
@@ -88,7 +93,7 @@ def report(task, values) -> MarginsReport:
         rows.append(row)
     ranges = {}
     tuned = task.tuned(jnp.asarray(values))
-    for parameter in list(task.batch) or ["k_e"]:
+    for parameter in [p for p in task.batch if p not in UNSEEN] or ["k_e"]:
         train = np.asarray(task.batch.get(parameter, [float(get_param(tuned, parameter))]), float)
         lo, hi = float(train.min()), float(train.max())
         grid, log = _grid(tuned, parameter, lo, hi)
