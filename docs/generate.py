@@ -95,16 +95,19 @@ def tuning_results() -> str:
     for name in TUNINGS:
         path = FIGURES / f"tuning_{name}_result.json"
         if not path.exists():
-            rows.append([f"`tuning/{name}.toml`", "not run"] + ["-"] * 5)
+            rows.append([f"`tuning/{name}.toml`", "not run"] + ["-"] * 6)
             continue
         r = json.loads(path.read_text())
         stab = r.get("stability") or {}
         ranges = stab.get("ranges", {})
         stable = "; ".join(f"{p}: {_range(v)}" for p, v in ranges.items()) or "-"
+        ratios = [x for x in (r.get("transients") or {}).get("impact_ratio", []) if x is not None]
         rows.append([f"`tuning/{name}.toml`", r["scenario"], f"{r['initial']['loss']:.5g} → {r['final']['loss']:.5g}",
                      f"{r['evaluations']} ({r['rollouts']} rollouts)", r["stopped"].split(":")[0],
-                     f"{r['compile_s']:.1f} s / {r['wall_s']:.1f} s", stable])
-    return (table(["config", "scenario", "J: start → tuned", "evaluations", "stopped", "compile / evaluations", "stable range (every plant)"], rows)
+                     f"{r['compile_s']:.1f} s / {r['wall_s']:.1f} s", stable,
+                     f"{max(ratios):.3g}" if ratios else "-"])
+    return (table(["config", "scenario", "J: start → tuned", "evaluations", "stopped", "compile / evaluations",
+                   "stable range (every plant)", "impact / set-point (worst plant)"], rows)
             + "\n(`python docs/generate.py tunings` runs `diffforce tune` on each config and keeps its files in `figures/`.)\n")
 
 

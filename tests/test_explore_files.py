@@ -1,6 +1,8 @@
 """`diffforce explore FILE.toml`: the page of a scenario file (its path in the header, the file's
 own values drawn), exports that name the file so that a config saved anywhere reads it, and the
 poles of a sampled loop in the s-plane (issue 38). Browser driven as tests/test_explore_browser.py."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -95,3 +97,25 @@ def test_a_file_s_page_draws_its_values_and_its_poles_in_the_s_plane(tmp_path):
             browser.close()
     finally:
         server.stop()
+
+
+def test_the_explorers_robot_file_export_reads_back_as_the_gains(tmp_path):
+    """The explorer's "robot's file" export (explore.deployed_export) for a deployed law: the
+    Franka controller's rosparam file, which reads back as the gains the knobs show; a textbook
+    law has none."""
+    import diffforce as df
+    from diffforce.control import deployed
+    from diffforce.studies import explore
+    pytest.importorskip("cmeel")
+    df.configure()
+    base = df.scenario(str(Path(__file__).resolve().parents[1] / "tuning" / "scenarios" / "panda_press_franka_sensed.toml"),
+                       duration=0.01)
+    gains = {"translational_stiffness": 321.0, "rotational_stiffness": 12.5, "nullspace_stiffness": 0.75}
+    files = explore.deployed_export(base, gains)
+    assert files and len(files) == 1
+    (name, text), = files.items()
+    (tmp_path / name).write_text(text)
+    back = deployed.read_franka_parameters(tmp_path / name)
+    for key, value in gains.items():
+        assert float(getattr(back, key)) == value
+    assert explore.deployed_export(df.scenario("panda_press_table", duration=0.01), {"k_n": 500.0}) is None

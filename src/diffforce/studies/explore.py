@@ -27,7 +27,7 @@ from diffforce.fields import Field
 from diffforce.physics import spatial, surfaces
 from diffforce.physics.arms import CartesianArm
 from diffforce.physics.vec import Vec2
-from diffforce.simulation.parameters import MODEL_SUFFIX, table, value_of, vary
+from diffforce.simulation.parameters import MODEL_SUFFIX, table, value_of, vary, with_params
 from diffforce.simulation.rollout import rollout
 from diffforce.simulation.samples import Sample, from_columns
 from diffforce.simulation.scenario import Scenario
@@ -420,6 +420,12 @@ class Explorer:
             state |= {name} | ({plant, plant + MODEL_SUFFIX} & names if plant in names else set())
         return {k.name: float(values[k.name]) for k in self.knobs if k.name in state}
 
+    def deployed_files(self, values: dict) -> dict[str, str] | None:
+        """{file name: text} the deployed controller of the scenario's law loads with these gains
+        (control/deployed: Franka's rosparam file, the ROS 2 parameter files of Mayr's and FZI's
+        controllers); None for a law no package deploys."""
+        return deployed_export(self.base, {k.name: float(values[k.name]) for k in self.knobs if k.group == "gain"})
+
     def toml_snippet(self, values: dict) -> str:
         """The knobs as a tuning config takes them: the scenario and its timing, the plant and model
         values that moved in [set] (`moved_plant`), the gains as the tuner's start in [tune.initial]."""
@@ -433,3 +439,9 @@ class Explorer:
             lines += ["", "[set]", *(f"{name} = {value!r}" for name, value in moved.items())]
         lines += ["", "[tune.initial]", *(f"{k.name} = {float(values[k.name])!r}" for k in self.knobs if k.group == "gain")]
         return "\n".join(lines) + "\n"
+
+
+def deployed_export(base: Scenario, gains: dict) -> dict[str, str] | None:
+    """The deployed controller's parameter files for `gains` on `base` (None: no deployed law)."""
+    from diffforce.control import deployed
+    return deployed.ros_parameters(with_params(base, **gains))

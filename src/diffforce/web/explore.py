@@ -397,9 +397,10 @@ class Page:
 
     def _export_panel(self):
         self.export_text = PreText(text="", width=KNOBS_WIDTH - 10, height=160, css_classes=["df-export"])
-        buttons = [Button(label=label, width=(KNOBS_WIDTH - 30) // 3, css_classes=[f"df-export-{kind}"]) for kind, label in
-                   (("gains", "--gains text"), ("toml", "TOML snippet"), ("yaml", "result YAML"))]
-        for b, kind in zip(buttons, ("gains", "toml", "yaml")):
+        kinds = (("gains", "--gains text"), ("toml", "TOML snippet"), ("yaml", "result YAML"), ("robot", "robot's file"))
+        buttons = [Button(label=label, width=(KNOBS_WIDTH - 30) // len(kinds), css_classes=[f"df-export-{kind}"])
+                   for kind, label in kinds]
+        for b, (kind, _) in zip(buttons, kinds):
             b.on_click(lambda kind=kind: self._export(kind))
         return column(row(*buttons), self.export_text)
 
@@ -675,6 +676,11 @@ class Page:
                 self.export_text.text += "\n--set " + ",".join(f"{n}={x:.6g}" for n, x in moved.items())
         elif kind == "toml":
             self.export_text.text = self.ex.toml_snippet(v)
+        elif kind == "robot":  # the parameter file the deployed controller loads (docs/deployed.md)
+            files = self.ex.deployed_files(v)
+            self.export_text.text = ("\n".join(f"# {name}\n{text}" for name, text in files.items()) if files else
+                                     f"{type(self.ex.base.gains).__name__} is diffforce's own law: no deployed "
+                                     "controller loads a file for it (docs/deployed.md lists those that do)")
         else:
             gains = {k.name: v[k.name] for k in self.ex.knobs if k.group == "gain" and v[k.name] != k.value}
             doc = {"controller": type(self.ex.base.gains).__name__, "scenario": self.ex.scenario_ref,
