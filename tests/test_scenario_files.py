@@ -296,7 +296,12 @@ def test_a_config_takes_a_scenario_file_relative_to_itself(tmp_path):
     cfg = reader.load(tmp_path / "tune.toml")
     assert cfg["scenario"] == str(tmp_path / "cells" / "cell.toml")
     decoded = schema.msgspec.convert({**cfg, "set": {}}, schema.Base)
-    assert leaves_equal(reader.base_scenario(decoded), df.scenario(cfg["scenario"], control="continuous"))
+    # the file's own timing unless the config says otherwise
+    own = df.scenario(cfg["scenario"])
+    assert leaves_equal(reader.base_scenario(decoded), own)
+    other = "continuous" if own.control == "sampled" else "sampled"
+    decoded = schema.msgspec.convert({**cfg, "set": {}, "control": other}, schema.Base)
+    assert reader.base_scenario(decoded).control == other
 
 
 def test_waypoints_are_reached_at_their_times_with_a_smooth_law(tmp_path):
