@@ -222,12 +222,9 @@ def franka_files(scn) -> dict:
 def read_franka_parameters(path: str | Path) -> FrankaCartesianImpedanceGains:
     """The law's gains from an exported parameter file (the compiled-in filter and rate limit);
     a malformed file is an InputError naming the key."""
-    import msgspec
+    from diffforce.control.deployed.ros2 import read_yaml
     path = Path(path)
-    try:
-        doc = msgspec.yaml.decode(path.read_bytes())
-    except (OSError, msgspec.DecodeError) as err:
-        raise InputError(f"{path}: not a readable YAML file ({str(err).splitlines()[0]})") from None
+    doc = read_yaml(path)
     where = f"{FRANKA_CONTROLLER}.{FRANKA_RECONFIGURE_NODE}"
     node = doc.get(FRANKA_CONTROLLER) if isinstance(doc, dict) else None
     node = node.get(FRANKA_RECONFIGURE_NODE) if isinstance(node, dict) else None

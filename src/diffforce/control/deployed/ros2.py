@@ -74,15 +74,20 @@ def _flatten(node: dict, prefix: str = "") -> dict:
     return out
 
 
+def read_yaml(path: Path):
+    """The YAML document at path; a one-line InputError where it cannot be read."""
+    import msgspec
+    try:
+        return msgspec.yaml.decode(Path(path).read_bytes())
+    except (OSError, msgspec.DecodeError) as err:
+        raise InputError(f"{path}: not a readable YAML file ({str(err).splitlines()[0]})") from None
+
+
 def read(path: str | Path, controller: str, declared: dict, required: tuple) -> dict:
     """{parameter name: value} of `controller`'s ros__parameters in the file at path, every key
     declared, of its type, within its bounds, the required ones present; InputError otherwise."""
-    import msgspec
     path = Path(path)
-    try:
-        doc = msgspec.yaml.decode(path.read_bytes())
-    except (OSError, msgspec.DecodeError) as err:
-        raise InputError(f"{path}: not a readable YAML file ({str(err).splitlines()[0]})") from None
+    doc = read_yaml(path)
     where = f"{controller}.ros__parameters"
     node = doc.get(controller) if isinstance(doc, dict) else None
     node = node.get("ros__parameters") if isinstance(node, dict) else None
