@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from deployed_files import write_tuned
 from scipy.spatial.transform import Rotation, Slerp
 
 import diffforce as df
@@ -265,19 +267,6 @@ def test_a_malformed_parameter_file_is_a_one_line_error_naming_the_key(scn, tmp_
 
 def test_tune_writes_the_parameter_file_beside_gains_yaml(scn, tmp_path):
     """studies/tuning/loop.py's _write: the tuned values (here one gain) go into the deployed file."""
-    import types
-    from diffforce.studies.tuning import loop
-
-    class Folder:
-        def write_json(self, name, doc):
-            (tmp_path / name).write_text("{}")
-
-        def __truediv__(self, name):
-            return tmp_path / name
-
-    result = types.SimpleNamespace(to_json=dict, to_yaml=lambda: "gains: {}\n", task=types.SimpleNamespace(base=scn),
-                                   final=types.SimpleNamespace(gains={"stiffness_translation_y": 321.0}))
-    loop._write(Folder(), result)
-    assert {p.name for p in tmp_path.iterdir()} == {"result.json", "gains.yaml", "cartesian_impedance_controller.yaml"}
+    assert write_tuned(scn, tmp_path, {"stiffness_translation_y": 321.0}) == {"result.json", "gains.yaml", "cartesian_impedance_controller.yaml"}
     back = deployed.read_mayr_parameters(tmp_path / "cartesian_impedance_controller.yaml")
     assert float(back.stiffness_translation[1]) == 321.0 and float(back.stiffness_translation[2]) == 400.0
