@@ -144,6 +144,23 @@ def test_robot_scenarios_meet_their_acceptance_numbers():
     assert abs(float(push["f_n"][-1]) - 20.0) <= 0.6
 
 
+@pytest.mark.slow
+def test_the_stiff_table_and_the_friction_table_variants():
+    """docs/spec.md §12.5: the press on a 5·10⁵ N/m table settles to 10 N, its tip f_n/k_e into the
+    table; the wipe on a μ = 0.3 table holds 5 N with the tangential force Coulomb's μ f_n while the
+    tip slides (a tip at 2π·0.25·0.1 m/s, far above the 1 mm/s slip speed: tanh(v/v_s) = 1)."""
+    press = df.scenario("panda_press_stiff")
+    assert float(press.plant.contact.k_e) == 5e5
+    traj = df.simulate(press)
+    assert abs(float(traj["f_n"][-1]) - 10.0) <= 0.3
+    np.testing.assert_allclose(float(traj["depth"][-1]), float(traj["f_n"][-1]) / 5e5, rtol=1e-9)
+    wipe = df.simulate(df.scenario("panda_wipe_friction"))
+    t, f_n, f_t = (np.asarray(wipe[k]) for k in ("t", "f_n", "f_t"))
+    last = t >= 7.0
+    assert abs(float(np.mean(f_n[last])) - 5.0) <= 0.15
+    np.testing.assert_allclose(f_t[last], 0.3 * f_n[last], rtol=1e-2)
+
+
 def test_spatial_starts_are_checked(press):
     arm = press.plant.arm
     below = press.replace(q0=robots.pose_for(arm, robots.PANDA_READY, press.reference, press.plant.surface, -0.03))

@@ -43,13 +43,15 @@ def semi_implicit_euler(field, t, q, dq, h, as_loop: bool = False):
 INTEGRATOR_STEPS = {"rk4": rk4, "semi_implicit_euler": semi_implicit_euler}
 
 
-def integrate_period(scn, field, t, q, dq, as_loop: bool):
-    """One control period dt of the vector field in scn.substeps steps of scn.integrator; as_loop
-    keeps one copy of a large step in the graph (a spatial arm's), else the small steps are unrolled."""
+def integrate_period(scn, field, t, q, dq, as_loop: bool, span=None, steps: int | None = None):
+    """One control period dt (or `span` of it) of the vector field in scn.substeps (or `steps`)
+    steps of scn.integrator; as_loop keeps one copy of a large step in the graph (a spatial arm's),
+    else the small steps are unrolled."""
     step = INTEGRATOR_STEPS[scn.integrator]
-    h = scn.dt * (1 / scn.substeps)
-    if as_loop and scn.substeps > 1:
-        return jax.lax.fori_loop(0, scn.substeps, lambda i, x: step(field, t + i * h, *x, h, as_loop), (q, dq))
-    for i in range(scn.substeps):  # static and small: unrolled
+    n = scn.substeps if steps is None else steps
+    h = (scn.dt if span is None else span) * (1 / n)
+    if as_loop and n > 1:
+        return jax.lax.fori_loop(0, n, lambda i, x: step(field, t + i * h, *x, h, as_loop), (q, dq))
+    for i in range(n):  # static and small: unrolled
         q, dq = step(field, t + i * h, q, dq, h, as_loop)
     return q, dq

@@ -11,8 +11,12 @@ of example-robot-data, each with a 0.10 m probe on its flange, above a table or 
   10 N press.
 - `panda_press_shaped`: the same press and gains with inertia shaping: the tool answers as 6 kg
   and 0.25 kg m² on every task axis (it feeds the measured contact force back).
+- `panda_press_stiff`: the press on a stiff table, k_e = 5·10⁵ N/m (wood or steel under a probe:
+  10⁵–10⁶), its force loop integral only (the press's proportional gain rings on it).
 - `panda_wipe_table`: operational-space hybrid control, the tip on the table tracing a 10 cm-radius
   circle at 0.25 Hz while pressing with 5 N.
+- `panda_wipe_friction`: the same wipe on a table with Coulomb friction μ = 0.3: the tangent loop
+  pushes against μ f_n while the tip slides.
 - `panda_wipe_impedance`: the same circle and force under the press's Cartesian impedance and PI
   force loop (what the Panda's example controllers ship; the robust tuning task of §12.7).
 - `ur5_push_wall`: admittance at 500 Hz around the UR5's joint servo, pushing a wall 4 cm ahead of

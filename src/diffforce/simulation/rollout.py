@@ -17,7 +17,8 @@ from jax import Array
 from diffforce.control.signals import knot_windows
 from diffforce.simulation.samples import Sample, columns
 from diffforce.simulation.scenario import Scenario
-from diffforce.simulation.system import system_of
+from diffforce.physics import sensors as sensors_lib
+from diffforce.simulation.system import Switch, system_of
 from diffforce.simulation.validation import SINGULAR, check, computable
 
 class Reducer(NamedTuple):
@@ -52,6 +53,8 @@ def rollout(scn: Scenario, reducer: Reducer | None = None):
     kind = system_of(scn).step(scn)
 
     delayed = sampled and scn.delay > 0
+    # control jitter (physics/sensors.py): each period starts on the command of the period before
+    jittered = sampled and scn.sensors is not None and scn.sensors.control_jitter is not None
     peel = kind.peel_first
 
     def tick(s: Scenario, k, q, dq, pending, state, first):
@@ -78,15 +81,20 @@ def rollout(scn: Scenario, reducer: Reducer | None = None):
     # Step k integrates from t_(k-1) to t_k and observes t_k; t_0 is observed either before the
     # loop or by a step 0 that keeps the initial state (peel_first).
     def step(carry, window):
-        k, q, dq, command, pending, state, acc = carry
+        k, q, dq, command, last, pending, state, acc = carry
         here = _windowed(scn, window)
         first = k == 0
-        moved = kind.advance(here, (k - 1).astype(dtype) * here.dt, q, dq, command if sampled else None, state)
+        held = command if sampled else None
+        if jittered:
+            held = Switch(last, command, sensors_lib.lateness(here.sensors, k - 1, here.dt))
+        moved = kind.advance(here, (k - 1).astype(dtype) * here.dt, q, dq, held, state)
         q, dq = moved if peel else jax.tree.map(lambda a, b: jnp.where(first, a, b), (q, dq), moved)
-        command, pending, state, sample = tick(here, k, q, dq, pending, state, first)
+        new, pending, state, sample = tick(here, k, q, dq, pending, state, first)
+        if jittered:  # the first period has no command before its own
+            last = jax.tree.map(lambda a, b: jnp.where(first, b, a), command, new)
         if reducer is not None:
             acc = reduce(acc, k, sample, first)
-        return (k + 1, q, dq, command, pending, state, acc), (sample if reducer is None else None)
+        return (k + 1, q, dq, new, last, pending, state, acc), (sample if reducer is None else None)
 
     k0 = jnp.zeros((), jnp.int32)
     q0, dq0 = kind.state0(scn)
@@ -94,12 +102,13 @@ def rollout(scn: Scenario, reducer: Reducer | None = None):
     zeros = lambda tree: jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), tree)
     # the shapes of the command and the sample from a trace of the tick alone (nothing compiled)
     command, _, _, sample = jax.eval_shape(lambda: tick(scn, k0, q0, dq0, (), state0, True))
-    carry = (k0, q0, dq0, zeros(command), (zeros(command),) * scn.delay if delayed else (), state0,
+    carry = (k0, q0, dq0, zeros(command), zeros(command) if jittered else (),
+             (zeros(command),) * scn.delay if delayed else (), state0,
              None if reducer is None else zeros(jax.eval_shape(reducer.init, sample)))
     if peel:
         command, pending, state, first = tick(scn, k0, q0, dq0, (), state0, True)
         acc = None if reducer is None else reducer.update(reducer.init(first), first, scn.dt)  # steps >= 1
-        carry = (k0 + 1, q0, dq0, command, pending, state, acc)
+        carry = (k0 + 1, q0, dq0, command, command if jittered else (), pending, state, acc)
     else:  # step 0 takes the first window again
         windows = {part: jax.tree.map(lambda w: jnp.concatenate([w[:1], w]), w) for part, w in windows.items()}
     # Reverse mode recomputes each step from its carry instead of storing every intermediate: the

@@ -7,6 +7,7 @@ ranges, enums and unknown keys and names the key; what needs the robot (joint co
 names, the start) is checked here, each fault one line naming the file, the key and its value. The
 built-in robot scenarios are such files (src/diffforce/scenarios/), read by the same code.
 """
+import dataclasses
 import json
 import math
 import tomllib
@@ -188,11 +189,24 @@ class Sensors(Table, kw_only=True):
     force_noise: Annotated[NonNegative, _doc("[N] standard deviation of the wrist force sensor's white noise, per axis")] = 0.0
     force_bias: Annotated[Vec3, _doc("[N] the wrist force sensor's bias, world axes")] = \
         msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0])
-    force_cutoff: Annotated[NonNegative, _doc("[Hz] cut-off of its first-order low-pass (0: none)")] = 0.0
+    force_cutoff: Annotated[NonNegative, _doc("[Hz] cut-off of its low-pass (0: none)")] = 0.0
+    force_order: Annotated[Literal[1, 2], _doc("order of its low-pass: 1 (first order) or 2 (Butterworth)")] = 1
+    force_rate: Annotated[NonNegative, _doc("[Hz] its own sampling rate, held between samples (0: every control "
+                                            "period)")] = 0.0
     force_delay: Annotated[int, _doc("[periods] how late the controller reads it", ge=0)] = 0
+    position_quantum: Annotated[NonNegative, _doc("[rad or m] the joint encoders' resolution (0: none)")] = 0.0
+    velocity_cutoff: Annotated[NonNegative, _doc("[Hz] estimate the joint velocities by position differences "
+                                                 "through a first-order low-pass at this cut-off (0: the velocity "
+                                                 "sensor)")] = 0.0
     velocity_noise: Annotated[NonNegative, _doc("[rad/s or m/s] standard deviation of the joint velocity noise")] = 0.0
     velocity_quantum: Annotated[NonNegative, _doc("[rad/s or m/s] quantisation of the joint velocities (0: none)")] = 0.0
     torque_rate: Annotated[NonNegative, _doc("[N m/s or N/s] the actuators' torque-rate limit (0: none)")] = 0.0
+    torque_quantum: Annotated[NonNegative, _doc("[N m or N] the drives' torque resolution (0: none)")] = 0.0
+    torque_bandwidth: Annotated[NonNegative, _doc("[Hz] the drives' first-order torque bandwidth (0: "
+                                                  "instantaneous)")] = 0.0
+    torque_noise: Annotated[NonNegative, _doc("[N m or N] standard deviation of the joint torque noise")] = 0.0
+    control_jitter: Annotated[NonNegative | None, _doc("[s] largest lateness of a command within its period, "
+                                                       "uniform, at most dt (absent: none; 0 keeps it a parameter)")] = None
     seed: Annotated[int, _doc("seed of the noise (a sweep or a tuning batch may range over it)", ge=0)] = 0
 
 
@@ -715,7 +729,7 @@ def _reach(arm) -> tuple[np.ndarray, float]:
     (_, p), _ = spatial.forward_kinematics(arm, jnp.zeros(arm.dof))
     shoulder = np.asarray(p[0])
     links = np.linalg.norm(np.asarray(arm.placement_translation)[1:], axis=1).sum()
-    prismatic = sum(max(abs(float(lo)), abs(float(hi))) if np.isfinite(lo) and np.isfinite(hi) else 0.0
+    prismatic = sum(max(abs(float(lo)), abs(float(hi))) if np.isfinite(lo) and np.isfinite(hi) else np.inf  # unbounded
                     for lo, hi, slides in zip(np.asarray(arm.lower), np.asarray(arm.upper), arm.prismatic) if slides)
     tool = float(np.linalg.norm(np.asarray(arm.tool_translation))) + float(arm.tool_length) + float(arm.tip_radius)
     return shoulder, float(links + prismatic + tool)
@@ -875,9 +889,9 @@ def document(scn, robot: dict | None = None, description: str | None = None) -> 
            "horizon": {"duration": scn.duration, "dt": _floats(scn.dt), "integrator": scn.integrator}}
     if scn.sensors is not None:
         sn = scn.sensors
-        doc["sensors"] = {k: _floats(getattr(sn, k)) for k in ("force_noise", "force_bias", "force_cutoff", "velocity_noise",
-                                                               "velocity_quantum", "torque_rate")}
-        doc["sensors"].update(force_delay=sn.force_delay, seed=int(sn.seed))
+        levels = [f.name for f in dataclasses.fields(sn) if f.name not in ("seed", "force_delay", "force_order")]
+        doc["sensors"] = {k: _floats(getattr(sn, k)) for k in levels if getattr(sn, k) is not None}
+        doc["sensors"].update(force_delay=sn.force_delay, force_order=sn.force_order, seed=int(sn.seed))
     return doc
 
 

@@ -20,7 +20,7 @@ from diffforce.physics import sensors as sensors_lib
 from diffforce.simulation import samples, validation
 from diffforce.simulation.integrators import integrate_period
 from diffforce.simulation.scenario import Scenario
-from diffforce.simulation.system import Step
+from diffforce.simulation.system import Step, Switch
 
 
 ARM = spatial.SpatialArm
@@ -71,8 +71,9 @@ def sample_width(arm) -> int:
 
 
 def valid_bodies(scn) -> Array:
-    """The plant's and the model's bodies physically consistent (spatial.consistent_bodies), traced."""
-    ok = jnp.ones((), bool)
+    """The plant's and the model's bodies physically consistent (spatial.consistent_bodies), and the
+    sensors' levels within their rules against the control period, traced."""
+    ok = jnp.ones((), bool) if scn.sensors is None else sensors_lib.valid(scn.sensors, scn.dt)
     for _, arm in _spatial_arms(scn):
         ok = ok & jnp.all(jnp.stack([jnp.all(part) for part in spatial.consistent_bodies(arm)]))
     return ok
@@ -88,13 +89,20 @@ def step(scn) -> Step:
             tau, desired = commanded(s, t, q, dq, contact, state)
             return state, tau, contact, desired
         law, memory = state
-        seen, dq_seen, memory = _sensed(s, t, q, dq, contact, memory)
-        law = update_state(s, t, q, dq_seen, seen, law)
-        tau, desired = commanded(s, t, q, dq_seen, seen, law)
-        tau, memory = sensors_lib.actuate(s.sensors, memory, tau, s.dt)
+        k = jnp.round(t / s.dt).astype(jnp.int32)  # the period's index keys its noise
+        seen, q_seen, dq_seen, memory = _sensed(s, q, dq, contact, memory, k)
+        law = update_state(s, t, q_seen, dq_seen, seen, law)
+        tau, desired = commanded(s, t, q_seen, dq_seen, seen, law)
+        tau, memory = sensors_lib.actuate(s.sensors, memory, tau, s.dt, k)
         return (law, memory), tau, contact, desired  # the sample records the true contact
 
     def advance(s, t, q, dq, held_tau, state):
+        if isinstance(held_tau, Switch):  # control jitter: the previous command until the new one arrives
+            late = held_tau.at
+            q, dq = integrate_period(s, field(s, saturate(s, held_tau.before), state), t, q, dq, as_loop=True,
+                                     span=late, steps=1)
+            return integrate_period(s, field(s, saturate(s, held_tau.after), state), t + late, q, dq, as_loop=True,
+                                    span=s.dt - late)
         held_tau = None if held_tau is None else saturate(s, held_tau)
         return integrate_period(s, field(s, held_tau, state), t, q, dq, as_loop=True)
 
@@ -110,13 +118,11 @@ def _contact(scn, q, dq, kinematics):
     return J_v, solids.tip_contact(scn.plant.surface, scn.plant.contact, x, dx, arm.tip_radius)
 
 
-def _sensed(scn, t, q, dq, contact, memory):
-    """(the contact as the wrist sensor reports it, the joint velocities as measured, the memory)."""
-    k = jnp.round(t / scn.dt).astype(jnp.int32)  # the period's index keys its noise
-    force, dq_seen, memory = sensors_lib.read(scn.sensors, memory, contact.force, dq, scn.dt, k)
-    x = spatial.tool_pose(scn.plant.arm, q)[1]
-    normal = scn.plant.surface.outward(x)
-    return contact._replace(force=force, normal_force=jnp.sum(force * normal)), dq_seen, memory
+def _sensed(scn, q, dq, contact, memory, k):
+    """(the contact as the wrist sensor reports it, the joints as measured, the memory)."""
+    force, q_seen, dq_seen, memory = sensors_lib.read(scn.sensors, memory, contact.force, q, dq, scn.dt, k)
+    normal = scn.plant.surface.outward(spatial.tool_pose(scn.plant.arm, q_seen)[1])
+    return contact._replace(force=force, normal_force=jnp.sum(force * normal)), q_seen, dq_seen, memory
 
 
 def measure(scn, q, dq) -> solids.TipContact:
@@ -154,7 +160,7 @@ def initial_state(scn):
     contact = measure(scn, scn.q0, scn.dq0)  # the filter starts at the first reading, the actuators at the first command
     tau0, _ = commanded(scn, jnp.zeros_like(scn.dt), scn.q0, scn.dq0, contact,
                         update_state(scn, jnp.zeros_like(scn.dt), scn.q0, scn.dq0, contact, law))
-    return law, sensors_lib.initial(scn.sensors, contact.force, tau0)
+    return law, sensors_lib.initial(scn.sensors, contact.force, scn.q0, scn.dq0, tau0, scn.dt)
 
 
 def update_state(scn, t, q, dq, contact, state):
@@ -227,6 +233,8 @@ def check(scn: Scenario, step_size: bool = True) -> Scenario:
     if scn.sensors is not None and scn.control != "sampled":
         raise InputError(f"sensors need control=\"sampled\" (a sensor is read once per control period); got "
                          f"control={scn.control!r}")
+    if scn.sensors is not None:
+        sensors_lib.check(scn.sensors, validation.concrete(scn.dt))
     if type(scn.gains) not in operational.LAWS:
         raise InputError(f"gains of type {type(scn.gains).__name__} are no spatial law (a planar law?); a spatial arm takes one "
                          f"of {', '.join(t.__name__ for t in operational.LAWS)}")

@@ -30,13 +30,22 @@ class Step(NamedTuple):
     initial_state: Callable
     control: Callable  # (t, q, dq, state) -> (state', command, contact, desired)
     applied: Callable  # command -> what the actuators give
-    advance: Callable  # (t, q, dq, held_tau | None, state) -> (q, dq)
+    advance: Callable  # (t, q, dq, held_tau | Switch | None, state) -> (q, dq)
     sample: Callable  # (t, q, dq, applied, command, contact, desired) -> Sample
     state0: Callable  # scn -> (q0, dq0)
     # Whether t_0 is observed before the loop (a second compiled copy of the controller and the
     # sample) or by a first step that keeps the initial state (one copy, a select per step): small
     # planar steps run faster peeled, a spatial arm's compile time is mostly those copies.
     peel_first: bool
+
+
+class Switch(NamedTuple):
+    """A held command that changes within its period (control jitter, physics/sensors.py): `before`
+    until `at` [s] into the period, then `after`. Only systems with sensors receive one."""
+
+    before: object
+    after: object
+    at: object
 
 
 @functools.cache

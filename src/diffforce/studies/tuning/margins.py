@@ -63,9 +63,11 @@ def read(data) -> MarginsReport:
     return data if isinstance(data, MarginsReport) else records.decode(data, MarginsReport)
 
 
-# parameters the linearised loop does not see: the sensors' noise enters additively and their
-# quantisation passes straight through (physics/sensors.py), so no stable range is searched in them
-UNSEEN = frozenset({"seed", "force_noise", "velocity_noise", "velocity_quantum"})
+# parameters the linearised loop does not see, so no stable range is searched in them: noise enters
+# additively, every quantisation passes derivatives straight through (physics/sensors.py), and
+# control jitter draws a new lateness each period (the linearised loop is the period map without it)
+UNSEEN = frozenset({"seed", "force_noise", "velocity_noise", "velocity_quantum", "position_quantum", "torque_quantum",
+                    "torque_noise", "control_jitter"})
 
 
 def report(task, values) -> MarginsReport:
