@@ -22,6 +22,7 @@ def press():
     return df.scenario("panda_press_table", duration=0.1, control="sampled")
 
 
+@pytest.mark.slow
 def test_ideal_sensors_are_the_ideal_loop(press):
     ideal, same = df.simulate(press), df.simulate(press.replace(sensors=sensors.sensors()))
     for k in ideal:
@@ -30,6 +31,16 @@ def test_ideal_sensors_are_the_ideal_loop(press):
 
 def _start(s, force0=np.zeros(3), q0=np.zeros(2), dq0=np.zeros(2), tau0=np.zeros(2), dt=1e-3):
     return sensors.initial(s, *map(jnp.asarray, (force0, q0, dq0, tau0)), dt)
+
+
+def _period(s, dt=1e-3):
+    """One period of the sensors and actuators, compiled: (memory, force, q, q̇, command, k) ->
+    (measured force, q, q̇, the torque the joints get, memory)."""
+    def period(memory, force, q, dq, command, k):
+        f, q_m, dq_m, memory = sensors.read(s, memory, force, q, dq, dt, k)
+        tau, memory = sensors.actuate(s, memory, command, dt, k)
+        return f, q_m, dq_m, tau, memory
+    return jax.jit(period)
 
 
 def test_the_pipeline_against_numpy():
@@ -44,9 +55,9 @@ def test_the_pipeline_against_numpy():
     alpha = 1 - np.exp(-2 * np.pi * cutoff * dt)
     y, tau = forces[0] + bias, commands[0].copy()  # settled at the first (noiseless) reading
     line = [y.copy()] * delay
+    period = _period(s, dt)
     for k, (f, c) in enumerate(zip(forces, commands)):
-        seen, _, _, memory = sensors.read(s, memory, jnp.asarray(f), jnp.zeros(2), jnp.zeros(2), dt, k)
-        applied, memory = sensors.actuate(s, memory, jnp.asarray(c), dt, k)
+        seen, _, _, applied, memory = period(memory, jnp.asarray(f), jnp.zeros(2), jnp.zeros(2), jnp.asarray(c), k)
         y = y + alpha * (f + bias - y)
         line.append(y.copy())
         expected = line.pop(0)
@@ -54,13 +65,11 @@ def test_the_pipeline_against_numpy():
         np.testing.assert_allclose(np.asarray(seen), expected, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(np.asarray(applied), tau, rtol=1e-12, atol=1e-12)
     noisy = sensors.sensors(force_noise=2.0, velocity_noise=0.1, torque_noise=0.3, seed=7)
-    memory = _start(noisy)
-    draws = []
-    for k in range(2000):
-        f, _, v, memory = sensors.read(noisy, memory, jnp.zeros(3), jnp.zeros(2), jnp.zeros(2), dt, k)
-        t, memory = sensors.actuate(noisy, memory, jnp.zeros(2), dt, k)
-        draws.append(np.concatenate([np.asarray(f) / 2.0, np.asarray(v) / 0.1, np.asarray(t) / 0.3]))
-    draws = np.asarray(draws)  # unit normal, independent across axes, channels and periods
+    memory = _start(noisy)  # no filter, delay or limit: each period's outputs are its draws alone
+    f, _, v, t, _ = jax.vmap(_period(noisy, dt), (None, None, None, None, None, 0))(
+        memory, jnp.zeros(3), jnp.zeros(2), jnp.zeros(2), jnp.zeros(2), jnp.arange(2000))
+    draws = np.concatenate([np.asarray(f) / 2.0, np.asarray(v) / 0.1, np.asarray(t) / 0.3], axis=1)
+    # unit normal, independent across axes, channels and periods
     assert abs(draws.mean()) < 0.05 and abs(draws.std() - 1) < 0.05
     correlation = np.corrcoef(draws.T)
     assert np.max(np.abs(correlation - np.eye(7))) < 0.1
@@ -77,9 +86,10 @@ def test_second_order_low_pass_at_its_own_rate_against_scipy():
     rng = np.random.default_rng(1)
     forces = np.cumsum(rng.normal(size=(200, 3)), axis=0)
     memory = _start(s, forces[0])
+    period = _period(s, dt)
     seen = []
     for k, f in enumerate(forces):
-        out, _, _, memory = sensors.read(s, memory, jnp.asarray(f), jnp.zeros(2), jnp.zeros(2), dt, k)
+        out, _, _, _, memory = period(memory, jnp.asarray(f), jnp.zeros(2), jnp.zeros(2), jnp.zeros(2), k)
         seen.append(np.asarray(out))
     b, a = signal.butter(2, cutoff, fs=rate)
     taken = forces[::4]
@@ -104,9 +114,9 @@ def test_velocity_from_filtered_encoder_differences_and_the_drives_against_numpy
     Q = lambda x, step: np.round(x / step) * step
     a_v, a_t = 1 - np.exp(-2 * np.pi * cutoff * dt), 1 - np.exp(-2 * np.pi * bandwidth * dt)
     last, v, commanded, lagged = Q(q[0] - dq0 * dt, quantum), dq0.copy(), commands[0].copy(), commands[0].copy()
+    period = _period(s, dt)
     for k in range(len(t)):
-        _, q_m, dq_m, memory = sensors.read(s, memory, jnp.zeros(3), jnp.asarray(q[k]), jnp.zeros(2), dt, k)
-        tau, memory = sensors.actuate(s, memory, jnp.asarray(commands[k]), dt, k)
+        _, q_m, dq_m, tau, memory = period(memory, jnp.zeros(3), jnp.asarray(q[k]), jnp.zeros(2), jnp.asarray(commands[k]), k)
         now = Q(q[k], quantum)
         v = v + a_v * ((now - last) / dt - v)
         last = now
@@ -230,6 +240,7 @@ seed = 5
 """
 
 
+@pytest.mark.slow
 def test_control_jitter_against_the_exact_piecewise_constant_motion(tmp_path):
     """The seed's Cartesian arm (two horizontal prismatic joints, M = diag(m1 + m2, m1), no gravity
     along them) under joint PD with each command δ_k late: every period is the previous command for

@@ -37,7 +37,7 @@ from diffforce.physics.vec import Vec2, solve2
 from diffforce.simulation.parameters import get_param, table, vary, with_params
 from diffforce.errors import InputError
 from diffforce.simulation import planar_system, spatial_system
-from diffforce.simulation.planar_system import advance, controlled, inverse_mass, vector_field
+from diffforce.simulation.planar_system import inverse_mass, vector_field
 from diffforce.simulation.rollout import poisoned
 from diffforce.simulation.system import system_of
 from diffforce.simulation.scenario import Scenario
@@ -97,38 +97,19 @@ def continuous_matrix(scn: Scenario) -> Array:
     return jax.jacfwd(F)(jnp.concatenate([q_star, jnp.zeros(2, q_star.dtype)]))
 
 
-def sampled_matrix(scn: Scenario) -> Array:
-    """(4 + 2d, 4 + 2d) Jacobian of the one-period map of (q, q̇, delay line) at its fixed point."""
-    q_star = equilibrium(scn)
-    t = scn.dt * scn.steps
-    inv_mass = inverse_mass(scn)
-    d = scn.delay
-
-    def period(z):
-        q, dq = Vec2(z[0], z[1]), Vec2(z[2], z[3])
-        tau = controlled(scn, t, q, dq)[0]
-        line = [Vec2(z[4 + 2 * i], z[5 + 2 * i]) for i in range(d)]
-        applied = line[0] if d else tau
-        q, dq = advance(scn, t, q, dq, applied, inv_mass)
-        line = [*line[1:], tau] if d else []
-        return jnp.stack([q[0], q[1], dq[0], dq[1], *[c for v in line for c in v]])
-
-    zero = jnp.zeros(2, q_star.dtype)
-    tau_star = controlled(scn, t, Vec2.of(q_star), Vec2.of(zero))[0].array()
-    return jax.jacfwd(period)(jnp.concatenate([q_star, zero, *([tau_star] * d)]))
-
-
 def period_map(scn: Scenario):
-    """(x0, Φ, pack) of a spatial arm's held loop: its state at t = 0, flattened, the map
-    x_k -> x_(k+1) over one control period (the rollout's own tick and integration), and
-    pack(q, q̇, memory) -> x with the delay line full of the command at that state."""
-    kind = spatial_system.step(scn)
+    """(x0, Φ, pack) of any system's held loop (its System's Step: the rollout's own tick and
+    integration): its state at t = 0, flattened, the map x_k -> x_(k+1) over one control period
+    of x = (q, q̇, the delay line, the controller's memory), and pack(q, q̇, memory) -> x with the
+    delay line full of the command at that state."""
+    kind = system_of(scn).step(scn)
     t = scn.dt * scn.steps
     sampled = scn.control == "sampled"
     d = scn.delay if sampled else 0
+    q0, dq0 = kind.state0(scn)
     memory = kind.initial_state(scn)
-    tau = kind.control(scn, t, scn.q0, scn.dq0, memory)[1]
-    x0, unravel = ravel_pytree((scn.q0, scn.dq0, (tau,) * d, memory))
+    tau = kind.control(scn, t, q0, dq0, memory)[1]
+    x0, unravel = ravel_pytree((q0, dq0, (tau,) * d, memory))
 
     def period(x):
         q, dq, line, memory = unravel(x)
@@ -149,7 +130,7 @@ def _approach(scn: Scenario):
     """(q, q̇, memory) where the loop is at the end of its horizon, its references moving as in the
     rollout, without delay."""
     free = scn.replace(delay=0)
-    kind = spatial_system.step(free)
+    kind = system_of(free).step(free)
     sampled = free.control == "sampled"
 
     def step(carry, k):
@@ -181,7 +162,7 @@ def spatial_fixed_point(scn: Scenario, moving: Scenario | None = None) -> tuple[
     guess = jax.lax.scan(lambda y, _: (free_period(y), None), free_pack(*_approach(scn if moving is None else moving)),
                          length=scn.steps)[0]
     n = scn.q0.shape[0]
-    unravel_memory = ravel_pytree(spatial_system.step(free).initial_state(free))[1]
+    unravel_memory = ravel_pytree(system_of(free).step(free).initial_state(free))[1]
     residual = lambda y: free_period(y) - y
 
     # least squares: a state that does not act (an integral whose gain is 0) makes ∂Φ/∂x - I singular
@@ -232,8 +213,13 @@ def poles(scn: Scenario) -> Array:
 
 
 def _planar_poles(scn: Scenario, moving: Scenario) -> Array:
-    matrix = sampled_matrix(scn) if scn.control == "sampled" else continuous_matrix(scn)
-    return jnp.linalg.eigvals(matrix)
+    """A planar loop's equilibrium is solved in closed form's terms (q̈(q*, 0) = 0, no memory); the
+    continuous loop is an ODE, linearised exactly (A), the sampled one through its period map."""
+    if scn.control != "sampled":
+        return jnp.linalg.eigvals(continuous_matrix(scn))
+    _, period, pack = period_map(scn)
+    zero = Vec2(jnp.zeros((), scn.dt.dtype), jnp.zeros((), scn.dt.dtype))
+    return jnp.linalg.eigvals(jax.jacfwd(period)(pack(Vec2.of(equilibrium(scn)), zero, ())))
 
 
 class MarginKind(NamedTuple):

@@ -32,7 +32,9 @@ FIGURES = {  # scenario -> (file name, title)
     "panda_touch_table": ("fig_panda_touch_table.png", "Panda: joint PD to a pose 2 cm below the table, resting on it"),
     "panda_press_table": ("fig_panda_press_table.png", "Panda: Cartesian impedance + PI force loop, pressing the table with 10 N"),
     "panda_press_shaped": ("fig_panda_press_shaped.png", "Panda: the same press with inertia shaping (6 kg, 0.25 kg m² per task axis)"),
+    "panda_press_stiff": ("fig_panda_press_stiff.png", "Panda: the press on a stiff table (5·10⁵ N/m), integral force loop, 10 N"),
     "panda_wipe_table": ("fig_panda_wipe_table.png", "Panda: operational-space hybrid control, a 10 cm circle at 5 N"),
+    "panda_wipe_friction": ("fig_panda_wipe_friction.png", "Panda: the hybrid wipe on a table with friction μ = 0.3"),
     "panda_wipe_impedance": ("fig_panda_wipe_impedance.png", "Panda: Cartesian impedance + PI force loop, the same circle at 5 N"),
     "ur5_hold": ("fig_ur5_hold.png", "UR5: joint PD + gravity compensation back to the ready pose (free motion)"),
     "ur5_touch_table": ("fig_ur5_touch_table.png", "UR5: joint PD to a pose 2 cm below the table, resting on it"),
@@ -124,7 +126,7 @@ def summary_row(name: str, traj, kind: str | None = None) -> dict:
     m = {ch: jax.tree.map(float, metrics.trajectory_metrics(traj, ch)) for ch in metrics.CHANNELS}
     # step settling is defined for set points (a force to press with), not for tracking
     kind = name if kind is None else kind
-    step = "stiffness" in kind or kind in ("panda_press_table", "panda_press_shaped", "ur5_push_wall")
+    step = "stiffness" in kind or kind in ("panda_press_table", "panda_press_shaped", "panda_press_stiff", "ur5_push_wall")
     return {
         "scenario": name,
         "f_n(T) [N]": f"{m['force']['final']:.6f}",
