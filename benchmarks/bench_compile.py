@@ -1,10 +1,15 @@
-"""Compile time of a command's first and second run in fresh processes (persistent compilation cache).
+"""Time to the first answer: each command twice in fresh processes, the first with an empty
+persistent compilation cache of its own, the second with the cache the first left.
 
-Each command runs twice with an empty cache folder of its own; `tune` and `sweep` report their
-compile time themselves (result.json, sweep.json); for every command the wall time of the whole
-process is measured too (interpreter start and imports included).
+For every command it measures the whole process's wall time (interpreter start, imports, the
+report and the figures included) and counts the XLA programs it compiled: the entries it added to
+the cache (every program is written there: the minimum compile time to cache is 0). `tune` and
+`sweep` also record their own compile and run times (result.json, sweep.json: the margins
+report's apart). The planar commands and the robot commands share the table.
 
-Run: python benchmarks/bench_compile.py   (writes benchmarks/results/compile.json)
+Run: python benchmarks/bench_compile.py [NAME ...]   (default: every command; writes
+benchmarks/results/compile.json after each command, keeping the others' earlier results, so a
+long run that is stopped loses nothing finished)
 """
 import json
 import os
@@ -17,39 +22,59 @@ from pathlib import Path
 from diffforce import _io  # strict JSON: non-finite numbers as null
 
 ROOT = Path(__file__).resolve().parents[1]
-COMMANDS = {
+RESULTS = ROOT / "benchmarks" / "results" / "compile.json"
+COMMANDS = {  # name -> arguments of `diffforce`; {out}: a fresh folder per run
     "simulate": ["simulate", "hybrid_slanted", "--out", "{out}/traj.csv"],
     "tune": ["tune", str(ROOT / "tuning" / "hybrid_slanted_robust.toml"), "--out", "{out}/tune"],
     "sweep": ["sweep", str(ROOT / "sweeps" / "stiffness_slanted_gains.toml"), "--out", "{out}/sweep"],
+    "simulate panda_press_table": ["simulate", "panda_press_table", "--out", "{out}/traj.csv"],
+    "tune panda_press_robust --steps 3": ["tune", str(ROOT / "tuning" / "panda_press_robust.toml"), "--steps", "3",
+                                          "--out", "{out}/tune"],
+    "sweep panda_press_impedance": ["sweep", str(ROOT / "sweeps" / "panda_press_impedance.toml"), "--out", "{out}/sweep"],
+    "settling panda_press_table": ["settling", "panda_press_table", "--ke", "10000:40000:4", "--out", "{out}/settling"],
+    "stability panda_wipe_impedance --delays 0,1,2,4": ["stability", "panda_wipe_impedance", "--delays", "0,1,2,4",
+                                                       "--ke", "1000:10000000:13", "--out", "{out}/stability"],
 }
+RECORDS = ("tune/result.json", "sweep/sweep.json")  # where a command records its own compile and run times
 
 
-def run(args, cache, out):
-    env = {**os.environ, "DIFFFORCE_CACHE_DIR": cache, "DIFFFORCE_COMPILATION_CACHE": "1"}
+def programs(cache: Path) -> int:
+    return sum(1 for p in cache.iterdir() if not p.name.endswith("-atime"))
+
+
+def run(args, cache: Path, out: Path) -> dict:
+    env = {**os.environ, "DIFFFORCE_CACHE_DIR": str(cache), "DIFFFORCE_COMPILATION_CACHE": "1",
+           "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0", "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0"}
+    before = programs(cache)
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "diffforce.cli", *[a.format(out=out) for a in args]], env=env, check=True,
-                   capture_output=True)
+    done = subprocess.run([sys.executable, "-m", "diffforce.cli", *[a.format(out=out) for a in args]], env=env,
+                          capture_output=True, text=True)
     wall = time.perf_counter() - t0
-    compile_s = None
-    for name in ("tune/result.json", "sweep/sweep.json"):
-        if (Path(out) / name).exists():
-            compile_s = json.loads((Path(out) / name).read_text())["compile_s"]
-    return {"wall_s": wall, "compile_s": compile_s}
+    if done.returncode:
+        raise SystemExit(f"diffforce {' '.join(args)} failed:\n{done.stderr[-2000:]}")
+    row = {"wall_s": wall, "programs": programs(cache) - before}
+    for name in RECORDS:
+        if (out / name).exists():
+            record = json.loads((out / name).read_text())
+            row |= {k: record[k] for k in ("compile_s", "wall_s", "report_s") if record.get(k) is not None and k != "wall_s"}
+            row["evaluations_s"] = record.get("wall_s")
+    return row
 
 
-def main():
-    results = {}
-    for name, args in COMMANDS.items():
-        with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as a, tempfile.TemporaryDirectory() as b:
-            results[name] = {"first": run(args, cache, a), "second": run(args, cache, b)}
-    print("| command | first run: compile / whole process | second run: compile / whole process |")
-    print("|---|---|---|")
-    fmt = lambda r: (f"{r['compile_s']:.2f} s / " if r["compile_s"] is not None else "") + f"{r['wall_s']:.2f} s"
-    for name, r in results.items():
-        print(f"| `diffforce {name}` | {fmt(r['first'])} | {fmt(r['second'])} |")
-    out = ROOT / "benchmarks" / "results" / "compile.json"
-    _io.write_json(out, results)
+def main(names):
+    unknown = [n for n in names if n not in COMMANDS]
+    if unknown:
+        raise SystemExit(f"unknown command(s) {unknown}; choose from {list(COMMANDS)}")
+    results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+    for name in names or COMMANDS:
+        with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as a, \
+                tempfile.TemporaryDirectory() as b:
+            first = run(COMMANDS[name], Path(cache), Path(a))
+            second = run(COMMANDS[name], Path(cache), Path(b))
+        results[name] = {"first": first, "second": second, "measured": time.strftime("%Y-%m-%d")}
+        _io.write_json(RESULTS, results)  # after each command: a stopped run keeps what it finished
+        print(name, results[name], flush=True)
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])

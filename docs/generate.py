@@ -232,9 +232,15 @@ def explore() -> str:
 
 def compile_times() -> str:
     d = _load("compile")
-    rows = [[f"`diffforce {k}`", f"{_num(v['first'].get('compile_s'), '.2f')} s / {v['first']['wall_s']:.2f} s",
-             f"{_num(v['second'].get('compile_s'), '.2f')} s / {v['second']['wall_s']:.2f} s"] for k, v in d.items()]
-    return table(["command", "empty cache: compile / whole process", "warm cache: compile / whole process"], rows) \
+
+    def cell(r):
+        parts = [f"{r['programs']} programs" if r.get("programs") is not None else None,
+                 f"compile {_num(r['compile_s'], '.1f')} s" if r.get("compile_s") is not None else None,
+                 f"report {_num(r['report_s'], '.1f')} s" if r.get("report_s") is not None else None,
+                 f"whole {r['wall_s']:.1f} s"]
+        return ", ".join(p for p in parts if p)
+    rows = [[f"`diffforce {k}`", cell(v["first"]), cell(v["second"]), v.get("measured", "-")] for k, v in d.items()]
+    return table(["command", "empty cache", "warm cache (the same command again)", "measured"], rows) \
         + _source("bench_compile.py", "compile")
 
 

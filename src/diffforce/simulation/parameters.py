@@ -71,8 +71,13 @@ def with_knots(scn: Scenario, part: str, n: int, step: float) -> Scenario:
     return scn.replace(reference=scn.reference._replace(**{part: sig}))
 
 
+# parameters of options a scenario may lack: how to give it them
+_ABSENT = {"control_jitter": "give the scenario's [sensors] a control_jitter (0 keeps it a parameter) to vary it"}
+
+
 def _unknown(scn: Scenario, key: str) -> InputError:
-    return InputError(f"unknown parameter {key!r} for scenario {scn.name!r}; allowed: {', '.join(table(scn))}")
+    hint = f" ({_ABSENT[key]})" if key in _ABSENT else ""
+    return InputError(f"unknown parameter {key!r} for scenario {scn.name!r}{hint}; allowed: {', '.join(table(scn))}")
 
 
 def _get(node, path: tuple):
