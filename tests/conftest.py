@@ -1,5 +1,11 @@
 import os
+import sys
 import tempfile
+from pathlib import Path
+
+# The helper modules the tests import by their own names (`import oracle`, `from planar_urdf import
+# ...`, `from paths import ROOT`) live in tests/support/: on the path before any test module is imported.
+sys.path.insert(0, str(Path(__file__).resolve().parent / "support"))
 
 # Most of the suite's time is XLA compiling programs that then run for milliseconds: LLVM at its
 # optimisation level 0 compiles a robot's value and gradient in 16 s instead of 56 s, runs it
