@@ -6,7 +6,7 @@ times the Panda's inertia is the error a 0.04 s window leaves (docs/identify.md)
 The logs: example-robot-data's Panda (the hand and fingers lumped into link 7) with its masses
 scaled by 0.8-1.2, centres of mass shifted by up to 2 cm, viscous, Coulomb friction and offsets
 added, along a Fourier trajectory per joint; torques from the project's RNEA of that arm (the
-synthetic MuJoCo checks are tests/test_identify.py's), with 0.05 N m noise, 0.01 N m quantisation
+synthetic MuJoCo checks are tests/unit/identification/test_identify.py's), with 0.05 N m noise, 0.01 N m quantisation
 and time-stamp jitter. A second 5 s log is the validation data.
 
 Run: python benchmarks/bench_identify.py   (writes benchmarks/results/identify.json)
