@@ -26,6 +26,7 @@ def test_xla_alarms_are_folded_into_the_phase_line_and_other_errors_pass():
     assert err.index("compiling the loss ...") < err.index("compiling the loss: done")
 
 
+@pytest.mark.slow
 def test_a_tune_writes_its_gains_before_the_report(tmp_path, monkeypatch):
     from tuning_configs import small_cfg
     cfg = small_cfg(tmp_path, "adam", steps=2)

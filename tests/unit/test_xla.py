@@ -37,10 +37,12 @@ def compiled(env=None, before=""):
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 def test_importing_diffforce_makes_the_rollout_loop_one_kernel():
     assert compiled()["one_kernel"]
 
 
+@pytest.mark.slow
 def test_the_off_switch_leaves_xla_alone():
     result = compiled({_xla.OFF_SWITCH: "0"})
     assert not result["one_kernel"] and "xla_backend_extra_options" not in result["flags"]
@@ -65,6 +67,7 @@ def test_library_flags_respect_the_users_and_the_jaxlib_version():
     assert _xla.library_flags("", jaxlib=(0, 9)) == []
 
 
+@pytest.mark.slow
 def test_the_users_flags_and_values_are_kept():
     user = "--xla_cpu_enable_fast_math=false --xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1"
     result = compiled({"XLA_FLAGS": user})
@@ -74,6 +77,7 @@ def test_the_users_flags_and_values_are_kept():
     assert not result["one_kernel"]  # the user's threshold (1 byte) wins over ours
 
 
+@pytest.mark.slow
 def test_a_backend_started_first_gets_one_warning_saying_what_to_set():
     result = compiled(before="import jax; jax.numpy.zeros(1).block_until_ready()")
     assert not result["one_kernel"]
@@ -115,6 +119,7 @@ print(json.dumps({**before, "x64_after": bool(jax.config.jax_enable_x64)}))
 """
 
 
+@pytest.mark.slow
 def test_importing_changes_neither_precision_nor_devices_until_configure_is_called():
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     out = subprocess.run([sys.executable, "-c", SETTINGS], env=env, capture_output=True, text=True, check=True)
@@ -122,6 +127,7 @@ def test_importing_changes_neither_precision_nor_devices_until_configure_is_call
     assert result == {"started": False, "x64": False, "devices": 1, "device_flag": False, "x64_after": True}
 
 
+@pytest.mark.slow
 def test_configure_splits_the_cpu_before_the_backend_starts_and_says_when_too_late():
     script = ("import json, diffforce as df, jax, warnings\n"
               "df.configure(cpu_devices=3)\n"

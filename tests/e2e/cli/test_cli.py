@@ -23,6 +23,7 @@ def test_scenarios_lists_all_with_sources(capsys):
     assert "Fig. 9.2.7" in out and "Fig. 9.3.2" in out
 
 
+@pytest.mark.slow
 def test_simulate_writes_the_csv_contract(tmp_path):
     out = tmp_path / "traj.csv"
     assert cli.main(["simulate", "stiffness_slanted", "--gains", "kp=25,kv=7", "--set", "k_e=3000,k_e_model=1000",
@@ -35,6 +36,7 @@ def test_simulate_writes_the_csv_contract(tmp_path):
     np.testing.assert_allclose(np.hypot(data["u"], data["v"]), np.hypot(data["q1"], data["q2"]), rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_simulate_sampled_hybrid(tmp_path):
     out = tmp_path / "h.csv"
     assert cli.main(["simulate", "hybrid_wall", "--control", "sampled", "--dt", "0.002", "--duration", "0.2", "--out", str(out)]) == 0

@@ -169,6 +169,7 @@ def test_stable_interval_tells_unknown_from_unstable():
     (lambda c: c | {"state": {"x": 1}}, "optimiser state"),
     (lambda c: [c], "not an object"),
 ])
+@pytest.mark.slow
 def test_a_damaged_checkpoint_is_named_with_what_is_wrong(tmp_path, damage, said):
     from tuning_configs import small_cfg
     cfg = small_cfg(tmp_path, "adam", steps=2)
@@ -183,6 +184,7 @@ def test_a_damaged_checkpoint_is_named_with_what_is_wrong(tmp_path, damage, said
     assert str(ckpt) in message and "damaged" in message and said in message and "\n" not in message, message
 
 
+@pytest.mark.slow
 def test_a_checkpoint_with_a_rejected_evaluation_resumes_through_strict_json(tmp_path):
     from tuning_configs import small_cfg
     cfg = small_cfg(tmp_path, "adam", steps=2)
@@ -258,6 +260,7 @@ def strict_json(path):
     return json.loads(path.read_text(), parse_constant=refuse)
 
 
+@pytest.mark.slow
 def test_every_json_file_the_commands_write_is_strict(capsys, tmp_path):
     """tune (result.json with its stability report, checkpoint.json) and sweep (sweep.json, a row of
     it diverging) through the command line, and every JSON file committed in the repository; the

@@ -135,6 +135,7 @@ def test_every_documented_command_line_parses():
     assert seen >= 10
 
 
+@pytest.mark.slow
 def test_the_generated_regions_of_the_docs_are_current():
     """python docs/generate.py writes the CLI reference, the tuning results and every benchmark
     table from their sources; a page that differs from them is stale."""

@@ -20,6 +20,7 @@ def characteristic_roots(kp, kv, k_e, m1=1.0, m2=1.0):
     return np.roots(det)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kp,kv,k_e", [(10.0, 10.0, 1000.0), (50.0, 4.0, 3000.0), (3.0, 30.0, 300.0)])
 def test_stiffness_poles_are_the_roots_of_the_characteristic_polynomial(kp, kv, k_e):
     scn = df.with_params(df.scenario("stiffness_slanted"), kp=kp, kv=kv, k_e=k_e)
@@ -27,6 +28,7 @@ def test_stiffness_poles_are_the_roots_of_the_characteristic_polynomial(kp, kv, 
     np.testing.assert_allclose(got, np.sort_complex(characteristic_roots(kp, kv, k_e)), rtol=1e-10, atol=1e-10)
 
 
+@pytest.mark.slow
 def test_hybrid_poles_with_an_exact_model_are_those_of_the_two_error_loops():
     gains = dict(kTp=20.0, kTv=7.0, kNp=40.0, kNv=15.0)
     scn = df.with_params(df.scenario("hybrid_slanted"), **gains)

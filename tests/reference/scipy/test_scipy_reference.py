@@ -79,6 +79,7 @@ def test_matches_solve_ivp(name, gains, params, options, spring, pos_tol, force_
     (11, {"b_e": 5.05}),  # contact damping off by 1 %
     (12, {"mu": 0.303}),  # contact friction off by 1 %
 ])
+@pytest.mark.slow
 def test_a_parameter_off_by_one_percent_fails_the_comparison(case, wrong):
     name, gains, params, options, spring, pos_tol, force_tol = CASES[case]
     traj, u_v, f_n = solve_both(name, gains, params, options, spring)
@@ -141,6 +142,7 @@ def test_revolute_arm_matches_solve_ivp(name, params, pos_tol, force_tol):
     assert u < pos_tol and v < pos_tol and f < force_tol
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case,wrong", [(3, {"a2": 1.0605}), (3, {"m2": 0.808}), (4, {"a1_model": 1.01})])
 def test_a_revolute_arm_parameter_off_by_one_percent_fails_the_comparison(case, wrong):
     name, params, pos_tol, force_tol = REVOLUTE_CASES[case]

@@ -80,6 +80,7 @@ def test_smooth_settling_approaches_the_exact_settling_time():
     assert gaps[2] <= gaps[1] < gaps[0] and gaps[2] < 1e-3
 
 
+@pytest.mark.slow
 def test_a_plant_parameter_sets_the_model_unless_the_model_is_named():
     # Hybrid control decouples exactly when the model is the plant (docs/spec.md §4), for any masses.
     exact = lambda t: np.sin(t) - (np.exp((-5 + 15**0.5) * t) - np.exp((-5 - 15**0.5) * t)) / (2 * 15**0.5)

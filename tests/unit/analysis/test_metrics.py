@@ -20,6 +20,7 @@ def test_never_settling_is_reported():
     assert not bool(m["settled"]) and np.isinf(float(m["settling_time"]))
 
 
+@pytest.mark.slow
 def test_exact_derivative_matches_finite_differences_where_smooth():
     def t_s(wn):
         return metrics.trajectory_metrics(as_trajectory(second_order_step(wn, 0.45)), "position", target=1.0)["settling_time"]
@@ -38,6 +39,7 @@ def test_exact_derivative_matches_finite_differences_where_smooth():
     assert checked >= 15
 
 
+@pytest.mark.slow
 def test_analytic_envelope_settling_time_scales_as_one_over_wn():
     # For a fixed ζ the response is a function of wn·t, so t_s = c/wn and dt_s/dwn = -t_s/wn exactly
     # (up to the sampling of the band entry).

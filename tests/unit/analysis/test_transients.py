@@ -46,6 +46,7 @@ def test_chatter_is_the_power_of_the_commands_first_difference():
     assert float(metrics.of_trajectory(noisy, losses.chatter())) == pytest.approx(2 * sigma ** 2 * 2 / dt, rel=0.05)
 
 
+@pytest.mark.slow
 def test_the_terms_are_smooth_in_the_gains():
     """Both terms through a rollout: finite gradients, and the gradient of each agrees with central
     differences of the same term."""

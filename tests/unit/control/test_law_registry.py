@@ -41,6 +41,7 @@ def test_nothing_outside_the_registries_branches_on_a_law():
         assert not hits, f"{path.relative_to(ROOT)} branches on a law: {hits}"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(df.SCENARIOS))
 def test_every_built_in_scenario_has_a_registered_law_with_a_finite_step_rate(name):
     if name.startswith(("panda", "ur5")):
@@ -53,6 +54,7 @@ def test_every_built_in_scenario_has_a_registered_law_with_a_finite_step_rate(na
     assert np.isfinite(float(step_rate(scn))) and float(step_rate(scn)) > 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("joint", [7, 5])
 @pytest.mark.parametrize("bad", [1e7, np.nan])
 def test_a_robot_whose_wrist_alone_diverges_is_reported_diverged(joint, bad):

@@ -162,6 +162,7 @@ def test_the_stiff_table_and_the_friction_table_variants():
     np.testing.assert_allclose(f_t[last], 0.3 * f_n[last], rtol=1e-2)
 
 
+@pytest.mark.slow
 def test_spatial_starts_are_checked(press):
     arm = press.plant.arm
     below = press.replace(q0=robots.pose_for(arm, robots.PANDA_READY, press.reference, press.plant.surface, -0.03))

@@ -36,6 +36,7 @@ def test_knots_closer_than_the_control_period_are_refused():
         df.check(scn)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sharpness", [2.0, 20.0])
 def test_smooth_peak_bounds_the_true_peak(sharpness):
     traj = df.simulate(df.scenario("stiffness_slanted").replace(steps=2000))

@@ -34,6 +34,7 @@ def run(tmp_path_factory):
     return folder, result
 
 
+@pytest.mark.slow
 def test_predicts_held_out_data_to_the_noise_floor(run):
     folder, result = run
     saved = json.loads((folder / "out" / "result.json").read_text())
@@ -75,6 +76,7 @@ def _pinocchio_rnea(model, q, dq, ddq):
     return np.array([pin.rnea(model, data, a, b, c) for a, b, c in zip(q, dq, ddq)])
 
 
+@pytest.mark.slow
 def test_the_identified_urdf_is_the_identified_arm_for_pinocchio(run):
     folder, result = run
     arm = result["arm"]
@@ -112,6 +114,7 @@ def test_poorly_excited_directions_stay_at_the_prior(run):
     assert abs(result["values"]["l1.com_x"] - result["prior_values"]["l1.com_x"]) < 1e-6
 
 
+@pytest.mark.slow
 def test_cli_short_form_and_its_errors(run, tmp_path, capsys):
     folder, _ = run
     out = tmp_path / "cli"
@@ -145,6 +148,7 @@ def test_config_form_with_a_bad_key(run, tmp_path, capsys):
         assert word in err and "\n" not in err, err
 
 
+@pytest.mark.slow
 def test_surface_spring_and_offset_from_a_press(run, tmp_path):
     """A press on a table at z = 0.25 m: the tool pushed down through it and back; the force is
     the spring law k_e d + b_e ḋ on the penetration d from Pinocchio's forward kinematics, with

@@ -47,6 +47,7 @@ def task_of(folder, batch):
     return task_and_settings(reader.load(path))[0]
 
 
+@pytest.mark.slow
 def test_plants_are_the_mean_plus_minus_sigma_and_the_model_the_mean(identified):
     folder, result = identified
     v, se = result["values"], result["standard_errors"]

@@ -129,6 +129,7 @@ def test_a_massless_link_is_accepted_where_its_joint_has_armature():
     assert np.all(np.isfinite(np.asarray(com))) and float(mass[-1]) == 0.0
 
 
+@pytest.mark.slow
 def test_a_long_chain_hanging_off_the_arm_loads_quickly_and_is_lumped():
     """20000 links of 1 kg, 1 mm apart along x from the forearm's frame, lumped into it (no
     recursion): their mass, centre of mass (the mean of the points) and inertia about it (a row of
@@ -204,6 +205,7 @@ def test_check_names_an_impossible_parameter_after_it_is_set(spatial_scn):
     validation.check(df.with_params(spatial_scn, mass_2=0.0, armature_2=0.05))  # the joint's inertia: its armature
 
 
+@pytest.mark.slow
 def test_valid_applies_the_same_rule_traced(spatial_scn):
     valid = jax.jit(validation.valid)  # one program for every scenario below (their shapes are one)
     arm = spatial_scn.plant.arm

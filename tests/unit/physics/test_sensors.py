@@ -43,6 +43,7 @@ def _period(s, dt=1e-3):
     return jax.jit(period)
 
 
+@pytest.mark.slow
 def test_the_pipeline_against_numpy():
     """Bias, first-order low-pass and delay of the wrist force, and the torque-rate limit, step by
     step against the published equations; the noise's own draws are checked for their statistics."""
@@ -130,6 +131,7 @@ def test_velocity_from_filtered_encoder_differences_and_the_drives_against_numpy
     assert abs(v[0] - true) < 0.1 * 0.3 * 2 * np.pi * 2
 
 
+@pytest.mark.slow
 def test_quantisation_and_its_straight_through_derivative():
     s = sensors.sensors(velocity_quantum=0.01)
     memory = _start(s)

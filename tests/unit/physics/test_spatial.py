@@ -180,6 +180,7 @@ def test_tip_contact_against_closed_forms():
                                [5.0, 0.0, 0.0], rtol=1e-10)
 
 
+@pytest.mark.slow
 def test_the_joints_feel_the_tip_force_as_the_gradient_of_the_springs_energy(panda):
     """Jᵀ f at the joints equals -∂/∂q of ½ k_e d(q)², d the tool tip's depth in the table."""
     from diffforce.physics import solids

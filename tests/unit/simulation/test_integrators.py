@@ -56,6 +56,7 @@ def test_the_delay_line_applies_the_torque_of_d_periods_earlier(delay):
     assert np.min(np.abs(np.diff(computed[:, 1]))[:50]) > 1e-6
 
 
+@pytest.mark.slow
 def test_delayed_sampled_control_matches_an_independent_model():
     delay, steps, dt = 2, 1500, 1e-3
     scn = df.with_params(df.scenario("hybrid_slanted", control="sampled", delay=delay).replace(steps=steps),

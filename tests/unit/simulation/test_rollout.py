@@ -8,6 +8,7 @@ import diffforce as df
 from diffforce.simulation import rollout as rollouts
 
 
+@pytest.mark.slow
 def test_stiffness_steady_state_force_and_position():
     scn = df.scenario("stiffness_slanted")
     traj = df.simulate(scn)
@@ -26,12 +27,14 @@ def test_flight_phase_and_impact_of_one_sided_contact():
     assert abs(t[k] - 0.540) < 2e-3 and abs(f[k] - 7.33) < 0.01  # docs/spec.md §1.3
 
 
+@pytest.mark.slow
 def test_two_sided_spring_pulls():
     traj = df.simulate(df.scenario("stiffness_slanted", spring="two_sided"))
     k = np.argmin(np.asarray(traj["f_n"]))
     assert abs(float(traj["f_n"][k]) + 4.57) < 0.01 and abs(float(traj["t"][k]) - 0.092) < 2e-3
 
 
+@pytest.mark.slow
 def test_printed_damping_sign_is_unstable_and_table_sign_is_stable():
     # Ex. 9.2-3 eq. (3) prints -K_v d/dt x̃ = +K_v ẋ: the same law with kv -> -kv.
     scn = df.scenario("stiffness_slanted").replace(steps=3000)
@@ -49,6 +52,7 @@ def assert_vmap_equals_loop(base, key, values, channel):
         np.testing.assert_allclose(batched[channel][i], single[channel], rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_vmap_over_gains_equals_loop():
     assert_vmap_equals_loop(df.scenario("stiffness_slanted").replace(steps=500), "kp", [5.0, 10.0, 40.0], "f_n")
 

@@ -16,6 +16,7 @@ def _round_trip(traj):
     return typed
 
 
+@pytest.mark.slow
 def test_a_planar_trajectory_round_trips_and_has_its_two_joints():
     traj = df.simulate(df.scenario("stiffness_slanted", duration=0.05))
     typed = _round_trip(traj)
@@ -26,6 +27,7 @@ def test_a_planar_trajectory_round_trips_and_has_its_two_joints():
         samples.value(typed, "q3")
 
 
+@pytest.mark.slow
 def test_a_spatial_trajectory_round_trips_with_every_joint():
     pytest.importorskip("cmeel")
     df.configure()
@@ -47,6 +49,7 @@ def test_columns_sort_joints_numerically_and_missing_fields_are_nan():
         samples.from_columns({"v": t})
 
 
+@pytest.mark.slow
 def test_a_users_reducer_reads_samples_by_column_name():
     """df.Reducer's samples read like the columns of df.simulate (s["f_n"], "q2" in s) inside a
     rollout, and give what the trajectory's columns give."""

@@ -29,6 +29,7 @@ def leaves_equal(a, b):
     return ta == tb and all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(catalog.ROBOTS))
 def test_every_built_in_exports_and_writes_back_to_the_same_arrays(tmp_path, name):
     exported = tmp_path / f"{name}.toml"
@@ -122,6 +123,7 @@ dt = 0.002
     (("length = 0.1", "length = 0.1\npayload = 200.0"), "key robot.q0: the gravity load alone at q0 needs"),
     (("armature = 0.1", "armature = 0.1\ncolour = 3"), r"\[robot\]: Object contains unknown field `colour`"),
 ])
+@pytest.mark.slow
 def test_bad_files_are_one_line_naming_the_key(tmp_path, change, message):
     (tmp_path / "path.csv").write_text("time,x\n0,0\n")
     file = tmp_path / "cell.toml"
@@ -132,6 +134,7 @@ def test_bad_files_are_one_line_naming_the_key(tmp_path, change, message):
     assert "\n" not in str(err.value) and str(file) in str(err.value)
 
 
+@pytest.mark.slow
 def test_a_file_is_taken_wherever_a_name_is(tmp_path, capsys):
     file = tmp_path / "cell.toml"
     file.write_text(BASE)
@@ -164,6 +167,7 @@ def test_a_config_takes_a_scenario_file_relative_to_itself(tmp_path):
     assert reader.base_scenario(decoded).control == other
 
 
+@pytest.mark.slow
 def test_waypoints_are_reached_at_their_times_with_a_smooth_law(tmp_path):
     file = tmp_path / "cell.toml"
     file.write_text(BASE.replace("[horizon]", '[reference.path]\ntype = "waypoints"\npoints = [[0.02, 0.0], [0.02, 0.03]]\n'

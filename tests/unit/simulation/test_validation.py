@@ -56,6 +56,7 @@ def test_bad_steps():
         df.simulate(base().replace(steps=0))
 
 
+@pytest.mark.slow
 def test_unstable_dt_is_refused_with_the_remedy():
     with pytest.raises(InputError, match=r"dt=0.01 s is too large .* exceeds 1.0 allowed for rk4; .* substeps >= 4"):
         df.simulate(df.with_params(base().replace(dt=jnp.asarray(0.01)), k_e=1e5))

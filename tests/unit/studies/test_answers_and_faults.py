@@ -169,6 +169,7 @@ def test_deeply_nested_config_values_are_one_line_errors(tmp_path, capsys):
     assert "values nest too deeply" in one_line_error(capsys, ["sweep", str(tmp_path / "deep.toml"), "--out", str(tmp_path / "o")])
 
 
+@pytest.mark.slow
 def test_changed_figures_redraw_on_resume_without_recomputing(tmp_path):
     cfg = tomllib.loads(SWEEP) | {"figure": [{"x": "kp", "y": "kv", "metric": "force_peak", "title": "first"}]}
     sweep_run.run(cfg, tmp_path, progress=False)
@@ -181,6 +182,7 @@ def test_changed_figures_redraw_on_resume_without_recomputing(tmp_path):
     assert (tmp_path / "peak.png").stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_a_sweep_json_of_the_wrong_shape_is_named(tmp_path, capsys):
     (tmp_path / "sweep.toml").write_text(SWEEP)
     assert cli.main(["sweep", str(tmp_path / "sweep.toml"), "--out", str(tmp_path / "o")]) == 0
@@ -264,6 +266,7 @@ def test_a_read_only_figures_folder_is_refused_before_any_work(tmp_path, small_d
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_a_folder_with_chunks_but_no_sweep_json_resumes(tmp_path):
     (tmp_path / "chunks").mkdir()  # what a run killed (or out of space) right after creating it leaves
     summary = sweep_run.run(tomllib.loads(SWEEP), tmp_path, resume=True, progress=False).summary

@@ -37,6 +37,7 @@ class CompileCounter:
             self.count += 1
 
 
+@pytest.mark.slow
 def test_moving_the_knobs_never_compiles_again(explorer):
     counter = CompileCounter()
     explorer.responses(explorer.initial())
@@ -62,6 +63,7 @@ def test_the_settling_times_are_those_of_the_settling_command(explorer):
         np.testing.assert_allclose(r.metrics[channel]["settling_time"], curve.t_s, rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_each_line_is_its_plants_rollout_thinned_without_losing_a_peak(explorer):
     values = {**explorer.initial(), **GAINS}
     r = explorer.responses(values)
@@ -98,6 +100,7 @@ def test_the_poles_and_margins_are_those_of_the_stability_curve(explorer):
     np.testing.assert_allclose(np.sort_complex(s.poles), direct, rtol=1e-10)
 
 
+@pytest.mark.slow
 def test_a_diverging_rollout_is_reported_where_it_diverges():
     ex = Explorer(scenario("stiffness_slanted", duration=4.0, control="sampled", delay=20))
     r = ex.responses({**ex.initial(), "kp": 500.0, "kv": 0.0, "k_e": 1e5})
@@ -159,6 +162,7 @@ def test_a_spatial_arm_is_drawn_from_the_side_with_its_table():
     assert tool[1] - float(ex.base.plant.surface.offset) == pytest.approx(0.05, abs=1e-6)  # 5 cm above it at t = 0
 
 
+@pytest.mark.slow
 def test_the_tuner_reports_each_evaluation_and_stops_when_asked():
     from diffforce.studies.tuning import loop
     heard = []

@@ -183,6 +183,7 @@ def test_the_shipped_tuning_results_decode_strictly(path):
     assert through_json(rep) == stability
 
 
+@pytest.mark.slow
 def test_a_short_tunes_result_json_decodes_strictly(tmp_path):
     """A real short tune (the tuning tests' small task, tests/support/tuning_configs.py, 2
     evaluations): result.json's stability report and checkpoint.json read back into their records
@@ -236,6 +237,7 @@ def test_the_sweep_summary_writes_its_documented_keys_and_reads_back_equal():
         records.decode(through_json(start), sweep_run.SweepSummary)  # a sweep still running has no timing yet
 
 
+@pytest.mark.slow
 def test_a_short_sweeps_json_decodes_strictly(tmp_path):
     from sweep_configs import short_sweep
     result = sweep_run.run(short_sweep(duration=0.2, chunk=12), tmp_path, progress=False)

@@ -164,6 +164,7 @@ def _declarations():
     return {name: (kind, float(d), float(lo), float(hi)) for name, kind, d, lo, hi in rows}
 
 
+@pytest.mark.slow
 def test_the_exported_file_matches_the_packages_declarations(press, tmp_path):
     import msgspec
     files = deployed.ros_parameters(press)

@@ -92,6 +92,7 @@ def numpy_law(scn, g, t, q, dq, F_c, mem):
     return dict(q_pose=q_pose, dq_v=dq_v, w_prev=w_prev), tau
 
 
+@pytest.mark.slow
 def test_the_virtual_model_is_the_solvers_generic_chain(scn):
     rng = np.random.default_rng(3)
     arm = scn.model.arm

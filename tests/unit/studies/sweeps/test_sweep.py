@@ -81,6 +81,7 @@ def test_bad_configs_name_the_key_and_value(change, message):
         sweep.sweep_from_config(short_sweep() | change)
 
 
+@pytest.mark.slow
 def test_final_force_matches_the_closed_form_steady_state():
     # Stiffness control on the plane settles at f = k_e k_p (u_d - u_e) / (k_p + k_e) = k_e f_d / (k_p + k_e).
     s = sweep.sweep_from_config(short_sweep(duration=10.0, chunk=16) | {"axes": {"k_e": [300.0, 3000.0],
@@ -247,6 +248,7 @@ def test_float32_rows_are_close_to_float64_and_the_difference_is_reported(tmp_pa
     assert report["relative_difference"]["force_final"]["max"] == pytest.approx(worst, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_the_committed_sweep_configs_parse():
     root = ROOT / "sweeps"
     for path in sorted(root.glob("*.toml")):

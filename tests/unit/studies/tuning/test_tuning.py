@@ -140,6 +140,7 @@ def test_a_run_killed_at_any_evaluation_resumes_to_the_same_result(tmp_path, mon
     assert saved["counts"]["rollouts"] == 2 * saved["evaluations"]  # two plants, one pass each
 
 
+@pytest.mark.slow
 def test_a_finished_run_is_not_overwritten_and_a_damaged_checkpoint_is_named(tmp_path):
     cfg = small_cfg(tmp_path, "lbfgs", steps=3)
     tuning.tune(cfg, tmp_path / "run", progress=False, stability=False)
@@ -284,6 +285,7 @@ def test_malformed_nested_keys(tmp_path):
         config.load(tmp_path / "missing.toml")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", sorted((ROOT / "tuning").glob("*.toml")), ids=lambda p: p.name)
 def test_every_shipped_config_parses(path):
     task, settings = tuning.task_and_settings(config.load(path))
