@@ -36,6 +36,10 @@ COMMANDS = {  # name -> arguments of `diffforce`; {out}: a fresh folder per run
                                                        "--ke", "1000:10000000:13", "--out", "{out}/stability"],
 }
 RECORDS = ("tune/result.json", "sweep/sweep.json")  # where a command records its own compile and run times
+# a third run, warm, of a config with another value of a traced parameter (not its structure): it
+# should compile nothing. command -> (the config's text, its replacement)
+VARIANTS = {"tune": ("k_e_model = 1000.0", "k_e_model = 1100.0"),
+            "tune panda_press_robust --steps 3": ("payload_model = 0.5", "payload_model = 0.6")}
 
 
 def programs(cache: Path) -> int:
@@ -71,7 +75,15 @@ def main(names):
                 tempfile.TemporaryDirectory() as b:
             first = run(COMMANDS[name], Path(cache), Path(a))
             second = run(COMMANDS[name], Path(cache), Path(b))
-        results[name] = {"first": first, "second": second, "measured": time.strftime("%Y-%m-%d")}
+            results[name] = {"first": first, "second": second, "measured": time.strftime("%Y-%m-%d")}
+            if name in VARIANTS:
+                config = next(Path(x) for x in COMMANDS[name] if x.endswith(".toml"))
+                old, new = VARIANTS[name]
+                changed = Path(a) / config.name
+                changed.write_text(config.read_text().replace(old, new))
+                args = [str(changed) if x == str(config) else x for x in COMMANDS[name]]
+                with tempfile.TemporaryDirectory() as c:
+                    results[name]["another_value"] = run(args, Path(cache), Path(c)) | {"changed": f"{old} -> {new}"}
         _io.write_json(RESULTS, results)  # after each command: a stopped run keeps what it finished
         print(name, results[name], flush=True)
 

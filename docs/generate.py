@@ -239,8 +239,11 @@ def compile_times() -> str:
                  f"report {_num(r['report_s'], '.1f')} s" if r.get("report_s") is not None else None,
                  f"whole {r['wall_s']:.1f} s"]
         return ", ".join(p for p in parts if p)
-    rows = [[f"`diffforce {k}`", cell(v["first"]), cell(v["second"]), v.get("measured", "-")] for k, v in d.items()]
-    return table(["command", "empty cache", "warm cache (the same command again)", "measured"], rows) \
+    rows = [[f"`diffforce {k}`", cell(v["first"]), cell(v["second"]),
+             cell(v["another_value"]) + f" (`{v['another_value']['changed']}`)" if "another_value" in v else "-",
+             v.get("measured", "-")] for k, v in d.items()]
+    return table(["command", "empty cache", "warm cache (the same command again)", "warm cache, another value", "measured"],
+                 rows) \
         + _source("bench_compile.py", "compile")
 
 

@@ -87,20 +87,21 @@ def gradient_mode(mode: str, n_parameters: int) -> str:
 
 
 def value_and_grad_forward(f):
-    """(f(x), ∇f(x)) in one forward-mode pass."""
-    def both(x):
-        value = f(x)
+    """(f(x, *args), ∇ₓf(x, *args)) in one forward-mode pass."""
+    def both(x, *args):
+        value = f(x, *args)
         return value, value
     jac = jax.jacfwd(both, has_aux=True)
-    return lambda x: jac(x)[::-1]
+    return lambda x, *args: jac(x, *args)[::-1]
 
 
 def value_and_grad(f, mode: str):
-    """jit of (f(x), ∇f(x)) in "forward" or "reverse" mode, named for the compile log."""
+    """jit of (f(x, data), ∇ₓf(x, data)) in "forward" or "reverse" mode, named for the compile log;
+    data (the task's values) are arguments, not constants of the program."""
     both = value_and_grad_forward(f) if mode == "forward" else jax.value_and_grad(f)
 
-    def tuning_value_and_grad(x):
-        return both(x)
+    def tuning_value_and_grad(x, data):
+        return both(x, data)
     return jax.jit(tuning_value_and_grad)
 
 
@@ -298,7 +299,8 @@ def _tune(task: Task, settings: schema.TunerSettings, digest: str, folder: runs.
 
     t0 = time.perf_counter()
     with phase(f"{task.name}: compiling the loss's value and gradient ({mode} mode, {task.n_plants} plant(s))", progress):
-        evaluate = value_and_grad(task.loss, mode).lower(jnp.asarray(opt.ask(state))).compile()
+        data = task.data
+        evaluate = value_and_grad(task.loss_of, mode).lower(jnp.asarray(opt.ask(state)), data).compile()
     compile_s = time.perf_counter() - t0
     t_start = time.perf_counter() - wall
     best = min(history, key=lambda h: h["loss"]) if history else None
@@ -307,7 +309,7 @@ def _tune(task: Task, settings: schema.TunerSettings, digest: str, folder: runs.
     stop_reason = _should_stop(history, state, opt, settings) if history else None
     while stop_reason is None and len(history) < settings.steps:
         x = opt.ask(state)
-        value, grad = (np.asarray(v) for v in evaluate(jnp.asarray(x)))
+        value, grad = (np.asarray(v) for v in evaluate(jnp.asarray(x), data))
         counts[f"value_and_grad_{mode}"] += 1
         counts["rollouts"] += task.n_plants * task.passes
         state, accepted = opt.tell(state, value, grad)

@@ -3,6 +3,7 @@
 The loss is a pure function of the decision variables (log-gains; B-spline coefficients of the
 references as they are), differentiable by forward or reverse mode; loop.py drives it.
 """
+import dataclasses
 from dataclasses import dataclass
 
 import jax
@@ -102,6 +103,18 @@ class Task:
     def loss(self, theta):
         per_plant = jax.vmap(self.plant_loss)(self.plants(self.decode(theta)))
         return losses.aggregate(per_plant, self.aggregate, self.alpha)
+
+    @property
+    def data(self) -> tuple:
+        """The task's values, apart from its structure: the base scenario and the batch's plants.
+        A compiled loss takes them as arguments (`loss_of`), so another gain, k_e or plant is the
+        same program: a warm run compiles nothing."""
+        return self.base, {k: jnp.asarray(v) for k, v in self.batch.items()}
+
+    def loss_of(self, theta, data):
+        """`loss` with the task's values given as arguments (`data`)."""
+        base, batch = data
+        return dataclasses.replace(self, base=base, batch=batch).loss(theta)
 
 
 def task_from_config(cfg: dict) -> tuple[Task, schema.TuneConfig]:
