@@ -602,10 +602,10 @@ def build(spec: File, folder: Path, where: str, name: str, **static):
     n = arm.dof
     q0 = _joints(robot.q0, n, "robot.q0", where, arm)
     if robot.start is not None:
-        R0, _ = spatial.tool_pose(arm, jnp.asarray(q0))
+        R0, _ = _tool_pose()(arm, jnp.asarray(q0))
         R_d = _rotation(robot.start.rpy, robot.start.rotation, f"{where}: [robot.start]", np.asarray(R0))
         q0 = np.asarray(_ik(arm, q0, robot.start.xyz, R_d))
-        R, x = spatial.tool_pose(arm, jnp.asarray(q0))
+        R, x = _tool_pose()(arm, jnp.asarray(q0))
         miss = float(np.linalg.norm(np.asarray(x) - robot.start.xyz))
         if miss > 1e-4:
             _fail(where, f"key robot.start.xyz = {robot.start.xyz!r}: the arm cannot reach it from q0 (inverse kinematics "
@@ -613,7 +613,7 @@ def build(spec: File, folder: Path, where: str, name: str, **static):
         q0 = _joints(q0, n, "robot.start (solved q0)", where, arm)
     ref_spec = spec.reference
     home = q0 if ref_spec.home is None else _joints(ref_spec.home, n, "reference.home", where, arm)
-    R_home, x_home = spatial.tool_pose(arm, jnp.asarray(home, float))
+    R_home, x_home = _tool_pose()(arm, jnp.asarray(home, float))
 
     surfaces = [spec.surface] if spec.surface is not None else []
     surfaces += spec.surfaces or []
@@ -725,14 +725,29 @@ def _reach(arm) -> tuple[np.ndarray, float]:
     """(the first joint's position in the world, an upper bound of the tool point's distance from it)."""
     import jax.numpy as jnp
 
-    from diffforce.physics import spatial
-    (_, p), _ = spatial.forward_kinematics(arm, jnp.zeros(arm.dof))
+    (_, p), _ = _forward_kinematics()(arm, jnp.zeros(arm.dof))
     shoulder = np.asarray(p[0])
     links = np.linalg.norm(np.asarray(arm.placement_translation)[1:], axis=1).sum()
     prismatic = sum(max(abs(float(lo)), abs(float(hi))) if np.isfinite(lo) and np.isfinite(hi) else np.inf  # unbounded
                     for lo, hi, slides in zip(np.asarray(arm.lower), np.asarray(arm.upper), arm.prismatic) if slides)
     tool = float(np.linalg.norm(np.asarray(arm.tool_translation))) + float(arm.tool_length) + float(arm.tip_radius)
     return shoulder, float(links + prismatic + tool)
+
+
+@__import__("functools").cache
+def _forward_kinematics():
+    import jax
+
+    from diffforce.physics import spatial
+    return jax.jit(spatial.forward_kinematics)
+
+
+@__import__("functools").cache
+def _tool_pose():
+    import jax
+
+    from diffforce.physics import spatial
+    return jax.jit(spatial.tool_pose)  # one program per arm: eager, each of its operations compiles on its own
 
 
 @__import__("functools").cache

@@ -8,6 +8,7 @@ F_c is the tip contact's force on the arm; sat clips the command to the plant's 
 (the actuators' range, from the URDF). The controller measures F_c (a wrist force sensor) and the
 state; the laws are in control/operational.py.
 """
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -253,13 +254,12 @@ def check(scn: Scenario, step_size: bool = True) -> Scenario:
         for i in np.flatnonzero((q0 < lower - 1e-12) | (q0 > upper + 1e-12)):
             raise InputError(f"q0[{i}]={q0[i]:.6g} is beyond the limits [{lower[i]:.6g}, {upper[i]:.6g}] of joint "
                              f"{arm.names[i]!r}")
-        contact = measure(scn, scn.q0, scn.dq0)
+        contact, reaches = _start(scn)
         depth = float(contact.depth)
         if depth > START_DEPTH:
             raise InputError(f"q0 starts the tool tip {depth:.4g} m inside the plant surface (an initial spring force of "
                              f"{float(contact.normal_force):.4g} N): start on or outside it (at most {START_DEPTH} m inside)")
-        for who, part in (("plant", scn.plant), ("model", scn.model)):
-            reach = float(spatial.manipulability(part.arm, scn.q0))
+        for who, reach in zip(("plant", "model"), map(float, reaches)):
             if not reach >= validation.SINGULAR:
                 raise InputError(f"q0 is {reach:.3g} from a singular configuration of the {who} arm (manipulability, "
                                  f"at least {validation.SINGULAR} needed): start away from it")
@@ -268,6 +268,13 @@ def check(scn: Scenario, step_size: bool = True) -> Scenario:
     return scn
 
 
+
+
+@jax.jit
+def _start(scn: Scenario):
+    """(the contact at the start, the plant's and the model's manipulability there): one program
+    for the eager start checks (op by op they were dozens)."""
+    return measure(scn, scn.q0, scn.dq0), [spatial.manipulability(part.arm, scn.q0) for part in (scn.plant, scn.model)]
 
 
 def step_rate(scn: Scenario) -> Array:

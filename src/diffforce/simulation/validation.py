@@ -157,6 +157,7 @@ def check_plants(scn: Scenario, plants: dict, model: str = "fixed", where: str =
             raise InputError(f"{where} {', '.join(f'{k}={v:g}' for k, v in values.items())}: {err}") from None
 
 
+@jax.jit  # one program for the eager checks (op by op, a robot's mass matrix was some 40 programs)
 def step_rate(scn: Scenario) -> Array:
     """The stiffest closed-loop rate times the integrator step (each system's rule: planar_system,
     spatial_system); jittable. The step is stable and accurate while this stays below

@@ -110,3 +110,31 @@ def test_command_line_errors(argv, message, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert cli.main(argv) == 2
     assert message in capsys.readouterr().err
+
+
+EAGER = """
+import logging, jax, diffforce as df
+df.configure()
+jax.config.update("jax_log_compiles", True)
+count = []
+class Count(logging.Handler):
+    def emit(self, record):
+        count.append("Compiling" in record.getMessage())
+logging.getLogger("jax").addHandler(Count()); logging.getLogger("jax").setLevel(logging.DEBUG)
+df.check(df.scenario("panda_press_table"))
+print(sum(count))
+"""
+
+
+@pytest.mark.slow
+def test_a_robot_scenario_is_read_and_checked_in_a_few_programs():
+    """Reading a robot's scenario file and checking it (its start, its step rate) compiles a few
+    programs, not one per array operation (174 before the checks were compiled whole: time to the
+    first answer, docs/performance.md). Counted in a fresh process without a compilation cache."""
+    import os
+    import subprocess
+    import sys
+    pytest.importorskip("cmeel")
+    env = {**os.environ, "DIFFFORCE_COMPILATION_CACHE": "0", "JAX_ENABLE_COMPILATION_CACHE": "false"}
+    out = subprocess.run([sys.executable, "-c", EAGER], env=env, capture_output=True, text=True, check=True)
+    assert int(out.stdout.strip().splitlines()[-1]) <= 40
