@@ -263,14 +263,14 @@ class Explorer:
 
     def __init__(self, scn: Scenario, plant: tuple[str, ...] | None = None, family: Family | None = None,
                  file: str | Path | None = None):
-        self.base = check(scn)
-        self.file = None if file is None else Path(file).expanduser().resolve()
         steps = scn.steps * scn.substeps
-        if steps > MAX_STEPS:  # before anything compiles: such a page would never answer
+        if steps > MAX_STEPS:  # before anything compiles (the checks included): such a page would never answer
             per = f" of {scn.substeps} substeps each ({steps} in all)" if scn.substeps != 1 else ""
             raise InputError(f"--duration={scn.duration:g} s at --dt={float(scn.dt):g} s is {scn.steps} steps{per}; the "
                              f"explorer re-runs them at every change and allows at most {MAX_STEPS}: shorten "
                              "--duration or lengthen --dt")
+        self.base = check(scn)
+        self.file = None if file is None else Path(file).expanduser().resolve()
         kind = system_of(scn).NAME
         present = [n for n in PLANT_DEFAULTS[kind] if n in table(scn) and value_of(scn, table(scn)[n]) is not None]
         self.knobs = knobs_of(scn, tuple(present) if plant is None else tuple(plant))
