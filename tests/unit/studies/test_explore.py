@@ -16,6 +16,7 @@ from diffforce.studies import settling
 from diffforce.studies.config import schema
 from diffforce.studies.config.reader import base_scenario
 from diffforce.studies.explore import Explorer, envelope, family_of
+from compile_counter import CompileCounter
 
 GAINS = {"kp": 25.0, "kv": 7.0}
 
@@ -23,18 +24,6 @@ GAINS = {"kp": 25.0, "kv": 7.0}
 @pytest.fixture(scope="module")
 def explorer():
     return Explorer(scenario("stiffness_slanted", duration=4.0), family=family_of(scenario("stiffness_slanted"), "k_e=300:30000:4"))
-
-
-class CompileCounter:
-    """XLA backend compilations heard through jax.monitoring (not the explorer's own count)."""
-
-    def __init__(self):
-        self.count = 0
-        jax.monitoring.register_event_duration_secs_listener(self)
-
-    def __call__(self, event, duration, **_):
-        if event == "/jax/core/compile/backend_compile_duration":
-            self.count += 1
 
 
 @pytest.mark.slow

@@ -20,6 +20,7 @@ from diffforce.simulation.library import scenario
 from diffforce.studies import explore as studies
 from diffforce.studies.explore import MAX_STEPS, Explorer, Family, Responses
 from diffforce.web import explore as web
+from compile_counter import CompileCounter
 
 HOSTILE = "<img src=x onerror=\"window.pwned=1\">'&"
 TAGS = {"b", "span", "code", "table", "tr", "td", "th", "div", "h2"}  # what the page's own markup uses
@@ -193,16 +194,6 @@ def test_the_command_line_says_the_address_not_the_disk(capsys):
 
 
 # -- a horizon too long for a page ------------------------------------------------------------------
-
-class CompileCounter:
-    def __init__(self):
-        self.count = 0
-        jax.monitoring.register_event_duration_secs_listener(self)
-
-    def __call__(self, event, duration, **_):
-        if event == "/jax/core/compile/backend_compile_duration":
-            self.count += 1
-
 
 @pytest.mark.parametrize("duration, dt, steps", [(1e9, None, 10**12), (None, 1e-7, 10**8), (100.1, None, 100_100)])
 def test_too_many_steps_are_refused_before_any_compile(duration, dt, steps):
