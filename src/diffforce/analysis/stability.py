@@ -45,6 +45,7 @@ from diffforce.simulation.validation import MAX_SUBSTEPS, accurate_substeps, che
 
 NEWTON_STEPS = 30
 POLISH_STEPS = 3
+ROUND_OFF = 64  # a residual this many eps relative to |x| ends Newton's iterations
 
 
 def held(scn: Scenario, at=None) -> Scenario:
@@ -124,43 +125,46 @@ def period_map(scn: Scenario):
 
 
 DAMPING = tuple(2.0 ** -i for i in range(8))  # the fractions of a Newton step tried
+_FRACTIONS = (*DAMPING, 0.0)  # and staying where it is, which only the polishing steps may choose
 
 
-def _approach(scn: Scenario):
-    """(q, q̇, memory) where the loop is at the end of its horizon, its references moving as in the
-    rollout, without delay."""
-    free = scn.replace(delay=0)
+def value_and_jacobian(f, x: Array) -> tuple[Array, Array]:
+    """(f(x), ∂f/∂x) in one forward pass: the tangents along the identity's columns share its primal
+    (jacfwd and a call of f apart would each be a copy of f in the compiled program)."""
+    return jax.vmap(lambda t: jax.jvp(f, (x,), (t,)), out_axes=(None, 1))(jnp.eye(x.shape[0], dtype=x.dtype))
+
+
+def _approach(moving: Scenario, held_periods: int):
+    """(q, q̇, memory) where the undelayed loop is after its horizon, its references moving as in the
+    rollout, and then `held_periods` more with every reference held at its end value: one loop, its
+    time held at the end after the horizon (the held loop's period map is the moving loop's at t =
+    duration: the same references, the same noise keys)."""
+    free = moving.replace(delay=0)
     kind = system_of(free).step(free)
     sampled = free.control == "sampled"
 
     def step(carry, k):
         q, dq, memory = carry
-        t = k.astype(free.dt.dtype) * free.dt
+        t = jnp.minimum(k, free.steps).astype(free.dt.dtype) * free.dt
         memory, tau, _, _ = kind.control(free, t, q, dq, memory)
         return (*kind.advance(free, t, q, dq, tau if sampled else None, memory), memory), None
-    return jax.lax.scan(step, (free.q0, free.dq0, kind.initial_state(free)), jnp.arange(free.steps))[0]
+    init = (free.q0, free.dq0, kind.initial_state(free))
+    return jax.lax.scan(step, init, jnp.arange(free.steps + held_periods))[0]
 
 
-def spatial_fixed_point(scn: Scenario, moving: Scenario | None = None) -> tuple[Array, Array]:
-    """(x*, whether it is one): the held spatial loop's fixed point Φ(x*) = x*, by Newton's method
-    from where the loop is at the end of the horizon, rolled out with the references of `moving`
-    (the scenario before its references were held; default `scn`).
-
-    The guess matters: a law whose force integral runs only in contact also rests hovering above
-    the surface, its integral frozen after a bounce (one more fixed point, with λ = 1). Approached
-    from a start with the references held at their end values, the wipe's tip jumps toward a
-    point centimetres away, bounces and finds that one; the rollout's own path ends in contact."""
+def _fixed_point(scn: Scenario, moving: Scenario | None) -> Array:
+    """The fixed point of `spatial_fixed_point`, not yet checked."""
     _, period, pack = period_map(scn)
     # The fixed point does not depend on the delay: the line holds the constant command, so x* is
     # the undelayed loop's fixed point with the line filled. It is solved there: approached first
     # along the rollout's path, then as long again held (the moving tip comes to rest), where the
     # loop is stable at stiffer surfaces; Newton then works on a smaller state without the delay
     # line's shifts (on the delayed map it failed where this one converges: the impedance wipe at
-    # 2.2e4 N/m with one period of delay).
+    # 2.2e4 N/m with one period of delay). The guess carries no derivative: the root does not depend
+    # on it (custom_root), and its rollout stays out of every derivative's program.
     free = scn.replace(delay=0)
     _, free_period, free_pack = period_map(free)
-    guess = jax.lax.scan(lambda y, _: (free_period(y), None), free_pack(*_approach(scn if moving is None else moving)),
-                         length=scn.steps)[0]
+    guess = jax.lax.stop_gradient(free_pack(*_approach(scn if moving is None else moving, scn.steps)))
     n = scn.q0.shape[0]
     unravel_memory = ravel_pytree(system_of(free).step(free).initial_state(free))[1]
     residual = lambda y: free_period(y) - y
@@ -169,33 +173,62 @@ def spatial_fixed_point(scn: Scenario, moving: Scenario | None = None) -> tuple[
     lstsq = lambda A, b: jnp.linalg.lstsq(A, b)[0]
 
     def newton(f, x):
-        def step(x, _):  # damped: of the step's fractions, the one that leaves the least residual
-            candidates = x[None] - jnp.asarray(DAMPING, x.dtype)[:, None] * lstsq(jax.jacfwd(f)(x), f(x))[None]
-            size = jnp.sum(jax.vmap(f)(candidates) ** 2, axis=1)
-            return candidates[jnp.argmin(jnp.where(jnp.isnan(size), jnp.inf, size))], None
+        # NEWTON_STEPS damped steps: of the step's fractions, the one that leaves the least residual;
+        # then POLISH_STEPS full steps, each kept only where it lowers the residual: the damped steps
+        # can stall near a kink of the map (measured: the delayed impedance wipe at 3e-5, where two
+        # full steps reach 5e-13). One loop for both, so the map is compiled into it once; it ends
+        # early once the residual is within ROUND_OFF of round-off (measured: Newton's floor on the
+        # robots' loops is 0.3-8 eps relative to |x|), where no step can lower it much.
+        fractions = jnp.asarray(_FRACTIONS, x.dtype)
+        eps = jnp.finfo(x.dtype).eps
 
-        def polish(x, _):  # full steps, each kept only where it lowers the residual: the damped steps
-            # can stall near a kink of the map (measured: the delayed impedance wipe at 3e-5, where two
-            # full steps reach 5e-13)
-            y = x - lstsq(jax.jacfwd(f)(x), f(x))
-            better = jnp.sum(f(y) ** 2) < jnp.sum(f(x) ** 2)
-            return jnp.where(better, y, x), None
-        x = jax.lax.scan(step, x, length=NEWTON_STEPS)[0]
-        return jax.lax.scan(polish, x, length=POLISH_STEPS)[0]
+        def step(carry):
+            i, x, _ = carry
+            r, J = value_and_jacobian(f, x)
+            dx = lstsq(J, r)
+            candidates = jnp.where(fractions[:, None] == 0, x[None], x[None] - fractions[:, None] * dx[None])
+            size = jnp.sum(jax.vmap(f)(candidates) ** 2, axis=1)
+            polishing = i >= NEWTON_STEPS
+            allowed = jnp.where(polishing, (fractions == 0) | (fractions == 1), fractions > 0)
+            size = jnp.where(allowed & ~jnp.isnan(size), size, jnp.inf)
+            best = jnp.argmin(size)
+            return i + 1, candidates[best], size[best]
+
+        def going(carry):
+            i, x, size = carry
+            return (i < NEWTON_STEPS + POLISH_STEPS) & ~(size <= (ROUND_OFF * eps * (1.0 + jnp.linalg.norm(x))) ** 2)
+        return jax.lax.while_loop(going, step, (jnp.zeros((), jnp.int32), x, jnp.asarray(jnp.inf, x.dtype)))[1]
 
     tangent_solve = lambda g, y: lstsq(jax.jacfwd(g)(y), y)
     y = jax.lax.custom_root(residual, guess, newton, tangent_solve)
-    x = pack(y[:n], y[n:2 * n], unravel_memory(y[2 * n:]))
+    return pack(y[:n], y[n:2 * n], unravel_memory(y[2 * n:]))
+
+
+def _is_fixed(x: Array, mapped: Array) -> Array:
     # Newton's converged residual is at round-off (1e-15 in float64); √eps leaves room and still
     # rejects the state the horizon ended in (a slowly settling loop: 1e-5 and more). Checked on
     # the delayed map itself.
-    found = jnp.linalg.norm(period(x) - x) <= jnp.sqrt(jnp.finfo(x.dtype).eps) * (1.0 + jnp.linalg.norm(x))
-    return x, found
+    return jnp.linalg.norm(mapped - x) <= jnp.sqrt(jnp.finfo(x.dtype).eps) * (1.0 + jnp.linalg.norm(x))
+
+
+def spatial_fixed_point(scn: Scenario, moving: Scenario | None = None) -> tuple[Array, Array]:
+    """(x*, whether it is one): the held spatial loop's fixed point Φ(x*) = x*, by Newton's method
+    from where the loop is after its horizon, rolled out with the references of `moving` (the
+    scenario that `scn` is held from at the end of its horizon, `held`; default `scn`) and then as
+    long again held.
+
+    The guess matters: a law whose force integral runs only in contact also rests hovering above
+    the surface, its integral frozen after a bounce (one more fixed point, with λ = 1). Approached
+    from a start with the references held at their end values, the wipe's tip jumps toward a
+    point centimetres away, bounces and finds that one; the rollout's own path ends in contact."""
+    x = _fixed_point(scn, moving)
+    return x, _is_fixed(x, period_map(scn)[1](x))
 
 
 def _spatial_poles(scn: Scenario, moving: Scenario) -> Array:
-    x, found = spatial_fixed_point(scn, moving)
-    A = jax.jacfwd(period_map(scn)[1])(x)
+    x = _fixed_point(scn, moving)
+    mapped, A = value_and_jacobian(period_map(scn)[1], x)
+    found = _is_fixed(x, mapped)
     # A state that nothing depends on and that keeps its value (an integral whose gain is 0) is a
     # block of its own with eigenvalue 1 that says nothing about the loop: its pole is moved to 0.
     eye = jnp.eye(A.shape[0], dtype=A.dtype)
@@ -294,7 +327,6 @@ class Boundary(NamedTuple):
 
 
 BOUNDARY_TOL = 1e-10  # tolerance of each boundary's root solve (in log k_e for positive parameters)
-_ROOT_STEPS = 100
 
 
 @dataclasses.dataclass(frozen=True)
@@ -392,55 +424,83 @@ def stability_curve(scn: Scenario, k_e, model: str = "fixed", parameter: str = "
                           boundaries(scn, model, parameter, values, m, log))
 
 
-def _excess_and_slope(scn: Scenario, x, level, parameter: str, model: str, log: bool):
-    """margin - level at the parameter exp(x) (or x) and its derivative in x: the scenario and its
-    tangent are made here, so one compiled derivative serves every parameter."""
-    varied, tangent = jax.jvp(lambda x: vary(scn, {parameter: jnp.exp(x) if log else x}, model), (x,), (jnp.ones_like(x),))
-    return _margin_along(varied, tangent, level)
-
-
-@jax.jit
-def _margin_along(scn: Scenario, tangent: Scenario, level):
-    return jax.jvp(lambda s: margin(s).value - level, (scn,), (tangent,))
-
-
 def boundaries(scn: Scenario, model: str, parameter: str, values: np.ndarray, m: Margin, log: bool = True) -> list[Boundary]:
-    """Each value of the parameter at which stability is lost or regained, solved exactly between
-    the grid values that bracket it: a safeguarded Newton iteration (in log of the parameter when
-    it is positive) on margin - level with the margin's exact derivative, kept inside the bracket
-    by bisection. The margin is a maximum over pole branches: continuous, with kinks where the
-    dominant branch changes, so interpolating it misplaces the crossing; the bracket locates it and
-    Newton's steps follow the branch that crosses."""
+    """Each value of the parameter at which stability is lost or regained, solved to BOUNDARY_TOL
+    (in log of the parameter when it is positive) inside the grid values that bracket it.
+
+    The margin is a maximum over pole branches: continuous, with kinks where the dominant branch
+    changes, so no step relies on its smoothness. Every bracket is narrowed at once, by as many
+    margins per round as the grid has values (the program the grid was measured with, compiled
+    once): points spread evenly over each bracket, which shrink it by their number whatever the
+    margin does, and points clustered around its linear interpolant at distances from the
+    tolerance up to half its width, which catch the crossing within a few rounds where the margin
+    is smooth. No derivative of the margin is taken (a robot's took a minute to compile)."""
     level = m.kind.level
-    g = np.asarray(m.value) - level
+    g = np.asarray(m.value, float) - level
     crossing = np.flatnonzero(np.sign(g[1:]) * np.sign(g[:-1]) < 0)
     if not crossing.size:
         return []
     to_x, from_x = (np.log, np.exp) if log else ((lambda v: v), (lambda x: x))
-    value_and_slope = lambda x: _excess_and_slope(scn, x, level, parameter, model, log)
+    grid = to_x(np.asarray(values, float))
+    lanes = len(values)
+    # brackets [lo, hi] with the margin's excess at both ends, and whether stability is lost as x grows
+    brackets = [(grid[i], grid[i + 1], g[i], g[i + 1], bool(g[i] < 0)) for i in crossing]
     out = []
-    for i in crossing:
-        lo, hi, g_lo = to_x(values[i]), to_x(values[i + 1]), g[i]
-        x = lo - g[i] * (hi - lo) / (g[i + 1] - g[i])  # from the interpolated crossing
-        tol = BOUNDARY_TOL * (1.0 if log else max(1.0, abs(x)))
-        root = None
-        for _ in range(_ROOT_STEPS):
-            gx, slope = (float(v) for v in value_and_slope(jnp.asarray(x, float)))
-            if gx == 0.0:
-                root = x
-                break
-            if np.sign(gx) == np.sign(g_lo):
-                lo, g_lo = x, gx
-            else:
-                hi = x
-            newton = x - gx / slope if slope != 0 and np.isfinite(slope) else np.nan
-            if hi - lo <= tol or (lo <= newton <= hi and abs(newton - x) <= 0.1 * tol):
-                root = newton if lo <= newton <= hi else 0.5 * (lo + hi)
-                break
-            x = newton if lo < newton < hi else 0.5 * (lo + hi)
-        if root is None:
-            raise RuntimeError(f"the stability boundary in {parameter} between {values[i]:g} and {values[i + 1]:g} did not converge")
-        out.append(Boundary(float(from_x(root)), bool(g[i] < 0), BOUNDARY_TOL))
+    for _ in range(_ROOT_ROUNDS):
+        done = [b for b in brackets if b[1] - b[0] <= _tolerance(b, log)]
+        out += [Boundary(float(from_x(_interpolant(*b[:4]))), b[4], BOUNDARY_TOL) for b in done]
+        brackets = [b for b in brackets if b not in done]
+        if not brackets:
+            return sorted(out, key=lambda b: b.value)
+        share = max(1, lanes // len(brackets))
+        points = [_points(*b[:4], share, _tolerance(b, log)) for b in brackets[:lanes]]
+        flat = np.concatenate(points)
+        x = np.concatenate([flat, np.full(lanes - len(flat), flat[-1])])  # the grid's size: its program
+        excess = np.asarray(margins_at(scn, jnp.asarray(from_x(x)), parameter, model).value, float)[:len(flat)] - level
+        narrowed, start = [], 0
+        for b, p in zip(brackets[:lanes], points):
+            narrowed += _narrow(b, p, excess[start:start + len(p)])
+            start += len(p)
+        brackets = narrowed + brackets[lanes:]
+    raise RuntimeError(f"the stability boundaries in {parameter} near {', '.join(f'{from_x(b[0]):g}' for b in brackets)} "
+                       f"did not converge in {_ROOT_ROUNDS} rounds")
+
+
+_ROOT_ROUNDS = 60
+
+
+def _tolerance(bracket, log: bool) -> float:
+    return BOUNDARY_TOL * (1.0 if log else max(1.0, abs(bracket[0]), abs(bracket[1])))
+
+
+def _interpolant(lo, hi, g_lo, g_hi) -> float:
+    """Where the straight line through the bracket's ends crosses zero (inside it)."""
+    return float(np.clip(lo - g_lo * (hi - lo) / (g_hi - g_lo), lo, hi)) if hi > lo else float(lo)
+
+
+def _points(lo, hi, g_lo, g_hi, share: int, tol: float) -> np.ndarray:
+    """`share` points strictly inside (lo, hi): half evenly spaced (bisection where share is 1), the
+    rest at the interpolant and on both sides of it, geometrically from tol / 2 to half the width."""
+    width, guess = hi - lo, _interpolant(lo, hi, g_lo, g_hi)
+    n_even = share - share // 2
+    even = lo + width * np.arange(1, n_even + 1) / (n_even + 1)
+    side = max(share // 2 - 1, 0) // 2
+    near = guess + np.outer([-1.0, 1.0], np.geomspace(tol / 2, width / 2, side)).ravel() if side else np.empty(0)
+    pts = np.unique(np.concatenate([even, near, [guess] if share > 1 else []]))
+    return pts[(pts > lo) & (pts < hi)]
+
+
+def _narrow(bracket, points: np.ndarray, excess: np.ndarray) -> list:
+    """The bracket's sub-intervals between evaluated points where the excess changes sign (a point
+    where it is exactly 0 is a root, kept as a bracket of zero width); points without a margin (no
+    fixed point found) are passed over."""
+    lo, hi, g_lo, g_hi, lost = bracket
+    keep = np.isfinite(excess)
+    x = np.concatenate([[lo], points[keep], [hi]])
+    y = np.concatenate([[g_lo], excess[keep], [g_hi]])
+    out = [(x[i], x[i], 0.0, 0.0, lost) for i in np.flatnonzero(y == 0)]
+    change = np.flatnonzero(np.sign(y[1:]) * np.sign(y[:-1]) < 0)
+    out += [(x[i], x[i + 1], y[i], y[i + 1], bool(y[i] < 0)) for i in change]
     return out
 
 
