@@ -426,51 +426,69 @@ def stability_curve(scn: Scenario, k_e, model: str = "fixed", parameter: str = "
 
 def boundaries(scn: Scenario, model: str, parameter: str, values: np.ndarray, m: Margin, log: bool = True) -> list[Boundary]:
     """Each value of the parameter at which stability is lost or regained, solved to BOUNDARY_TOL
-    (in log of the parameter when it is positive) inside the grid values that bracket it.
+    (in log of the parameter when it is positive) inside the grid values that bracket it, given
+    the margins `m` measured at `values` (`boundaries_of` for several searches at once)."""
+    return boundaries_of([Search(scn, model, parameter, np.asarray(values, float), m, log)])[0]
+
+
+class Search(NamedTuple):
+    """A margin measured along one parameter of one scenario: what `boundaries_of` refines."""
+
+    scenario: Scenario
+    model: str
+    parameter: str
+    values: np.ndarray
+    margin: Margin
+    log: bool
+
+
+def boundaries_of(searches: list[Search]) -> list[list[Boundary]]:
+    """The boundaries of each search (`boundaries`), every bracket of every search narrowed at once.
 
     The margin is a maximum over pole branches: continuous, with kinks where the dominant branch
-    changes, so no step relies on its smoothness. Every bracket is narrowed at once, by as many
-    margins per round as the grid has values (the program the grid was measured with, compiled
-    once): points spread evenly over each bracket, which shrink it by their number whatever the
-    margin does, and points clustered around its linear interpolant at distances from the
-    tolerance up to half its width, which catch the crossing within a few rounds where the margin
-    is smooth. No derivative of the margin is taken (a robot's took a minute to compile)."""
-    level = m.kind.level
-    g = np.asarray(m.value, float) - level
-    crossing = np.flatnonzero(np.sign(g[1:]) * np.sign(g[:-1]) < 0)
-    if not crossing.size:
-        return []
-    to_x, from_x = (np.log, np.exp) if log else ((lambda v: v), (lambda x: x))
-    grid = to_x(np.asarray(values, float))
-    lanes = len(values)
-    # brackets [lo, hi] with the margin's excess at both ends, and whether stability is lost as x grows
-    brackets = [(grid[i], grid[i + 1], g[i], g[i + 1], bool(g[i] < 0)) for i in crossing]
-    out = []
+    changes, so no step relies on its smoothness. Each round measures as many margins as the
+    longest grid has values (the program the grids were measured with, compiled once), shared out
+    among the brackets: points spread evenly over each bracket, which shrink it by their number
+    whatever the margin does, and points clustered around its linear interpolant at distances from
+    the tolerance up to half its width, which catch the crossing within a few rounds where the
+    margin is smooth. No derivative of the margin is taken (a robot's took a minute to compile).
+    The searches' scenarios share one structure (plants of one batch)."""
+    level = searches[0].margin.kind.level if searches else 0.0
+    lanes = max((len(s.values) for s in searches), default=0)
+    axis = [(np.log, np.exp) if s.log else ((lambda v: v), (lambda x: x)) for s in searches]
+    # brackets (search, lo, hi, excess at lo, at hi) in x: the parameter or its log
+    brackets = []
+    for j, s in enumerate(searches):
+        g, x = np.asarray(s.margin.value, float) - level, axis[j][0](s.values)
+        brackets += [(j, x[i], x[i + 1], g[i], g[i + 1]) for i in np.flatnonzero(np.sign(g[1:]) * np.sign(g[:-1]) < 0)]
+    out = [[] for _ in searches]
+    tolerance = lambda b: BOUNDARY_TOL * (1.0 if searches[b[0]].log else max(1.0, abs(b[1]), abs(b[2])))
     for _ in range(_ROOT_ROUNDS):
-        done = [b for b in brackets if b[1] - b[0] <= _tolerance(b, log)]
-        out += [Boundary(float(from_x(_interpolant(*b[:4]))), b[4], BOUNDARY_TOL) for b in done]
-        brackets = [b for b in brackets if b not in done]
+        for b in brackets:
+            if b[2] - b[1] <= tolerance(b):  # lost where the margin was below its level at the lower end
+                out[b[0]].append(Boundary(float(axis[b[0]][1](_interpolant(*b[1:]))), bool(b[3] < 0), BOUNDARY_TOL))
+        brackets = [b for b in brackets if b[2] - b[1] > tolerance(b)]
         if not brackets:
-            return sorted(out, key=lambda b: b.value)
+            return [sorted(o, key=lambda b: b.value) for o in out]
         share = max(1, lanes // len(brackets))
-        points = [_points(*b[:4], share, _tolerance(b, log)) for b in brackets[:lanes]]
-        flat = np.concatenate(points)
-        x = np.concatenate([flat, np.full(lanes - len(flat), flat[-1])])  # the grid's size: its program
-        excess = np.asarray(margins_at(scn, jnp.asarray(from_x(x)), parameter, model).value, float)[:len(flat)] - level
+        now, later = brackets[:lanes], brackets[lanes:]
+        points = [_points(*b[1:], share, tolerance(b)) for b in now]
+        varied = [jax.vmap(lambda v, s=searches[b[0]]: vary(s.scenario, {s.parameter: v}, s.model))(
+            jnp.asarray(axis[b[0]][1](p))) for b, p in zip(now, points)]
+        batch = jax.tree.map(lambda *x: jnp.concatenate(x), *varied)
+        size = sum(len(p) for p in points)
+        batch = jax.tree.map(lambda x: x[np.minimum(np.arange(lanes), size - 1)], batch)  # the grids' size: their program
+        excess = np.asarray(margins_of(batch).value, float)[:size] - level
         narrowed, start = [], 0
-        for b, p in zip(brackets[:lanes], points):
-            narrowed += _narrow(b, p, excess[start:start + len(p)])
+        for b, p in zip(now, points):
+            narrowed += [(b[0], *n) for n in _narrow(b[1:], p, excess[start:start + len(p)])]
             start += len(p)
-        brackets = narrowed + brackets[lanes:]
-    raise RuntimeError(f"the stability boundaries in {parameter} near {', '.join(f'{from_x(b[0]):g}' for b in brackets)} "
-                       f"did not converge in {_ROOT_ROUNDS} rounds")
+        brackets = narrowed + later
+    raise RuntimeError("the stability boundaries in " + ", ".join(f"{searches[b[0]].parameter} near {axis[b[0]][1](b[1]):g}"
+                                                                  for b in brackets) + f" did not converge in {_ROOT_ROUNDS} rounds")
 
 
 _ROOT_ROUNDS = 60
-
-
-def _tolerance(bracket, log: bool) -> float:
-    return BOUNDARY_TOL * (1.0 if log else max(1.0, abs(bracket[0]), abs(bracket[1])))
 
 
 def _interpolant(lo, hi, g_lo, g_hi) -> float:
@@ -491,16 +509,15 @@ def _points(lo, hi, g_lo, g_hi, share: int, tol: float) -> np.ndarray:
 
 
 def _narrow(bracket, points: np.ndarray, excess: np.ndarray) -> list:
-    """The bracket's sub-intervals between evaluated points where the excess changes sign (a point
-    where it is exactly 0 is a root, kept as a bracket of zero width); points without a margin (no
-    fixed point found) are passed over."""
-    lo, hi, g_lo, g_hi, lost = bracket
+    """The (lo, hi, excess at lo, at hi) sub-intervals of a bracket between evaluated points where
+    the excess changes sign (a point where it is exactly 0 is a root: a bracket of zero width);
+    points without a margin (no fixed point found) are passed over."""
+    lo, hi, g_lo, g_hi = bracket
     keep = np.isfinite(excess)
     x = np.concatenate([[lo], points[keep], [hi]])
     y = np.concatenate([[g_lo], excess[keep], [g_hi]])
-    out = [(x[i], x[i], 0.0, 0.0, lost) for i in np.flatnonzero(y == 0)]
-    change = np.flatnonzero(np.sign(y[1:]) * np.sign(y[:-1]) < 0)
-    out += [(x[i], x[i + 1], y[i], y[i + 1], bool(y[i] < 0)) for i in change]
+    out = [(x[i], x[i], y[i - 1], 0.0) for i in np.flatnonzero(y == 0)]
+    out += [(x[i], x[i + 1], y[i], y[i + 1]) for i in np.flatnonzero(np.sign(y[1:]) * np.sign(y[:-1]) < 0)]
     return out
 
 

@@ -95,16 +95,22 @@ def report(task, values) -> MarginsReport:
         rows.append(row)
     ranges = {}
     tuned = task.tuned(jnp.asarray(values))
+    searches = []  # every plant along every parameter: their boundaries are solved together
     for parameter in [p for p in task.batch if p not in UNSEEN] or ["k_e"]:
         train = np.asarray(task.batch.get(parameter, [float(get_param(tuned, parameter))]), float)
-        lo, hi = float(train.min()), float(train.max())
-        grid, log = _grid(tuned, parameter, lo, hi)
-        low, high, status = -np.inf, np.inf, STABLE
+        grid, log = _grid(tuned, parameter, float(train.min()), float(train.max()))
         for i in range(n):
             plant = jax.tree.map(lambda x: x[i], plants)
             mi = jax.tree.map(np.asarray, stability.margins_at(plant, jnp.asarray(grid), parameter, task.model))
-            curve = stability.StabilityCurve(plant, task.model, parameter, grid, mi, None, None,
-                                             stability.boundaries(plant, task.model, parameter, grid, mi, log))
+            searches.append(stability.Search(plant, task.model, parameter, grid, mi, log))
+    found = stability.boundaries_of(searches)
+    for k, parameter in enumerate(dict.fromkeys(s.parameter for s in searches)):
+        train = np.asarray(task.batch.get(parameter, [float(get_param(tuned, parameter))]), float)
+        lo, hi = float(train.min()), float(train.max())
+        low, high, status = -np.inf, np.inf, STABLE
+        for search, bounds in list(zip(searches, found))[k * n:(k + 1) * n]:
+            grid = search.values
+            curve = stability.StabilityCurve(search.scenario, task.model, parameter, grid, search.margin, None, None, bounds)
             a, b = curve.stable_interval(lo, hi)
             if a is not None and np.isnan(a):
                 status = UNSTABLE
@@ -113,12 +119,11 @@ def report(task, values) -> MarginsReport:
                 status = UNKNOWN
             low = max(low, grid[0] if a is None else a)
             high = min(high, grid[-1] if b is None else b)
-        searched = [float(grid[0]), float(grid[-1])]
         ok = status == STABLE
         ranges[parameter] = StableRange(unit=table(tuned)[parameter].unit, training=(lo, hi), status=status,
                                         stable_from=float(low) if ok and low > grid[0] else None,
                                         stable_to=float(high) if ok and high < grid[-1] else None,
-                                        searched=tuple(searched), log=bool(log))
+                                        searched=(float(grid[0]), float(grid[-1])), log=bool(search.log))
     units = {kind.name: kind.unit, "damping_ratio": "1", "natural_frequency": "rad/s",
              **{k: table(tuned)[k].unit for k in task.batch}}
     return MarginsReport(margin=kind.name, stable_below=float(kind.level), units=units, plants=rows, ranges=ranges)
