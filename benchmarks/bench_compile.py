@@ -60,7 +60,7 @@ def run(args, cache: Path, out: Path) -> dict:
     for name in RECORDS:
         if (out / name).exists():
             record = json.loads((out / name).read_text())
-            row |= {k: record[k] for k in ("compile_s", "wall_s", "report_s") if record.get(k) is not None and k != "wall_s"}
+            row |= {k: record[k] for k in ("compile_s", "wall_s", "report_s", "report_compile_s") if record.get(k) is not None and k != "wall_s"}
             row["evaluations_s"] = record.get("wall_s")
     return row
 

@@ -146,9 +146,10 @@ def tune(args) -> None:
                                 out / f"tuning_{task.name}.png")
     fmt = lambda g: ", ".join(f"{k}={v:.4g}" for k, v in g.items())
     print(f"{task.name}: J {result.initial.loss:.6g} -> {result.final.loss:.6g} "
-          f"in {result.evaluations} evaluations ({result.counts['rollouts']} rollouts, {result.wall_s:.1f} s); "
-          f"gains {fmt(result.final.gains)}")
-    print(margins.summary(result.stability))  # the command always reports it
+          f"in {result.evaluations} evaluations ({result.counts['rollouts']} rollouts, {result.wall_s:.1f} s, + "
+          f"{result.compile_s:.1f} s compiling); gains {fmt(result.final.gains)}")
+    print(margins.summary(result.stability)  # the command always reports it
+          + f"\n  (the report: {result.report_s:.1f} s, of it {result.report_compile_s:.1f} s making its programs)")
     if result.transients is not None and any(r is not None for r in result.transients["impact_ratio"]):
         worst = max(r for r in result.transients["impact_ratio"] if r is not None)
         print(f"transients: impact peak up to {worst:.3g} x the force set-point; chatter up to "

@@ -38,6 +38,7 @@ def test_another_gain_and_other_plants_compile_no_program(tmp_path):
                        env=env, check=True, capture_output=True, cwd=tmp_path)
         result = json.loads((out / "result.json").read_text())
         assert result["stability"] is not None and result["report_s"] is not None  # the report was made
+        assert 0 < result["report_compile_s"] < result["report_s"]  # making its programs, apart from running them
         seen.append(programs())
     assert seen[0], "the first run wrote no program to the cache"
     assert result["initial"]["gains"]["kTp"] == 55.0

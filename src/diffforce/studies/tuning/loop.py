@@ -17,7 +17,7 @@ import optax
 from tqdm import tqdm
 
 from diffforce.errors import ConfigError, InputError
-from diffforce import _io
+from diffforce import _io, runtime
 from diffforce.progress import phase, terminal
 from diffforce.simulation.parameters import get_param, knot_names, table
 from diffforce.simulation.validation import check_plants
@@ -134,7 +134,8 @@ class TuneResult:
     task: the Task tuned; initial and final (the best accepted evaluation): `Point`s; stopped: why
     it stopped; counts: every evaluation by kind, and the rollouts; history: every evaluation (loss,
     parameters, accepted or a line-search trial); compile_s and wall_s apart; report_s: the report's
-    time (None until it is made: result.json is written first without it); stability: the tuned
+    time (None until it is made: result.json is written first without it), report_compile_s the part of it
+    spent making its programs; stability: the tuned
     controller's margin on each plant and the interval of each varied parameter over which it stays
     stable (a margins.MarginsReport); warnings: what `simulate` would refuse about the tuned parameters on
     some plant, and where they are close to losing stability."""
@@ -153,6 +154,7 @@ class TuneResult:
     stability: margins.MarginsReport | None
     warnings: list
     report_s: float | None = None  # the stability report's time, compile included (None: not made yet)
+    report_compile_s: float | None = None  # of it, making its programs (tracing, lowering, compiling or loading them)
     transients: dict | None = None  # the tuned response's impact ratio and chatter per plant (Task.transients)
 
     @property
@@ -187,6 +189,7 @@ class TuneResult:
             "versions": self.versions,
             "stability": None if self.stability is None else records.builtins(self.stability),
             "report_s": self.report_s,
+            "report_compile_s": self.report_compile_s,
             "transients": self.transients,
             "warnings": self.warnings,
         }
@@ -347,11 +350,13 @@ def _tune(task: Task, settings: schema.TunerSettings, digest: str, folder: runs.
     _write(folder, result)
     if stability:
         t0 = time.perf_counter()
-        with phase(f"{task.name}: stability report (margins on {task.n_plants} plant(s), the stable range of "
-                   f"{', '.join(p for p in task.batch if p not in margins.UNSEEN) or 'k_e'})", progress):
+        with runtime.CompileClock() as clock, phase(
+                f"{task.name}: stability report (margins on {task.n_plants} plant(s), the stable range of "
+                f"{', '.join(p for p in task.batch if p not in margins.UNSEEN) or 'k_e'}; compiling, then solving)", progress):
             report = margins.report(task, best_values)
             transients = task.transients(best_values)
-        result = dataclasses.replace(result, stability=report, report_s=time.perf_counter() - t0, transients=transients,
+        result = dataclasses.replace(result, stability=report, report_s=time.perf_counter() - t0,
+                                     report_compile_s=clock.seconds, transients=transients,
                                      warnings=result.warnings + margins.warnings_of(report))
         _write(folder, result)
     return result
