@@ -61,3 +61,33 @@ def test_a_pi_force_loop_is_linearised_in_contact_where_it_holds_the_asked_force
     np.testing.assert_allclose(np.asarray(mapped), np.asarray(x), rtol=0, atol=1e-10 * (1 + float(jnp.max(jnp.abs(x)))))
     np.testing.assert_allclose(float(f_n), float(f_d), rtol=1e-9)
     assert float(np.max(np.abs(np.asarray(poles)))) < 1.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["cartesian", "panda_wipe_impedance"])
+def test_the_spectral_radius_slopes_are_its_central_differences(case):
+    """∂ρ/∂(k_e, gains) by first derivatives of the period map at its fixed point (the implicit
+    function theorem and the dominant eigenvalue's left and right eigenvectors, no derivative of
+    the solve) against central differences of the margin re-solved at θ ± h: the seed's Cartesian
+    arm as URDF under stiffness control with one period of delay, and the Panda's impedance wipe,
+    whose PI force loop carries an integral in the fixed point, with one period of delay."""
+    if case == "cartesian":
+        planar = df.scenario("stiffness_slanted", duration=1.0, control="sampled", delay=1)
+        scn = as_spatial(planar, urdf.load(planar_urdf("cartesian"), gravity=(0.0, -9.81, 0.0)), [1, 0])
+        gains = tuple(f.name for f in scn.gains.fields())[:2]
+    else:
+        scn = df.scenario("panda_wipe_impedance", duration=1.5, delay=1)
+        gains = ("k_n", "kf_i")
+    theta = np.array([float(df.get_param(scn, "k_e"))] + [float(df.get_param(scn, g)) for g in gains])
+    slopes = np.asarray(stability._margin_slopes(scn, jnp.asarray(theta), gains, "fixed"))
+
+    @jax.jit
+    def radius(theta):
+        s = df.with_params(df.vary(scn, {"k_e": theta[0]}, model="fixed"), **dict(zip(gains, theta[1:])))
+        return stability.margin(s).value
+    rho = float(radius(jnp.asarray(theta)))
+    assert np.isfinite(rho) and np.all(np.isfinite(slopes))
+    h = 1e-5 * np.abs(theta)
+    fd = [(float(radius(jnp.asarray(theta + e))) - float(radius(jnp.asarray(theta - e)))) / (2 * e[i])
+          for i, e in enumerate(np.diag(h))]
+    np.testing.assert_allclose(slopes, fd, rtol=1e-4, atol=1e-6 * np.max(np.abs(fd)))
