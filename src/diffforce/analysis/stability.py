@@ -607,33 +607,14 @@ def _stiffness_limit(s: Scenario, values, gains, model: str) -> StiffnessLimit:
 
 @functools.partial(jax.jit, static_argnames=("gains", "model"))
 def _margin_slopes(scn: Scenario, theta, gains: tuple, model: str):
-    """∂ρ/∂(k_e, gains...) of a sampled loop's spectral radius at theta = (k_e, gain values), by
-    first derivatives of the period map Φ at its fixed point x* only (no derivative through the
-    search for x*, none through the eigen-decomposition): with λ the dominant eigenvalue of
-    A = ∂Φ/∂x, v and wᴴ its right and left eigenvectors (wᴴv = 1), dρ = Re(conj(λ)/|λ| · wᴴ dA v),
-    and dA moves with x* too, dx*/dθ = (I - A)⁺ ∂Φ/∂θ (implicit function theorem). So
-    dρ/dθ = ∂r/∂θ + μᵀ ∂Φ/∂θ, where r(x, θ) = Re(c wᴴ ∂Φ/∂x(x, θ) v) and (I - A)ᵀ μ = ∂r/∂x: one
-    reverse pass over a forward derivative of Φ and one over Φ, whatever the number of gains
-    (forward mode through the margin took 12 tangents of the whole solve: a minute to compile)."""
-    def period_at(theta):
+    """∂ρ/∂(k_e, gains...) at theta = (k_e, gain values): forward mode, one tangent per entry, through
+    the margin at the boundary (the fixed point's derivative by the implicit function theorem,
+    custom_root's; none through the search for it). Measured against the alternative, on the
+    Panda's impedance wipe with 12 gains: this compiles in 64 s; the same slopes from the dominant
+    eigenvalue's eigenvectors and a reverse pass over the period map's forward derivative (one pass
+    whatever the number of gains) compiled in 135 s, the reverse pass over the robot's dynamics
+    being the costly program, for a run time that is the fixed point's either way."""
+    def radius(theta):
         s = vary(scn, {"k_e": theta[0]}, model)
-        return period_map(held(with_params(s, **dict(zip(gains, theta[1:])))))[1]
-
-    moving = with_params(vary(scn, {"k_e": theta[0]}, model), **dict(zip(gains, theta[1:])))
-    rest = held(moving)
-    x = jax.lax.stop_gradient(_fixed_point(rest, moving) if system_of(rest) is spatial_system else _planar_rest(rest))
-    mapped, A = value_and_jacobian(period_at(theta), x)
-    eye = jnp.eye(A.shape[0], dtype=A.dtype)
-    idle = jnp.all(A == eye, axis=0)  # as `poles` does: a state nothing depends on says nothing of the loop
-    lam, V = jnp.linalg.eig(jnp.where(idle[None, :] | idle[:, None], 0.0, A))
-    i = jnp.argmax(jnp.abs(lam))
-    v, w_h = V[:, i], jnp.linalg.inv(V)[i]
-    c = jnp.conj(lam[i]) / jnp.abs(lam[i])
-
-    def r(x, theta):
-        jv = lambda t: jax.jvp(period_at(theta), (x,), (t,))[1]
-        return jnp.real(c * (w_h @ (jv(v.real) + 1j * jv(v.imag))))
-    r_x, r_theta = jax.grad(r, argnums=(0, 1))(x, theta)
-    mu = jnp.linalg.lstsq((eye - A).T, r_x)[0]  # least squares: an idle state makes I - A singular
-    slopes = r_theta + jax.vjp(lambda th: period_at(th)(x), theta)[1](mu)[0]
-    return jnp.where(_is_fixed(x, mapped), slopes, jnp.nan)
+        return margin(with_params(s, **dict(zip(gains, theta[1:])))).value
+    return jax.jacfwd(radius)(theta)

@@ -66,11 +66,11 @@ def test_a_pi_force_loop_is_linearised_in_contact_where_it_holds_the_asked_force
 @pytest.mark.slow
 @pytest.mark.parametrize("case", ["cartesian", "panda_wipe_impedance"])
 def test_the_spectral_radius_slopes_are_its_central_differences(case):
-    """∂ρ/∂(k_e, gains) by first derivatives of the period map at its fixed point (the implicit
-    function theorem and the dominant eigenvalue's left and right eigenvectors, no derivative of
-    the solve) against central differences of the margin re-solved at θ ± h: the seed's Cartesian
-    arm as URDF under stiffness control with one period of delay, and the Panda's impedance wipe,
-    whose PI force loop carries an integral in the fixed point, with one period of delay."""
+    """∂ρ/∂(k_e, gains) at a boundary's stiffness limit (forward mode through the margin, the fixed
+    point's derivative by the implicit function theorem) against central differences of the margin
+    re-solved at θ ± h: the seed's Cartesian arm as URDF under stiffness control with one period of
+    delay, and the Panda's impedance wipe, whose PI force loop carries an integral in the fixed
+    point, with one period of delay."""
     if case == "cartesian":
         planar = df.scenario("stiffness_slanted", duration=1.0, control="sampled", delay=1)
         scn = as_spatial(planar, urdf.load(planar_urdf("cartesian"), gravity=(0.0, -9.81, 0.0)), [1, 0])
