@@ -406,9 +406,30 @@ def margins_at(scn: Scenario, values, parameter: str = "k_e", model: str = "fixe
 
 
 @jax.jit
-def margins_of(batch: Scenario) -> Margin:
-    """The Margin of each scenario of a batch (leading axis); compiled once per structure and size."""
+def _margins_of(batch: Scenario) -> Margin:
     return jax.vmap(margin)(batch)
+
+
+_prepared: dict = {}  # (structure, each leaf's type) -> the margins program compiled ahead (`prepare_margins`)
+
+
+def _signature(batch: Scenario):
+    leaves, structure = jax.tree.flatten(batch)
+    return structure, tuple(jax.typeof(leaf) for leaf in leaves)
+
+
+def margins_of(batch: Scenario) -> Margin:
+    """The Margin of each scenario of a batch (leading axis); compiled once per structure and size
+    (or ahead, by `prepare_margins`)."""
+    compiled = _prepared.get(_signature(batch))
+    return _margins_of(batch) if compiled is None else compiled(batch)
+
+
+def prepare_margins(batch: Scenario) -> None:
+    """Compile the margins program for batches like `batch` now, so that `margins_of` finds it: a
+    caller can compile it in a thread beside other work (XLA compiles outside Python's lock, so two
+    programs compile at once on two cores; a robot's takes half a minute)."""
+    _prepared[_signature(batch)] = _margins_of.lower(batch).compile()
 
 
 def stability_curve(scn: Scenario, k_e, model: str = "fixed", parameter: str = "k_e", step_size: bool = True,

@@ -5,6 +5,7 @@ function of a Task's loss, with stopping rules, counted evaluations and resumabl
 drawing it is the command line's business (plots.py).
 """
 import dataclasses
+import threading
 import time
 from pathlib import Path
 from typing import Generic, NamedTuple, TypeVar
@@ -301,7 +302,13 @@ def _tune(task: Task, settings: schema.TunerSettings, digest: str, folder: runs.
             print(f"no checkpoint in {folder.path}: starting from the initial gains")
 
     t0 = time.perf_counter()
-    with phase(f"{task.name}: compiling the loss's value and gradient ({mode} mode, {task.n_plants} plant(s))", progress):
+    # the report's margins program does not depend on the gains' values: compiled beside the loss,
+    # on the other core (the robot press: both in 88 s, one after the other 110 s)
+    ahead = threading.Thread(target=_prepare_report, args=(task,), daemon=True) if stability else None
+    with phase(f"{task.name}: compiling the loss's value and gradient ({mode} mode, {task.n_plants} plant(s))"
+               + (" and, beside it, the stability report's margins" if stability else ""), progress):
+        if ahead is not None:
+            ahead.start()
         data = task.data
         evaluate = value_and_grad(task.loss_of, mode).lower(jnp.asarray(opt.ask(state)), data).compile()
     compile_s = time.perf_counter() - t0
@@ -350,6 +357,7 @@ def _tune(task: Task, settings: schema.TunerSettings, digest: str, folder: runs.
     _write(folder, result)
     if stability:
         t0 = time.perf_counter()
+        ahead.join()  # the report's program compiled (or failed: the report compiles it, and says why)
         with runtime.CompileClock() as clock, phase(
                 f"{task.name}: stability report (margins on {task.n_plants} plant(s), the stable range of "
                 f"{', '.join(p for p in task.batch if p not in margins.UNSEEN) or 'k_e'}; compiling, then solving)", progress):
@@ -360,6 +368,13 @@ def _tune(task: Task, settings: schema.TunerSettings, digest: str, folder: runs.
                                      warnings=result.warnings + margins.warnings_of(report))
         _write(folder, result)
     return result
+
+
+def _prepare_report(task: Task) -> None:
+    try:
+        margins.prepare(task, task.initial)
+    except Exception:  # noqa: BLE001 - only a head start: the report compiles its program itself and raises there
+        pass
 
 
 def _write(folder: runs.RunFolder | None, result: TuneResult) -> None:

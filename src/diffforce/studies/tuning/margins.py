@@ -70,6 +70,19 @@ UNSEEN = frozenset({"seed", "force_noise", "velocity_noise", "velocity_quantum",
                     "torque_noise", "control_jitter"})
 
 
+def _padded(task, plants):
+    """The plants repeated to the searches' size: the margins of the plants and of the searches are
+    one compiled program (half a minute for a robot)."""
+    n = task.n_plants
+    return jax.tree.map(lambda x: x[np.minimum(np.arange(max(n, POINTS)), n - 1)], plants)
+
+
+def prepare(task, values) -> None:
+    """Compile the report's margins program for the task's plants (at any gains: the program does not
+    depend on their values), e.g. in a thread while the tuning loss compiles."""
+    stability.prepare_margins(_padded(task, task.plants(jnp.asarray(values))))
+
+
 def report(task, values) -> MarginsReport:
     """The margin of each training plant and the stable interval of each varied parameter: the keys
     of result.json, gains.yaml and the command's lines alike.
@@ -81,9 +94,7 @@ def report(task, values) -> MarginsReport:
     found at some value inside it); the ends are None unless the status is STABLE."""
     plants = task.plants(jnp.asarray(values))
     n = task.n_plants
-    # measured padded to the searches' size: the same compiled program as theirs (minutes for a robot)
-    padded = jax.tree.map(lambda x: x[np.minimum(np.arange(max(n, POINTS)), n - 1)], plants)
-    m = jax.tree.map(lambda x: x[:n], stability.margins_of(padded))
+    m = jax.tree.map(lambda x: x[:n], stability.margins_of(_padded(task, plants)))
     kind = m.kind
     rows = []
     for i in range(n):
