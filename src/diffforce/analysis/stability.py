@@ -22,6 +22,7 @@ again through `custom_root`; a map with no fixed point nearby gives NaN poles, n
 """
 import dataclasses
 import functools
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import jax
@@ -154,7 +155,7 @@ def _approach(moving: Scenario, held_periods: int):
 
 def _fixed_point(scn: Scenario, moving: Scenario | None) -> Array:
     """The fixed point of `spatial_fixed_point`, not yet checked."""
-    _, period, pack = period_map(scn)
+    pack = period_map(scn)[2]
     # The fixed point does not depend on the delay: the line holds the constant command, so x* is
     # the undelayed loop's fixed point with the line filled. It is solved there: approached first
     # along the rollout's path, then as long again held (the moving tip comes to rest), where the
@@ -427,7 +428,7 @@ def margins_of(batch: Scenario) -> Margin:
 
 def prepare_margins(batch: Scenario) -> None:
     """Compile the margins program for batches like `batch` now, so that `margins_of` finds it: a
-    caller can compile it in a thread beside other work (XLA compiles outside Python's lock, so two
+    caller compiles it in a thread beside other work (XLA compiles outside Python's lock, so two
     programs compile at once on two cores; a robot's takes half a minute)."""
     _prepared[_signature(batch)] = _margins_of.lower(batch).compile()
 
@@ -534,16 +535,19 @@ def _points(lo, hi, g_lo, g_hi, share: int, tol: float) -> np.ndarray:
 
 
 def _narrow(bracket, points: np.ndarray, excess: np.ndarray) -> list:
-    """The (lo, hi, excess at lo, at hi) sub-intervals of a bracket between evaluated points where
-    the excess changes sign (a point where it is exactly 0 is a root: a bracket of zero width);
-    points without a margin (no fixed point found) are passed over."""
+    """The bracket (lo, hi, excess at lo, at hi) narrowed to the sub-interval between evaluated
+    points where the excess changes sign, of those the one nearest the bracket's interpolant (a
+    point where it is exactly 0 is the root: a bracket of zero width); one crossing per bracket, as
+    the grid found it (a margin that wavers across its level near a boundary would otherwise split
+    it without end); points without a margin (no fixed point found) are passed over."""
     lo, hi, g_lo, g_hi = bracket
     keep = np.isfinite(excess)
     x = np.concatenate([[lo], points[keep], [hi]])
     y = np.concatenate([[g_lo], excess[keep], [g_hi]])
-    out = [(x[i], x[i], y[i - 1], 0.0) for i in np.flatnonzero(y == 0)]
-    out += [(x[i], x[i + 1], y[i], y[i + 1]) for i in np.flatnonzero(np.sign(y[1:]) * np.sign(y[:-1]) < 0)]
-    return out
+    found = [(x[i], x[i], y[i - 1], 0.0) for i in np.flatnonzero(y == 0)]
+    found += [(x[i], x[i + 1], y[i], y[i + 1]) for i in np.flatnonzero(np.sign(y[1:]) * np.sign(y[:-1]) < 0)]
+    guess = _interpolant(*bracket)
+    return [min(found, key=lambda b: max(b[0] - guess, guess - b[1], 0.0))]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -574,13 +578,31 @@ def stiffness_limits(scn: Scenario, k_e, delays, gains, model: str = "fixed") ->
     controller's, not an artefact of integrating a stiff spring at the controller's period (the
     Panda's hybrid wipe at 1 ms looked stable to 10⁷ N/m with one RK4 step per period)."""
     values = np.asarray(k_e, float)
-    out = []
+    loops = []
     for d in delays:
         s = scn.replace(control="sampled", delay=int(d))
         check_plants(s, {"k_e": values}, model, "--ke", step_size=False)
-        s = s.replace(substeps=_bounded_substeps(s, float(values.max()), model))
-        out.append(_stiffness_limit(s, values, gains, model)._replace(substeps=s.substeps))
-    return out
+        loops.append(s.replace(substeps=_bounded_substeps(s, float(values.max()), model)))
+    # Every delay is a program of its own (the delay line is part of the state): their margins are
+    # compiled and measured two at a time on the two cores (XLA compiles outside Python's lock), each
+    # delay searched as soon as its own are in; then the slopes of those that lose stability, two
+    # at a time again.
+    with ThreadPoolExecutor(2) as pool:
+        grids = [pool.submit(margins_at, s, values, "k_e", model) for s in loops]
+        found, slopes = [], []
+        for s, grid in zip(loops, grids):
+            found.append(_stiffness_limit(s, values, model, jax.tree.map(np.asarray, grid.result())))
+            k_star = found[-1].k_e
+            slopes.append(pool.submit(_slopes_at, s, k_star, gains, model) if k_star is not None and np.isfinite(k_star)
+                          else None)
+        return [f._replace(substeps=s.substeps, **({} if g is None else {"derivative": g.result()}))
+                for s, f, g in zip(loops, found, slopes)]
+
+
+def _slopes_at(s: Scenario, k_star: float, gains, model: str) -> dict:
+    """dk*/dθ for each gain at the stiffness limit k*: -(∂ρ/∂θ)/(∂ρ/∂k_e)."""
+    g = np.asarray(_margin_slopes(s, jnp.asarray([k_star] + [float(get_param(s, n)) for n in gains]), tuple(gains), model))
+    return {n: float(-g[1 + i] / g[0]) for i, n in enumerate(gains)}
 
 
 def _bounded_substeps(s: Scenario, k_top: float, model: str) -> int:
@@ -603,10 +625,10 @@ def _bounded_substeps(s: Scenario, k_top: float, model: str) -> int:
                      f"{lo:.4g} N/m, or shorten dt")
 
 
-def _stiffness_limit(s: Scenario, values, gains, model: str) -> StiffnessLimit:
-    """stiffness_limits for one delay (s already sampled, delayed and substepped)."""
+def _stiffness_limit(s: Scenario, values, model: str, m: Margin) -> StiffnessLimit:
+    """stiffness_limits for one delay (s already sampled, delayed and substepped) from its margins
+    `m` at `values`, its derivatives not yet taken."""
     d = s.delay
-    m = jax.tree.map(np.asarray, margins_at(s, jnp.asarray(values), "k_e", model))
     if not m.stable[0]:
         return StiffnessLimit(d, float("nan"), {}, f"unstable at the smallest k_e = {values[0]:g} N/m")
     # a value without a margin (no fixed point, or beyond the integrator) ends the search: the
@@ -620,10 +642,7 @@ def _stiffness_limit(s: Scenario, values, gains, model: str) -> StiffnessLimit:
             return StiffnessLimit(d, None, {})
         return StiffnessLimit(d, float("nan"), {}, f"no fixed point found at k_e = {values[end]:g} N/m: "
                               f"stable up to {values[end - 1]:g} at least", float(values[end - 1]))
-    k_star = lost[0]
-    x = jnp.asarray([k_star] + [float(get_param(s, g)) for g in gains])
-    slopes = np.asarray(_margin_slopes(s, x, tuple(gains), model))
-    return StiffnessLimit(d, k_star, {g: float(-slopes[1 + i] / slopes[0]) for i, g in enumerate(gains)})
+    return StiffnessLimit(d, lost[0], {})
 
 
 @functools.partial(jax.jit, static_argnames=("gains", "model"))

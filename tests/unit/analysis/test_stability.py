@@ -135,3 +135,17 @@ def test_stiffness_limits_and_their_gain_derivatives_match_re_solved_boundaries(
     again = lambda kv: df.stability.stiffness_limits(df.with_params(scn, kv=kv), k_e, [4], ["kv"])[0].k_e
     fd = (again(float(scn.gains.kv) + h) - again(float(scn.gains.kv) - h)) / (2 * h)
     np.testing.assert_allclose(limits[1].derivative["kv"], fd, rtol=1e-5)
+
+
+def test_a_wavering_margin_keeps_one_crossing_per_bracket():
+    """Near a boundary a margin can waver across its level (an inaccurate integration at stiff
+    plants): narrowing keeps the one sign change nearest the bracket's interpolant, so brackets
+    never multiply (seven of them once exhausted the rounds)."""
+    x = np.linspace(0.1, 0.9, 9)
+    excess = np.array([-1.0, 0.5, -0.5, 0.4, -0.2, 0.1, 0.3, 0.6, 0.8])  # changes sign five times
+    bracket = (0.0, 1.0, -1.0, 3.0)  # its interpolant: 0.25, between the second and third points
+    assert stability._narrow(bracket, x, excess) == [(x[1], x[2], 0.5, -0.5)]
+    no_margin = np.where(np.arange(9) == 2, np.nan, excess)  # passed over: 0.2..0.4 has no change
+    assert stability._narrow(bracket, x, no_margin) == [(x[0], x[1], -1.0, 0.5)]
+    zero = np.where(np.arange(9) == 4, 0.0, -1.0)
+    assert stability._narrow(bracket, x, zero) == [(x[4], x[4], -1.0, 0.0)]  # an exact zero is the root
