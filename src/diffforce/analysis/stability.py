@@ -499,12 +499,7 @@ def boundaries_of(searches: list[Search]) -> list[list[Boundary]]:
         share = max(1, lanes // len(brackets))
         now, later = brackets[:lanes], brackets[lanes:]
         points = [_points(*b[1:], share, tolerance(b)) for b in now]
-        varied = [jax.vmap(lambda v, s=searches[b[0]]: vary(s.scenario, {s.parameter: v}, s.model))(
-            jnp.asarray(axis[b[0]][1](p))) for b, p in zip(now, points)]
-        batch = jax.tree.map(lambda *x: jnp.concatenate(x), *varied)
-        size = sum(len(p) for p in points)
-        batch = jax.tree.map(lambda x: x[np.minimum(np.arange(lanes), size - 1)], batch)  # the grids' size: their program
-        excess = np.asarray(margins_of(batch).value, float)[:size] - level
+        excess = _excess(searches, [b[0] for b in now], [axis[b[0]][1](p) for p in points], lanes) - level
         narrowed, start = [], 0
         for b, p in zip(now, points):
             narrowed += [(b[0], *n) for n in _narrow(b[1:], p, excess[start:start + len(p)])]
@@ -515,6 +510,30 @@ def boundaries_of(searches: list[Search]) -> list[list[Boundary]]:
 
 
 _ROOT_ROUNDS = 60
+
+
+def _excess(searches: list[Search], owners: list[int], values: list[np.ndarray], lanes: int) -> np.ndarray:
+    """The margins at each array of `values` of the parameter of search owners[i], in order, in one
+    call of the grids' program (`lanes` scenarios). Every array the program sees has the grids'
+    shapes, whatever the rounds' counts: each search is varied at `lanes` values (its own, padded)
+    and the lanes are picked on the host, so a run with other values compiles no program, however
+    its brackets fall."""
+    mine, take = {}, []  # per search: its values in order; per lane: (search, its index there)
+    for j, v in zip(owners, values):
+        start = sum(len(a) for a in mine.get(j, []))
+        mine.setdefault(j, []).append(v)
+        take += [(j, start + k) for k in range(len(v))]
+    size = len(take)
+    take += [take[-1]] * (lanes - size)
+    varied = []
+    for j, arrays in mine.items():
+        at = np.concatenate(arrays)
+        s = searches[j]
+        batch = jax.vmap(lambda v: vary(s.scenario, {s.parameter: v}, s.model))(jnp.asarray(at[np.minimum(np.arange(lanes), len(at) - 1)]))
+        varied.append(jax.tree.map(np.asarray, batch))
+    where = {j: i for i, j in enumerate(mine)}
+    batch = jax.tree.map(lambda *leaves: np.stack([leaves[where[j]][k] for j, k in take]), *varied)
+    return np.asarray(margins_of(jax.device_put(batch)).value, float)[:size]
 
 
 def _interpolant(lo, hi, g_lo, g_hi) -> float:
