@@ -411,26 +411,37 @@ def _margins_of(batch: Scenario) -> Margin:
     return jax.vmap(margin)(batch)
 
 
-_prepared: dict = {}  # (structure, each leaf's type) -> the margins program compiled ahead (`prepare_margins`)
+_prepared: dict = {}  # (program, static arguments, structure, each leaf's type) -> compiled ahead (`_prepare`)
 
 
-def _signature(batch: Scenario):
-    leaves, structure = jax.tree.flatten(batch)
-    return structure, tuple(jax.typeof(leaf) for leaf in leaves)
+def _signature(jitted, args: tuple, static: dict):
+    leaves, structure = jax.tree.flatten(args)
+    return jitted.__name__, tuple(sorted(static.items())), structure, tuple(jax.typeof(leaf) for leaf in leaves)
+
+
+def _call(jitted, args: tuple, static: dict | None = None):
+    """jitted(*args, **static), by the program compiled ahead for such arguments where there is one."""
+    compiled = _prepared.get(_signature(jitted, args, static or {}))
+    return jitted(*args, **(static or {})) if compiled is None else compiled(*args)
+
+
+def _prepare(jitted, args: tuple, static: dict | None = None) -> None:
+    """Compile jitted's program for arguments like `args` now, without running it, so that `_call`
+    finds it: callers compile independent programs in a thread beside other work (XLA compiles
+    outside Python's lock, so two compile at once on two cores). Only compiling: two programs
+    running at once from two threads stalled XLA's CPU runtime here (both waiting, measured)."""
+    _prepared[_signature(jitted, args, static or {})] = jitted.lower(*args, **(static or {})).compile()
 
 
 def margins_of(batch: Scenario) -> Margin:
     """The Margin of each scenario of a batch (leading axis); compiled once per structure and size
     (or ahead, by `prepare_margins`)."""
-    compiled = _prepared.get(_signature(batch))
-    return _margins_of(batch) if compiled is None else compiled(batch)
+    return _call(_margins_of, (batch,))
 
 
 def prepare_margins(batch: Scenario) -> None:
-    """Compile the margins program for batches like `batch` now, so that `margins_of` finds it: a
-    caller compiles it in a thread beside other work (XLA compiles outside Python's lock, so two
-    programs compile at once on two cores; a robot's takes half a minute)."""
-    _prepared[_signature(batch)] = _margins_of.lower(batch).compile()
+    """Compile the margins program for batches like `batch` now (in a thread beside other work)."""
+    _prepare(_margins_of, (batch,))
 
 
 def stability_curve(scn: Scenario, k_e, model: str = "fixed", parameter: str = "k_e", step_size: bool = True,
@@ -602,26 +613,29 @@ def stiffness_limits(scn: Scenario, k_e, delays, gains, model: str = "fixed") ->
         s = scn.replace(control="sampled", delay=int(d))
         check_plants(s, {"k_e": values}, model, "--ke", step_size=False)
         loops.append(s.replace(substeps=_bounded_substeps(s, float(values.max()), model)))
-    # Every delay is a program of its own (the delay line is part of the state): their margins are
-    # compiled and measured two at a time on the two cores (XLA compiles outside Python's lock), each
-    # delay searched as soon as its own are in; then the slopes of those that lose stability, two
-    # at a time again.
-    with ThreadPoolExecutor(2) as pool:
-        grids = [pool.submit(margins_at, s, values, "k_e", model) for s in loops]
-        found, slopes = [], []
-        for s, grid in zip(loops, grids):
-            found.append(_stiffness_limit(s, values, model, jax.tree.map(np.asarray, grid.result())))
-            k_star = found[-1].k_e
-            slopes.append(pool.submit(_slopes_at, s, k_star, gains, model) if k_star is not None and np.isfinite(k_star)
-                          else None)
-        return [f._replace(substeps=s.substeps, **({} if g is None else {"derivative": g.result()}))
-                for s, f, g in zip(loops, found, slopes)]
-
-
-def _slopes_at(s: Scenario, k_star: float, gains, model: str) -> dict:
-    """dk*/dθ for each gain at the stiffness limit k*: -(∂ρ/∂θ)/(∂ρ/∂k_e)."""
-    g = np.asarray(_margin_slopes(s, jnp.asarray([k_star] + [float(get_param(s, n)) for n in gains]), tuple(gains), model))
-    return {n: float(-g[1 + i] / g[0]) for i, n in enumerate(gains)}
+    # Every delay is a program of its own (the delay line is part of the state): a thread compiles
+    # them ahead, every delay's margins first, then the slopes of each delay that loses stability
+    # once it is found, while this one measures each delay as soon as its program is ready
+    slopes_args = lambda s, k: (s, jnp.asarray([k] + [float(get_param(s, g)) for g in gains]))
+    static = dict(gains=tuple(gains), model=model)
+    grid = lambda s: jax.vmap(lambda v: vary(s, {"k_e": v}, model))(jnp.asarray(values))
+    with ThreadPoolExecutor(1) as ahead:
+        margins_ready = [ahead.submit(_prepare, _margins_of, (grid(s),)) for s in loops]
+        limits, slopes_ready = [], []
+        for s, ready in zip(loops, margins_ready):
+            ready.result()
+            limits.append(_stiffness_limit(s, values, model, jax.tree.map(np.asarray, margins_at(s, values, "k_e", model))))
+            k_star = limits[-1].k_e
+            lost = k_star is not None and np.isfinite(k_star)
+            slopes_ready.append(ahead.submit(_prepare, _margin_slopes, slopes_args(s, k_star), static) if lost else None)
+        out = []
+        for s, limit, ready in zip(loops, limits, slopes_ready):
+            if ready is not None:
+                ready.result()
+                g = np.asarray(_call(_margin_slopes, slopes_args(s, limit.k_e), static))
+                limit = limit._replace(derivative={n: float(-g[1 + i] / g[0]) for i, n in enumerate(gains)})
+            out.append(limit._replace(substeps=s.substeps))
+    return out
 
 
 def _bounded_substeps(s: Scenario, k_top: float, model: str) -> int:
