@@ -40,7 +40,7 @@ os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
 
 
 # `-n 2 --dist loadfile` hands out whole files in collection order: the file of the robots'
-# linearisations (about 10 minutes on 2 cores) goes first, so it is not the run's tail
+# linearisations (about 3.5 minutes on its worker, measured) goes first, so it is not the run's tail
 LONGEST_FIRST = ("test_spatial_stability.py",)
 
 
