@@ -22,8 +22,9 @@ jax.config.update("jax_enable_x64", True)
 # One throwaway compilation cache per test run, shared by every pytest-xdist worker (they inherit
 # the folder from the controlling process, which loads this file first) and the fresh processes
 # that tests start (the command line, the examples): a program compiled once is loaded after that,
-# by every process. Eviction is on, as the command line has it, so every process takes JAX's
-# cache lock to write. The user's own cache is left alone; the cache has tests of its own, with
+# by every process. Eviction is on in every one of them (JAX_COMPILATION_CACHE_MAX_SIZE, inherited),
+# so every process takes JAX's cache lock to write and keeps each entry's access time (a process
+# without it wrote entries that the others' eviction then failed on). The user's own cache is left alone; the cache has tests of its own, with
 # folders of their own.
 if "DIFFFORCE_TEST_CACHE" not in os.environ:
     _CACHE = tempfile.TemporaryDirectory(prefix="diffforce-test-cache-")  # removed when the controller exits
@@ -35,6 +36,7 @@ jax.config.update("jax_compilation_cache_dir", _cache)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 jax.config.update("jax_compilation_cache_max_size", 2**32)
+os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"] = str(2**32)
 os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache  # for plain Python in fresh processes (examples)
 os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
 
