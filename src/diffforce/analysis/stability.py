@@ -402,7 +402,7 @@ def margins_over(scn: Scenario, values, parameter: str = "k_e", model: str = "fi
 def margins_at(scn: Scenario, values, parameter: str = "k_e", model: str = "fixed") -> Margin:
     """The Margin at each of (n,) values of a plant parameter, varied on scn by the rule of `vary`
     (no derivatives, no poles: the cheaper call for a search). The scenarios are varied first and
-    then measured by one program for any parameter: a robot's margin takes minutes to compile."""
+    then measured by one program for any parameter: a robot's margin takes half a minute to compile."""
     return margins_of(jax.vmap(lambda v: vary(scn, {parameter: v}, model))(jnp.asarray(values)))
 
 
@@ -543,7 +543,8 @@ def _excess(searches: list[Search], owners: list[int], values: list[np.ndarray],
         batch = jax.vmap(lambda v: vary(s.scenario, {s.parameter: v}, s.model))(jnp.asarray(at[np.minimum(np.arange(lanes), len(at) - 1)]))
         varied.append(jax.tree.map(np.asarray, batch))
     where = {j: i for i, j in enumerate(mine)}
-    batch = jax.tree.map(lambda *leaves: np.stack([leaves[where[j]][k] for j, k in take]), *varied)
+    search, lane = np.array([(where[j], k) for j, k in take]).T
+    batch = jax.tree.map(lambda *leaves: np.stack(leaves)[search, lane], *varied)
     return np.asarray(margins_of(jax.device_put(batch)).value, float)[:size]
 
 
