@@ -16,6 +16,7 @@ if os.environ.get("DIFFFORCE_TEST_OPTIMIZED") != "1" and "xla_backend_optimizati
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0".strip()
 
 import jax  # noqa: E402
+import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -39,6 +40,16 @@ jax.config.update("jax_compilation_cache_max_size", 2**32)
 os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"] = str(2**32)
 os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache  # for plain Python in fresh processes (examples)
 os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+
+
+# Each worker compiles hundreds of programs: kept, two workers held 11.9 and 10.5 GiB of CI's 24 at
+# the end of a run (measured), and one was killed. After each file the worker gives them back (the
+# shared cache on disk keeps them for later files).
+@pytest.fixture(autouse=True, scope="module")
+def _programs_freed_after_each_file():
+    yield
+    from diffforce import runtime
+    runtime.free_programs()
 
 
 # `-n 2 --dist loadfile` hands out whole files in collection order: the file of the robots'

@@ -20,8 +20,10 @@ included (its poles are then s = ln(λ)/dt). The fixed point Φ(x*) = x* is foun
 method from where the held loop is after the horizon (so a PI loop's integral is solved for too),
 again through `custom_root`; a map with no fixed point nearby gives NaN poles, never a margin.
 """
+import collections
 import dataclasses
 import functools
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
@@ -411,7 +413,12 @@ def _margins_of(batch: Scenario) -> Margin:
     return jax.vmap(margin)(batch)
 
 
-_prepared: dict = {}  # (program, static arguments, structure, each leaf's type) -> compiled ahead (`_prepare`)
+# (program, static arguments, structure, each leaf's type) -> compiled ahead (`_prepare`); the few
+# newest only: a long-lived process (the explorer's server) prepares one per scenario structure it
+# meets, and a robot's program holds tens of MB
+_prepared: collections.OrderedDict = collections.OrderedDict()
+PREPARED_KEPT = 8
+_prepared_lock = threading.Lock()  # `_prepare` stores from a thread while `_call` looks up
 
 
 def _signature(jitted, args: tuple, static: dict):
@@ -421,7 +428,11 @@ def _signature(jitted, args: tuple, static: dict):
 
 def _call(jitted, args: tuple, static: dict | None = None):
     """jitted(*args, **static), by the program compiled ahead for such arguments where there is one."""
-    compiled = _prepared.get(_signature(jitted, args, static or {}))
+    key = _signature(jitted, args, static or {})
+    with _prepared_lock:
+        compiled = _prepared.get(key)
+        if compiled is not None:
+            _prepared.move_to_end(key)
     return jitted(*args, **(static or {})) if compiled is None else compiled(*args)
 
 
@@ -430,7 +441,17 @@ def _prepare(jitted, args: tuple, static: dict | None = None) -> None:
     finds it: callers compile independent programs in a thread beside other work (XLA compiles
     outside Python's lock, so two compile at once on two cores). Only compiling: two programs
     running at once from two threads stalled XLA's CPU runtime here (both waiting, measured)."""
-    _prepared[_signature(jitted, args, static or {})] = jitted.lower(*args, **(static or {})).compile()
+    compiled = jitted.lower(*args, **(static or {})).compile()
+    with _prepared_lock:
+        _prepared[_signature(jitted, args, static or {})] = compiled
+        while len(_prepared) > PREPARED_KEPT:
+            _prepared.popitem(last=False)
+
+
+def forget_prepared() -> None:
+    """Drop the programs compiled ahead (`runtime.free_programs` calls it)."""
+    with _prepared_lock:
+        _prepared.clear()
 
 
 def margins_of(batch: Scenario) -> Margin:
