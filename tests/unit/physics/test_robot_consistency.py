@@ -158,7 +158,9 @@ def test_a_string_with_an_encoding_declaration_loads_and_nothing_is_logged(caplo
         arm = urdf.load(declared, end_link=end)
         with pytest.raises(InputError):
             urdf.load(declared.replace("</robot>", "<link name='x'></robot>"), end_link=end)
-    assert not caplog.records
+    # JAX's own debug lines (tracing and compiling the loader's small programs, the first time in a
+    # process or after its programs are freed) are not the loader's
+    assert not [r for r in caplog.records if not r.name.startswith("jax")]
     np.testing.assert_array_equal(np.asarray(arm.mass), np.asarray(urdf.load(path or text, end_link=end).mass))
 
 
