@@ -155,8 +155,12 @@ def _approach(moving: Scenario, held_periods: int):
     return jax.lax.scan(step, init, jnp.arange(free.steps + held_periods))[0]
 
 
-def _fixed_point(scn: Scenario, moving: Scenario | None) -> Array:
-    """The fixed point of `spatial_fixed_point`, not yet checked."""
+def _fixed_point(scn: Scenario, moving: Scenario | None, start: Array | None = None,
+                 from_start: Array | None = None) -> tuple[Array, Array]:
+    """The fixed point of `spatial_fixed_point`, not yet checked, and the undelayed loop's (its
+    Newton start's coordinates: `rest_size`). Where `from_start` (a traced bool, not batched) is
+    true Newton starts at `start` instead of at the end of the approach: a fixed point already
+    found nearby (continuation), which skips the approach's two horizons of periods."""
     pack = period_map(scn)[2]
     # The fixed point does not depend on the delay: the line holds the constant command, so x* is
     # the undelayed loop's fixed point with the line filled. It is solved there: approached first
@@ -167,7 +171,9 @@ def _fixed_point(scn: Scenario, moving: Scenario | None) -> Array:
     # on it (custom_root), and its rollout stays out of every derivative's program.
     free = scn.replace(delay=0)
     _, free_period, free_pack = period_map(free)
-    guess = jax.lax.stop_gradient(free_pack(*_approach(scn if moving is None else moving, scn.steps)))
+    approached = lambda: free_pack(*_approach(scn if moving is None else moving, scn.steps))
+    guess = approached() if start is None else jax.lax.cond(from_start, lambda: start, approached)
+    guess = jax.lax.stop_gradient(guess)
     n = scn.q0.shape[0]
     unravel_memory = ravel_pytree(system_of(free).step(free).initial_state(free))[1]
     residual = lambda y: free_period(y) - y
@@ -204,7 +210,7 @@ def _fixed_point(scn: Scenario, moving: Scenario | None) -> Array:
 
     tangent_solve = lambda g, y: lstsq(jax.jacfwd(g)(y), y)
     y = jax.lax.custom_root(residual, guess, newton, tangent_solve)
-    return pack(y[:n], y[n:2 * n], unravel_memory(y[2 * n:]))
+    return pack(y[:n], y[n:2 * n], unravel_memory(y[2 * n:])), y
 
 
 def _is_fixed(x: Array, mapped: Array) -> Array:
@@ -224,12 +230,14 @@ def spatial_fixed_point(scn: Scenario, moving: Scenario | None = None) -> tuple[
     the surface, its integral frozen after a bounce (one more fixed point, with λ = 1). Approached
     from a start with the references held at their end values, the wipe's tip jumps toward a
     point centimetres away, bounces and finds that one; the rollout's own path ends in contact."""
-    x = _fixed_point(scn, moving)
+    x = _fixed_point(scn, moving)[0]
     return x, _is_fixed(x, period_map(scn)[1](x))
 
 
-def _spatial_poles(scn: Scenario, moving: Scenario) -> Array:
-    x = _fixed_point(scn, moving)
+def _spatial_poles(scn: Scenario, moving: Scenario, start: Array | None = None,
+                   from_start: Array | None = None) -> tuple[Array, Array]:
+    """The poles at the fixed point, and the undelayed loop's fixed point (`_fixed_point`)."""
+    x, rest = _fixed_point(scn, moving, start, from_start)
     mapped, A = value_and_jacobian(period_map(scn)[1], x)
     found = _is_fixed(x, mapped)
     # A state that nothing depends on and that keeps its value (an integral whose gain is 0) is a
@@ -239,13 +247,38 @@ def _spatial_poles(scn: Scenario, moving: Scenario) -> Array:
     lam = jnp.linalg.eigvals(jnp.where(idle[None, :] | idle[:, None], 0.0, A))
     if scn.control != "sampled":  # the poles s of the continuous loop, from λ = exp(s dt)
         lam = jnp.log(lam.astype(jnp.result_type(lam, 1j))) / scn.dt
-    return jnp.where(found, lam, jnp.nan)
+    return jnp.where(found, lam, jnp.nan), rest
 
 
 def poles(scn: Scenario) -> Array:
     """Eigenvalues of the held loop's linearisation: of A (continuous) or of the one-period map (sampled)."""
+    return _poles_and_rest(scn)[0]
+
+
+def _poles_and_rest(scn: Scenario, start: Array | None = None, from_start: Array | None = None) -> tuple[Array, Array]:
+    """`poles`, and a spatial loop's undelayed fixed point (`_fixed_point`: from `start` where
+    `from_start`); a planar loop's rest is solved in closed form, and `start` passes through."""
     moving, scn = scn, held(scn)
-    return {planar_system: _planar_poles, spatial_system: _spatial_poles}[system_of(scn)](scn, moving)
+    if system_of(scn) is spatial_system:
+        return _spatial_poles(scn, moving, start, from_start)
+    return _planar_poles(scn, moving), (jnp.zeros(0, scn.dt.dtype) if start is None else start)
+
+
+def rest_size(batch: Scenario) -> int:
+    """The length of a Newton start (the undelayed loop's state) of a batch's scenarios (leading
+    axis): 0 for planar arms."""
+    if system_of(batch) is not spatial_system:
+        return 0
+    key = (jax.tree.structure(batch), tuple(jax.typeof(leaf) for leaf in jax.tree.leaves(batch)))
+    if key not in _rest_sizes:  # traced once per structure (half a second for a robot)
+        def packed(s):
+            free = held(s).replace(delay=0)
+            return period_map(free)[2](free.q0, free.dq0, system_of(free).step(free).initial_state(free))
+        _rest_sizes[key] = jax.eval_shape(jax.vmap(packed), batch).shape[1]  # shapes only: no program
+    return _rest_sizes[key]
+
+
+_rest_sizes: dict = {}
 
 
 def _planar_poles(scn: Scenario, moving: Scenario) -> Array:
@@ -405,12 +438,21 @@ def margins_at(scn: Scenario, values, parameter: str = "k_e", model: str = "fixe
     """The Margin at each of (n,) values of a plant parameter, varied on scn by the rule of `vary`
     (no derivatives, no poles: the cheaper call for a search). The scenarios are varied first and
     then measured by one program for any parameter: a robot's margin takes half a minute to compile."""
-    return margins_of(jax.vmap(lambda v: vary(scn, {parameter: v}, model))(jnp.asarray(values)))
+    return measure_at(scn, values, parameter, model)[0]
+
+
+def measure_at(scn: Scenario, values, parameter: str = "k_e", model: str = "fixed",
+               starts=None) -> tuple[Margin, np.ndarray]:
+    """`margins_at`, and each value's Newton start for a nearby plant (`measure`)."""
+    return measure(jax.vmap(lambda v: vary(scn, {parameter: v}, model))(jnp.asarray(values)), starts)
 
 
 @jax.jit
-def _margins_of(batch: Scenario) -> Margin:
-    return jax.vmap(margin)(batch)
+def _margins_of(batch: Scenario, starts: Array, from_starts: Array) -> tuple[Margin, Array]:
+    def one(scn, start):
+        lam, rest = _poles_and_rest(scn, start, from_starts)
+        return margin(scn, lam), rest
+    return jax.vmap(one)(batch, starts)
 
 
 # (program, static arguments, structure, each leaf's type) -> compiled ahead (`_prepare`); the few
@@ -457,12 +499,32 @@ def forget_prepared() -> None:
 def margins_of(batch: Scenario) -> Margin:
     """The Margin of each scenario of a batch (leading axis); compiled once per structure and size
     (or ahead, by `prepare_margins`)."""
-    return _call(_margins_of, (batch,))
+    return measure(batch)[0]
+
+
+def measure(batch: Scenario, starts=None) -> tuple[Margin, np.ndarray]:
+    """(Margin, rests) of each scenario of a batch: `margins_of`, and each one's undelayed fixed
+    point, (lanes, rest_size) (meaningless where the margin is NaN), from which Newton finds a
+    nearby plant's (continuation: a boundary's rounds, the same plant with another delay). Given
+    `starts` (earlier rests, one per lane), Newton starts there instead of at the end of each
+    plant's approach: both are one program (the choice is a traced flag)."""
+    given = starts is not None
+    starts = jnp.asarray(starts) if given else jnp.zeros((_lanes(batch), rest_size(batch)))
+    m, rests = _call(_margins_of, _margins_args(batch, starts, given))
+    return m, np.asarray(rests)
+
+
+def _lanes(batch: Scenario) -> int:
+    return jax.tree.leaves(batch)[0].shape[0]
+
+
+def _margins_args(batch: Scenario, starts, given: bool) -> tuple:
+    return batch, jnp.asarray(starts, float), jnp.asarray(given)
 
 
 def prepare_margins(batch: Scenario) -> None:
     """Compile the margins program for batches like `batch` now (in a thread beside other work)."""
-    _prepare(_margins_of, (batch,))
+    _prepare(_margins_of, _margins_args(batch, jnp.zeros((_lanes(batch), rest_size(batch))), False))
 
 
 def stability_curve(scn: Scenario, k_e, model: str = "fixed", parameter: str = "k_e", step_size: bool = True,
@@ -482,11 +544,13 @@ def stability_curve(scn: Scenario, k_e, model: str = "fixed", parameter: str = "
                           boundaries(scn, model, parameter, values, m, log))
 
 
-def boundaries(scn: Scenario, model: str, parameter: str, values: np.ndarray, m: Margin, log: bool = True) -> list[Boundary]:
+def boundaries(scn: Scenario, model: str, parameter: str, values: np.ndarray, m: Margin, log: bool = True,
+               rests: np.ndarray | None = None) -> list[Boundary]:
     """Each value of the parameter at which stability is lost or regained, solved to BOUNDARY_TOL
     (in log of the parameter when it is positive) inside the grid values that bracket it, given
-    the margins `m` measured at `values` (`boundaries_of` for several searches at once)."""
-    return boundaries_of([Search(scn, model, parameter, np.asarray(values, float), m, log)])[0]
+    the margins `m` measured at `values` (and their rests, `measure`: the rounds then start Newton
+    there; `boundaries_of` for several searches at once)."""
+    return boundaries_of([Search(scn, model, parameter, np.asarray(values, float), m, log, rests)])[0]
 
 
 class Search(NamedTuple):
@@ -498,6 +562,7 @@ class Search(NamedTuple):
     values: np.ndarray
     margin: Margin
     log: bool
+    rests: np.ndarray | None = None  # (values, rest_size): each value's rest (`measure`), if known
 
 
 def boundaries_of(searches: list[Search]) -> list[list[Boundary]]:
@@ -510,31 +575,46 @@ def boundaries_of(searches: list[Search]) -> list[list[Boundary]]:
     whatever the margin does, and points clustered around its linear interpolant at distances from
     the tolerance up to half its width, which catch the crossing within a few rounds where the
     margin is smooth. No derivative of the margin is taken (a robot's took a minute to compile).
-    The searches' scenarios share one structure (plants of one batch)."""
+    Where every search has its rests, each point's Newton starts at the fixed point of its nearer
+    bracket end (a few iterations, not a robot's approach over two horizons). The searches'
+    scenarios share one structure (plants of one batch)."""
     level = searches[0].margin.kind.level if searches else 0.0
     lanes = max((len(s.values) for s in searches), default=0)
     axis = [(np.log, np.exp) if s.log else ((lambda v: v), (lambda x: x)) for s in searches]
-    # brackets (search, lo, hi, excess at lo, at hi) in x: the parameter or its log
+    continued = bool(searches) and all(s.rests is not None for s in searches)
+    # brackets (search, lo, hi, excess at lo, at hi, rest at lo, at hi) in x: the parameter or its log
     brackets = []
     for j, s in enumerate(searches):
         g, x = np.asarray(s.margin.value, float) - level, axis[j][0](s.values)
-        brackets += [(j, x[i], x[i + 1], g[i], g[i + 1]) for i in np.flatnonzero(np.sign(g[1:]) * np.sign(g[:-1]) < 0)]
+        r = s.rests if continued else [None] * len(x)
+        brackets += [(j, x[i], x[i + 1], g[i], g[i + 1], r[i], r[i + 1])
+                     for i in np.flatnonzero(np.sign(g[1:]) * np.sign(g[:-1]) < 0)]
     out = [[] for _ in searches]
     tolerance = lambda b: BOUNDARY_TOL * (1.0 if searches[b[0]].log else max(1.0, abs(b[1]), abs(b[2])))
     for _ in range(_ROOT_ROUNDS):
         for b in brackets:
             if b[2] - b[1] <= tolerance(b):  # lost where the margin was below its level at the lower end
-                out[b[0]].append(Boundary(float(axis[b[0]][1](_interpolant(*b[1:]))), bool(b[3] < 0), BOUNDARY_TOL))
+                out[b[0]].append(Boundary(float(axis[b[0]][1](_interpolant(*b[1:5]))), bool(b[3] < 0), BOUNDARY_TOL))
         brackets = [b for b in brackets if b[2] - b[1] > tolerance(b)]
         if not brackets:
             return [sorted(o, key=lambda b: b.value) for o in out]
         share = max(1, lanes // len(brackets))
         now, later = brackets[:lanes], brackets[lanes:]
-        points = [_points(*b[1:], share, tolerance(b)) for b in now]
-        excess = _excess(searches, [b[0] for b in now], [axis[b[0]][1](p) for p in points], lanes) - level
+        points = [_points(*b[1:5], share, tolerance(b)) for b in now]
+        # each point's Newton start: the rest of its nearer end
+        starts = [np.array([b[5] if p - b[1] <= b[2] - p else b[6] for p in pts]) for b, pts in zip(now, points)] \
+            if continued else None
+        excess, rests = _excess(searches, [b[0] for b in now], [axis[b[0]][1](p) for p in points], lanes, starts)
+        excess = excess - level
         narrowed, start = [], 0
         for b, p in zip(now, points):
-            narrowed += [(b[0], *n) for n in _narrow(b[1:], p, excess[start:start + len(p)])]
+            e = excess[start:start + len(p)]
+            ends = [b[5], *(rests[start:start + len(p)] if continued else [None] * len(p)), b[6]]
+            i, k = _narrow(b[1:5], p, e)
+            x, y = np.concatenate([[b[1]], p, [b[2]]]), np.concatenate([[b[3]], e, [b[4]]])
+            # a root at a point: a bracket of zero width, its excess at lo the last one with a margin
+            y_lo = y[i] if i < k else next(v for v in y[i - 1::-1] if np.isfinite(v))
+            narrowed.append((b[0], x[i], x[k], y_lo, 0.0 if i == k else y[k], ends[i], ends[k]))
             start += len(p)
         brackets = narrowed + later
     raise RuntimeError("the stability boundaries in " + ", ".join(f"{searches[b[0]].parameter} near {axis[b[0]][1](b[1]):g}"
@@ -544,9 +624,11 @@ def boundaries_of(searches: list[Search]) -> list[list[Boundary]]:
 _ROOT_ROUNDS = 60
 
 
-def _excess(searches: list[Search], owners: list[int], values: list[np.ndarray], lanes: int) -> np.ndarray:
+def _excess(searches: list[Search], owners: list[int], values: list[np.ndarray], lanes: int,
+            starts: list[np.ndarray] | None) -> tuple[np.ndarray, np.ndarray | None]:
     """The margins at each array of `values` of the parameter of search owners[i], in order, in one
-    call of the grids' program (`lanes` scenarios). Every array the program sees has the grids'
+    call of the grids' program (`lanes` scenarios), and their rests; Newton from `starts` (one
+    array of rests per array of values) where given. Every array the program sees has the grids'
     shapes, whatever the rounds' counts: each search is varied at `lanes` values (its own, padded)
     and the lanes are picked on the host, so a run with other values compiles no program, however
     its brackets fall."""
@@ -566,7 +648,11 @@ def _excess(searches: list[Search], owners: list[int], values: list[np.ndarray],
     where = {j: i for i, j in enumerate(mine)}
     search, lane = np.array([(where[j], k) for j, k in take]).T
     batch = jax.tree.map(lambda *leaves: np.stack(leaves)[search, lane], *varied)
-    return np.asarray(margins_of(jax.device_put(batch)).value, float)[:size]
+    if starts is not None:
+        starts = np.concatenate([a for a in starts if len(a)])
+        starts = starts[np.minimum(np.arange(lanes), size - 1)]
+    m, rests = measure(jax.device_put(batch), starts)
+    return np.asarray(m.value, float)[:size], (rests[:size] if starts is not None else None)
 
 
 def _interpolant(lo, hi, g_lo, g_hi) -> float:
@@ -586,20 +672,22 @@ def _points(lo, hi, g_lo, g_hi, share: int, tol: float) -> np.ndarray:
     return pts[(pts > lo) & (pts < hi)]
 
 
-def _narrow(bracket, points: np.ndarray, excess: np.ndarray) -> list:
+def _narrow(bracket, points: np.ndarray, excess: np.ndarray) -> tuple[int, int]:
     """The bracket (lo, hi, excess at lo, at hi) narrowed to the sub-interval between evaluated
-    points where the excess changes sign, of those the one nearest the bracket's interpolant (a
-    point where it is exactly 0 is the root: a bracket of zero width); one crossing per bracket, as
-    the grid found it (a margin that wavers across its level near a boundary would otherwise split
-    it without end); points without a margin (no fixed point found) are passed over."""
+    points where the excess changes sign, of those the one nearest the bracket's interpolant; one
+    crossing per bracket, as the grid found it (a margin that wavers across its level near a
+    boundary would otherwise split it without end); points without a margin (no fixed point
+    found) are passed over. Its ends as indices into [lo, *points, hi]; (i, i) where the excess is
+    exactly 0 at a point (the root)."""
     lo, hi, g_lo, g_hi = bracket
-    keep = np.isfinite(excess)
-    x = np.concatenate([[lo], points[keep], [hi]])
-    y = np.concatenate([[g_lo], excess[keep], [g_hi]])
-    found = [(x[i], x[i], y[i - 1], 0.0) for i in np.flatnonzero(y == 0)]
-    found += [(x[i], x[i + 1], y[i], y[i + 1]) for i in np.flatnonzero(np.sign(y[1:]) * np.sign(y[:-1]) < 0)]
+    at = np.concatenate([[0], 1 + np.flatnonzero(np.isfinite(excess)), [len(points) + 1]])
+    x = np.concatenate([[lo], points, [hi]])[at]
+    y = np.concatenate([[g_lo], excess, [g_hi]])[at]
+    found = [(i, i) for i in np.flatnonzero(y == 0)]
+    found += [(i, i + 1) for i in np.flatnonzero(np.sign(y[1:]) * np.sign(y[:-1]) < 0)]
     guess = _interpolant(*bracket)
-    return [min(found, key=lambda b: max(b[0] - guess, guess - b[1], 0.0))]
+    i, k = min(found, key=lambda f: max(x[f[0]] - guess, guess - x[f[1]], 0.0))
+    return int(at[i]), int(at[k])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -635,18 +723,24 @@ def stiffness_limits(scn: Scenario, k_e, delays, gains, model: str = "fixed") ->
         s = scn.replace(control="sampled", delay=int(d))
         check_plants(s, {"k_e": values}, model, "--ke", step_size=False)
         loops.append(s.replace(substeps=_bounded_substeps(s, float(values.max()), model)))
-    # Every delay is a program of its own (the delay line is part of the state): a thread compiles
-    # them ahead, every delay's margins first, then the slopes of each delay that loses stability
-    # once it is found, while this one measures each delay as soon as its program is ready
+    # Every delay is a program of its own (the delay line is part of the state): two threads (XLA
+    # compiles outside Python's lock, one core each) compile them ahead, every delay's margins
+    # first, then the slopes of each delay that loses stability once it is found, while this one
+    # measures each delay as soon as its program is ready
     slopes_args = lambda s, k: (s, jnp.asarray([k] + [float(get_param(s, g)) for g in gains]))
     static = dict(gains=tuple(gains), model=model)
     grid = lambda s: jax.vmap(lambda v: vary(s, {"k_e": v}, model))(jnp.asarray(values))
-    with ThreadPoolExecutor(1) as ahead:
-        margins_ready = [ahead.submit(_prepare, _margins_of, (grid(s),)) for s in loops]
-        limits, slopes_ready = [], []
+    # The fixed point does not depend on the delay (`_fixed_point`): the first delay's rests start
+    # Newton for the others at the same k_e (integrated alike), so only the first approaches them.
+    with ThreadPoolExecutor(2) as ahead:
+        margins_ready = [ahead.submit(prepare_margins, grid(s)) for s in loops]
+        limits, slopes_ready, first = [], [], None
         for s, ready in zip(loops, margins_ready):
             ready.result()
-            limits.append(_stiffness_limit(s, values, model, jax.tree.map(np.asarray, margins_at(s, values, "k_e", model))))
+            starts = first[1] if first is not None and first[0] == s.substeps else None
+            m, rests = measure_at(s, values, "k_e", model, starts)
+            first = first or (s.substeps, rests)
+            limits.append(_stiffness_limit(s, values, model, jax.tree.map(np.asarray, m), rests))
             k_star = limits[-1].k_e
             lost = k_star is not None and np.isfinite(k_star)
             slopes_ready.append(ahead.submit(_prepare, _margin_slopes, slopes_args(s, k_star), static) if lost else None)
@@ -680,9 +774,9 @@ def _bounded_substeps(s: Scenario, k_top: float, model: str) -> int:
                      f"{lo:.4g} N/m, or shorten dt")
 
 
-def _stiffness_limit(s: Scenario, values, model: str, m: Margin) -> StiffnessLimit:
+def _stiffness_limit(s: Scenario, values, model: str, m: Margin, rests: np.ndarray) -> StiffnessLimit:
     """stiffness_limits for one delay (s already sampled, delayed and substepped) from its margins
-    `m` at `values`, its derivatives not yet taken."""
+    `m` at `values` and their rests (`measure`), its derivatives not yet taken."""
     d = s.delay
     if not m.stable[0]:
         return StiffnessLimit(d, float("nan"), {}, f"unstable at the smallest k_e = {values[0]:g} N/m")
@@ -690,8 +784,11 @@ def _stiffness_limit(s: Scenario, values, model: str, m: Margin) -> StiffnessLim
     # stable range is never extended over it
     unknown = np.flatnonzero(np.isnan(m.value))
     end = unknown[0] if unknown.size else len(values)
-    lost = [b.value for b in boundaries(s, model, "k_e", values[:end], jax.tree.map(lambda v: v[:end], m), True)
-            if b.lost] if end > 1 else []
+    # the values from there on count as without a margin: the rounds keep the grid's size, so its
+    # program (a grid cut short was one more robot program to compile, measured 25 s per delay)
+    cut = np.arange(len(values)) >= end
+    m = dataclasses.replace(m, value=np.where(cut, np.nan, m.value))
+    lost = [b.value for b in boundaries(s, model, "k_e", values, m, True, rests) if b.lost] if end > 1 else []
     if not lost:
         if end == len(values):
             return StiffnessLimit(d, None, {})

@@ -34,7 +34,14 @@ def test_spatial_poles_are_the_planar_closed_forms(kind, name, order, control, d
     if control == "sampled":  # where it loses stability along k_e, solved exactly by both
         k_e = np.geomspace(1e3, 1e6, 7)
         boundary = lambda s: [b.value for b in stability.stability_curve(s, k_e, step_size=False).boundaries]
-        np.testing.assert_allclose(boundary(ours), boundary(planar), rtol=1e-8)
+        exact = boundary(planar)
+        np.testing.assert_allclose(boundary(ours), exact, rtol=1e-8)
+        # and with each round's Newton started at the fixed point of its bracket's nearer end
+        # (continuation), instead of at the end of each plant's own approach
+        m, rests = stability.measure_at(ours, k_e)
+        assert rests.shape == (k_e.size, stability.rest_size(jax.vmap(lambda v: df.vary(ours, {"k_e": v}))(jnp.asarray(k_e))))
+        continued = stability.boundaries(ours, "fixed", "k_e", k_e, jax.tree.map(np.asarray, m), True, rests)
+        np.testing.assert_allclose([b.value for b in continued], exact, rtol=1e-8)
 
 
 @pytest.mark.slow

@@ -144,8 +144,9 @@ def test_a_wavering_margin_keeps_one_crossing_per_bracket():
     x = np.linspace(0.1, 0.9, 9)
     excess = np.array([-1.0, 0.5, -0.5, 0.4, -0.2, 0.1, 0.3, 0.6, 0.8])  # changes sign five times
     bracket = (0.0, 1.0, -1.0, 3.0)  # its interpolant: 0.25, between the second and third points
-    assert stability._narrow(bracket, x, excess) == [(x[1], x[2], 0.5, -0.5)]
+    # the narrowed bracket's ends, as indices into [lo, *x, hi]
+    assert stability._narrow(bracket, x, excess) == (2, 3)  # x[1]..x[2]: 0.5 to -0.5
     no_margin = np.where(np.arange(9) == 2, np.nan, excess)  # passed over: 0.2..0.4 has no change
-    assert stability._narrow(bracket, x, no_margin) == [(x[0], x[1], -1.0, 0.5)]
+    assert stability._narrow(bracket, x, no_margin) == (1, 2)  # x[0]..x[1]: -1 to 0.5
     zero = np.where(np.arange(9) == 4, 0.0, -1.0)
-    assert stability._narrow(bracket, x, zero) == [(x[4], x[4], -1.0, 0.0)]  # an exact zero is the root
+    assert stability._narrow(bracket, x, zero) == (5, 5)  # an exact zero (at x[4]) is the root

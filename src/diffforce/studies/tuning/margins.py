@@ -112,8 +112,8 @@ def report(task, values) -> MarginsReport:
         grid, log = _grid(tuned, parameter, float(train.min()), float(train.max()))
         for i in range(n):
             plant = jax.tree.map(lambda x: x[i], plants)
-            mi = jax.tree.map(np.asarray, stability.margins_at(plant, jnp.asarray(grid), parameter, task.model))
-            searches.append(stability.Search(plant, task.model, parameter, grid, mi, log))
+            mi, rests = stability.measure_at(plant, jnp.asarray(grid), parameter, task.model)
+            searches.append(stability.Search(plant, task.model, parameter, grid, jax.tree.map(np.asarray, mi), log, rests))
     found = stability.boundaries_of(searches)
     for k, parameter in enumerate(dict.fromkeys(s.parameter for s in searches)):
         train = np.asarray(task.batch.get(parameter, [float(get_param(tuned, parameter))]), float)
