@@ -159,8 +159,8 @@ def test_a_string_with_an_encoding_declaration_loads_and_nothing_is_logged(caplo
         with pytest.raises(InputError):
             urdf.load(declared.replace("</robot>", "<link name='x'></robot>"), end_link=end)
     # JAX's own debug lines (tracing and compiling the loader's small programs, the first time in a
-    # process or after its programs are freed) are not the loader's
-    assert not [r for r in caplog.records if not r.name.startswith("jax")]
+    # process or after its programs are freed, and the compilation cache's file lock) are not the loader's
+    assert not [r for r in caplog.records if not r.name.startswith(("jax", "filelock"))]
     np.testing.assert_array_equal(np.asarray(arm.mass), np.asarray(urdf.load(path or text, end_link=end).mass))
 
 
