@@ -269,7 +269,7 @@ def rest_size(batch: Scenario) -> int:
     axis): 0 for planar arms."""
     if system_of(batch) is not spatial_system:
         return 0
-    key = (jax.tree.structure(batch), tuple(jax.typeof(leaf) for leaf in jax.tree.leaves(batch)))
+    key = _signature(rest_size, (batch,), {})
     if key not in _rest_sizes:  # traced once per structure (half a second for a robot)
         def packed(s):
             free = held(s).replace(delay=0)
@@ -509,7 +509,7 @@ def measure(batch: Scenario, starts=None) -> tuple[Margin, np.ndarray]:
     `starts` (earlier rests, one per lane), Newton starts there instead of at the end of each
     plant's approach: both are one program (the choice is a traced flag)."""
     given = starts is not None
-    starts = jnp.asarray(starts) if given else jnp.zeros((_lanes(batch), rest_size(batch)))
+    starts = starts if given else np.zeros((_lanes(batch), rest_size(batch)))
     m, rests = _call(_margins_of, _margins_args(batch, starts, given))
     return m, np.asarray(rests)
 
@@ -524,7 +524,7 @@ def _margins_args(batch: Scenario, starts, given: bool) -> tuple:
 
 def prepare_margins(batch: Scenario) -> None:
     """Compile the margins program for batches like `batch` now (in a thread beside other work)."""
-    _prepare(_margins_of, _margins_args(batch, jnp.zeros((_lanes(batch), rest_size(batch))), False))
+    _prepare(_margins_of, _margins_args(batch, np.zeros((_lanes(batch), rest_size(batch))), False))
 
 
 def stability_curve(scn: Scenario, k_e, model: str = "fixed", parameter: str = "k_e", step_size: bool = True,
