@@ -508,8 +508,11 @@ def measure(batch: Scenario, starts=None) -> tuple[Margin, np.ndarray]:
     nearby plant's (continuation: a boundary's rounds, the same plant with another delay). Given
     `starts` (earlier rests, one per lane), Newton starts there instead of at the end of each
     plant's approach: both are one program (the choice is a traced flag)."""
-    given = starts is not None
-    starts = starts if given else np.zeros((_lanes(batch), rest_size(batch)))
+    given, shape = starts is not None, (_lanes(batch), rest_size(batch))
+    if given and np.shape(starts) != shape:
+        raise InputError(f"starts of shape {np.shape(starts)}: measure needs one rest per scenario of the batch, "
+                         f"shape {shape} (the rests that measure returned for plants like these)")
+    starts = starts if given else np.zeros(shape)
     m, rests = _call(_margins_of, _margins_args(batch, starts, given))
     return m, np.asarray(rests)
 

@@ -150,3 +150,10 @@ def test_a_wavering_margin_keeps_one_crossing_per_bracket():
     assert stability._narrow(bracket, x, no_margin) == (1, 2)  # x[0]..x[1]: -1 to 0.5
     zero = np.where(np.arange(9) == 4, 0.0, -1.0)
     assert stability._narrow(bracket, x, zero) == (5, 5)  # an exact zero (at x[4]) is the root
+
+
+def test_newton_starts_of_the_wrong_shape_are_refused_in_one_line():
+    scn = df.scenario("stiffness_slanted", control="sampled", delay=1)
+    batch = jax.vmap(lambda v: df.vary(scn, {"k_e": v}))(jnp.asarray([1e4, 2e4]))
+    with pytest.raises(df.InputError, match=r"starts of shape \(3, 2\).*shape \(2, 0\)"):
+        stability.measure(batch, np.zeros((3, 2)))
