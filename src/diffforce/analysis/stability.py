@@ -34,6 +34,7 @@ from jax import Array
 
 from jax.flatten_util import ravel_pytree
 
+from diffforce import program_store
 from diffforce.fields import POSITIVE
 from diffforce.physics import surfaces
 from diffforce.physics.vec import Vec2, solve2
@@ -101,11 +102,15 @@ def continuous_matrix(scn: Scenario) -> Array:
     return jax.jacfwd(F)(jnp.concatenate([q_star, jnp.zeros(2, q_star.dtype)]))
 
 
-def period_map(scn: Scenario):
+def period_map(scn: Scenario, lag=None):
     """(x0, Φ, pack) of any system's held loop (its System's Step: the rollout's own tick and
     integration): its state at t = 0, flattened, the map x_k -> x_(k+1) over one control period
     of x = (q, q̇, the delay line, the controller's memory), and pack(q, q̇, memory) -> x with the
-    delay line full of the command at that state."""
+    delay line full of the command at that state.
+
+    lag: the periods of delay, a traced integer from 0 to scn.delay, the line being scn.delay long
+    (default: scn.delay): one program for every delay up to it. The line's entries older than the
+    lag never act: a shift chain of their own, whose poles are 0, so the margin is the lag's."""
     kind = system_of(scn).step(scn)
     t = scn.dt * scn.steps
     sampled = scn.control == "sampled"
@@ -118,7 +123,10 @@ def period_map(scn: Scenario):
     def period(x):
         q, dq, line, memory = unravel(x)
         memory, tau, _, _ = kind.control(scn, t, q, dq, memory)
-        applied = line[0] if d else tau
+        if lag is None:
+            applied = line[0] if d else tau
+        else:  # the command `lag` periods old: line[d - lag], the newest one (tau) at lag 0
+            applied = jax.tree.map(lambda *ages: jnp.stack(ages)[d - lag], *line, tau)
         q, dq = kind.advance(scn, t, q, dq, applied if sampled else None, memory)
         return ravel_pytree((q, dq, (*line[1:], tau) if d else (), memory))[0]
 
@@ -235,10 +243,11 @@ def spatial_fixed_point(scn: Scenario, moving: Scenario | None = None) -> tuple[
 
 
 def _spatial_poles(scn: Scenario, moving: Scenario, start: Array | None = None,
-                   from_start: Array | None = None) -> tuple[Array, Array]:
-    """The poles at the fixed point, and the undelayed loop's fixed point (`_fixed_point`)."""
+                   from_start: Array | None = None, lag=None) -> tuple[Array, Array]:
+    """The poles at the fixed point (with `lag` periods of delay: `period_map`), and the undelayed
+    loop's fixed point (`_fixed_point`)."""
     x, rest = _fixed_point(scn, moving, start, from_start)
-    mapped, A = value_and_jacobian(period_map(scn)[1], x)
+    mapped, A = value_and_jacobian(period_map(scn, lag)[1], x)
     found = _is_fixed(x, mapped)
     # A state that nothing depends on and that keeps its value (an integral whose gain is 0) is a
     # block of its own with eigenvalue 1 that says nothing about the loop: its pole is moved to 0.
@@ -255,13 +264,15 @@ def poles(scn: Scenario) -> Array:
     return _poles_and_rest(scn)[0]
 
 
-def _poles_and_rest(scn: Scenario, start: Array | None = None, from_start: Array | None = None) -> tuple[Array, Array]:
-    """`poles`, and a spatial loop's undelayed fixed point (`_fixed_point`: from `start` where
-    `from_start`); a planar loop's rest is solved in closed form, and `start` passes through."""
+def _poles_and_rest(scn: Scenario, start: Array | None = None, from_start: Array | None = None,
+                    lag=None) -> tuple[Array, Array]:
+    """`poles` (with `lag` periods of delay: `period_map`), and a spatial loop's undelayed fixed
+    point (`_fixed_point`: from `start` where `from_start`); a planar loop's rest is solved in
+    closed form, and `start` passes through."""
     moving, scn = scn, held(scn)
     if system_of(scn) is spatial_system:
-        return _spatial_poles(scn, moving, start, from_start)
-    return _planar_poles(scn, moving), (jnp.zeros(0, scn.dt.dtype) if start is None else start)
+        return _spatial_poles(scn, moving, start, from_start, lag)
+    return _planar_poles(scn, lag), (jnp.zeros(0, scn.dt.dtype) if start is None else start)
 
 
 def rest_size(batch: Scenario) -> int:
@@ -281,12 +292,12 @@ def rest_size(batch: Scenario) -> int:
 _rest_sizes: dict = {}
 
 
-def _planar_poles(scn: Scenario, moving: Scenario) -> Array:
+def _planar_poles(scn: Scenario, lag=None) -> Array:
     """A planar loop's equilibrium is solved in closed form's terms (q̈(q*, 0) = 0, no memory); the
     continuous loop is an ODE, linearised exactly (A), the sampled one through its period map."""
     if scn.control != "sampled":
         return jnp.linalg.eigvals(continuous_matrix(scn))
-    return jnp.linalg.eigvals(jax.jacfwd(period_map(scn)[1])(_planar_rest(scn)))
+    return jnp.linalg.eigvals(jax.jacfwd(period_map(scn, lag)[1])(_planar_rest(scn)))
 
 
 def _planar_rest(scn: Scenario) -> Array:
@@ -442,17 +453,20 @@ def margins_at(scn: Scenario, values, parameter: str = "k_e", model: str = "fixe
 
 
 def measure_at(scn: Scenario, values, parameter: str = "k_e", model: str = "fixed",
-               starts=None) -> tuple[Margin, np.ndarray]:
-    """`margins_at`, and each value's Newton start for a nearby plant (`measure`)."""
-    return measure(jax.vmap(lambda v: vary(scn, {parameter: v}, model))(jnp.asarray(values)), starts)
+               starts=None, lag: int | None = None) -> tuple[Margin, np.ndarray]:
+    """`margins_at`, and each value's Newton start for a nearby plant (`measure`); with `lag`
+    periods of delay (`measure`'s lags) where given."""
+    values = jnp.asarray(values)
+    lags = None if lag is None else np.full(values.shape[0], lag)
+    return measure(jax.vmap(lambda v: vary(scn, {parameter: v}, model))(values), starts, lags)
 
 
 @jax.jit
-def _margins_of(batch: Scenario, starts: Array, from_starts: Array) -> tuple[Margin, Array]:
-    def one(scn, start):
-        lam, rest = _poles_and_rest(scn, start, from_starts)
+def _margins_of(batch: Scenario, starts: Array, from_starts: Array, lags: Array | None = None) -> tuple[Margin, Array]:
+    def one(scn, start, lag):
+        lam, rest = _poles_and_rest(scn, start, from_starts, lag)
         return margin(scn, lam), rest
-    return jax.vmap(one)(batch, starts)
+    return jax.vmap(one)(batch, starts, lags)
 
 
 # (program, static arguments, structure, each leaf's type) -> compiled ahead (`_prepare`); the few
@@ -469,25 +483,28 @@ def _signature(jitted, args: tuple, static: dict):
 
 
 def _call(jitted, args: tuple, static: dict | None = None):
-    """jitted(*args, **static), by the program compiled ahead for such arguments where there is one."""
+    """jitted(*args, **static), by the program compiled ahead for such arguments, else compiled now
+    (both by way of the traced programs kept on disk, `program_store`)."""
     key = _signature(jitted, args, static or {})
     with _prepared_lock:
         compiled = _prepared.get(key)
         if compiled is not None:
             _prepared.move_to_end(key)
-    return jitted(*args, **(static or {})) if compiled is None else compiled(*args)
+    return (_prepare(jitted, args, static) if compiled is None else compiled)(*args)
 
 
-def _prepare(jitted, args: tuple, static: dict | None = None) -> None:
+def _prepare(jitted, args: tuple, static: dict | None = None):
     """Compile jitted's program for arguments like `args` now, without running it, so that `_call`
-    finds it: callers compile independent programs in a thread beside other work (XLA compiles
-    outside Python's lock, so two compile at once on two cores). Only compiling: two programs
-    running at once from two threads stalled XLA's CPU runtime here (both waiting, measured)."""
-    compiled = jitted.lower(*args, **(static or {})).compile()
+    finds it (and return it): callers compile independent programs in a thread beside other work
+    (XLA compiles outside Python's lock, so two compile at once on two cores). Only compiling: two
+    programs running at once from two threads stalled XLA's CPU runtime here (both waiting,
+    measured)."""
+    compiled = program_store.compiled(jitted, args, static)
     with _prepared_lock:
         _prepared[_signature(jitted, args, static or {})] = compiled
         while len(_prepared) > PREPARED_KEPT:
             _prepared.popitem(last=False)
+    return compiled
 
 
 def forget_prepared() -> None:
@@ -502,18 +519,27 @@ def margins_of(batch: Scenario) -> Margin:
     return measure(batch)[0]
 
 
-def measure(batch: Scenario, starts=None) -> tuple[Margin, np.ndarray]:
+def measure(batch: Scenario, starts=None, lags=None) -> tuple[Margin, np.ndarray]:
     """(Margin, rests) of each scenario of a batch: `margins_of`, and each one's undelayed fixed
     point, (lanes, rest_size) (meaningless where the margin is NaN), from which Newton finds a
     nearby plant's (continuation: a boundary's rounds, the same plant with another delay). Given
     `starts` (earlier rests, one per lane), Newton starts there instead of at the end of each
-    plant's approach: both are one program (the choice is a traced flag)."""
+    plant's approach: both are one program (the choice is a traced flag).
+
+    lags: each lane's periods of delay, 0 to the batch's (sampled) delay, which is then the
+    delay line's length (`period_map`): every delay up to it is one program. Default: the delay."""
     given, shape = starts is not None, (_lanes(batch), rest_size(batch))
     if given and np.shape(starts) != shape:
         raise InputError(f"starts of shape {np.shape(starts)}: measure needs one rest per scenario of the batch, "
                          f"shape {shape} (the rests that measure returned for plants like these)")
+    if lags is not None:
+        lags = np.asarray(lags)
+        fits = lags.shape == shape[:1] and np.issubdtype(lags.dtype, np.integer) and np.all((lags >= 0) & (lags <= batch.delay))
+        if batch.control != "sampled" or not fits:
+            raise InputError(f"lags {lags.tolist()}: measure needs one whole number of periods per scenario of the batch "
+                             f"({shape[0]}), from 0 to its delay {batch.delay}, of a sampled controller (control is {batch.control!r})")
     starts = starts if given else np.zeros(shape)
-    m, rests = _call(_margins_of, _margins_args(batch, starts, given))
+    m, rests = _call(_margins_of, _margins_args(batch, starts, given, lags))
     return m, np.asarray(rests)
 
 
@@ -521,13 +547,14 @@ def _lanes(batch: Scenario) -> int:
     return jax.tree.leaves(batch)[0].shape[0]
 
 
-def _margins_args(batch: Scenario, starts, given: bool) -> tuple:
-    return batch, jnp.asarray(starts, float), jnp.asarray(given)
+def _margins_args(batch: Scenario, starts, given: bool, lags=None) -> tuple:
+    return batch, jnp.asarray(starts, float), jnp.asarray(given), None if lags is None else jnp.asarray(lags, jnp.int32)
 
 
-def prepare_margins(batch: Scenario) -> None:
-    """Compile the margins program for batches like `batch` now (in a thread beside other work)."""
-    _prepare(_margins_of, _margins_args(batch, np.zeros((_lanes(batch), rest_size(batch))), False))
+def prepare_margins(batch: Scenario, lags=None) -> None:
+    """Compile the margins program for batches like `batch` (and lags like `lags`: `measure`) now
+    (in a thread beside other work)."""
+    _prepare(_margins_of, _margins_args(batch, np.zeros((_lanes(batch), rest_size(batch))), False, lags))
 
 
 def stability_curve(scn: Scenario, k_e, model: str = "fixed", parameter: str = "k_e", step_size: bool = True,
@@ -540,7 +567,7 @@ def stability_curve(scn: Scenario, k_e, model: str = "fixed", parameter: str = "
     radius shows anyway)."""
     values = np.asarray(k_e, float)
     check_plants(scn, {parameter: values}, model, where, step_size)
-    m, dm, lam = margins_over(scn, jnp.asarray(values), parameter, model)
+    m, dm, lam = _call(margins_over, (scn, jnp.asarray(values)), dict(parameter=parameter, model=model))
     m, dm = jax.tree.map(np.asarray, m), jax.tree.map(np.asarray, dm)
     log = _positive(scn, parameter) and bool(np.all(values > 0))
     return StabilityCurve(scn, model, parameter, values, m, dm, np.asarray(lam),
@@ -548,12 +575,13 @@ def stability_curve(scn: Scenario, k_e, model: str = "fixed", parameter: str = "
 
 
 def boundaries(scn: Scenario, model: str, parameter: str, values: np.ndarray, m: Margin, log: bool = True,
-               rests: np.ndarray | None = None) -> list[Boundary]:
+               rests: np.ndarray | None = None, lag: int | None = None) -> list[Boundary]:
     """Each value of the parameter at which stability is lost or regained, solved to BOUNDARY_TOL
     (in log of the parameter when it is positive) inside the grid values that bracket it, given
     the margins `m` measured at `values` (and their rests, `measure`: the rounds then start Newton
-    there; `boundaries_of` for several searches at once)."""
-    return boundaries_of([Search(scn, model, parameter, np.asarray(values, float), m, log, rests)])[0]
+    there; with `lag` periods of delay where they were measured with it; `boundaries_of` for
+    several searches at once)."""
+    return boundaries_of([Search(scn, model, parameter, np.asarray(values, float), m, log, rests, lag)])[0]
 
 
 class Search(NamedTuple):
@@ -566,6 +594,7 @@ class Search(NamedTuple):
     margin: Margin
     log: bool
     rests: np.ndarray | None = None  # (values, rest_size): each value's rest (`measure`), if known
+    lag: int | None = None  # the periods of delay it was measured with (`measure`'s lags), if given
 
 
 def boundaries_of(searches: list[Search]) -> list[list[Boundary]]:
@@ -654,7 +683,8 @@ def _excess(searches: list[Search], owners: list[int], values: list[np.ndarray],
     if starts is not None:
         starts = np.concatenate([a for a in starts if len(a)])
         starts = starts[np.minimum(np.arange(lanes), size - 1)]
-    m, rests = measure(jax.device_put(batch), starts)
+    lags = [searches[j].lag for j, _ in take]
+    m, rests = measure(jax.device_put(batch), starts, None if lags[0] is None else np.asarray(lags))
     return np.asarray(m.value, float)[:size], (rests[:size] if starts is not None else None)
 
 
@@ -721,37 +751,38 @@ def stiffness_limits(scn: Scenario, k_e, delays, gains, model: str = "fixed") ->
     controller's, not an artefact of integrating a stiff spring at the controller's period (the
     Panda's hybrid wipe at 1 ms looked stable to 10⁷ N/m with one RK4 step per period)."""
     values = np.asarray(k_e, float)
-    loops = []
+    delays = [int(d) for d in delays]
+    if not delays:
+        return []
     for d in delays:
-        s = scn.replace(control="sampled", delay=int(d))
-        check_plants(s, {"k_e": values}, model, "--ke", step_size=False)
-        loops.append(s.replace(substeps=_bounded_substeps(s, float(values.max()), model)))
-    # Every delay is a program of its own (the delay line is part of the state): two threads (XLA
-    # compiles outside Python's lock, one core each) compile them ahead, every delay's margins
-    # first, then the slopes of each delay that loses stability once it is found, while this one
-    # measures each delay as soon as its program is ready
-    slopes_args = lambda s, k: (s, jnp.asarray([k] + [float(get_param(s, g)) for g in gains]))
+        check_plants(scn.replace(control="sampled", delay=d), {"k_e": values}, model, "--ke", step_size=False)
+    # One loop for every delay: its line as long as the longest, each delay a traced lag
+    # (`period_map`), so one margins program and one slopes program serve them all (a program per
+    # delay was 4 robot programs of each, 1-3 minutes apiece to trace and compile, measured)
+    s = scn.replace(control="sampled", delay=max(delays))
+    s = s.replace(substeps=max(_bounded_substeps(s.replace(delay=d), float(values.max()), model) for d in delays))
+    slopes_args = lambda k, d: (s, jnp.asarray([k] + [float(get_param(s, g)) for g in gains]), jnp.asarray(d, jnp.int32))
     static = dict(gains=tuple(gains), model=model)
-    grid = lambda s: jax.vmap(lambda v: vary(s, {"k_e": v}, model))(jnp.asarray(values))
-    # The fixed point does not depend on the delay (`_fixed_point`): the first delay's rests start
-    # Newton for the others at the same k_e (integrated alike), so only the first approaches them.
+    grid = jax.vmap(lambda v: vary(s, {"k_e": v}, model))(jnp.asarray(values))
+    lags = lambda d: np.full(len(values), d)
+    # the two programs compile on two threads (XLA compiles outside Python's lock, one core each)
+    # while this one waits for the margins'; only compiling runs in threads
     with ThreadPoolExecutor(2) as ahead:
-        margins_ready = [ahead.submit(prepare_margins, grid(s)) for s in loops]
-        limits, slopes_ready, first = [], [], None
-        for s, ready in zip(loops, margins_ready):
-            ready.result()
-            starts = first[1] if first is not None and first[0] == s.substeps else None
-            m, rests = measure_at(s, values, "k_e", model, starts)
-            first = first or (s.substeps, rests)
-            limits.append(_stiffness_limit(s, values, model, jax.tree.map(np.asarray, m), rests))
-            k_star = limits[-1].k_e
-            lost = k_star is not None and np.isfinite(k_star)
-            slopes_ready.append(ahead.submit(_prepare, _margin_slopes, slopes_args(s, k_star), static) if lost else None)
+        margins_ready = ahead.submit(prepare_margins, grid, lags(0))
+        slopes_ready = ahead.submit(_prepare, _margin_slopes, slopes_args(float(values[0]), 0), static) if gains else None
+        margins_ready.result()
+        limits, first = [], None
+        # The fixed point does not depend on the delay (`_fixed_point`): the first delay's rests start
+        # Newton for the others at the same k_e, so only the first approaches them.
+        for d in delays:
+            m, rests = measure(grid, first, lags(d))
+            first = rests if first is None else first
+            limits.append(_stiffness_limit(s, d, values, model, jax.tree.map(np.asarray, m), rests))
         out = []
-        for s, limit, ready in zip(loops, limits, slopes_ready):
-            if ready is not None:
-                ready.result()
-                g = np.asarray(_call(_margin_slopes, slopes_args(s, limit.k_e), static))
+        for limit in limits:
+            if slopes_ready is not None and limit.k_e is not None and np.isfinite(limit.k_e):
+                slopes_ready.result()
+                g = np.asarray(_call(_margin_slopes, slopes_args(limit.k_e, limit.delay), static))
                 limit = limit._replace(derivative={n: float(-g[1 + i] / g[0]) for i, n in enumerate(gains)})
             out.append(limit._replace(substeps=s.substeps))
     return out
@@ -777,10 +808,10 @@ def _bounded_substeps(s: Scenario, k_top: float, model: str) -> int:
                      f"{lo:.4g} N/m, or shorten dt")
 
 
-def _stiffness_limit(s: Scenario, values, model: str, m: Margin, rests: np.ndarray) -> StiffnessLimit:
-    """stiffness_limits for one delay (s already sampled, delayed and substepped) from its margins
-    `m` at `values` and their rests (`measure`), its derivatives not yet taken."""
-    d = s.delay
+def _stiffness_limit(s: Scenario, d: int, values, model: str, m: Margin, rests: np.ndarray) -> StiffnessLimit:
+    """stiffness_limits for `d` periods of delay (s already sampled, its line long enough, and
+    substepped) from its margins `m` at `values` and their rests (`measure`), its derivatives not
+    yet taken."""
     if not m.stable[0]:
         return StiffnessLimit(d, float("nan"), {}, f"unstable at the smallest k_e = {values[0]:g} N/m")
     # a value without a margin (no fixed point, or beyond the integrator) ends the search: the
@@ -791,7 +822,7 @@ def _stiffness_limit(s: Scenario, values, model: str, m: Margin, rests: np.ndarr
     # program (a grid cut short was one more robot program to compile, measured 25 s per delay)
     cut = np.arange(len(values)) >= end
     m = dataclasses.replace(m, value=np.where(cut, np.nan, m.value))
-    lost = [b.value for b in boundaries(s, model, "k_e", values, m, True, rests) if b.lost] if end > 1 else []
+    lost = [b.value for b in boundaries(s, model, "k_e", values, m, True, rests, d) if b.lost] if end > 1 else []
     if not lost:
         if end == len(values):
             return StiffnessLimit(d, None, {})
@@ -801,8 +832,9 @@ def _stiffness_limit(s: Scenario, values, model: str, m: Margin, rests: np.ndarr
 
 
 @functools.partial(jax.jit, static_argnames=("gains", "model"))
-def _margin_slopes(scn: Scenario, theta, gains: tuple, model: str):
-    """∂ρ/∂(k_e, gains...) at theta = (k_e, gain values): forward mode, one tangent per entry, through
+def _margin_slopes(scn: Scenario, theta, lag, gains: tuple, model: str):
+    """∂ρ/∂(k_e, gains...) at theta = (k_e, gain values), with `lag` periods of delay (`period_map`;
+    None: scn.delay): forward mode, one tangent per entry, through
     the margin at the boundary (the fixed point's derivative by the implicit function theorem,
     custom_root's; none through the search for it). Measured against the alternative, on the
     Panda's impedance wipe with 12 gains: this compiles in 64 s; the same slopes from the dominant
@@ -810,6 +842,6 @@ def _margin_slopes(scn: Scenario, theta, gains: tuple, model: str):
     whatever the number of gains) compiled in 135 s, the reverse pass over the robot's dynamics
     being the costly program, for a run time that is the fixed point's either way."""
     def radius(theta):
-        s = vary(scn, {"k_e": theta[0]}, model)
-        return margin(with_params(s, **dict(zip(gains, theta[1:])))).value
+        s = with_params(vary(scn, {"k_e": theta[0]}, model), **dict(zip(gains, theta[1:])))
+        return margin(s, _poles_and_rest(s, lag=lag)[0]).value
     return jax.jacfwd(radius)(theta)

@@ -42,6 +42,12 @@ def test_spatial_poles_are_the_planar_closed_forms(kind, name, order, control, d
         assert rests.shape == (k_e.size, stability.rest_size(jax.vmap(lambda v: df.vary(ours, {"k_e": v}))(jnp.asarray(k_e))))
         continued = stability.boundaries(ours, "fixed", "k_e", k_e, jax.tree.map(np.asarray, m), True, rests)
         np.testing.assert_allclose([b.value for b in continued], exact, rtol=1e-8)
+        # and by a loop whose delay line is longer, its delay a traced lag (stiffness_limits' one
+        # program for every delay): the older entries never act
+        longer = ours.replace(delay=delay + 2)
+        m, rests = stability.measure_at(longer, k_e, lag=delay)
+        lagged = stability.boundaries(longer, "fixed", "k_e", k_e, jax.tree.map(np.asarray, m), True, rests, delay)
+        np.testing.assert_allclose([b.value for b in lagged], exact, rtol=1e-8)
 
 
 @pytest.mark.slow
@@ -86,7 +92,7 @@ def test_the_spectral_radius_slopes_are_its_central_differences(case):
         scn = df.scenario("panda_wipe_impedance", duration=1.5, delay=1)
         gains = ("k_n", "kf_i")
     theta = np.array([float(df.get_param(scn, "k_e"))] + [float(df.get_param(scn, g)) for g in gains])
-    slopes = np.asarray(stability._margin_slopes(scn, jnp.asarray(theta), gains, "fixed"))
+    slopes = np.asarray(stability._margin_slopes(scn, jnp.asarray(theta), None, gains, "fixed"))
 
     @jax.jit
     def radius(theta):

@@ -10,6 +10,7 @@ import pytest
 
 import diffforce as df
 from diffforce.analysis import stability
+from diffforce.errors import InputError
 
 
 def deviation_growth(scn, q_star, seconds=3.0):
@@ -135,6 +136,23 @@ def test_stiffness_limits_and_their_gain_derivatives_match_re_solved_boundaries(
     again = lambda kv: df.stability.stiffness_limits(df.with_params(scn, kv=kv), k_e, [4], ["kv"])[0].k_e
     fd = (again(float(scn.gains.kv) + h) - again(float(scn.gains.kv) - h)) / (2 * h)
     np.testing.assert_allclose(limits[1].derivative["kv"], fd, rtol=1e-5)
+
+
+def test_one_delay_line_serves_every_shorter_delay():
+    """A sampled loop whose delay line is 3 periods long, measured with a lag of 0 to 3 periods, has
+    each delay's own margin and dominant pole (the line's older entries never act: their poles are
+    0); a lag beyond the line, or of a continuous controller, is refused in one line."""
+    scn = df.scenario("stiffness_slanted").replace(control="sampled")
+    k_e = np.geomspace(1e4, 1e6, 5)
+    for d in range(4):
+        lagged, _ = stability.measure_at(scn.replace(delay=3), k_e, lag=d)
+        own = stability.margins_at(scn.replace(delay=d), k_e)
+        for a, b in zip(jax.tree.leaves(lagged), jax.tree.leaves(own)):
+            np.testing.assert_allclose(a, b, rtol=1e-10)
+    with pytest.raises(InputError, match=r"lags \[4, 4, 4, 4, 4\]: .* from 0 to its delay 3"):
+        stability.measure_at(scn.replace(delay=3), k_e, lag=4)
+    with pytest.raises(InputError, match="control is 'continuous'"):
+        stability.measure_at(scn.replace(control="continuous"), k_e, lag=0)
 
 
 def test_a_wavering_margin_keeps_one_crossing_per_bracket():

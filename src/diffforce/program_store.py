@@ -1,0 +1,140 @@
+"""Programs traced once per structure and kept on disk, beside JAX's compilation cache.
+
+JAX's persistent cache keeps compiled programs keyed by their lowered module, so a warm run still
+traces and lowers every program to find its key: a robot's stability program takes 10-40 s to
+trace (JAX's jvp and vmap passes over a jaxpr of 10⁴ equations, measured), for a compile that the
+cache then answers in a second. This store keeps the lowered module itself (`jax.export`,
+serialized StableHLO), keyed by everything its trace depends on: the function, its static
+arguments, the structure of its arguments (their static fields included) and each leaf's type,
+diffforce's own source, JAX's version and the settings that change a trace. A warm run reads the
+module back and loads its compiled program from JAX's cache: it traces nothing.
+
+Only for diffforce's module-level jitted functions whose result depends on nothing but their
+arguments and the source (no closures, no callbacks): a function that `jax.export` cannot export
+is traced and compiled as usual. The store lives in the folder `traced/` of JAX's compilation
+cache folder, and only while one is set (the commands set it: `cli.compilation_cache_dir`).
+"""
+import functools
+import hashlib
+import os
+import pickle
+import sys
+import tempfile
+import threading
+from pathlib import Path
+
+import jax
+
+FOLDER = "traced"
+_unexportable: set = set()  # keys that `jax.export` refused in this process
+_lock = threading.Lock()
+
+
+def folder() -> Path | None:
+    """Where the traced programs are kept: FOLDER in JAX's compilation cache folder; None without one."""
+    cache = jax.config.jax_compilation_cache_dir
+    return None if not cache else Path(cache) / FOLDER
+
+
+@functools.cache
+def _source_digest() -> bytes:
+    """diffforce's source: a program traced by another version of it is never reused."""
+    h = hashlib.sha256()
+    root = Path(__file__).resolve().parent
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode())
+        h.update(path.read_bytes())
+    return h.digest()
+
+
+def _settings() -> tuple:
+    c = jax.config
+    return (jax.__version__, jax.default_backend(), c.jax_enable_x64, str(c.jax_default_matmul_precision),
+            str(c.jax_default_prng_impl), c.jax_threefry_partitionable)
+
+
+def storable(jitted) -> bool:
+    """Whether jitted's trace depends on nothing outside the key: a jitted function defined at the
+    top of a diffforce module (its name finds it there), closing over nothing. A lambda or a
+    nested function could be another of the same name, or carry values the key does not see."""
+    fn = getattr(jitted, "__wrapped__", None)
+    module = sys.modules.get(getattr(fn, "__module__", None) or "")
+    return (callable(fn) and fn.__module__.startswith("diffforce.") and getattr(fn, "__closure__", None) is None
+            and "<" not in fn.__qualname__ and getattr(module, fn.__qualname__, None) is jitted)
+
+
+def key(jitted, args: tuple, static: dict) -> str:
+    """The store's name for jitted's program for arguments like `args` (and `static`)."""
+    leaves, structure = jax.tree.flatten(args)
+    h = hashlib.sha256(_source_digest())
+    for part in (jitted.__module__, jitted.__qualname__, repr(sorted(static.items())), pickle.dumps(structure),
+                 repr([(leaf.shape, str(leaf.dtype), leaf.weak_type) for leaf in map(jax.typeof, leaves)]),
+                 repr(_settings())):
+        h.update(part if isinstance(part, bytes) else part.encode())
+    return h.hexdigest()
+
+
+def compiled(jitted, args: tuple, static: dict | None = None):
+    """jitted's program for arguments like `args` (keyword arguments `static`), compiled (or loaded
+    from JAX's cache), not run: a callable of such arguments that returns what jitted would.
+    Read from the store where it was traced before, else traced and written there."""
+    static = static or {}
+    where = folder()
+    if where is None or not storable(jitted):
+        program = jitted.lower(*args, **static).compile()
+        return lambda *a: program(*a)
+    name = key(jitted, args, static)
+    leaves, structure = jax.tree.flatten(args)
+    specs = [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in map(jax.typeof, leaves)]
+    path = where / f"{name}.exported"
+    found = _read(path)
+    if found is None and name not in _unexportable:
+        found = _export(jitted, structure, specs, static, path, name)
+    if found is None:
+        program = jitted.lower(*args, **static).compile()
+        return lambda *a: program(*a)
+    out_structure, exported = found
+    program = jax.jit(exported.call).lower(*specs).compile()
+    return lambda *a: jax.tree.unflatten(out_structure, program(*jax.tree.leaves(a)))
+
+
+def _read(path: Path):
+    """(the outputs' structure, the exported program) kept at `path`, or None (absent or unreadable:
+    an entry cut short, or written by an incompatible JAX, is a miss and is removed)."""
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return None
+    try:
+        out_structure, serialized = pickle.loads(data)
+        return out_structure, jax.export.deserialize(bytearray(serialized))
+    except Exception:  # noqa: BLE001 - any unreadable entry is only a miss
+        path.unlink(missing_ok=True)
+        return None
+
+
+def _export(jitted, structure, specs, static, path: Path, name: str):
+    """Trace and export jitted's program with its arguments and results flattened, keep it at
+    `path` (written whole or not at all), and return (the outputs' structure, the exported
+    program); None where `jax.export` cannot export it."""
+    out_structure = []
+
+    def flat(*leaves):
+        outputs, tree = jax.tree.flatten(jitted(*jax.tree.unflatten(structure, leaves), **static))
+        out_structure.append(tree)
+        return outputs
+    try:
+        exported = jax.export.export(jax.jit(flat))(*specs)
+        data = pickle.dumps((out_structure[0], bytes(exported.serialize())))
+    except Exception:  # noqa: BLE001 - e.g. a custom call or callback without a stable form
+        with _lock:
+            _unexportable.add(name)
+        return None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, delete=False, suffix=".part") as part:
+            part.write(data)
+        os.replace(part.name, path)  # atomic: readers see the whole entry or none
+    except OSError:  # a store that cannot be written is only a slower next start
+        pass
+    return out_structure[0], exported
