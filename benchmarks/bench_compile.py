@@ -43,7 +43,8 @@ VARIANTS = {"tune": ("k_e_model = 1000.0", "k_e_model = 1100.0"),
 
 
 def programs(cache: Path) -> int:
-    return sum(1 for p in cache.iterdir() if not p.name.endswith("-atime"))
+    """The XLA programs in the compilation cache (not the folder of traced programs in it)."""
+    return sum(1 for p in cache.iterdir() if p.is_file() and p.name.endswith("-cache"))
 
 
 def run(args, cache: Path, out: Path) -> dict:

@@ -110,7 +110,10 @@ def period_map(scn: Scenario, lag=None):
 
     lag: the periods of delay, a traced integer from 0 to scn.delay, the line being scn.delay long
     (default: scn.delay): one program for every delay up to it. The line's entries older than the
-    lag never act: a shift chain of their own, whose poles are 0, so the margin is the lag's."""
+    lag would never act; they are held at 0 (so is pack's), a block of zero rows and columns in
+    the Jacobian whose poles are 0 and leave the others and their derivatives as the lag's own
+    loop has them. (Left to shift along they would be a nilpotent chain: a defective eigenvalue
+    whose ill-conditioned eigenvectors spoiled the dominant pole's derivative, measured.)"""
     kind = system_of(scn).step(scn)
     t = scn.dt * scn.steps
     sampled = scn.control == "sampled"
@@ -120,6 +123,10 @@ def period_map(scn: Scenario, lag=None):
     tau = kind.control(scn, t, q0, dq0, memory)[1]
     x0, unravel = ravel_pytree((q0, dq0, (tau,) * d, memory))
 
+    def acting(line):  # the entries that will still act: line[i] is applied after i - (d - lag) periods
+        return line if lag is None else tuple(jax.tree.map(lambda u: jnp.where(i >= d - lag, u, 0.0), e)
+                                              for i, e in enumerate(line))
+
     def period(x):
         q, dq, line, memory = unravel(x)
         memory, tau, _, _ = kind.control(scn, t, q, dq, memory)
@@ -128,10 +135,10 @@ def period_map(scn: Scenario, lag=None):
         else:  # the command `lag` periods old: line[d - lag], the newest one (tau) at lag 0
             applied = jax.tree.map(lambda *ages: jnp.stack(ages)[d - lag], *line, tau)
         q, dq = kind.advance(scn, t, q, dq, applied if sampled else None, memory)
-        return ravel_pytree((q, dq, (*line[1:], tau) if d else (), memory))[0]
+        return ravel_pytree((q, dq, acting((*line[1:], tau)) if d else (), memory))[0]
 
     def pack(q, dq, memory):
-        return ravel_pytree((q, dq, (kind.control(scn, t, q, dq, memory)[1],) * d, memory))[0]
+        return ravel_pytree((q, dq, acting((kind.control(scn, t, q, dq, memory)[1],) * d), memory))[0]
     return x0, period, pack
 
 
@@ -164,12 +171,12 @@ def _approach(moving: Scenario, held_periods: int):
 
 
 def _fixed_point(scn: Scenario, moving: Scenario | None, start: Array | None = None,
-                 from_start: Array | None = None) -> tuple[Array, Array]:
+                 from_start: Array | None = None, lag=None) -> tuple[Array, Array]:
     """The fixed point of `spatial_fixed_point`, not yet checked, and the undelayed loop's (its
     Newton start's coordinates: `rest_size`). Where `from_start` (a traced bool, not batched) is
     true Newton starts at `start` instead of at the end of the approach: a fixed point already
     found nearby (continuation), which skips the approach's two horizons of periods."""
-    pack = period_map(scn)[2]
+    pack = period_map(scn, lag)[2]
     # The fixed point does not depend on the delay: the line holds the constant command, so x* is
     # the undelayed loop's fixed point with the line filled. It is solved there: approached first
     # along the rollout's path, then as long again held (the moving tip comes to rest), where the
@@ -246,7 +253,7 @@ def _spatial_poles(scn: Scenario, moving: Scenario, start: Array | None = None,
                    from_start: Array | None = None, lag=None) -> tuple[Array, Array]:
     """The poles at the fixed point (with `lag` periods of delay: `period_map`), and the undelayed
     loop's fixed point (`_fixed_point`)."""
-    x, rest = _fixed_point(scn, moving, start, from_start)
+    x, rest = _fixed_point(scn, moving, start, from_start, lag)
     mapped, A = value_and_jacobian(period_map(scn, lag)[1], x)
     found = _is_fixed(x, mapped)
     # A state that nothing depends on and that keeps its value (an integral whose gain is 0) is a
@@ -297,13 +304,14 @@ def _planar_poles(scn: Scenario, lag=None) -> Array:
     continuous loop is an ODE, linearised exactly (A), the sampled one through its period map."""
     if scn.control != "sampled":
         return jnp.linalg.eigvals(continuous_matrix(scn))
-    return jnp.linalg.eigvals(jax.jacfwd(period_map(scn, lag)[1])(_planar_rest(scn)))
+    return jnp.linalg.eigvals(jax.jacfwd(period_map(scn, lag)[1])(_planar_rest(scn, lag)))
 
 
-def _planar_rest(scn: Scenario) -> Array:
-    """A planar sampled loop's fixed point of its period map: at rest at its equilibrium."""
+def _planar_rest(scn: Scenario, lag=None) -> Array:
+    """A planar sampled loop's fixed point of its period map (with `lag`: `period_map`): at rest at
+    its equilibrium."""
     zero = Vec2(jnp.zeros((), scn.dt.dtype), jnp.zeros((), scn.dt.dtype))
-    return period_map(scn)[2](Vec2.of(equilibrium(scn)), zero, ())
+    return period_map(scn, lag)[2](Vec2.of(equilibrium(scn)), zero, ())
 
 
 class MarginKind(NamedTuple):

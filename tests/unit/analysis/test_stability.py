@@ -149,6 +149,12 @@ def test_one_delay_line_serves_every_shorter_delay():
         own = stability.margins_at(scn.replace(delay=d), k_e)
         for a, b in zip(jax.tree.leaves(lagged), jax.tree.leaves(own)):
             np.testing.assert_allclose(a, b, rtol=1e-10)
+    # and so do the margin's derivatives in k_e and the gains (those of the shift chain that the
+    # older entries would be, a defective pole at 0, were not: measured on the Panda)
+    theta = jnp.asarray([3e4, float(scn.gains.kp), float(scn.gains.kv)])
+    slopes = lambda s, lag: np.asarray(stability._margin_slopes(s, theta, lag, ("kp", "kv"), "fixed"))
+    for d in (0, 1, 2):
+        np.testing.assert_allclose(slopes(scn.replace(delay=3), d), slopes(scn.replace(delay=d), None), rtol=1e-9)
     with pytest.raises(InputError, match=r"lags \[4, 4, 4, 4, 4\]: .* from 0 to its delay 3"):
         stability.measure_at(scn.replace(delay=3), k_e, lag=4)
     with pytest.raises(InputError, match="control is 'continuous'"):
