@@ -5,7 +5,8 @@ For every command it measures the whole process's wall time (interpreter start, 
 report and the figures included) and counts the XLA programs it compiled: the entries it added to
 the cache (every program is written there: the minimum compile time to cache is 0). `tune` and
 `sweep` also record their own compile and run times (result.json, sweep.json: the margins
-report's apart). The planar commands and the robot commands share the table.
+report's apart). `explore` is timed from its start until headless Chromium has drawn the page's
+first answer and its poles. The planar commands and the robot commands share the table.
 
 Run: python benchmarks/bench_compile.py [NAME ...]   (default: every command; writes
 benchmarks/results/compile.json after each command, keeping the others' earlier results, so a
@@ -13,6 +14,7 @@ long run that is stopped loses nothing finished)
 """
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -34,6 +36,8 @@ COMMANDS = {  # name -> arguments of `diffforce`; {out}: a fresh folder per run
     "settling panda_press_table": ["settling", "panda_press_table", "--ke", "10000:40000:4", "--out", "{out}/settling"],
     "stability panda_wipe_impedance --delays 0,1,2,4": ["stability", "panda_wipe_impedance", "--delays", "0,1,2,4",
                                                        "--ke", "1000:10000000:13", "--out", "{out}/stability"],
+    # until the page has drawn the first answer and its poles, in headless Chromium
+    "explore panda_press_table": ["explore", "panda_press_table"],
 }
 RECORDS = ("tune/result.json", "sweep/sweep.json")  # where a command records its own compile and run times
 # a third run, warm, of a config with another value of a traced parameter (not its structure): it
@@ -47,9 +51,44 @@ def programs(cache: Path) -> int:
     return sum(1 for p in cache.iterdir() if p.is_file() and p.name.endswith("-cache"))
 
 
+def _env(cache: Path) -> dict:
+    return {**os.environ, "DIFFFORCE_CACHE_DIR": str(cache), "DIFFFORCE_COMPILATION_CACHE": "1",
+            "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0", "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0"}
+
+
+def run_explore(name: str, cache: Path) -> dict:
+    """`diffforce explore NAME` from its start until headless Chromium has drawn the first answer and
+    its poles (bench_explore.py's page hooks), with the page's own compile times."""
+    import shutil
+
+    from playwright.sync_api import sync_playwright
+
+    import bench_explore
+    before = programs(cache)
+    t0 = time.perf_counter()
+    process, url = bench_explore.serve(name, _env(cache))
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=shutil.which("chromium"), args=bench_explore.FLAGS)
+            page = browser.new_page()
+            page.goto(url)
+            page.wait_for_function("window.diffforce && window.diffforce.shown >= 1 && window.diffforce.poles >= 1",
+                                   timeout=1_800_000)
+            wall = time.perf_counter() - t0
+            status = page.locator(".df-status").first.evaluate("e => (e.shadowRoot || e).textContent")
+            browser.close()
+    finally:
+        process.terminate()
+        process.wait(10)
+    compiled = re.search(r"responses ([\d.]+) s, poles ([\d.]+) s", status)
+    return {"wall_s": wall, "programs": programs(cache) - before,
+            "responses_s": float(compiled.group(1)), "poles_s": float(compiled.group(2))}
+
+
 def run(args, cache: Path, out: Path) -> dict:
-    env = {**os.environ, "DIFFFORCE_CACHE_DIR": str(cache), "DIFFFORCE_COMPILATION_CACHE": "1",
-           "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0", "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0"}
+    if args[0] == "explore":
+        return run_explore(args[1], cache)
+    env = _env(cache)
     before = programs(cache)
     t0 = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "diffforce.cli", *[a.format(out=out) for a in args]], env=env,

@@ -29,9 +29,9 @@ FIGURES = Path(__file__).resolve().parents[1] / "figures"  # the README's screen
 CASES = (("stiffness_slanted", "kp", 100.0), ("panda_press_table", "k_n", 250.0))  # scenario, knob, target median [ms]
 
 
-def serve(name):
+def serve(name, env=None):
     process = subprocess.Popen([sys.executable, "-m", "diffforce.cli", "explore", name, "--port", "0"], text=True,
-                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
     for line in process.stdout:
         found = re.search(r"at (http://127\.0\.0\.1:\d+/)", line)
         if found:

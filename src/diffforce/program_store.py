@@ -30,6 +30,24 @@ _unexportable: set = set()  # keys that `jax.export` refused in this process
 _lock = threading.Lock()
 
 
+class Static:
+    """A static argument hashed and compared by its repr: for a value that its repr describes in
+    full (a dataclass of msgspec structs, strings and numbers: a tuning task's structure) but that
+    is not hashable. The store's key sees the same repr."""
+
+    def __init__(self, value):
+        self.value, self._repr = value, repr(value)
+
+    def __hash__(self):
+        return hash(self._repr)
+
+    def __eq__(self, other):
+        return isinstance(other, Static) and other._repr == self._repr
+
+    def __repr__(self):
+        return f"Static({self._repr})"
+
+
 def folder() -> Path | None:
     """Where the traced programs are kept: FOLDER in JAX's compilation cache folder; None without one."""
     cache = jax.config.jax_compilation_cache_dir
@@ -94,8 +112,17 @@ def compiled(jitted, args: tuple, static: dict | None = None):
         program = jitted.lower(*args, **static).compile()
         return lambda *a: program(*a)
     out_structure, exported = found
-    program = jax.jit(exported.call).lower(*specs).compile()
+    program = jax.jit(_named(exported.call, jitted)).lower(*specs).compile()
     return lambda *a: jax.tree.unflatten(out_structure, program(*jax.tree.leaves(a)))
+
+
+def _named(fn, like):
+    """fn under like's name: its program, compile log and cache entries are named for the function."""
+    @functools.wraps(fn)
+    def named(*args):
+        return fn(*args)
+    named.__name__ = named.__qualname__ = like.__name__
+    return named
 
 
 def _read(path: Path):
@@ -124,7 +151,7 @@ def _export(jitted, structure, specs, static, path: Path, name: str):
         out_structure.append(tree)
         return outputs
     try:
-        exported = jax.export.export(jax.jit(flat))(*specs)
+        exported = jax.export.export(jax.jit(_named(flat, jitted)))(*specs)
         data = pickle.dumps((out_structure[0], bytes(exported.serialize())))
     except Exception:  # noqa: BLE001 - e.g. a custom call or callback without a stable form
         with _lock:

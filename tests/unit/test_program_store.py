@@ -93,3 +93,9 @@ def test_functions_whose_trace_the_key_cannot_see_are_not_stored(store):
     assert float(program_store.compiled(closing, (jnp.asarray(2.0),))(jnp.asarray(2.0))) == 6.0
     assert program_store.storable(stability._margins_of)
     assert list(folder.glob("*")) == []
+
+
+def test_a_static_argument_is_its_repr():
+    a, b = program_store.Static({"terms": [1.0, "ise"]}), program_store.Static({"terms": [1.0, "ise"]})
+    assert a == b and hash(a) == hash(b) and a.value == {"terms": [1.0, "ise"]}
+    assert a != program_store.Static({"terms": [1.5, "ise"]})

@@ -5,6 +5,7 @@ function of a Task's loss, with stopping rules, counted evaluations and resumabl
 drawing it is the command line's business (plots.py).
 """
 import dataclasses
+import functools
 import threading
 import time
 from pathlib import Path
@@ -18,7 +19,7 @@ import optax
 from tqdm import tqdm
 
 from diffforce.errors import ConfigError, InputError
-from diffforce import _io, runtime
+from diffforce import _io, program_store, runtime
 from diffforce.progress import phase, terminal
 from diffforce.simulation.parameters import get_param, knot_names, table
 from diffforce.simulation.validation import check_plants
@@ -96,14 +97,14 @@ def value_and_grad_forward(f):
     return lambda x, *args: jac(x, *args)[::-1]
 
 
-def value_and_grad(f, mode: str):
-    """jit of (f(x, data), ∇ₓf(x, data)) in "forward" or "reverse" mode, named for the compile log;
-    data (the task's values) are arguments, not constants of the program."""
+@functools.partial(jax.jit, static_argnames=("task", "mode"))
+def tuning_value_and_grad(x, data, task: program_store.Static, mode: str):
+    """(the loss, its gradient in x) of the task whose structure is `task` (Task.structure) at the
+    task's values `data` (Task.data: arguments, not constants of the program), in "forward" or
+    "reverse" mode: one top-level function, so its program is kept traced (`program_store`)."""
+    f = task.value.loss_of
     both = value_and_grad_forward(f) if mode == "forward" else jax.value_and_grad(f)
-
-    def tuning_value_and_grad(x, data):
-        return both(x, data)
-    return jax.jit(tuning_value_and_grad)
+    return both(x, data)
 
 
 def _optimizer(settings: schema.TunerSettings, lo, hi):
@@ -310,7 +311,8 @@ def _tune(task: Task, settings: schema.TunerSettings, digest: str, folder: runs.
         if ahead is not None:
             ahead.start()
         data = task.data
-        evaluate = value_and_grad(task.loss_of, mode).lower(jnp.asarray(opt.ask(state)), data).compile()
+        evaluate = program_store.compiled(tuning_value_and_grad, (jnp.asarray(opt.ask(state)), data),
+                                          dict(task=program_store.Static(task.structure), mode=mode))
     compile_s = time.perf_counter() - t0
     t_start = time.perf_counter() - wall
     best = min(history, key=lambda h: h["loss"]) if history else None

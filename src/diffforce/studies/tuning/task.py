@@ -111,6 +111,11 @@ class Task:
         same program: a warm run compiles nothing."""
         return self.base, {k: jnp.asarray(v) for k, v in self.batch.items()}
 
+    @property
+    def structure(self) -> "Task":
+        """The task without its values (`data`): what its compiled loss depends on besides them."""
+        return dataclasses.replace(self, base=None, batch=tuple(self.batch), initial=None)
+
     def loss_of(self, theta, data):
         """`loss` with the task's values given as arguments (`data`)."""
         base, batch = data
