@@ -80,9 +80,10 @@ def run_explore(name: str, cache: Path) -> dict:
     finally:
         process.terminate()
         process.wait(10)
-    compiled = re.search(r"responses ([\d.]+) s, poles ([\d.]+) s", status)
+    # the page's own compile times, as its last redraw says them (the poles' may follow only in the next)
+    said = {k: re.search(rf"{k} ([\d.]+) s", status) for k in ("responses", "poles")}
     return {"wall_s": wall, "programs": programs(cache) - before,
-            "responses_s": float(compiled.group(1)), "poles_s": float(compiled.group(2))}
+            **{f"{k}_s": float(m.group(1)) if m else None for k, m in said.items()}}
 
 
 def run(args, cache: Path, out: Path) -> dict:

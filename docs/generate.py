@@ -239,8 +239,8 @@ def compile_times() -> str:
                  f"report {_num(r['report_s'], '.1f')} s" + (f" ({_num(r['report_compile_s'], '.1f')} s of it making programs)"
                                                              if r.get("report_compile_s") is not None else "")
                  if r.get("report_s") is not None else None,
-                 f"the page's answer {_num(r['responses_s'], '.1f')} s and poles {_num(r['poles_s'], '.1f')} s"
-                 if r.get("poles_s") is not None else None,
+                 f"the page's responses compiled in {_num(r['responses_s'], '.1f')} s" if r.get("responses_s") is not None else None,
+                 f"its poles in {_num(r['poles_s'], '.1f')} s" if r.get("poles_s") is not None else None,
                  f"whole {r['wall_s']:.1f} s"]
         return ", ".join(p for p in parts if p)
     rows = [[f"`diffforce {k}`", cell(v["first"]), cell(v["second"]),
