@@ -16,6 +16,7 @@ cache folder, and only while one is set (the commands set it: `cli.compilation_c
 """
 import functools
 import hashlib
+import io
 import os
 import pickle
 import sys
@@ -66,8 +67,9 @@ def _source_digest() -> bytes:
 
 
 def _settings() -> tuple:
+    import jaxlib
     c = jax.config
-    return (jax.__version__, jax.default_backend(), c.jax_enable_x64, str(c.jax_default_matmul_precision),
+    return (jax.__version__, jaxlib.__version__, jax.default_backend(), c.jax_enable_x64, str(c.jax_default_matmul_precision),
             str(c.jax_default_prng_impl), c.jax_threefry_partitionable)
 
 
@@ -81,11 +83,42 @@ def storable(jitted) -> bool:
             and "<" not in fn.__qualname__ and getattr(module, fn.__qualname__, None) is jitted)
 
 
-def key(jitted, args: tuple, static: dict) -> str:
-    """The store's name for jitted's program for arguments like `args` (and `static`)."""
+# where the classes and functions that a structure or static argument names may come from: code
+# whose source the key covers (diffforce's), or libraries whose version it covers or that do not trace
+KNOWN = ("diffforce.", "jax.", "jaxlib.", "jax", "jaxlib", "numpy", "builtins", "collections", "msgspec")
+
+
+class _Naming(pickle.Pickler):
+    """A pickler that notes the module of every class and function it names (pickles by reference)."""
+
+    def __init__(self, file):
+        super().__init__(file)
+        self.modules = set()
+
+    def reducer_override(self, obj):
+        if isinstance(obj, type) or callable(obj):
+            self.modules.add(getattr(obj, "__module__", None) or "")
+        return NotImplemented
+
+
+def _named_in_known_code(value) -> bytes | None:
+    """value pickled, or None where it names a class or function of code the key does not cover (a
+    user's own control law, say, whose edits the source digest would not see)."""
+    out = io.BytesIO()
+    naming = _Naming(out)
+    naming.dump(value)
+    return out.getvalue() if all(m.startswith(KNOWN) or m in KNOWN for m in naming.modules) else None
+
+
+def key(jitted, args: tuple, static: dict) -> str | None:
+    """The store's name for jitted's program for arguments like `args` (and `static`); None where
+    they name code outside diffforce (not stored)."""
     leaves, structure = jax.tree.flatten(args)
+    pickled = _named_in_known_code(structure)
+    if pickled is None or _named_in_known_code([getattr(v, "value", v) for v in static.values()]) is None:
+        return None
     h = hashlib.sha256(_source_digest())
-    for part in (jitted.__module__, jitted.__qualname__, repr(sorted(static.items())), pickle.dumps(structure),
+    for part in (jitted.__module__, jitted.__qualname__, repr(sorted(static.items())), pickled,
                  repr([(leaf.shape, str(leaf.dtype), leaf.weak_type) for leaf in map(jax.typeof, leaves)]),
                  repr(_settings())):
         h.update(part if isinstance(part, bytes) else part.encode())
@@ -98,10 +131,13 @@ def compiled(jitted, args: tuple, static: dict | None = None):
     Read from the store where it was traced before, else traced and written there."""
     static = static or {}
     where = folder()
-    if where is None or not storable(jitted):
+    try:
+        name = key(jitted, args, static) if where is not None and storable(jitted) else None
+    except (pickle.PicklingError, TypeError, AttributeError):  # a structure or leaf the key cannot name
+        name = None
+    if name is None:
         program = jitted.lower(*args, **static).compile()
         return lambda *a: program(*a)
-    name = key(jitted, args, static)
     leaves, structure = jax.tree.flatten(args)
     specs = [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in map(jax.typeof, leaves)]
     path = where / f"{name}.exported"

@@ -1,5 +1,7 @@
 """program_store: a program traced once is read back from disk, not traced again, and answers as
 the function does; anything that changes its trace is another program."""
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -99,3 +101,18 @@ def test_a_static_argument_is_its_repr():
     a, b = program_store.Static({"terms": [1.0, "ise"]}), program_store.Static({"terms": [1.0, "ise"]})
     assert a == b and hash(a) == hash(b) and a.value == {"terms": [1.0, "ise"]}
     assert a != program_store.Static({"terms": [1.5, "ise"]})
+
+
+class _Outside(NamedTuple):  # a pytree node of code outside diffforce (this test module)
+    x: object
+
+
+def test_arguments_that_name_code_outside_diffforce_are_not_stored(store):
+    """The key covers diffforce's source only: a structure with a class of the user's own (a control
+    law's gains, say) is compiled as usual, so an edit to that class is never served stale."""
+    folder, _ = store
+    args = _args()
+    assert program_store.key(stability._margins_of, (args, _Outside(1.0)), {}) is None
+    assert program_store.key(stability._margins_of, args, {}) is not None
+    assert program_store.key(stability._margins_of, args, {"task": program_store.Static(_Outside(1.0))}) is None
+    assert list(folder.glob("*")) == []

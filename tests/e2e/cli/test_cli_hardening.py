@@ -242,7 +242,7 @@ def test_a_tuning_run_beyond_a_day_is_refused_with_its_estimate_before_compiling
     lines = [line for line in text.splitlines() if not line.startswith(f"{key} =")]
     lines.insert(lines.index("[loss]"), change)
     (tmp_path / "big.toml").write_text("\n".join(lines) + "\n")
-    monkeypatch.setattr(loop, "value_and_grad", lambda *a: pytest.fail("compiled before refusing"))
+    monkeypatch.setattr(loop.program_store, "compiled", lambda *a, **k: pytest.fail("compiled before refusing"))
     code, err = run(capsys, ["tune", str(tmp_path / "big.toml"), "--out", str(tmp_path / "o")])
     assert code == 2 and err.count("\n") == 1 and said in err and "beyond 24 h" in err and "--allow-large" in err, err
     days = float(re.search(r"about ([0-9.e+]+) days", err)[1])
