@@ -27,6 +27,7 @@ from pathlib import Path
 import jax
 
 FOLDER = "traced"
+KEPT_BYTES = 2**28  # the store's size, beyond which the least recently used entries go (a robot's: a few MB)
 _unexportable: set = set()  # keys that `jax.export` refused in this process
 _lock = threading.Lock()
 
@@ -166,6 +167,7 @@ def _read(path: Path):
     an entry cut short, or written by an incompatible JAX, is a miss and is removed)."""
     try:
         data = path.read_bytes()
+        os.utime(path)  # used now: the last to go (`_bounded`)
     except OSError:
         return None
     try:
@@ -198,6 +200,24 @@ def _export(jitted, structure, specs, static, path: Path, name: str):
         with tempfile.NamedTemporaryFile(dir=path.parent, delete=False, suffix=".part") as part:
             part.write(data)
         os.replace(part.name, path)  # atomic: readers see the whole entry or none
+        _bounded(path.parent)
     except OSError:  # a store that cannot be written is only a slower next start
         pass
     return out_structure[0], exported
+
+
+def _bounded(where: Path, kept: int | None = None) -> None:
+    """Remove the least recently used entries beyond KEPT_BYTES in all (each edit of diffforce's
+    source keys new ones, so the old would otherwise stay for good)."""
+    entries = []
+    for entry in where.glob("*.exported"):
+        try:
+            entries.append((entry.stat().st_mtime, entry.stat().st_size, entry))
+        except OSError:  # removed by another process meanwhile
+            pass
+    total, limit = sum(e[1] for e in entries), KEPT_BYTES if kept is None else kept
+    for _, size, entry in sorted(entries, key=lambda e: e[0]):
+        if total <= limit:
+            break
+        entry.unlink(missing_ok=True)
+        total -= size

@@ -116,3 +116,19 @@ def test_arguments_that_name_code_outside_diffforce_are_not_stored(store):
     assert program_store.key(stability._margins_of, args, {}) is not None
     assert program_store.key(stability._margins_of, args, {"task": program_store.Static(_Outside(1.0))}) is None
     assert list(folder.glob("*")) == []
+
+
+def test_the_store_keeps_the_most_recently_used_entries_within_its_size(store, monkeypatch):
+    folder, _ = store
+    programs = [_args(lanes=n) for n in (2, 3, 4)]
+    for args in programs:
+        _compiled(args)
+    entries = sorted(folder.glob("*.exported"), key=lambda p: p.stat().st_mtime)
+    assert len(entries) == 3
+    import os
+    for age, entry in enumerate(entries):  # oldest first, a second apart
+        os.utime(entry, (1e9 + age, 1e9 + age))
+    _compiled(programs[0])  # read back: now the most recently used
+    monkeypatch.setattr(program_store, "KEPT_BYTES", entries[0].stat().st_size + entries[2].stat().st_size)
+    program_store._bounded(folder)
+    assert sorted(folder.glob("*.exported")) == sorted([entries[0], entries[2]])  # the least recently used went
