@@ -49,6 +49,7 @@ def _same(a, b):
     assert jax.tree.structure(a) == jax.tree.structure(b)
 
 
+@pytest.mark.slow
 def test_a_stored_program_is_read_back_without_tracing_and_answers_as_the_function(store):
     folder, traces = store
     args = _args()
@@ -63,6 +64,7 @@ def test_a_stored_program_is_read_back_without_tracing_and_answers_as_the_functi
     assert again[0].control == "sampled"  # the results' static fields come back too
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("other", [dict(lanes=4), dict(control="continuous"), dict(name="stiffness_slanted")])
 def test_what_changes_a_trace_is_another_program(store, other):
     folder, traces = store
@@ -74,6 +76,7 @@ def test_what_changes_a_trace_is_another_program(store, other):
     _same(out, _direct(changed))
 
 
+@pytest.mark.slow
 def test_an_entry_cut_short_is_a_miss_and_is_written_again(store):
     folder, traces = store
     args = _args()
@@ -118,6 +121,7 @@ def test_arguments_that_name_code_outside_diffforce_are_not_stored(store):
     assert list(folder.glob("*")) == []
 
 
+@pytest.mark.slow
 def test_the_store_keeps_the_most_recently_used_entries_within_its_size(store, monkeypatch):
     folder, _ = store
     programs = [_args(lanes=n) for n in (2, 3, 4)]

@@ -138,6 +138,7 @@ def test_stiffness_limits_and_their_gain_derivatives_match_re_solved_boundaries(
     np.testing.assert_allclose(limits[1].derivative["kv"], fd, rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_one_delay_line_serves_every_shorter_delay():
     """A sampled loop whose delay line is 3 periods long, measured with a lag of 0 to 3 periods, has
     each delay's own margin and dominant pole (the line's older entries never act: their poles are
