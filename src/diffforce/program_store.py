@@ -136,18 +136,16 @@ def compiled(jitted, args: tuple, static: dict | None = None):
         name = key(jitted, args, static) if where is not None and storable(jitted) else None
     except (pickle.PicklingError, TypeError, AttributeError):  # a structure or leaf the key cannot name
         name = None
-    if name is None:
-        program = jitted.lower(*args, **static).compile()
-        return lambda *a: program(*a)
-    leaves, structure = jax.tree.flatten(args)
-    specs = [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in map(jax.typeof, leaves)]
-    path = where / f"{name}.exported"
-    found = _read(path)
-    if found is None and name not in _unexportable:
-        found = _export(jitted, structure, specs, static, path, name)
-    if found is None:
-        program = jitted.lower(*args, **static).compile()
-        return lambda *a: program(*a)
+    found = None
+    if name is not None:
+        leaves, structure = jax.tree.flatten(args)
+        specs = [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in map(jax.typeof, leaves)]
+        path = where / f"{name}.exported"
+        found = _read(path)
+        if found is None and name not in _unexportable:
+            found = _export(jitted, structure, specs, static, path, name)
+    if found is None:  # not stored: compiled as usual
+        return jitted.lower(*args, **static).compile()
     out_structure, exported = found
     program = jax.jit(_named(exported.call, jitted)).lower(*specs).compile()
     return lambda *a: jax.tree.unflatten(out_structure, program(*jax.tree.leaves(a)))

@@ -768,7 +768,7 @@ def stiffness_limits(scn: Scenario, k_e, delays, gains, model: str = "fixed") ->
     # (`period_map`), so one margins program and one slopes program serve them all (a program per
     # delay was 4 robot programs of each, 1-3 minutes apiece to trace and compile, measured)
     s = scn.replace(control="sampled", delay=max(delays))
-    s = s.replace(substeps=max(_bounded_substeps(s.replace(delay=d), float(values.max()), model) for d in delays))
+    s = s.replace(substeps=_bounded_substeps(s, float(values.max()), model))  # the plant's: not the delay's
     slopes_args = lambda k, d: (s, jnp.asarray([k] + [float(get_param(s, g)) for g in gains]), jnp.asarray(d, jnp.int32))
     static = dict(gains=tuple(gains), model=model)
     grid = jax.vmap(lambda v: vary(s, {"k_e": v}, model))(jnp.asarray(values))
