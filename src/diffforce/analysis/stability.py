@@ -43,7 +43,7 @@ from diffforce.errors import InputError
 from diffforce.simulation import planar_system, spatial_system
 from diffforce.simulation.planar_system import inverse_mass, vector_field
 from diffforce.simulation.rollout import poisoned
-from diffforce.simulation.system import system_of
+from diffforce.simulation.system import over_lanes, system_of
 from diffforce.simulation.scenario import Scenario
 from diffforce.simulation.validation import MAX_SUBSTEPS, accurate_substeps, check_plants, valid
 
@@ -450,7 +450,7 @@ def margins_over(scn: Scenario, values, parameter: str = "k_e", model: str = "fi
     def with_derivative(v):
         (m, lam), (dm, _) = jax.jvp(at, (v,), (jnp.ones_like(v),))
         return m, dm, lam
-    return jax.vmap(with_derivative)(values)
+    return over_lanes(scn, with_derivative, values)
 
 
 def margins_at(scn: Scenario, values, parameter: str = "k_e", model: str = "fixed") -> Margin:
@@ -474,7 +474,7 @@ def _margins_of(batch: Scenario, starts: Array, from_starts: Array, lags: Array 
     def one(scn, start, lag):
         lam, rest = _poles_and_rest(scn, start, from_starts, lag)
         return margin(scn, lam), rest
-    return jax.vmap(one)(batch, starts, lags)
+    return over_lanes(batch, one, batch, starts, lags)
 
 
 # (program, static arguments, structure, each leaf's type) -> compiled ahead (`_prepare`); the few

@@ -28,6 +28,7 @@ from diffforce.control.signals import Reference, signal
 NAME = "planar"
 START_DEPTH = validation.START_DEPTH
 POSITION_UNIT = ("m", 1.0)
+LOOP_ON_CPU = False  # its step fuses into one kernel: vmap vectorises the lanes
 study_columns = ()
 effort_limited = False  # no actuator limits: the commanded force is applied as it is
 COLUMNS = ("t", "q1", "q2", "dq1", "dq2", "u", "v", "f_n", "f_t", "tau1", "tau2", "v_d", "f_d", "u_d", "manipulability")

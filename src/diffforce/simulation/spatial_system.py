@@ -29,6 +29,7 @@ NAME = "spatial"
 effort_limited = True  # the URDF's effort limits clip every command
 START_DEPTH = validation.SPATIAL_START_DEPTH
 POSITION_UNIT = ("mm", 1e3)  # a robot's tool moves millimetres
+LOOP_ON_CPU = True  # a batch's lanes one at a time on CPU (system.over_lanes)
 study_columns = ("saturated_s",)  # how long any joint's command was beyond its effort limit
 
 

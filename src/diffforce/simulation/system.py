@@ -10,7 +10,8 @@ for scenarios whose arm is its `ARM`, everything the layers above the physics as
 - `columns(traj)`: a trajectory's CSV columns in order; `sample_width(arm)`: how many; and
   `study_columns`: what a sweep row adds; `effort_limited`: whether commands are clipped;
 - `START_DEPTH` [m]: how far inside a surface a start may be; `POSITION_UNIT`: the position
-  channel's display unit and scale.
+  channel's display unit and scale; `LOOP_ON_CPU`: whether a batch of its scenarios runs one
+  lane at a time on CPU (`over_lanes`).
 
 `planar_system` (the seed's two-link arms) and `spatial_system` (URDF arms) implement it;
 `system_of(scn or arm)` is the one dispatch. A third kind of plant (a mobile manipulator, a cable
@@ -18,6 +19,8 @@ robot) is one new module implementing the protocol and one line in `kinds()`.
 """
 import functools
 from typing import Callable, NamedTuple
+
+import jax
 
 from diffforce.errors import InputError
 
@@ -62,3 +65,17 @@ def system_of(x):
             return kind
     raise InputError(f"an arm of type {type(arm).__name__} is no kind of plant diffforce simulates "
                      f"({', '.join(k.ARM.__name__ for k in kinds())})")
+
+
+def over_lanes(scn, f, *lanes):
+    """f over the leading axis of `lanes` (a batch of scenarios of scn's kind, or values to vary scn
+    by): vmapped, or one lane at a time (lax.map) on CPU where scn's system says `LOOP_ON_CPU`.
+
+    A vmapped batch of varied robot scenarios holds every field once per lane (the arm's inertias
+    included), and a while loop (Newton's) runs every lane as long as the slowest one. On the Panda
+    press (measured, CPU), 41 margins ran in 1.8 s in the loop against 4.3 s vmapped and compiled in
+    45 s against 57 s; the 6 plants' tuning loss and gradient ran in 0.62 s against 0.70 s and
+    compiled in 75 s against 190 s. A planar arm's step fuses into one kernel that vmap vectorises."""
+    if system_of(scn).LOOP_ON_CPU and jax.default_backend() == "cpu":
+        return jax.lax.map(lambda args: f(*args), lanes)
+    return jax.vmap(f)(*lanes)

@@ -15,6 +15,7 @@ from diffforce.errors import ConfigError
 from diffforce.simulation.parameters import get_param, knot_names, parameter_names, vary, with_params
 from diffforce.simulation.rollout import rollout
 from diffforce.simulation.scenario import Scenario
+from diffforce.simulation.system import over_lanes
 from diffforce.simulation.validation import check_plants
 from diffforce.studies.config import reader, schema
 
@@ -101,7 +102,8 @@ class Task:
         return terms_lib.plant_loss(self.terms, scn)
 
     def loss(self, theta):
-        per_plant = jax.vmap(self.plant_loss)(self.plants(self.decode(theta)))
+        plants = self.plants(self.decode(theta))
+        per_plant = over_lanes(plants, self.plant_loss, plants)
         return losses.aggregate(per_plant, self.aggregate, self.alpha)
 
     @property
