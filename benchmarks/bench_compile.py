@@ -33,7 +33,8 @@ COMMANDS = {  # name -> arguments of `diffforce`; {out}: a fresh folder per run
     "tune panda_press_robust --steps 3": ["tune", str(ROOT / "tuning" / "panda_press_robust.toml"), "--steps", "3",
                                           "--out", "{out}/tune"],
     "sweep panda_press_impedance": ["sweep", str(ROOT / "sweeps" / "panda_press_impedance.toml"), "--out", "{out}/sweep"],
-    "settling panda_press_table": ["settling", "panda_press_table", "--ke", "10000:40000:4", "--out", "{out}/settling"],
+    "settling panda_press_table": ["settling", "panda_press_table", "--channel", "force", "--ke", "10000:40000:4",
+                                   "--out", "{out}/settling"],
     "stability panda_wipe_impedance --delays 0,1,2,4": ["stability", "panda_wipe_impedance", "--delays", "0,1,2,4",
                                                        "--ke", "1000:10000000:13", "--out", "{out}/stability"],
     # until the page has drawn the first answer and its poles, in headless Chromium
@@ -125,6 +126,7 @@ def main(names):
                 args = [str(changed) if x == str(config) else x for x in COMMANDS[name]]
                 with tempfile.TemporaryDirectory() as c:
                     results[name]["another_value"] = run(args, Path(cache), Path(c)) | {"changed": f"{old} -> {new}"}
+        results = {k: results[k] for k in [*COMMANDS, *results] if k in results}  # the table in COMMANDS' order
         _io.write_json(RESULTS, results)  # after each command: a stopped run keeps what it finished
         print(name, results[name], flush=True)
 

@@ -236,6 +236,7 @@ def compile_times() -> str:
     def cell(r):
         parts = [f"{r['programs']} programs" if r.get("programs") is not None else None,
                  f"compile {_num(r['compile_s'], '.1f')} s" if r.get("compile_s") is not None else None,
+                 f"run {_num(r['evaluations_s'], '.1f')} s" if r.get("evaluations_s") is not None else None,
                  f"report {_num(r['report_s'], '.1f')} s" + (f" ({_num(r['report_compile_s'], '.1f')} s of it making programs)"
                                                              if r.get("report_compile_s") is not None else "")
                  if r.get("report_s") is not None else None,

@@ -135,6 +135,21 @@ def test_every_documented_command_line_parses():
     assert seen >= 10
 
 
+
+def test_every_benchmarked_command_line_parses():
+    """The compile benchmark's commands (benchmarks/bench_compile.py), as it runs them."""
+    import importlib.util
+    from diffforce.cli import build_parser
+    spec = importlib.util.spec_from_file_location("bench_compile", ROOT / "benchmarks" / "bench_compile.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    parser = build_parser()
+    for name, args in bench.COMMANDS.items():
+        try:
+            parser.parse_args([a.format(out="out") for a in args])
+        except SystemExit as exit_:
+            assert exit_.code == 0, f"bench_compile's {name!r}: `diffforce {' '.join(args)}` does not parse"
+
 @pytest.mark.slow
 def test_the_generated_regions_of_the_docs_are_current():
     """python docs/generate.py writes the CLI reference, the tuning results and every benchmark
