@@ -18,6 +18,7 @@ from typing import NamedTuple, Union
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 from diffforce.control.signals import Signal
@@ -78,6 +79,14 @@ class SpatialStiffnessGains(NamedTuple):
                 Field("kv_r", ("kv_r",), "N m s/rad", "rotational damping", NON_NEGATIVE))
 
 
+# The force integral's contact gate (_integral_update): 0 opens it at the first sample that sees
+# contact, a switch; f_gate > 0 opens it linearly over the first f_gate newtons, so the command is
+# continuous in the measured force and the loss has no jump where a sample first touches.
+NO_GATE = np.float64(0.0)
+GATE_FIELD = Field("f_gate", ("f_gate",), "N", "the force integral's contact gate: it opens linearly over the first f_gate "
+                   "newtons of contact (0: at the first sample in contact, a switch)", NON_NEGATIVE)
+
+
 class ImpedanceGains(NamedTuple):
     """Cartesian impedance: τ = Jᵀ(K ξ - D ẋ - n f_ff) + C q̇ + G + N τ_null.
 
@@ -98,6 +107,7 @@ class ImpedanceGains(NamedTuple):
     d_null: Array  # [N m s/rad]
     kf_p: Array  # [-]
     kf_i: Array  # [1/s]
+    f_gate: Array = NO_GATE  # [N] the force over which the integral's contact gate opens (_integral_update)
 
     def fields(self) -> tuple[Field, ...]:
         return (*_per_axis("k", ("k_t",), "N/m", "translational stiffness", NON_NEGATIVE),
@@ -107,7 +117,7 @@ class ImpedanceGains(NamedTuple):
                 Field("k_null", ("k_null",), "N m/rad", "null-space stiffness toward the posture", NON_NEGATIVE),
                 Field("d_null", ("d_null",), "N m s/rad", "null-space damping", NON_NEGATIVE),
                 Field("kf_p", ("kf_p",), "", "force loop, proportional", NON_NEGATIVE),
-                Field("kf_i", ("kf_i",), "1/s", "force loop, integral", NON_NEGATIVE))
+                Field("kf_i", ("kf_i",), "1/s", "force loop, integral", NON_NEGATIVE), GATE_FIELD)
 
 
 class ShapedImpedanceGains(NamedTuple):
@@ -131,6 +141,7 @@ class ShapedImpedanceGains(NamedTuple):
     kf_i: Array  # [1/s]
     m_t: Array  # (3,) [kg]
     m_r: Array  # (3,) [kg m²]
+    f_gate: Array = NO_GATE  # [N] (_integral_update)
 
     def fields(self) -> tuple[Field, ...]:
         return (*ImpedanceGains.fields(self),
@@ -157,6 +168,7 @@ class OperationalHybridGains(NamedTuple):
     kNv: Array  # [1/s]
     k_null: Array  # [N m/rad]
     d_null: Array  # [N m s/rad]
+    f_gate: Array = NO_GATE  # [N] (_integral_update)
 
     def fields(self) -> tuple[Field, ...]:
         rows = (("kTp", "1/s²", "tangent position loop, proportional"), ("kTv", "1/s", "tangent position loop, derivative"),
@@ -164,7 +176,7 @@ class OperationalHybridGains(NamedTuple):
                 ("kNp", "1/s²", "normal force loop, proportional"), ("kNi", "1/s³", "normal force loop, integral"),
                 ("kNv", "1/s", "normal force loop, derivative"),
                 ("k_null", "N m/rad", "null-space stiffness toward the posture"), ("d_null", "N m s/rad", "null-space damping"))
-        return tuple(Field(name, (name,), unit, text, NON_NEGATIVE) for name, unit, text in rows)
+        return (*(Field(name, (name,), unit, text, NON_NEGATIVE) for name, unit, text in rows), GATE_FIELD)
 
 
 class AdmittanceGains(NamedTuple):
@@ -429,9 +441,15 @@ def _integral_init(g, model, ref, q0, dq0):
 def _integral_update(g, model, ref, t, q, dq, contact, state, dt):
     """∫(f_d - f_n) dt: in contact it integrates, the current sample's error included; off the
     surface it neither winds up on the approach nor holds a negative value (left by an impact's
-    force peak) that would keep the tool off the surface for good: there it only returns to zero."""
-    step = state + (ref.force(t) - contact.normal_force) * dt
-    return jnp.where(contact.normal_force > 0, step, jnp.minimum(step, jnp.maximum(state, 0.0)))
+    force peak) that would keep the tool off the surface for good: there it only returns to zero.
+    The gate between the two opens at f_n > 0 (f_gate = 0), or linearly over 0 < f_n < f_gate."""
+    f_n = contact.normal_force
+    step = state + (ref.force(t) - f_n) * dt
+    off = jnp.minimum(step, jnp.maximum(state, 0.0))
+    gate = jnp.asarray(g.f_gate, f_n.dtype)
+    opened = jnp.clip(f_n / jnp.where(gate > 0, gate, 1.0), 0.0, 1.0)
+    w = jnp.where(gate > 0, opened, (f_n > 0).astype(f_n.dtype))
+    return jnp.where(w >= 1, step, jnp.where(w <= 0, off, off + w * (step - off)))
 
 
 class JointPD(Law):

@@ -714,6 +714,9 @@ def _gains(ctl: Controller, n: int, where: str):
         else:
             values[field] = np.asarray(value, float)
     for field, v in values.items():
+        if v is None and field in cls._field_defaults:  # an optional gain (e.g. f_gate) left at its default
+            values[field] = np.asarray(cls._field_defaults[field], float)
+            continue
         if v is None or np.any(np.isnan(v)):
             missing = [r.name for r in probe if r.path[0] == field and (v is None or np.isnan(v[r.path[1:]]).any())]
             _fail(where, f"[controller.gains]: {ctl.law} needs {field} ({', '.join(missing)}); allowed: {', '.join(allowed)}")

@@ -46,15 +46,17 @@ def test_tuner_settings_fill_in_the_optimisers_defaults_and_round_trip():
 
 
 def test_tuner_settings_encode_as_the_settings_a_checkpoint_digest_was_made_of(tmp_path):
-    """The digest of a tuning run's settings is what a resume checks: the record encodes as the
-    settings table written before it existed, key for key, so those checkpoints still resume."""
+    """The digest of a tuning run's settings is what a resume checks: the record encodes every key
+    of the settings table, the CMA-ES phases' too (a checkpoint of L-BFGS alone, made before
+    them, is another tuner's and is refused rather than resumed into this one)."""
     from tuning_configs import small_cfg
     _, settings = tuning.task_and_settings(small_cfg(tmp_path, "lbfgs", steps=3))
     assert type(settings) is schema.TunerSettings
     assert records.builtins(settings) == {
         "optimizer": "lbfgs", "learning_rate": 0.05, "schedule": "constant", "steps": 3, "bounds": {}, "target": None,
         "patience": 0, "checkpoint_every": 2, "optimizer_args": {}, "gradient": "auto", "gtol": 1e-8, "rtol": 1e-4,
-        "window": 5}
+        "window": 5, "search": "cma", "search_evaluations": 250, "search_sigma": 0.5, "search_seed": 0,
+        "check_gradient": True}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -82,7 +84,10 @@ def same_state(a, b) -> bool:
         return False
     for name in a.__struct_fields__:
         x, y = getattr(a, name), getattr(b, name)
-        if isinstance(x, tuple) and isinstance(y, tuple):
+        if isinstance(x, msgspec.Struct) or isinstance(y, msgspec.Struct):  # a phase's state inside the tuner's
+            if not same_state(x, y):
+                return False
+        elif isinstance(x, tuple) and isinstance(y, tuple) and not all(isinstance(u, str) for u in x + y):
             if len(x) != len(y) or not all(np.array_equal(u, v) and u.dtype == v.dtype for u, v in zip(x, y)):
                 return False
         elif isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
@@ -198,10 +203,10 @@ def test_a_short_tunes_result_json_decodes_strictly(tmp_path):
     with pytest.raises(msgspec.ValidationError, match="unknown field `extra`"):
         margins.read(saved["stability"] | {"extra": None})
     ckpt = json.loads((tmp_path / "run" / "checkpoint.json").read_text())
-    back = records.decode(ckpt, tuning._Checkpoint[optimize.LbfgsState], optimize.decode_array)
+    back = records.decode(ckpt, tuning._Checkpoint[optimize.HybridState], optimize.decode_array)
     assert [h.evaluation for h in back.history] == [1, 2] and back.counts == result.counts
     with pytest.raises(msgspec.ValidationError, match="unknown field `extra`"):
-        records.decode(ckpt | {"state": ckpt["state"] | {"extra": 1}}, tuning._Checkpoint[optimize.LbfgsState],
+        records.decode(ckpt | {"state": ckpt["state"] | {"extra": 1}}, tuning._Checkpoint[optimize.HybridState],
                        optimize.decode_array)
 
 

@@ -106,6 +106,13 @@ class TunerSettings(Table, frozen=True, kw_only=True):
     # 1e-4 for lbfgs, 0 (off) for first-order optimisers by default
     rtol: NonNegative | None = None
     window: PositiveInt = 5
+    # lbfgs only: where L-BFGS stops making progress, CMA-ES on loss values from its best point
+    # (optimize.Hybrid), for at most search_evaluations loss calls in all ("none": stop there)
+    search: Literal["cma", "none"] = "cma"
+    search_evaluations: NonNegativeInt = 250
+    search_sigma: Positive = 0.5  # CMA-ES's first step in the decision variables (log-gains)
+    search_seed: int = 0
+    check_gradient: bool = True  # the gradient against central differences at the tuned point (gradcheck.py)
 
     @property
     def first_order(self) -> bool:

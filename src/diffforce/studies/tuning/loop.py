@@ -25,7 +25,7 @@ from diffforce.simulation.parameters import get_param, knot_names, table
 from diffforce.simulation.validation import check_plants
 from diffforce.studies import budget, records, runs
 from diffforce.studies.config import reader, schema
-from diffforce.studies.tuning import margins, optimize
+from diffforce.studies.tuning import gradcheck, margins, optimize
 from diffforce.studies.tuning.task import Task, task_from_config
 
 DEFAULT_BOUNDS = {True: [1e-6, 1e9], False: [-1e6, 1e6]}  # log-scaled gains, coefficients
@@ -107,9 +107,64 @@ def tuning_value_and_grad(x, data, task: program_store.Static, mode: str):
     return both(x, data)
 
 
+@functools.partial(jax.jit, static_argnames=("task",))
+def tuning_value(x, data, task: program_store.Static):
+    """The loss alone (tuning_value_and_grad's value): CMA-ES phases and gradient checks."""
+    return task.value.loss_of(x, data)
+
+
+class Evaluator:
+    """The task's compiled value and gradient, and its value alone (compiled when first asked),
+    each call counted with its rollouts and timed (TuneResult.loss_equivalents)."""
+
+    def __init__(self, task: Task, data, mode: str, x0, counts: dict):
+        self.task, self.data, self.mode, self.counts = task, data, mode, counts
+        self.static = program_store.Static(task.structure)
+        self.seconds = {"loss": 0.0, "value_and_grad": 0.0}
+        self.calls = {"loss": 0, "value_and_grad": 0}
+        self._both = program_store.compiled(tuning_value_and_grad, (jnp.asarray(x0), data),
+                                            dict(task=self.static, mode=mode))
+        self._value = None
+        self.compile_s = 0.0  # spent compiling the value alone, once the tuning had begun
+
+    def _count(self, kind: str, key: str, t0: float) -> None:
+        self.counts[key] += 1
+        self.counts["rollouts"] += self.task.n_plants * self.task.passes
+        self.seconds[kind] += time.perf_counter() - t0
+        self.calls[kind] += 1
+
+    def both(self, x, count: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        t0 = time.perf_counter()
+        value, grad = (np.asarray(v) for v in self._both(jnp.asarray(x), self.data))
+        if count:
+            self._count("value_and_grad", f"value_and_grad_{self.mode}", t0)
+        return value, grad
+
+    def value(self, x, count: bool = True) -> float:
+        if self._value is None:
+            t0 = time.perf_counter()
+            self._value = program_store.compiled(tuning_value, (jnp.asarray(x), self.data), dict(task=self.static))
+            self.compile_s += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        value = float(self._value(jnp.asarray(x), self.data))
+        if count:
+            self._count("loss", "loss", t0)
+        return value
+
+    def cost_ratio(self) -> float | None:
+        """A value and gradient's time over a loss's, as this run measured them (None: not both ran)."""
+        if not (self.calls["loss"] and self.calls["value_and_grad"]):
+            return None
+        return (self.seconds["value_and_grad"] / self.calls["value_and_grad"]) / (self.seconds["loss"] / self.calls["loss"])
+
+
 def _optimizer(settings: schema.TunerSettings, lo, hi):
     if not settings.first_order:
-        return optimize.Lbfgs(lo, hi, **settings.optimizer_args)
+        lbfgs = optimize.Lbfgs(lo, hi, **settings.optimizer_args)
+        if settings.search == "none" or settings.search_evaluations == 0:
+            return lbfgs
+        return optimize.Hybrid(lbfgs, optimize.Cma(lo, hi, settings.search_sigma), settings.search_evaluations,
+                               settings.search_seed)
     lr, steps = settings.learning_rate, settings.steps
     schedule = {
         "constant": lambda: lr,
@@ -158,6 +213,17 @@ class TuneResult:
     report_s: float | None = None  # the stability report's time, compile included (None: not made yet)
     report_compile_s: float | None = None  # of it, making its programs (tracing, lowering, compiling or loading them)
     transients: dict | None = None  # the tuned response's impact ratio and chatter per plant (Task.transients)
+    cost_ratio: float | None = None  # a value and gradient's time over a loss's, measured in the run (None: not both ran)
+    search: dict | None = None  # the CMA-ES phases' settings (None: L-BFGS alone or an optax optimiser)
+    gradient_check: gradcheck.GradientCheck | None = None  # at the tuned gains, along each of them
+
+    @property
+    def loss_equivalents(self) -> float | None:
+        """Loss calls + value-and-gradient calls × their measured cost relative to a loss call."""
+        vg = sum(self.counts[k] for k in ("value_and_grad_forward", "value_and_grad_reverse"))
+        if not vg or self.cost_ratio is None:
+            return None if vg else float(self.counts["loss"])
+        return self.counts["loss"] + vg * self.cost_ratio
 
     @property
     def evaluations(self) -> int:
@@ -193,6 +259,10 @@ class TuneResult:
             "report_s": self.report_s,
             "report_compile_s": self.report_compile_s,
             "transients": self.transients,
+            "cost_ratio": self.cost_ratio,
+            "loss_equivalents": self.loss_equivalents,
+            "search": self.search,
+            "gradient_check": None if self.gradient_check is None else records.builtins(self.gradient_check),
             "warnings": self.warnings,
         }
 
@@ -311,38 +381,58 @@ def _tune(task: Task, settings: schema.TunerSettings, digest: str, folder: runs.
         if ahead is not None:
             ahead.start()
         data = task.data
-        evaluate = program_store.compiled(tuning_value_and_grad, (jnp.asarray(opt.ask(state)), data),
-                                          dict(task=program_store.Static(task.structure), mode=mode))
+        evaluator = Evaluator(task, data, mode, opt.ask(state), counts)
     compile_s = time.perf_counter() - t0
     t_start = time.perf_counter() - wall
-    best = min(history, key=lambda h: h["loss"]) if history else None
-    bar = tqdm(total=settings.steps, initial=len(history), desc=f"{task.name}: evaluations", disable=not progress,
+    finite = [h for h in history if "rejected" not in h]
+    best = min(finite, key=lambda h: h["loss"]) if finite else None
+    budget = settings.steps + (opt.budget if isinstance(opt, optimize.Hybrid) else 0)
+    bar = tqdm(total=budget, initial=len(history), desc=f"{task.name}: evaluations", disable=not progress,
                unit="eval", file=terminal())
+    gradient_key = f"value_and_grad_{mode}"
     stop_reason = _should_stop(history, state, opt, settings) if history else None
-    while stop_reason is None and len(history) < settings.steps:
+    while stop_reason is None:
+        wants_gradient = opt.needs_gradient(state)
+        if wants_gradient and counts[gradient_key] >= settings.steps:
+            stop_reason = "steps"
+            break
         x = opt.ask(state)
-        value, grad = (np.asarray(v) for v in evaluate(jnp.asarray(x), data))
-        counts[f"value_and_grad_{mode}"] += 1
-        counts["rollouts"] += task.n_plants * task.passes
+        value, grad = evaluator.both(x) if wants_gradient else (evaluator.value(x), None)
         state, accepted = opt.tell(state, value, grad)
         history.append({"evaluation": len(history) + 1, "loss": float(value), "gains": np.asarray(task.decode(x)).tolist(),
-                        "accepted": accepted})
-        if not np.isfinite(value) or not np.all(np.isfinite(grad)):
-            history[-1]["rejected"] = "non-finite loss or gradient"
-            bar.write(f"evaluation {len(history)}: non-finite loss or gradient at {np.asarray(task.decode(x)).round(4).tolist()}; rejected")
+                        "accepted": accepted} | ({} if wants_gradient else {"kind": "search"}))
+        if not np.isfinite(value) or (grad is not None and not np.all(np.isfinite(grad))):
+            history[-1]["rejected"] = "non-finite loss" + (" or gradient" if grad is not None else "")
+            bar.write(f"evaluation {len(history)}: {history[-1]['rejected']} at "
+                      f"{np.asarray(task.decode(x)).round(4).tolist()}; rejected")
         elif best is None or value < best["loss"]:
             best = history[-1]
         stop_reason = _should_stop(history, state, opt, settings)
+        if stop_reason is not None and stop_reason not in FINAL and isinstance(opt, optimize.Hybrid):
+            smooth, said = _slope_check(evaluator, opt, state)
+            why = f"evaluation {len(history)}: L-BFGS {stop_reason.split(':')[0]} ({said})"
+            handed = None if smooth else opt.search(state, why)
+            if handed is not None:
+                state, stop_reason = handed, None
+                bar.write(why + "; CMA-ES on loss values takes over from the best point")
+            else:
+                stop_reason += f" ({said})"
         if on_evaluation is not None and on_evaluation(history[-1], best) and stop_reason is None:
             stop_reason = "caller"
         bar.update(1)
         bar.set_postfix(loss=f"{float(value):.5g}", best=f"{best['loss']:.5g}")
-        if folder is not None and (len(history) % settings.checkpoint_every == 0 or stop_reason
-                                   or len(history) == settings.steps):
+        if folder is not None and (len(history) % settings.checkpoint_every == 0 or stop_reason):
             folder.write_json(CHECKPOINT, _checkpoint(digest, state, counts, history, time.perf_counter() - t_start))
+    if folder is not None and stop_reason == "steps":
+        folder.write_json(CHECKPOINT, _checkpoint(digest, state, counts, history, time.perf_counter() - t_start))
     bar.close()
+    notes = list(getattr(state, "notes", ()))
+    if notes:
+        stop_reason = f"{stop_reason}, after: " + "; ".join(notes)
 
-    wall_s = time.perf_counter() - t_start  # the tuning itself; the report below is apart
+    # the tuning itself, less compiling the value alone mid-run; the report below is apart
+    wall_s = time.perf_counter() - t_start - evaluator.compile_s
+    compile_s += evaluator.compile_s
     best_values = np.asarray(best["gains"])
     result = TuneResult(
         task=task,
@@ -354,9 +444,19 @@ def _tune(task: Task, settings: schema.TunerSettings, digest: str, folder: runs.
                      if settings.first_order else {}),
         gradient=f"{mode} mode of the loss in log-gains",
         counts=counts, history=history, compile_s=compile_s, wall_s=wall_s,
-        versions=runs.versions(), stability=None, report_s=None, warnings=_final_checks(task, best_values))
+        versions=runs.versions(), stability=None, report_s=None, warnings=_final_checks(task, best_values),
+        cost_ratio=evaluator.cost_ratio(), search=_search_settings(opt))
     # the tuned gains are on disk before the report starts: an interrupted report loses nothing of them
     _write(folder, result)
+    if settings.check_gradient and stability:
+        with phase(f"{task.name}: the gradient at the tuned gains against central differences "
+                   f"({2 * len(FINAL_CHECK_STEPS) * len(task.gains)} loss calls)", progress):
+            x = task.encode(best_values)  # a diagnosis of the result: its calls are the check's, not the tuning's
+            check = gradcheck.check(lambda x: evaluator.value(x, count=False), x, evaluator.both(x, count=False)[1],
+                                    gradcheck.directions_of(task.gains), FINAL_CHECK_STEPS, f0=best["loss"])
+        result = dataclasses.replace(result, gradient_check=check, warnings=result.warnings + (
+            [] if not check.rough else [f"the loss is not smooth at the tuned gains: {check.summary()}"]))
+        _write(folder, result)
     if stability:
         t0 = time.perf_counter()
         ahead.join()  # the report's program compiled (or failed: the report compiles it, and says why)
@@ -370,6 +470,16 @@ def _tune(task: Task, settings: schema.TunerSettings, digest: str, folder: runs.
                                      warnings=result.warnings + margins.warnings_of(report))
         _write(folder, result)
     return result
+
+
+FINAL_CHECK_STEPS = gradcheck.STEPS[1:]  # the check at the tuned gains: 1e-3 down to 1e-6
+
+
+def _search_settings(opt) -> dict | None:
+    if not isinstance(opt, optimize.Hybrid):
+        return None
+    return {"method": "CMA-ES (cma)", "evaluations": opt.budget, "sigma0": opt.cma.sigma0, "seed": opt.seed,
+            "when": "L-BFGS stops making progress (stalled, converged, no decrease, patience)"}
 
 
 def _prepare_report(task: Task) -> None:
@@ -400,12 +510,38 @@ def _final_checks(task: Task, values: np.ndarray) -> list[str]:
     return []
 
 
+FINAL = ("target", "gradient")  # stopping reasons that end a run; at the others the default tuner searches on
+
+
+def _slope_check(evaluator: Evaluator, opt: "optimize.Hybrid", state) -> tuple[bool, str]:
+    """Where L-BFGS stops making progress: whether its search direction's slope by the gradient
+    agrees with central differences of the loss (gradcheck.py), and that in words. Agreeing, L-BFGS
+    has stopped at a minimum of a smooth loss; not, the gradient no longer predicts the loss."""
+    x, f, g = opt.current(state)
+    d = state.lbfgs.direction
+    if x is None or d is None or not np.any(d):
+        return True, "no search direction to check"
+    result = gradcheck.check(evaluator.value, x, g, [("search direction", d / np.linalg.norm(d))], STEPS_AT_FAILURE, f0=f)
+    return result.directions[0].smooth, f"along its search direction {result.directions[0].verdict()}"
+
+
+STEPS_AT_FAILURE = gradcheck.STEPS[:4]  # the slope check where L-BFGS stops: 8 loss calls
+
+
 def _should_stop(history, state, opt, settings: schema.TunerSettings) -> str | None:
-    """Why to stop after the latest evaluation, or None."""
+    """Why to stop after the latest evaluation, or None. The rules other than the target watch the
+    current phase's evaluations (the default tuner's phases: optimize.Hybrid); a CMA-ES phase ends
+    by itself."""
     finite = [h for h in history if "rejected" not in h]
     best = min((h["loss"] for h in finite), default=np.inf)
     if settings.target is not None and best <= settings.target:
         return "target"
+    if getattr(state, "phase", None) == "search":
+        return None
+    since = getattr(state, "since", 0)
+    history = [dict(h, evaluation=h["evaluation"] - since) for h in history[since:]]
+    finite = [h for h in history if "rejected" not in h]
+    best = min((h["loss"] for h in finite), default=np.inf)
     if opt.converged(state):
         return "line search found no decrease (converged to rounding)"
     x, f, g = opt.current(state)
@@ -436,9 +572,10 @@ class _Evaluation(msgspec.Struct, forbid_unknown_fields=False, omit_defaults=Tru
     gains: list[float]
     accepted: bool
     rejected: str | None = None  # why, for a non-finite loss or gradient (absent otherwise)
+    kind: str | None = None  # "search": a loss value of a CMA-ES phase (absent: a value and gradient)
 
 
-State = TypeVar("State", optimize.LbfgsState, optimize.FirstOrderState)
+State = TypeVar("State", optimize.LbfgsState, optimize.FirstOrderState, optimize.HybridState)
 
 
 class _Checkpoint(msgspec.Struct, Generic[State]):

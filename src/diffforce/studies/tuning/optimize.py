@@ -107,6 +107,9 @@ class Lbfgs:
     def ask(self, state: LbfgsState) -> np.ndarray:
         return state.trial
 
+    def needs_gradient(self, state) -> bool:
+        return True
+
     def tell(self, state: LbfgsState, value, grad) -> tuple[LbfgsState, bool]:
         value, grad = float(value), np.asarray(grad, float)
         if state.phase == "start":
@@ -207,6 +210,9 @@ class FirstOrder:
     def ask(self, state: FirstOrderState) -> np.ndarray:
         return state.trial
 
+    def needs_gradient(self, state) -> bool:
+        return True
+
     def tell(self, state: FirstOrderState, value, grad) -> tuple[FirstOrderState, bool]:
         value, grad = float(value), np.asarray(grad, float)
         if state.phase == "start" and not _finite(value, grad):
@@ -258,7 +264,7 @@ def decode_array(kind, obj):
 DTYPES = ("float64", "float32", "int32", "int64", "bool")  # of optimiser states' arrays
 
 
-def to_json(state: LbfgsState | FirstOrderState) -> dict:
+def to_json(state: "LbfgsState | FirstOrderState | HybridState") -> dict:
     """The state as dicts, lists and numbers (write_json writes it)."""
     return records.builtins(state, encode_array)
 
@@ -274,6 +280,14 @@ def from_json(data, template: LbfgsState | FirstOrderState) -> LbfgsState | Firs
 def check_like(state: LbfgsState | FirstOrderState, template: LbfgsState | FirstOrderState) -> None:
     """InputError unless the state's arrays have the template's shapes (and its optax leaves their
     dtypes): a state read back must belong to this optimiser on this many parameters."""
+    if isinstance(state, HybridState):
+        check_like(state.lbfgs, template.lbfgs)
+        n = template.lbfgs.trial.shape
+        for name, a in ([("cma.mean0", state.cma.mean0), *((f"cma.points[{i}]", p[0]) for i, p in enumerate(state.cma.points)),
+                         ("cma.asked", state.cma.asked[0])] if state.cma is not None else []):
+            if a.shape != n:
+                raise InputError(f"checkpoint: the optimiser state's {name} has points of shape {a.shape}, this optimiser's {n}")
+        return
     shape = template.trial.shape
     arrays = [("trial", state.trial), ("x", state.x), ("g", state.g), ("direction", getattr(state, "direction", None))] + [
         (f"{k}[{i}]", a) for k in ("s", "y") for i, a in enumerate(getattr(state, k, ()))]
@@ -286,3 +300,198 @@ def check_like(state: LbfgsState | FirstOrderState, template: LbfgsState | First
             raise InputError(f"checkpoint: the optimiser state's {key} has leaves of shapes and dtypes "
                              f"{[(a.shape, str(a.dtype)) for a in leaves]}, this optimiser's are "
                              f"{[(a.shape, str(a.dtype)) for a in like]}")
+
+
+# ---------------------------------------------------------------------------------------------
+# Where the gradient fails: CMA-ES (the `cma` package) on function values, and the default tuner
+# that hands over to it.
+
+class CmaState(records.Record, frozen=True, eq=False):
+    """Where a CMA-ES phase stands. The search itself (`cma.CMAEvolutionStrategy`) is not kept: it
+    is replayed from its start, seed and the values of its finished generations (every draw comes
+    from its own generator, so the replay asks the same points, which `Cma` checks)."""
+
+    mean0: np.ndarray  # (n,) where the phase started
+    sigma0: float
+    seed: int
+    budget: int  # loss calls this phase may spend
+    points: tuple[np.ndarray, ...]  # (λ, n) of each finished generation, oldest first
+    values: tuple[np.ndarray, ...]  # (λ,) their losses
+    asked: np.ndarray  # (λ, n) the generation being evaluated
+    told: tuple[float, ...]  # its losses so far
+
+    @property
+    def spent(self) -> int:
+        return sum(len(v) for v in self.values) + len(self.told)
+
+
+@dataclasses.dataclass
+class Cma:
+    """CMA-ES within the box [lo, hi] (cma's BoundTransform), one point at a time: `start`, then
+    `ask`/`tell` until `done`. sigma0: the initial step in the decision variables (log-gains)."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    sigma0: float = 0.5
+    popsize: int | None = None  # None: cma's default 4 + 3 ln n
+
+    def __post_init__(self):
+        self._es, self._key = None, None
+
+    def _new(self, mean0, sigma0: float, seed: int):
+        import cma
+        rng = np.random.default_rng(seed)
+        opts = {"bounds": [self.lo.tolist(), self.hi.tolist()], "seed": np.nan, "verbose": -10, "verb_log": 0,
+                "verb_disp": 0, "randn": lambda *shape: rng.standard_normal(shape)}
+        if self.popsize is not None:
+            opts["popsize"] = self.popsize
+        return cma.CMAEvolutionStrategy(np.asarray(mean0, float).tolist(), sigma0, opts)
+
+    def start(self, x0, budget: int, seed: int) -> CmaState:
+        es = self._new(x0, self.sigma0, seed)
+        asked = np.array(es.ask())
+        self._es, self._key = es, (seed, np.asarray(x0, float).tobytes(), 0)
+        return CmaState(mean0=np.asarray(x0, float), sigma0=self.sigma0, seed=seed, budget=budget, points=(), values=(),
+                        asked=asked, told=())
+
+    def _search(self, state: CmaState):
+        """The search after the state's finished generations, replayed if it is not the one kept."""
+        key = (state.seed, state.mean0.tobytes(), len(state.values))
+        if self._key != key:
+            es = self._new(state.mean0, state.sigma0, state.seed)
+            for points, values in zip(state.points, state.values):
+                if not np.array_equal(np.array(es.ask()), points):
+                    raise InputError("checkpoint: the CMA-ES phase does not replay to the points it evaluated "
+                                     "(another version of cma?); remove the checkpoint to start again")
+                es.tell(list(points), _ranked(values).tolist())
+            if not np.array_equal(np.array(es.ask()), state.asked):
+                raise InputError("checkpoint: the CMA-ES phase does not replay to the points it evaluated; "
+                                 "remove the checkpoint to start again")
+            self._es, self._key = es, key
+        return self._es
+
+    def ask(self, state: CmaState) -> np.ndarray:
+        return state.asked[len(state.told)]
+
+    def tell(self, state: CmaState, value) -> CmaState:
+        told = (*state.told, float(value))
+        if len(told) < len(state.asked):
+            return replace(state, told=told)
+        es = self._search(state)
+        values = np.array(told)
+        es.tell(list(state.asked), _ranked(values).tolist())
+        state = replace(state, points=(*state.points, state.asked), values=(*state.values, values), told=())
+        asked = np.array(es.ask())
+        self._key = (state.seed, state.mean0.tobytes(), len(state.values))
+        return replace(state, asked=asked)
+
+    def done(self, state: CmaState) -> bool:
+        """Its budget would be passed by another generation, or the search has converged."""
+        if state.told:
+            return False
+        if state.spent + len(state.asked) > state.budget:
+            return True
+        return bool(self._search(state).stop())
+
+    def best(self, state: CmaState) -> tuple[np.ndarray, float] | None:
+        if not state.values:
+            return None
+        points, values = np.concatenate(state.points), np.concatenate(state.values)
+        finite = np.where(np.isfinite(values), values, np.inf)
+        i = int(np.argmin(finite))
+        return (points[i], float(values[i])) if np.isfinite(finite[i]) else None
+
+
+def _ranked(values: np.ndarray) -> np.ndarray:
+    """The losses as CMA-ES ranks them: a non-finite one behind every finite one of its generation."""
+    finite = values[np.isfinite(values)]
+    worst = float(np.max(finite)) if finite.size else 0.0
+    return np.where(np.isfinite(values), values, worst + 1.0 + abs(worst))
+
+
+Phase2 = Literal["gradient", "search"]  # the hybrid's phases: L-BFGS on the gradient, CMA-ES on values
+
+
+class HybridState(records.Record, frozen=True, eq=False):
+    """Where the default tuner stands: which phase, each phase's state, what the searches spent."""
+
+    phase: Phase2
+    lbfgs: LbfgsState
+    cma: CmaState | None
+    evaluations: int  # told so far
+    since: int  # evaluations before the current phase began (the stopping rules watch this phase's)
+    spent: int  # loss calls of the finished CMA-ES phases
+    searches: int  # CMA-ES phases started
+    notes: tuple[str, ...]  # why each phase was left, in order
+
+
+@dataclasses.dataclass
+class Hybrid:
+    """The default tuner: projected L-BFGS on the exact gradient while it makes progress; where it
+    stops making progress (rejected line searches, no decrease: the gradient does not predict the
+    loss a step away), CMA-ES on function values from the best point, for at most `budget` loss
+    calls in all; when a search has spent its share or converged, L-BFGS again from its best point.
+
+    Each search gets what is left of the budget; the i-th search is seeded with seed + i."""
+
+    lbfgs: Lbfgs
+    cma: Cma
+    budget: int  # loss calls all searches together may spend
+    seed: int = 0
+
+    @property
+    def lo(self):
+        return self.lbfgs.lo
+
+    @property
+    def hi(self):
+        return self.lbfgs.hi
+
+    State = HybridState
+
+    def init(self, x0) -> HybridState:
+        return HybridState(phase="gradient", lbfgs=self.lbfgs.init(x0), cma=None, evaluations=0, since=0, spent=0,
+                           searches=0, notes=())
+
+    def needs_gradient(self, state: HybridState) -> bool:
+        return state.phase == "gradient"
+
+    def ask(self, state: HybridState) -> np.ndarray:
+        return self.lbfgs.ask(state.lbfgs) if state.phase == "gradient" else self.cma.ask(state.cma)
+
+    def tell(self, state: HybridState, value, grad) -> tuple[HybridState, bool]:
+        state = replace(state, evaluations=state.evaluations + 1)
+        if state.phase == "gradient":
+            inner, accepted = self.lbfgs.tell(state.lbfgs, value, grad)
+            return replace(state, lbfgs=inner), accepted
+        search = self.cma.tell(state.cma, value)
+        state = replace(state, cma=search)
+        if self.cma.done(search):
+            best = self.cma.best(search)
+            x, f, _ = self.lbfgs.current(state.lbfgs)
+            start = best[0] if best is not None and best[1] < f else x
+            how = "converged" if search.spent + len(search.asked) <= search.budget else "reached its budget"
+            note = (f"CMA-ES {how} after {search.spent} loss calls (best J = {best[1] if best else float('nan'):.6g}); "
+                    "L-BFGS again from the best point")
+            state = replace(state, phase="gradient", lbfgs=self.lbfgs.init(start), cma=None, since=state.evaluations,
+                            spent=state.spent + search.spent, notes=(*state.notes, note))
+        return state, False  # a search's points are samples, not steps: the best of them is the next start
+
+    def search(self, state: HybridState, why: str) -> HybridState | None:
+        """The state that hands over to CMA-ES from L-BFGS's best point, or None where the budget
+        does not allow one more generation."""
+        left = self.budget - state.spent
+        lam = self.cma.popsize or 4 + int(3 * np.log(max(len(self.lo), 1)))
+        x, _, _ = self.lbfgs.current(state.lbfgs)
+        if x is None or left < lam:
+            return None
+        search = self.cma.start(x, left, self.seed + state.searches)
+        return replace(state, phase="search", cma=search, since=state.evaluations, searches=state.searches + 1,
+                       notes=(*state.notes, f"{why}: CMA-ES from the best point (sigma0 = {self.cma.sigma0:g}, "
+                                            f"{left} loss calls left)"))
+
+    def current(self, state: HybridState):
+        return self.lbfgs.current(state.lbfgs)
+
+    def converged(self, state: HybridState) -> bool:
+        return state.phase == "gradient" and self.lbfgs.converged(state.lbfgs)
