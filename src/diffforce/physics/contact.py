@@ -41,6 +41,14 @@ def environment(k_e=1000.0, damping=None, friction=None, slip_speed=1e-3) -> Con
     return Contact(jnp.asarray(k_e, dtype=float), optional(damping), optional(friction), jnp.asarray(slip_speed, dtype=float))
 
 
+def one_sided(d, push):
+    """The spring's push where the depth d > 0, else 0; NaN where d is (a diverged state has no
+    contact force, and must not read as a plausible 0 N). Where-selects instead of a product with a
+    step function keep the gradient finite and exact on both sides of contact onset; the max forbids
+    damping from pulling."""
+    return jnp.where(d > 0, jnp.maximum(push, 0.0), jnp.where(jnp.isnan(d), jnp.nan, 0.0))
+
+
 def contact_force(env: Contact, surface: Surface, q: Vec2, dq: Vec2, spring: str) -> Vec2:
     """Force f = (f_n, f_t) [N] the robot exerts on the environment, in task coordinates.
 
@@ -50,9 +58,7 @@ def contact_force(env: Contact, surface: Surface, q: Vec2, dq: Vec2, spring: str
     d, d_dot = jax.jvp(surface.depth, (q,), (dq,))
     push = env.k_e * d if env.damping is None else env.k_e * d + env.damping * d_dot
     if spring == "one_sided":
-        # Where-select instead of a product with a step function keeps the gradient finite and
-        # exact on both sides of contact onset; the outer max forbids damping from pulling.
-        f_n = jnp.where(d > 0, jnp.maximum(push, 0.0), 0.0)
+        f_n = one_sided(d, push)
     elif spring == "two_sided":
         f_n = push
     else:

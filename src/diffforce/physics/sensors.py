@@ -7,17 +7,18 @@ reads
 - the wrist force F_m: the contact force F on the tool (world axes) plus `force_bias` plus white
   Gaussian noise of standard deviation `force_noise` per axis, through a low-pass at `force_cutoff`
   [Hz] (0: none) of order `force_order`, sampled by the sensor at `force_rate` [Hz] (0: every
-  control period; a sensor at or above the control rate is read at its newest sample) and held
+  control period; at most the control rate, since the controller reads it once a period) and held
   between its samples, read `force_delay` periods late. The first order is the exact discretisation
   of 1/(1 + s/ω_c): y ← y + α (x - y), α = 1 - exp(-2π f_c T_s); the second a Butterworth biquad by
-  the bilinear transform prewarped to f_c (what scipy.signal.butter(2, f_c, fs=1/T_s) designs), f_c
-  below the sensor's Nyquist frequency. T_s is the sensor's period, max(dt, 1/force_rate). The
+  the bilinear transform prewarped to f_c (what scipy.signal.butter(2, f_c, fs=1/T_s) designs); f_c of
+  either order below the sensor's Nyquist frequency 1/(2 T_s). T_s is the sensor's period, max(dt, 1/force_rate). The
   filter starts settled at the first reading (the sensor was on before the rollout). The normal
   force f_n is n·F_m along the plant surface's normal at the tool;
-- the joint positions q_m = Q(q) rounded to the encoders' `position_quantum` (0: none);
+- the joint positions q_m = Q(q) rounded to the encoders' `position_quantum` (0: none; at most
+  MAX_POSITION_QUANTUM);
 - the joint velocities q̇_m = Q(v̂ + w): the velocity sensor's q̇ when `velocity_cutoff` is 0, else
   v̂ the finite differences (q_m,k - q_m,k-1)/dt through a first-order low-pass at
-  `velocity_cutoff` [Hz]; w of standard deviation `velocity_noise`, Q rounding to
+  `velocity_cutoff` [Hz] (below the control Nyquist frequency 1/(2 dt)); w of standard deviation `velocity_noise`, Q rounding to
   `velocity_quantum` (0: none).
 
 Every rounding passes derivatives straight through (the gradient of the unrounded loop: the
@@ -40,6 +41,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 from diffforce.errors import InputError
@@ -125,27 +127,56 @@ class Memory(NamedTuple):
     lagged: Array  # (n,) the drives' output before their noise
 
 
+# The coarsest encoder resolution taken [rad or m]: 0.57° (a 10-bit encoder on the joint; robot
+# joints have 17 bits or more). Coarser is a typo of units, and its rounding alone moves the
+# measured start far enough from the true one to make the loop diverge at once.
+MAX_POSITION_QUANTUM = 0.01
+
+
+def _rules(s: Sensors, dt) -> list:
+    """(name, unit, value, ok, allowed) of the rules between the sensors' levels and the control period;
+    ok works on concrete and traced values alike, so check (with messages) and valid (traced) apply
+    the same rules. allowed is a function of the concrete dt, for the message."""
+    nyquist = 0.5 / _period(s, dt)
+    rows = [("force_rate", "Hz", s.force_rate, s.force_rate * dt <= 1.0 + 1e-9,
+             lambda dt: f"<= the control rate, 1/dt = {1.0 / dt:.6g} Hz (0: every control period; the controller "
+                        "reads a faster sensor once per period all the same, so give 0)"),
+            ("force_cutoff", "Hz", s.force_cutoff, s.force_cutoff < nyquist,
+             lambda dt: f"below the force sensor's Nyquist frequency, {float(np.min(nyquist)):.6g} Hz (1/(2 T_s), "
+                        "T_s = max(dt, 1/force_rate); 0: no filter)"),
+            ("velocity_cutoff", "Hz", s.velocity_cutoff, s.velocity_cutoff < 0.5 / dt,
+             lambda dt: f"below the control rate's Nyquist frequency, {0.5 / dt:.6g} Hz (1/(2 dt); 0: the "
+                        "velocity sensor)"),
+            ("position_quantum", "rad", s.position_quantum, s.position_quantum <= MAX_POSITION_QUANTUM,
+             lambda dt: f"<= {MAX_POSITION_QUANTUM} rad (or m: an encoder's resolution; 0: none)")]
+    if s.control_jitter is not None:
+        rows.append(("control_jitter", "s", s.control_jitter, s.control_jitter <= dt,
+                     lambda dt: f"<= dt ({dt:g} s; longer lateness is a whole-period delay)"))
+    return rows
+
+
 def check(s: Sensors, dt) -> None:
     """The rules between a sensor's levels and the control period, eagerly, naming the parameter."""
-    import numpy as np
+    if dt is None:  # a traced period: valid() rules it
+        return
     try:
-        rate, cutoff, dt = (np.asarray(x, float) for x in (s.force_rate, s.force_cutoff, dt))
-        jitter = None if s.control_jitter is None else np.asarray(s.control_jitter, float)
+        rows = [(name, unit, np.asarray(value, float), np.asarray(ok), allowed)
+                for name, unit, value, ok, allowed in _rules(s, dt)]
+        dt = float(np.min(np.asarray(dt, float)))
     except jax.errors.TracerArrayConversionError:  # traced levels: valid() rules them
         return
-    period = np.maximum(dt, np.where(rate > 0, 1.0 / np.where(rate > 0, rate, 1.0), dt))
-    if s.force_order == 2 and np.any(cutoff * period >= 0.5):
-        raise InputError(f"force_cutoff={cutoff.tolist()!r} Hz is invalid: a second-order low-pass must be below the "
-                         f"sensor's Nyquist frequency, {0.5 / float(np.max(period)):.6g} Hz")
-    if jitter is not None and np.any(jitter > dt):
-        raise InputError(f"control_jitter={jitter.tolist()!r} s is invalid: must be <= dt "
-                         f"({float(np.max(dt)):g} s; longer lateness is a whole-period delay)")
+    for name, unit, value, ok, allowed in rows:
+        if not np.all(ok):
+            shown = value.item() if value.size == 1 else value.tolist()
+            raise InputError(f"{name}={shown!r} {unit} is invalid: must be {allowed(dt)}")
 
 
 def valid(s: Sensors, dt) -> Array:
     """check()'s rules, traced."""
-    ok = (s.force_order == 1) | jnp.all(s.force_cutoff * _period(s, dt) < 0.5)
-    return ok if s.control_jitter is None else ok & jnp.all(s.control_jitter <= dt)
+    ok = jnp.ones((), bool)
+    for _, _, _, rule, _ in _rules(s, dt):
+        ok = ok & jnp.all(rule)
+    return ok
 
 
 def _period(s: Sensors, dt):

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from diffforce.fields import POSITIVE, Field
+from diffforce.physics import contact as contact_lib
 from diffforce.physics.contact import Contact
 
 
@@ -118,8 +119,7 @@ def tip_contact(solid: Solid, env: Contact, x, dx, tip_radius=0.0) -> TipContact
     d, d_dot = jax.jvp(solid.depth, (x,), (dx,))
     d = d + tip_radius
     push = env.k_e * d if env.damping is None else env.k_e * d + env.damping * d_dot
-    # where-selects keep the gradient finite and exact on both sides of contact onset (contact.py)
-    f_n = jnp.where(d > 0, jnp.maximum(push, 0.0), 0.0)
+    f_n = contact_lib.one_sided(d, push)
     n = solid.outward(x)
     slip = dx - _dot(n, dx) * n
     force = f_n * n

@@ -432,7 +432,8 @@ def manipulability(arm: SpatialArm, q) -> Array:
     root_det = 1.0
     for i in range(k):
         root_det = root_det * factor[i][i]
-    return root_det / mean ** (k / 2)
+    # a tool that no joint moves (J = 0: a chain whose tool lies on its one axis) is singular, not 0/0
+    return jnp.where(mean > 0, root_det / jnp.where(mean > 0, mean, 1.0) ** (k / 2), 0.0)
 
 
 def joint_friction(arm: SpatialArm, dq) -> Array:

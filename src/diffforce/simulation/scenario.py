@@ -38,7 +38,7 @@ class Scenario:
         substeps: integrator steps per period, for stiff environments (static).
         spring: "one_sided" (pushes only, default) or "two_sided" (the seed's eq. (1) literally).
         name: label of the scenario (static).
-        source: the resolved [robot] table of the scenario file it came from (static; to_file).
+        source: the scenario file it came from, as JSON: its resolved [robot] table and its description (static; to_file).
         sensors: what a robot's controller measures and its actuators deliver (physics/sensors.py:
             noise, bias, low-pass, delay, quantisation, torque-rate limit); None: ideal.
     """

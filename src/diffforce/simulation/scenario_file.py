@@ -263,8 +263,26 @@ def read(path) -> File:
     return decode(raw, str(path))
 
 
+def _non_finite(node, key: str = ""):
+    """(key, value) of the first number that is not finite (TOML's inf and nan), or None."""
+    if isinstance(node, float) and not math.isfinite(node):
+        return key, node
+    items = node.items() if isinstance(node, dict) else enumerate(node) if isinstance(node, list) else ()
+    for k, v in items:
+        found = _non_finite(v, f"{key}[{k}]" if isinstance(k, int) else f"{key}.{k}" if key else k)
+        if found:
+            return found
+    return None
+
+
 def decode(raw: dict, where: str) -> File:
     from diffforce.studies.config.schema import decode as decode_config  # the configs' messages
+    # every number a file gives is finite: no key of the format means "unbounded", and an inf or a
+    # nan would otherwise surface later under another name (a rate of inf as dt = 0, a gain of nan
+    # as a missing gain)
+    found = _non_finite(raw)
+    if found:
+        _fail(where, f"key {found[0]} = {_toml_value(found[1])}: must be a finite number")
     try:
         return decode_config(raw, File)
     except ConfigError as err:
@@ -526,12 +544,22 @@ def _csv_points(file: str, folder: Path, where: str):
     if header != ["t", "x", "y"]:
         _fail(where, f"key reference.path.file = {file!r}: its columns are {header!r}; must be t, x, y (s, m, m) "
                      "with that header")
-    try:
-        data = np.array([[float(c) for c in row] for row in rows[1:] if row], float).reshape(-1, 3)
-    except ValueError:
-        _fail(where, f"key reference.path.file = {file!r}: every row below the header must be three numbers t, x, y")
-    if data.shape[0] < 1 or not np.all(np.isfinite(data)):
-        _fail(where, f"key reference.path.file = {file!r}: needs at least one row of finite t, x, y")
+    data = []
+    for line, row in enumerate(rows[1:], start=2):  # the file's line numbers, the header being line 1
+        if not row:
+            continue
+        try:
+            values = [float(c) for c in row]
+        except ValueError:
+            values = []
+        if len(values) != 3 or not all(map(math.isfinite, values)):
+            _fail(where, f"key reference.path.file = {file!r}: line {line} is {','.join(row)!r}; every row below the "
+                         "header must be three finite numbers t, x, y (s, m, m)")
+        data.append(values)
+    if len(data) < 2:
+        _fail(where, f"key reference.path.file = {file!r} has {len(data)} row(s) of t, x, y: a path needs at least two "
+                     "(for a tool that holds its place, give [reference.path] type = \"hold\")")
+    data = np.asarray(data, float)
     return data[:, 0], data[:, 1:]
 
 
@@ -674,7 +702,8 @@ def build(spec: File, folder: Path, where: str, name: str, **static):
     _start_checks(scn, spec, where)
     resolved = msgspec.structs.replace(robot, q0=list(map(float, q0)), start=None,
                                        urdf=None if robot.urdf is None else str((folder / robot.urdf).resolve()))
-    return scn.replace(source=msgspec.json.encode(resolved).decode())
+    # the file's own words travel with its robot, so that to_file writes them back
+    return scn.replace(source=msgspec.json.encode({"robot": resolved, "description": spec.description}).decode())
 
 
 def _gains(ctl: Controller, n: int, where: str):
@@ -793,7 +822,10 @@ def _start_checks(scn, spec: File, where: str) -> None:
         check(scn, step_size=False)
     except InputError as err:
         text = str(err)
-        key = "robot.q0" if text.startswith("q0") else "[controller.gains]" if "gain" in text else "the scenario"
+        sensed = Sensors.__struct_fields__  # the [sensors] keys
+        key = ("robot.q0" if text.startswith("q0") else "[sensors]" if text.startswith(tuple(sensed))
+               else "[controller]" if text.startswith("delay=") else "[controller.gains]" if "gain" in text
+               else "the scenario")
         _fail(where, f"{key}: {text}")
 
 
@@ -862,7 +894,7 @@ def document(scn, robot: dict | None = None, description: str | None = None) -> 
         if scn.source is None:
             raise InputError(f"scenario {scn.name!r} was not read from a scenario file: pass robot={{'description' or "
                              "'urdf': ..., 'end_link': ...}} to say which URDF its arm is")
-        robot = json.loads(scn.source)
+        robot = json.loads(scn.source)["robot"]
     arm = scn.plant.arm
     robot = {k: v for k, v in robot.items() if v is not None and k not in ("start", "q0", "base")}
     tool = dict(robot.get("tool", {}))
@@ -901,7 +933,7 @@ def document(scn, robot: dict | None = None, description: str | None = None) -> 
                  "path": {"type": "signals", "c1": _signal_table(ref.position), "c2": _signal_table(ref.lateral)}}
     if description is None:
         from diffforce.simulation.catalog import ALL
-        description = ALL.get(scn.name, "")
+        description = json.loads(scn.source)["description"] if scn.source is not None else ALL.get(scn.name, "")
     doc = {"name": scn.name, "description": description, "robot": robot, "surface": surface, "controller": controller,
            "reference": reference,
            "horizon": {"duration": scn.duration, "dt": _floats(scn.dt), "integrator": scn.integrator}}

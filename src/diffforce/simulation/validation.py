@@ -115,11 +115,18 @@ def check_static(scn: Scenario) -> None:
     if scn.substeps > MAX_SUBSTEPS:
         raise InputError(f"substeps={scn.substeps!r} is invalid: at most {MAX_SUBSTEPS} (each is unrolled into the compiled "
                          "step, so compile time grows with them); use a smaller dt instead")
-    if not isinstance(scn.delay, int) or scn.delay < 0:
-        raise InputError(f"delay={scn.delay!r} is invalid: must be a non-negative integer number of periods")
-    if scn.delay > MAX_DELAY:
-        raise InputError(f"delay={scn.delay!r} is invalid: at most {MAX_DELAY} periods (the delay line is carried and "
-                         f"linearised as 2·delay states)")
+    # the controller's delay and the force sensor's: one rule for both (each line is carried and
+    # linearised per period, and a delay as long as the horizon leaves nothing to see)
+    delays = [("delay", scn.delay)] + ([("force_delay", scn.sensors.force_delay)] if scn.sensors is not None else [])
+    for name, delay in delays:
+        if not isinstance(delay, int) or isinstance(delay, bool) or delay < 0:
+            raise InputError(f"{name}={delay!r} is invalid: must be a non-negative integer number of periods")
+        if delay > MAX_DELAY:
+            raise InputError(f"{name}={delay!r} is invalid: at most {MAX_DELAY} periods (the delay line is carried "
+                             f"and linearised as 2·delay states)")
+        if delay and delay >= scn.steps:
+            raise InputError(f"{name}={delay!r} periods is invalid: must be shorter than the horizon, {scn.steps} "
+                             f"periods (what it delays would arrive after the end)")
     if scn.delay and scn.control != "sampled":
         raise InputError(f"delay={scn.delay!r} needs control='sampled', not {scn.control!r}")
 
