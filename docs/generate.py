@@ -13,7 +13,7 @@ and `python docs/generate.py` rewrites every region of every page from its sourc
 - `tuning-results`: the shipped tuning configs' results, figures/tuning_*_result.json (written by
   `python docs/generate.py tunings`, which runs `diffforce tune` on each and keeps its files);
 - the benchmark tables (`rollout`, `arms`, `sweep`, `spatial`, `spatial-batched`,
-  `spatial-gradients`, `tuning-methods`, `robot-tuning`, `explore`, `compile`, `identify`): from
+  `spatial-gradients`, `tuning-methods`, `explore`, `compile`, `identify`): from
   benchmarks/results/*.json, which each `python benchmarks/bench_*.py` writes.
 
 `python docs/generate.py --check` fails where a page differs from what its sources give (the
@@ -184,41 +184,25 @@ def spatial_gradients() -> str:
         + _source("bench_spatial.py gradients", "spatial_gradients")
 
 
-def _methods(task: dict) -> str:
+def _tuning_task(name: str, r: dict) -> str:
     rows = []
-    for k, m in task["methods"].items():
-        t = m.get("to_target")
-        rows.append([k, _num(t and t["loss_calls"], ".0f", "not reached"), _num(t and t["value_and_grad_calls"], ".0f", "-"),
-                     _num(t and t["loss_equivalents"], ".0f", "-"), _num(t and t["wall_s"], ".2f", "-"),
-                     _num(m["best"], ".5g"), f"{m['loss_equivalents']:.0f}", f"{m['wall_s']:.2f} s"])
-    return table(["method", "loss calls to target", "value-and-grad calls to target", "loss-equivalents to target",
-                  "wall to target [s]", "best J", "loss-equivalents in all", "wall in all"], rows)
+    for label, m in r["methods"].items():
+        stable = {True: "yes", False: "no", None: "-"}[m.get("stable_on_every_plant")]
+        hit = f" (target J at evaluation {m['evaluations_to_target']})" if m.get("evaluations_to_target") else ""
+        rows.append([label + hit, _num(m["best_within_budget"], ".5g"), _num(m["best"], ".5g"), f"{m['loss_equivalents']:.0f}",
+                     stable, f"{m['wall_s']:.1f} s"])
+    verdict = "meets" if r["tune_meets_cma_median"] else "misses"
+    head = (f"**{name}**: {r['parameters']} parameters, {r['plants']} plant(s) of {r['steps']} steps; a value and "
+            f"{r['mode']}-mode gradient costs {r['value_and_grad_x']:.1f} loss calls. Within {r['budget']:g} "
+            f"loss-equivalents the median of CMA-ES's seeds reaches J = {r['cma_median_within_budget']:.5g}: "
+            f"`diffforce tune` {verdict} it.\n")
+    return head + "\n" + table(["method", f"best J within {r['budget']:g} loss-equivalents", "best J in all",
+                                "loss-equivalents spent", "stable on every training plant", "wall"], rows)
 
 
 def tuning_methods() -> str:
     d = _load("tuning")
-    out = []
-    for name, task in d["tasks"].items():
-        out.append(f"**{name}**: {task['parameters']} parameters, target J ≤ {task['target']:g}; value and gradient "
-                   f"{task['value_and_grad_forward_x']:.1f}× the loss in forward mode, "
-                   f"{task['value_and_grad_reverse_x']:.1f}× in reverse mode (default: {task['mode']}).\n")
-        out.append(_methods(task))
-        cma = task.get("cma_same_budget_best")
-        if cma:
-            out.append(f"CMA-ES with the default tuner's whole budget ({cma['budget_loss_equivalents']:.0f} "
-                       f"loss-equivalents): median best J = {cma['median_best']:.4g}.\n")
-    return "\n".join(out) + _source("bench_tuning.py", "tuning")
-
-
-def robot_tuning() -> str:
-    d = _load("robot_tuning")
-    out = []
-    for name, task in d["tasks"].items():
-        out.append(f"**{name}**: {task['parameters']} parameters, target J ≤ {task['target']:g}, budget "
-                   f"{task['budget']} loss-equivalents; value and gradient {task['value_and_grad_reverse_x']:.1f}× the "
-                   "loss in reverse mode.\n")
-        out.append(_methods(task))
-    return "\n".join(out) + _source("bench_tuning.py robots", "robot_tuning")
+    return "\n".join(_tuning_task(name, task) for name, task in d["tasks"].items()) + _source("bench_tuning.py", "tuning")
 
 
 def explore() -> str:
@@ -271,7 +255,7 @@ def scenario_format() -> str:
 
 GENERATORS = {"cli": cli, "summary": summary, "tuning-results": tuning_results, "rollout": rollout, "arms": arms,
               "sweep": sweep, "spatial": spatial, "spatial-batched": spatial_batched, "spatial-gradients": spatial_gradients,
-              "tuning-methods": tuning_methods, "robot-tuning": robot_tuning, "explore": explore, "compile": compile_times,
+              "tuning-methods": tuning_methods, "explore": explore, "compile": compile_times,
               "identify": identify, "scenario-format": scenario_format}
 
 

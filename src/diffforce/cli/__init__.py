@@ -95,6 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "included (default: the config's [tune] steps)")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
     p.add_argument("--allow-large", action="store_true", help="run tunings planned beyond 24 h or half the memory")
+    p.add_argument("--check-gradient", action="store_true", help="instead of tuning: the loss's gradient at the initial "
+                   "gains against central differences at several steps, along each gain and 3 random directions "
+                   "(gradient_check.json in --out)")
     p.set_defaults(run="tune")
 
     p = sub.add_parser("settling", help="settling time and its exact derivative against the plant's k_e")

@@ -17,7 +17,7 @@ from diffforce.simulation.rollout import simulate
 from diffforce.simulation.system import system_of
 from diffforce.simulation.scenario import Scenario
 from diffforce.simulation.validation import check
-from diffforce.studies import budget, settling
+from diffforce.studies import budget, records, settling
 from diffforce.studies.sweeps import run as sweep_run
 from diffforce.studies.tuning import loop as tuning, margins
 
@@ -138,6 +138,8 @@ def reproduce_command(args) -> None:
 
 
 def tune(args) -> None:
+    if args.check_gradient:
+        return check_gradient(args)
     result = tuning.tune(args.config, args.out, steps=args.steps, resume=args.resume, allow_large=args.allow_large)
     task, out = result.task, Path(args.out)
     initial, final = result.initial_values, result.final_values
@@ -157,6 +159,23 @@ def tune(args) -> None:
     for warning in result.warnings:
         print(f"warning: {warning}")
     print(f"wrote {out / 'result.json'}, {out / f'tuning_{task.name}.png'}, {out / f'tuning_{task.name}_loss.png'}")
+
+
+def check_gradient(args) -> None:
+    """`tune CONFIG --check-gradient`: the table of slopes, and gradient_check.json."""
+    out = _io.output_folder(args.out, create=False)
+    check = tuning.check_gradient(args.config)
+    steps = check.steps
+    print(f"J = {check.loss:.8g}, |grad J| = {check.gradient_norm:.4g}; slopes along each direction (decision variables: "
+          f"log-gains), agreement within {check.rtol:.0%}:")
+    print(f"  {'direction':<20} {'gradient':>12} " + " ".join(f"{'h=' + format(h, 'g'):>11}" for h in steps) + "  verdict")
+    for d in check.directions:
+        print(f"  {d.direction:<20} {d.gradient:>+12.5g} " + " ".join(f"{v:>+11.5g}" for v in d.differences)
+              + f"  {d.verdict()}")
+    print(check.summary())
+    out = _io.output_folder(args.out)
+    _io.write_json(out / "gradient_check.json", records.builtins(check))
+    print(f"wrote {out / 'gradient_check.json'} ({check.loss_calls} loss calls)")
 
 
 def settling_command(args) -> None:

@@ -82,6 +82,12 @@ def _check_optimizer_args(optimizer: str, args: dict) -> None:
             raise ConfigError(f"[tune.optimizer_args]: key {key!r} = {value!r} must be a positive finite number")
 
 
+def decision_box(task: Task, settings: schema.TunerSettings) -> tuple[np.ndarray, np.ndarray]:
+    """The bounds [lo, hi] of the decision variables (log-gains, coefficients) the tuner searches."""
+    box = np.array([settings.bounds.get(g, DEFAULT_BOUNDS[bool(log)]) for g, log in zip(task.gains, task.log_scaled)])
+    return task.encode(box[:, 0]), task.encode(box[:, 1])
+
+
 def gradient_mode(mode: str, n_parameters: int) -> str:
     if mode == "auto":
         return "forward" if n_parameters <= FORWARD_MAX_PARAMETERS else "reverse"
@@ -329,6 +335,25 @@ def tune(cfg: dict | str | Path, out=None, steps: int | None = None, resume: boo
         return _tune(task, settings, digest, folder, resume, progress, stability, on_evaluation)
 
 
+def check_gradient(cfg: dict | str | Path, random: int = 3, seed: int = 0, progress: bool = True) -> gradcheck.GradientCheck:
+    """The config's loss gradient at its initial gains ([tune.initial]) against central differences
+    at gradcheck.STEPS, along each tuned parameter and `random` random directions (gradcheck.py):
+    where the loss is smooth enough for the gradient to guide the tuner, and where not, at what scale."""
+    cfg = reader.load(cfg) if isinstance(cfg, str | Path) else cfg
+    task, settings = task_and_settings(cfg)
+    check_size(task, msgspec.structs.replace(settings, steps=1))
+    x = task.encode(task.initial)
+    mode = gradient_mode(settings.gradient, len(task.gains))
+    directions = gradcheck.directions_of(task.gains, random, seed)
+    with phase(f"{task.name}: compiling the loss and its gradient ({mode} mode)", progress):
+        evaluator = Evaluator(task, task.data, mode, x, dict.fromkeys(COUNTS, 0))
+        value, grad = evaluator.both(x, count=False)
+        evaluator.value(x, count=False)
+    with phase(f"{task.name}: the gradient against central differences ({len(directions)} directions × "
+               f"{2 * len(gradcheck.STEPS)} loss calls)", progress):
+        return gradcheck.check(lambda x: evaluator.value(x, count=False), x, grad, directions, f0=float(value))
+
+
 def check_size(task: Task, settings: schema.TunerSettings, allow_large: bool = False) -> dict:
     """The run's planned time and memory (studies/budget.py), refused beyond the limits unless
     allow_large: a horizon of 10⁹ s or a dt of 10⁻¹² s is named before anything compiles."""
@@ -355,8 +380,7 @@ COUNTS = ("loss", "value_and_grad_forward", "value_and_grad_reverse", "jacobian"
 
 def _tune(task: Task, settings: schema.TunerSettings, digest: str, folder: runs.RunFolder | None, resume: bool, progress: bool,
           stability: bool, on_evaluation=None) -> TuneResult:
-    box = np.array([settings.bounds.get(g, DEFAULT_BOUNDS[bool(log)]) for g, log in zip(task.gains, task.log_scaled)])
-    lo, hi = task.encode(box[:, 0]), task.encode(box[:, 1])
+    lo, hi = decision_box(task, settings)
     opt = _optimizer(settings, lo, hi)
     mode = gradient_mode(settings.gradient, len(task.gains))
     state = opt.init(task.encode(task.initial))
@@ -400,7 +424,7 @@ def _tune(task: Task, settings: schema.TunerSettings, digest: str, folder: runs.
         value, grad = evaluator.both(x) if wants_gradient else (evaluator.value(x), None)
         state, accepted = opt.tell(state, value, grad)
         history.append({"evaluation": len(history) + 1, "loss": float(value), "gains": np.asarray(task.decode(x)).tolist(),
-                        "accepted": accepted} | ({} if wants_gradient else {"kind": "search"}))
+                        "accepted": accepted, "loss_calls": counts["loss"]} | ({} if wants_gradient else {"kind": "search"}))
         if not np.isfinite(value) or (grad is not None and not np.all(np.isfinite(grad))):
             history[-1]["rejected"] = "non-finite loss" + (" or gradient" if grad is not None else "")
             bar.write(f"evaluation {len(history)}: {history[-1]['rejected']} at "
@@ -408,14 +432,20 @@ def _tune(task: Task, settings: schema.TunerSettings, digest: str, folder: runs.
         elif best is None or value < best["loss"]:
             best = history[-1]
         stop_reason = _should_stop(history, state, opt, settings)
-        if stop_reason is not None and stop_reason not in FINAL and isinstance(opt, optimize.Hybrid):
+        failing = stop_reason is not None and stop_reason not in FINAL
+        # the slope check where L-BFGS fails, and where its line search keeps rejecting trials (a loss
+        # merely curved at the first steps is L-BFGS's to handle: its line search shortens them)
+        backtracking = stop_reason is None and isinstance(opt, optimize.Hybrid) and opt.needs_gradient(state) \
+            and state.lbfgs.backtracks == CHECK_AT_BACKTRACK
+        if isinstance(opt, optimize.Hybrid) and (failing or backtracking):
             smooth, said = _slope_check(evaluator, opt, state)
-            why = f"evaluation {len(history)}: L-BFGS {stop_reason.split(':')[0]} ({said})"
+            what = stop_reason.split(":")[0] if failing else f"line search rejected {CHECK_AT_BACKTRACK} trials"
+            why = f"evaluation {len(history)}: L-BFGS {what} ({said})"
             handed = None if smooth else opt.search(state, why)
             if handed is not None:
                 state, stop_reason = handed, None
                 bar.write(why + "; CMA-ES on loss values takes over from the best point")
-            else:
+            elif failing:
                 stop_reason += f" ({said})"
         if on_evaluation is not None and on_evaluation(history[-1], best) and stop_reason is None:
             stop_reason = "caller"
@@ -521,11 +551,20 @@ def _slope_check(evaluator: Evaluator, opt: "optimize.Hybrid", state) -> tuple[b
     d = state.lbfgs.direction
     if x is None or d is None or not np.any(d):
         return True, "no search direction to check"
-    result = gradcheck.check(evaluator.value, x, g, [("search direction", d / np.linalg.norm(d))], STEPS_AT_FAILURE, f0=f)
-    return result.directions[0].smooth, f"along its search direction {result.directions[0].verdict()}"
+    check = gradcheck.check(evaluator.value, x, g, [("search direction", d / np.linalg.norm(d))], STEPS_AT_FAILURE, f0=f)
+    along = check.directions[0]
+    if along.smooth and along.agrees_at < SEARCH_SCALE:
+        return False, f"along its search direction the gradient agrees with central differences only below h = {SEARCH_SCALE:g}"
+    return along.smooth, f"along its search direction {along.verdict()}"
 
 
 STEPS_AT_FAILURE = gradcheck.STEPS[:4]  # the slope check where L-BFGS stops: 8 loss calls
+# The gradient guides L-BFGS where it predicts the loss at the scale of its steps: a slope that
+# central differences confirm only at smaller steps says nothing about the points it tries.
+SEARCH_SCALE = 1e-3
+# A line search that has rejected this many trials has its direction's slope checked: a gradient
+# that does not predict the loss is found before the stall rule's window has run out.
+CHECK_AT_BACKTRACK = 2
 
 
 def _should_stop(history, state, opt, settings: schema.TunerSettings) -> str | None:
@@ -573,6 +612,7 @@ class _Evaluation(msgspec.Struct, forbid_unknown_fields=False, omit_defaults=Tru
     accepted: bool
     rejected: str | None = None  # why, for a non-finite loss or gradient (absent otherwise)
     kind: str | None = None  # "search": a loss value of a CMA-ES phase (absent: a value and gradient)
+    loss_calls: int | None = None  # loss calls so far, this one and the slope checks' included (counts["loss"])
 
 
 State = TypeVar("State", optimize.LbfgsState, optimize.FirstOrderState, optimize.HybridState)

@@ -83,16 +83,11 @@ def prepare(task, values) -> None:
     stability.prepare_margins(_padded(task, task.plants(jnp.asarray(values))))
 
 
-def report(task, values) -> MarginsReport:
-    """The margin of each training plant and the stable interval of each varied parameter: the keys
-    of result.json, gains.yaml and the command's lines alike.
-
-    A plant's "stable" is True, False, or None where the linearisation found no fixed point (its
-    margin is then NaN, written as null): not found is never reported as unstable. A range's
-    status is STABLE (with stable_from and stable_to, None where the interval reaches beyond
-    searched), UNSTABLE (unstable on some plant inside the training range) or UNKNOWN (no margin
-    found at some value inside it); the ends are None unless the status is STABLE."""
-    plants = task.plants(jnp.asarray(values))
+def plant_margins(task, values, plants=None) -> tuple[list[dict], "stability.MarginKind"]:
+    """(one row per training plant: its varied parameters, the margin under its own name,
+    damping_ratio, natural_frequency and stable (True, False, None: no fixed point found); the
+    margin's kind): the report's `plants`, alone."""
+    plants = task.plants(jnp.asarray(values)) if plants is None else plants
     n = task.n_plants
     m = jax.tree.map(lambda x: x[:n], stability.margins_of(_padded(task, plants)))
     kind = m.kind
@@ -104,6 +99,21 @@ def report(task, values) -> MarginsReport:
                 "natural_frequency": float(m.natural_frequency[i]),
                 "stable": None if np.isnan(value) else bool(value < kind.level)}
         rows.append(row)
+    return rows, kind
+
+
+def report(task, values) -> MarginsReport:
+    """The margin of each training plant and the stable interval of each varied parameter: the keys
+    of result.json, gains.yaml and the command's lines alike.
+
+    A plant's "stable" is True, False, or None where the linearisation found no fixed point (its
+    margin is then NaN, written as null): not found is never reported as unstable. A range's
+    status is STABLE (with stable_from and stable_to, None where the interval reaches beyond
+    searched), UNSTABLE (unstable on some plant inside the training range) or UNKNOWN (no margin
+    found at some value inside it); the ends are None unless the status is STABLE."""
+    plants = task.plants(jnp.asarray(values))
+    n = task.n_plants
+    rows, kind = plant_margins(task, values, plants)
     ranges = {}
     tuned = task.tuned(jnp.asarray(values))
     searches = []  # every plant along every parameter: their boundaries are solved together
