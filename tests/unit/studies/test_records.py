@@ -55,7 +55,7 @@ def test_tuner_settings_encode_as_the_settings_a_checkpoint_digest_was_made_of(t
     assert records.builtins(settings) == {
         "optimizer": "lbfgs", "learning_rate": 0.05, "schedule": "constant", "steps": 3, "bounds": {}, "target": None,
         "patience": 0, "checkpoint_every": 2, "optimizer_args": {}, "gradient": "auto", "gtol": 1e-8, "rtol": 1e-4,
-        "window": 5, "search": "cma", "search_evaluations": 250, "search_sigma": 0.5, "search_seed": 0,
+        "window": 5, "search": "cma", "search_evaluations": 250, "search_sigma": 0.3, "search_seed": 0,
         "check_gradient": True}
 
 

@@ -110,7 +110,7 @@ class TunerSettings(Table, frozen=True, kw_only=True):
     # (optimize.Hybrid), for at most search_evaluations loss calls in all ("none": stop there)
     search: Literal["cma", "none"] = "cma"
     search_evaluations: NonNegativeInt = 250
-    search_sigma: Positive = 0.5  # CMA-ES's first step in the decision variables (log-gains)
+    search_sigma: Positive = 0.3  # CMA-ES's first step in the decision variables (log-gains), from a point already refined
     search_seed: int = 0
     check_gradient: bool = True  # the gradient against central differences at the tuned point (gradcheck.py)
 
