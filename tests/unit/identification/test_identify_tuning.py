@@ -1,6 +1,6 @@
 """Robust tuning from an identification: a synthetic Panda log identified, then a tuning config's
 `[batch] from = "id/result.json"`. The plants must be the identified values ± sigma standard errors
-read from result.json (and samples have its covariance), the controller's model the mean."""
+(in log space for a mass) read from result.json (and samples have its covariance), the controller's model the mean."""
 import json
 
 import numpy as np
@@ -54,7 +54,8 @@ def test_plants_are_the_mean_plus_minus_sigma_and_the_model_the_mean(identified)
     task = task_of(folder, 'sigma = 2\nparameters = ["mass_7", "friction_2"]')
     m, s = v["panda_link7.mass"], se["panda_link7.mass"]
     f, sf = v["friction_2"], se["friction_2"]
-    np.testing.assert_allclose(task.batch["mass_7"], [m, m + 2 * s, m, m - 2 * s, m], rtol=1e-12)
+    # a mass must stay > 0: it spreads in log space, mean·exp(±2 se/mean) (to first order mean ± 2 se)
+    np.testing.assert_allclose(task.batch["mass_7"], [m, m * np.exp(2 * s / m), m, m * np.exp(-2 * s / m), m], rtol=1e-12)
     np.testing.assert_allclose(task.batch["friction_2"], [f, f, f + 2 * sf, f, f - 2 * sf], rtol=1e-12)
     plants = task.plants(task.initial)
     np.testing.assert_allclose(plants.plant.arm.mass[:, 6], task.batch["mass_7"], rtol=1e-12)
@@ -75,7 +76,7 @@ def test_corners_and_samples_from_the_covariance(identified):
     task = task_of(folder, 'parameters = ["mass_7", "damping_3"]\ndesign = "corners"')
     m, b = v["panda_link7.mass"], v["damping_3"]
     pairs = {(round(x, 12), round(y, 12)) for x, y in zip(task.batch["mass_7"], task.batch["damping_3"])}
-    assert pairs == {(round(m + i * se["panda_link7.mass"], 12), round(b + j * se["damping_3"], 12))
+    assert pairs == {(round(m * np.exp(i * se["panda_link7.mass"] / m), 12), round(b + j * se["damping_3"], 12))
                      for i in (-1, 1) for j in (-1, 1)}
     # samples: drawn straight from plants.batch (the tuner checks each plant it is given, one by one)
     spec = schema.identified_batch(dict(sigma=2, samples=4000, seed=3, parameters=["mass_7", "damping_7"], **{"from": "-"}))
