@@ -432,21 +432,8 @@ def _tune(task: Task, settings: schema.TunerSettings, digest: str, folder: runs.
         elif best is None or value < best["loss"]:
             best = history[-1]
         stop_reason = _should_stop(history, state, opt, settings)
-        failing = stop_reason is not None and stop_reason not in FINAL
-        # the slope check where L-BFGS fails, and where its line search keeps rejecting trials (a loss
-        # merely curved at the first steps is L-BFGS's to handle: its line search shortens them)
-        backtracking = stop_reason is None and isinstance(opt, optimize.Hybrid) and opt.needs_gradient(state) \
-            and state.lbfgs.backtracks == CHECK_AT_BACKTRACK
-        if isinstance(opt, optimize.Hybrid) and (failing or backtracking):
-            smooth, said = _slope_check(evaluator, opt, state)
-            what = stop_reason.split(":")[0] if failing else f"line search rejected {CHECK_AT_BACKTRACK} trials"
-            why = f"evaluation {len(history)}: L-BFGS {what} ({said})"
-            handed = None if smooth else opt.search(state, why)
-            if handed is not None:
-                state, stop_reason = handed, None
-                bar.write(why + "; CMA-ES on loss values takes over from the best point")
-            elif failing:
-                stop_reason += f" ({said})"
+        if isinstance(opt, optimize.Hybrid):
+            state, stop_reason = _hand_over(evaluator, opt, state, stop_reason, len(history), bar.write)
         if on_evaluation is not None and on_evaluation(history[-1], best) and stop_reason is None:
             stop_reason = "caller"
         bar.update(1)
@@ -481,9 +468,7 @@ def _tune(task: Task, settings: schema.TunerSettings, digest: str, folder: runs.
     if settings.check_gradient and stability:
         with phase(f"{task.name}: the gradient at the tuned gains against central differences "
                    f"({2 * len(FINAL_CHECK_STEPS) * len(task.gains)} loss calls)", progress):
-            x = task.encode(best_values)  # a diagnosis of the result: its calls are the check's, not the tuning's
-            check = gradcheck.check(lambda x: evaluator.value(x, count=False), x, evaluator.both(x, count=False)[1],
-                                    gradcheck.directions_of(task.gains), FINAL_CHECK_STEPS, f0=best["loss"])
+            check = _final_check(evaluator, task, best_values, best["loss"])
         result = dataclasses.replace(result, gradient_check=check, warnings=result.warnings + (
             [] if not check.rough else [f"the loss is not smooth at the tuned gains: {check.summary()}"]))
         _write(folder, result)
@@ -505,11 +490,40 @@ def _tune(task: Task, settings: schema.TunerSettings, digest: str, folder: runs.
 FINAL_CHECK_STEPS = gradcheck.STEPS[1:]  # the check at the tuned gains: 1e-3 down to 1e-6
 
 
+def _final_check(evaluator: Evaluator, task: Task, values, loss: float) -> gradcheck.GradientCheck:
+    """The gradient at the tuned gains along each of them: a diagnosis of the result, whose calls
+    are the check's, not the tuning's (not counted)."""
+    x = task.encode(values)
+    return gradcheck.check(lambda x: evaluator.value(x, count=False), x, evaluator.both(x, count=False)[1],
+                           gradcheck.directions_of(task.gains), FINAL_CHECK_STEPS, f0=loss)
+
+
+def _hand_over(evaluator: Evaluator, opt: optimize.Hybrid, state, stop_reason: str | None, evaluation: int, say):
+    """(state, stop reason) after the slope check, where L-BFGS stops making progress (a stopping
+    rule other than FINAL) or its line search has rejected CHECK_AT_BACKTRACK trials: CMA-ES takes
+    over where the gradient does not predict the loss; else the run goes on, or stops as it would,
+    the check's finding in its reason. A loss merely curved at L-BFGS's first steps is not checked:
+    its line search shortens them."""
+    failing = stop_reason is not None and stop_reason not in FINAL
+    backtracking = stop_reason is None and opt.needs_gradient(state) and state.lbfgs.backtracks == CHECK_AT_BACKTRACK
+    if not (failing or backtracking):
+        return state, stop_reason
+    smooth, said = _slope_check(evaluator, opt, state)
+    what = stop_reason.split(":")[0] if failing else f"line search rejected {CHECK_AT_BACKTRACK} trials"
+    why = f"evaluation {evaluation}: L-BFGS {what} ({said})"
+    handed = None if smooth else opt.search(state, why)
+    if handed is not None:
+        say(why + "; CMA-ES on loss values takes over from the best point")
+        return handed, None
+    return state, stop_reason + f" ({said})" if failing else stop_reason
+
+
 def _search_settings(opt) -> dict | None:
     if not isinstance(opt, optimize.Hybrid):
         return None
     return {"method": "CMA-ES (cma)", "evaluations": opt.budget, "sigma0": opt.cma.sigma0, "seed": opt.seed,
-            "when": "L-BFGS stops making progress (stalled, converged, no decrease, patience)"}
+            "when": "L-BFGS stops making progress or its line search rejects 2 trials, and its search direction's "
+                    "slope by the gradient disagrees with central differences of the loss"}
 
 
 def _prepare_report(task: Task) -> None:
