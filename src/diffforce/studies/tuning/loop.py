@@ -224,6 +224,15 @@ class TuneResult:
     gradient_check: gradcheck.GradientCheck | None = None  # at the tuned gains, along each of them
 
     @property
+    def smoothing(self) -> dict:
+        """The loop's smoothing scales the loss was tuned with, by parameter: the force integral's
+        contact gate (0: a switch, the loss jumps where a sample first sees contact) and the tanh
+        scales of surface and joint friction: {name: {value, unit, meaning}}."""
+        fields, base = table(self.task.base), self.task.tuned(self.final_values)
+        return {name: {"value": float(get_param(base, name)), "unit": fields[name].unit, "meaning": fields[name].help}
+                for name in SMOOTHING if name in fields}
+
+    @property
     def loss_equivalents(self) -> float | None:
         """Loss calls + value-and-gradient calls × their measured cost relative to a loss call."""
         vg = sum(self.counts[k] for k in ("value_and_grad_forward", "value_and_grad_reverse"))
@@ -268,6 +277,7 @@ class TuneResult:
             "cost_ratio": self.cost_ratio,
             "loss_equivalents": self.loss_equivalents,
             "search": self.search,
+            "smoothing": self.smoothing,
             "gradient_check": None if self.gradient_check is None else records.builtins(self.gradient_check),
             "warnings": self.warnings,
         }
@@ -554,6 +564,7 @@ def _final_checks(task: Task, values: np.ndarray) -> list[str]:
     return []
 
 
+SMOOTHING = ("f_gate", "slip_speed", "joint_slip_speed")  # the plant's and law's smoothing scales (TuneResult.smoothing)
 FINAL = ("target", "gradient")  # stopping reasons that end a run; at the others the default tuner searches on
 
 
