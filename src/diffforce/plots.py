@@ -165,23 +165,28 @@ def plot_robot_response(traj, title: str, path, drawing: dict) -> None:
 
 
 def plot_loss_history(history, task: str, path) -> None:
-    """Loss at every evaluation of value and gradient (log scale): accepted points joined, line-search
-    trials that were not accepted and rejected (non-finite) evaluations marked."""
+    """Loss at every evaluation (log scale): L-BFGS's accepted points joined, its line-search trials
+    that were not accepted, CMA-ES's loss values (the default tuner's searches) and rejected
+    (non-finite) evaluations marked."""
     fig, ax = plt.subplots(figsize=(6.5, 4))
     accepted = [h for h in history if h.get("accepted", True) and not h.get("rejected")]
     ax.semilogy([h["evaluation"] for h in accepted], [h["loss"] for h in accepted], "C0.-", lw=1.5, ms=4,
                 label="accepted point")
-    trials = [h for h in history if not h.get("accepted", True) and not h.get("rejected")]
+    trials = [h for h in history if not h.get("accepted", True) and not h.get("rejected") and h.get("kind") != "search"]
     if trials:
         ax.semilogy([h["evaluation"] for h in trials], [h["loss"] for h in trials], "o", mfc="none", color="0.45", ms=4,
                     label="line-search trial, not accepted")
+    search = [h for h in history if h.get("kind") == "search" and not h.get("rejected")]
+    if search:
+        ax.semilogy([h["evaluation"] for h in search], [h["loss"] for h in search], ".", color="C1", ms=3, alpha=0.6,
+                    label="CMA-ES sample (loss value only)")
     rejected = [h for h in history if h.get("rejected")]
     if rejected:
         ymin = min(h["loss"] for h in accepted)
         ax.semilogy([h["evaluation"] for h in rejected], [ymin] * len(rejected), "rx", label="rejected (non-finite)")
-    best = min(accepted, key=lambda h: h["loss"])
+    best = min(accepted + search, key=lambda h: h["loss"])
     ax.axhline(best["loss"], color="0.5", ls=":", lw=1, label=f"best J = {best['loss']:.4g}")
-    ax.set_xlabel("evaluation of value and gradient")
+    ax.set_xlabel("evaluation (of value and gradient, or of the loss alone in a CMA-ES phase)")
     ax.set_ylabel("loss J [-]")
     ax.set_title(f"Tuning {task}: loss at every evaluation", fontsize=10)
     ax.legend(fontsize=8)

@@ -150,6 +150,11 @@ def tune(args) -> None:
     print(f"{task.name}: J {result.initial.loss:.6g} -> {result.final.loss:.6g} "
           f"in {result.evaluations} evaluations ({result.counts['rollouts']} rollouts, {result.wall_s:.1f} s, + "
           f"{result.compile_s:.1f} s compiling); gains {fmt(result.final.gains)}")
+    searched = sum(1 for h in result.history if h.get("kind") == "search")
+    print(f"stopped: {result.stopped}" + (f"\n  ({searched} of the evaluations were CMA-ES's loss values; "
+                                          f"{result.loss_equivalents:.0f} loss-equivalents in all)" if searched else ""))
+    if result.gradient_check is not None:
+        print(f"gradient at the tuned gains: {result.gradient_check.summary()}")
     print(margins.summary(result.stability)  # the command always reports it
           + f"\n  (the report: {result.report_s:.1f} s, of it {result.report_compile_s:.1f} s making its programs)")
     if result.transients is not None and any(r is not None for r in result.transients["impact_ratio"]):

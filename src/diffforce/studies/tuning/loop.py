@@ -420,8 +420,7 @@ def _tune(task: Task, settings: schema.TunerSettings, digest: str, folder: runs.
     t_start = time.perf_counter() - wall
     finite = [h for h in history if "rejected" not in h]
     best = min(finite, key=lambda h: h["loss"]) if finite else None
-    budget = settings.steps + (opt.budget if isinstance(opt, optimize.Hybrid) else 0)
-    bar = tqdm(total=budget, initial=len(history), desc=f"{task.name}: evaluations", disable=not progress,
+    bar = tqdm(total=max(settings.steps, len(history)), initial=len(history), desc=f"{task.name}: evaluations", disable=not progress,
                unit="eval", file=terminal())
     gradient_key = f"value_and_grad_{mode}"
     stop_reason = _should_stop(history, state, opt, settings) if history else None
@@ -443,7 +442,10 @@ def _tune(task: Task, settings: schema.TunerSettings, digest: str, folder: runs.
             best = history[-1]
         stop_reason = _should_stop(history, state, opt, settings)
         if isinstance(opt, optimize.Hybrid):
+            searching = state.phase == "search"
             state, stop_reason = _hand_over(evaluator, opt, state, stop_reason, len(history), bar.write)
+            if state.phase == "search" and not searching:  # the bar counts the search's loss calls too
+                bar.total += state.cma.budget
         if on_evaluation is not None and on_evaluation(history[-1], best) and stop_reason is None:
             stop_reason = "caller"
         bar.update(1)
