@@ -376,21 +376,33 @@ def stribeck_speed(problem: Problem, theta, inv_sigma, iterations: int = 100, to
                 range=[float(np.exp(lower)), float(np.exp(upper))])
 
 
+# A torque log is not believed beyond this share of its own RMS (nor below 1e-6 N m): a fit exact to
+# round-off (noiseless torques, an arm that does not move) would otherwise take a zero residual for
+# infinite precision, and report standard errors of 1e-6 kg on a mass 44,000 of them off.
+NOISE_FLOOR = 1e-3
+
+
+def _noise(problem: "Problem", theta) -> np.ndarray:
+    """Each joint's noise level [N m]: the fit's RMS residual, at least the floor."""
+    floor = np.maximum(NOISE_FLOOR * np.sqrt(np.mean(problem.tau ** 2, axis=0)), 1e-6)
+    return np.maximum(problem.rms(theta), floor)
+
+
 def fit(lay: Layout, q, dq, ddq, tau, iterations: int = 100, fit_stribeck_speed: bool = False) -> dict:
     """Identify: θ, its covariance, the noise levels σ (n,) [N m], the poorly excited directions;
     with `fit_stribeck_speed` (a "stribeck" layout) the Stribeck speed too (`stribeck_speed`), and
     the layout at it (`layout`)."""
     problem = Problem(lay, q, dq, ddq, tau)
-    sigma = np.maximum(problem.rms(lay.theta0), 1e-9)
+    sigma = _noise(problem, lay.theta0)
     theta, first, _ = solve(problem, lay.theta0, 1.0 / sigma, iterations)
-    sigma = np.maximum(problem.rms(theta), 1e-9)  # the noise level of each joint, from the fit
+    sigma = _noise(problem, theta)  # the noise level of each joint, from the fit
     speed = None
     if fit_stribeck_speed and lay.stribeck:
         speed = stribeck_speed(problem, theta, 1.0 / sigma, iterations)
         theta, lay = speed.pop("theta"), problem.lay
         first += speed["solves"]
     theta, second, _ = solve(problem, theta, 1.0 / sigma, iterations)
-    sigma = np.maximum(problem.rms(theta), 1e-9)
+    sigma = _noise(problem, theta)
     A = problem.normal(theta, 1.0 / sigma)[0]
     cov = np.linalg.inv(A + np.diag(1.0 / lay.scale ** 2))
     cov = 0.5 * (cov + cov.T)

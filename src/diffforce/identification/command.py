@@ -66,10 +66,12 @@ def _robot_path(robot: str) -> Path:
     return urdf.robot_description(robot)
 
 
-def identify(robot, logs_=None, validate=(), out=None, *, log=None, end_link=None, armature=None, **options) -> dict:
+def identify(robot, logs_=None, validate=(), out=None, *, log=None, end_link=None, armature=None, force=False,
+             allow_unexcited=False, **options) -> dict:
     """Identify `robot` (an example-robot-data path or a URDF file) from log files; with `out`, write
-    the folder's files. Keyword options are the config's keys (docs/identify.md). Returns the result
-    (what result.json holds), plus "arm": the identified SpatialArm."""
+    the folder's files (force: replace an identification there). Keyword options are the config's
+    keys (docs/identify.md). Returns the result (what result.json holds), plus "arm": the identified
+    SpatialArm."""
     files = [log] if log is not None else logs_
     files = [files] if isinstance(files, str | Path) else list(files or [])
     validate = [validate] if isinstance(validate, str | Path) else list(validate)
@@ -77,16 +79,41 @@ def identify(robot, logs_=None, validate=(), out=None, *, log=None, end_link=Non
                armature=armature, **options)
     from diffforce.studies.config.schema import decode
     cfg = decode({k: v for k, v in raw.items() if v is not None}, Config)
-    return run(cfg, out)
+    return run(cfg, out, force, allow_unexcited)
 
 
-def run(cfg: Config, out=None) -> dict:
+# A fit with more than this share of its parameters in directions the data did not excite
+# (information < 1: the prior's own) is mostly the prior, not an identification of the robot.
+MOSTLY_PRIOR = 0.5
+MEMORY_SHARE = 0.5  # the regressors may take at most this share of the machine's memory
+
+
+def finished(folder: Path, force: bool) -> None:
+    """Refuse an --out that holds a finished identification, unless force (`tune` and `sweep`
+    refuse a folder that holds their run alike; an identification has no checkpoint to resume)."""
+    if not force and (folder / "result.json").exists():
+        raise InputError(f"{folder} holds an identification already ({folder / 'result.json'}): pass --force to "
+                         "replace it, or choose another --out")
+
+
+def _fits_in_memory(samples: int, n: int) -> None:
+    from diffforce.studies import budget
+    need = samples * n * 15 * n * 8 * 2  # the regressor Y (k, n, 15 n) and its products
+    if need > MEMORY_SHARE * budget.machine_memory():
+        raise InputError(f"logs of {samples:,} samples: the regressor of {n} joints takes about {need / 2**30:.3g} GiB, "
+                         f"beyond {MEMORY_SHARE:.0%} of this machine's memory: give a shorter stretch of the log, or every k-th "
+                         "sample of it (its motion, not its length, identifies the arm)")
+
+
+def run(cfg: Config, out=None, force: bool = False, allow_unexcited: bool = False) -> dict:
     from diffforce.identification import arm as arm_fit
     from diffforce.identification import logs, smoothing
     from diffforce.physics import spatial, urdf
     if cfg.surface is not None and cfg.surface.mu and cfg.surface.method == "equation_error":
         raise InputError("surface.mu = true needs surface.method = \"output_error\" (μ is fitted through simulated sliding)")
     folder = _io.output_folder(out) if out is not None else None
+    if folder is not None:
+        finished(folder, force)
     source = _robot_path(cfg.robot)
     prior = urdf.load(source, end_link=cfg.end_link, slip_speed=cfg.slip_speed,
                       **({} if cfg.stribeck_speed is None else dict(stribeck_speed=cfg.stribeck_speed)))
@@ -97,6 +124,7 @@ def run(cfg: Config, out=None) -> dict:
     if train is None:
         raise InputError(f"logs {', '.join(cfg.logs)}: no segment is longer than the smoothing window "
                          f"({cfg.window} s plus {cfg.degree} samples)")
+    _fits_in_memory(len(train["t"]) + (0 if valid is None else len(valid["t"])), n)
     lay = arm_fit.layout(prior, cfg.links, armature=cfg.armature != 0.0, payload=cfg.payload, scales=cfg.prior,
                          armature_prior=cfg.armature, friction=cfg.friction)
     fitted = arm_fit.fit(lay, train["q"], train["dq"], train["ddq"], train["tau"], cfg.iterations,
@@ -129,6 +157,10 @@ def run(cfg: Config, out=None) -> dict:
                                     if speed is None else dict(speed, method="profile likelihood"))
     if cfg.surface is not None:
         result["surface"] = _surface(cfg, identified, n, fitted["values"])
+    if folder is not None and not allow_unexcited and fitted["unexcited"] > MOSTLY_PRIOR * lay.size:
+        raise InputError(f"logs {', '.join(cfg.logs)}: {fitted['unexcited']} of the {lay.size} parameters lie in "
+                         "directions the logs do not excite (information < 1): the model would be mostly the prior; "
+                         "log motion that excites the arm (docs/identify.md), or pass --allow-unexcited to write it")
     if folder is not None:
         _write(folder, source, cfg, result, identified, lay, problems, theta, train, valid)
     result["arm"] = identified
@@ -218,6 +250,9 @@ def add_arguments(p) -> None:
                    "value (default: identify it from 0)")
     p.add_argument("--end-link", help="the arm's last link where the URDF branches")
     p.add_argument("--out", required=True, help="output folder (result.json, model.urdf, parameters.toml, torques.png)")
+    p.add_argument("--force", action="store_true", help="replace an identification that --out holds already")
+    p.add_argument("--allow-unexcited", action="store_true", help="write the model even where the logs leave most of "
+                   "its parameters at the prior (poorly excited)")
     p.set_defaults(run=command)
 
 
@@ -244,10 +279,16 @@ def command(args) -> None:
                    armature=args.armature)
         cfg = decode({k: v for k, v in raw.items() if v is not None}, Config)
     with _io.owned(args.out) as folder:
-        result = run(cfg, folder)
+        result = run(cfg, folder, args.force, args.allow_unexcited)
     rows = zip(result["prior"]["validation"]["rms_tau"] or result["prior"]["training"]["rms_tau"],
                result["identified"]["validation"]["rms_tau"] or result["identified"]["training"]["rms_tau"])
     part = "validation" if result["samples"]["validation"] else "training"
     print(f"RMS torque error on the {part} data [N m], prior -> identified: "
           + ", ".join(f"{a:.3g} -> {b:.3g}" for a, b in rows))
+    weak = result["unexcited_directions"]
+    if weak:
+        print(f"poorly excited: {weak} direction(s) of the parameters with information < 1 (their values are the "
+              "prior's; result.json: poorly_excited): "
+              + "; ".join(", ".join(f"{k} {v:+.2f}" for k, v in d["parameters"].items()) for d in
+                          result["poorly_excited"] if d["information"] < 1))
     print(f"wrote {folder}/result.json, model.urdf, parameters.toml, torques.png")

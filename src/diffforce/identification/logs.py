@@ -123,8 +123,30 @@ def read(path, n: int, columns: dict | None = None) -> dict:
         raise InputError(f"log file {where}: row {k + 1}, column {names['t']!r} is {t[k]!r}, not after row {k}'s "
                          f"{t[k - 1]!r}: time must increase strictly")
     stack = lambda kind: np.stack([data[f"{kind}{i}"] for i in range(1, n + 1)], axis=1)
+    if all(has_dq):
+        _time_unit(where, names["t"], t, stack("q"), stack("dq"))
     return dict(t=t, q=stack("q"), dq=stack("dq") if all(has_dq) else None, tau=stack("tau"),
                 force={f: data[f] for f in FORCES if f in data})
+
+
+# How far the positions' finite differences may disagree with the logged velocities (their median
+# ratio over moving samples) before the time column is taken to be in another unit (ms, µs).
+TIME_UNIT_FACTOR = 10.0
+
+
+def _time_unit(where: str, column: str, t, q, dq) -> None:
+    """Refuse a time column whose steps the logged velocities contradict: t in milliseconds makes the
+    differences Δq/Δt a thousand times smaller than q̇, and every acceleration a million."""
+    moving = np.abs(dq[1:]) > 1e-3 * max(float(np.max(np.abs(dq))), 1e-300)
+    if not np.any(moving):
+        return
+    differences = np.abs(np.diff(q, axis=0) / np.diff(t)[:, None])
+    ratio = float(np.median(differences[moving] / np.abs(dq[1:][moving])))
+    if not 1 / TIME_UNIT_FACTOR <= ratio <= TIME_UNIT_FACTOR:
+        step = float(np.median(np.diff(t)))
+        raise InputError(f"log file {where}: column {column!r} has a median step of {step:.4g} s, with which the positions' "
+                         f"differences are {ratio:.3g} times the logged velocities: must be seconds (the two agree within "
+                         f"a factor of {TIME_UNIT_FACTOR:g}; a time in ms or µs is not)")
 
 
 def segments(path, log: dict, gap: float = 5.0, cuts=()) -> list[Segment]:
