@@ -88,8 +88,8 @@ def distinct_instants(poses: np.ndarray, most: int = ROBOT_FRAMES, apart: float 
 
 def robot_drawing(scn, traj) -> dict:
     """What plots.plot_robot_response draws: the arm's joint origins and tool point at a few
-    instants of distinct poses (on a round time grid), the tool's path, and a patch of the plane
-    around it."""
+    instants of distinct poses (on a round time grid), the tool's path, and a patch of the surface's
+    tangent plane around it."""
     arm = scn.plant.arm
     n = arm.dof
     t = np.asarray(traj["t"])
@@ -105,9 +105,11 @@ def robot_drawing(scn, traj) -> dict:
     links, k = links[keep], k[keep]
     path = np.stack([np.asarray(traj[c]) for c in "xyz"], axis=1)
     surface = scn.plant.surface
-    normal, offset = np.asarray(surface.normal), float(surface.offset)
+    # the surface's tangent patch where the path is: any solid has a depth and an outward normal
+    # (a plane's patch lies in it; a sphere's or a cylinder's touches it there)
     centre = path.mean(axis=0)
-    centre = centre - (normal @ centre - offset) * normal  # onto the plane
+    normal = np.asarray(surface.outward(jnp.asarray(centre)))
+    centre = centre + float(surface.depth(jnp.asarray(centre))) * normal  # onto the surface
     u = np.cross(normal, [0.0, 0.0, 1.0] if abs(normal[2]) < 0.9 else [1.0, 0.0, 0.0])
     u /= np.linalg.norm(u)
     w = np.cross(normal, u)
