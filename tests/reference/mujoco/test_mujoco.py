@@ -135,7 +135,7 @@ def test_a_contact_case_fed_with_mujocos_states_matches(ur5):
     np.testing.assert_allclose(ours, np.array(theirs), rtol=0, atol=1e-9)
 
 
-def _impedance_on_mujoco(model, data, body, gains, ref, table_z, env, steps):
+def _impedance_on_mujoco(model, data, body, gains, ref, table_z, env, steps, gate=0.0):
     """Cartesian impedance with its PI force loop, written again here in NumPy on MuJoCo's M, bias
     forces, Jacobians, body pose and quaternions, sampled once per step and held over MuJoCo's
     forward dynamics in each RK4 stage, where the contact spring acts (as in the project's sampled
@@ -193,8 +193,12 @@ def _impedance_on_mujoco(model, data, body, gains, ref, table_z, env, steps):
         J, x, _ = kinematics(q, v)
         f_n = contact(x, J[:3] @ v)[2]
         f_d = float(ref.force.derivatives(t)[0])
-        # the sample's error is in its own command; off the table the integral only returns to zero from below
-        integral = integral + (f_d - f_n) * DT if f_n > 0 else min(integral + f_d * DT, max(integral, 0.0))
+        # the sample's error is in its own command; off the table the integral only returns to zero from below;
+        # with a gate, the two blend linearly over 0 < f_n < gate (docs/spec.md §12.4)
+        on = integral + (f_d - f_n) * DT
+        off = min(on, max(integral, 0.0))
+        opened = (1.0 if f_n > 0 else 0.0) if gate == 0 else min(max(f_n / gate, 0.0), 1.0)
+        integral = on if opened == 1.0 else off if opened == 0.0 else off + opened * (on - off)
         tau = control(t, q, v, f_n, integral)
         k1 = field(q, v, tau)
         k2 = field(q + DT / 2 * k1[0], v + DT / 2 * k1[1], tau)
@@ -207,10 +211,12 @@ def _impedance_on_mujoco(model, data, body, gains, ref, table_z, env, steps):
 
 
 @pytest.mark.slow
-def test_impedance_control_on_mujocos_dynamics_gives_the_same_closed_loop(ur5):
+@pytest.mark.parametrize("gate", [0.0, 4.0])
+def test_impedance_control_on_mujocos_dynamics_gives_the_same_closed_loop(ur5, gate):
     """The UR5 under Cartesian impedance with a PI force loop, from 2 cm above a table to a 15 N
     press while sliding 2 cm along x: the project's sampled rollout against the law written again on
-    MuJoCo's dynamics, same hold (torque held per period, the spring in every stage)."""
+    MuJoCo's dynamics, same hold (torque held per period, the spring in every stage); the force
+    integral's contact gate a switch, and opening over 4 N."""
     from diffforce.control import operational as op
     from diffforce.control.signals import signal
     model, arm = mujoco_ur5(), ur5[1]
@@ -225,7 +231,7 @@ def test_impedance_control_on_mujocos_dynamics_gives_the_same_closed_loop(ur5):
                               signal(rise=15.0, rate=8.0), jnp.asarray(x0), jnp.asarray(frame), jnp.asarray(R0),
                               jnp.asarray(READY))
     gains = op.ImpedanceGains(*(jnp.asarray(g, float) for g in ((600.0, 600.0, 300.0), (30.0, 30.0, 30.0), 0.8, 1.0,
-                                                                  2.0, 1.0, 0.5, 10.0)))
+                                                                  2.0, 1.0, 0.5, 10.0)), f_gate=jnp.asarray(gate))
     plant = df.Plant(arm, solids.table(table_z), env)
     steps = 600
     scn = df.Scenario(plant=plant, gains=gains, model=df.Model(*plant), reference=ref, q0=jnp.asarray(READY),
@@ -233,6 +239,8 @@ def test_impedance_control_on_mujocos_dynamics_gives_the_same_closed_loop(ur5):
     traj = df.rollout(scn)
     ours = np.stack([np.asarray(traj[f"q{i + 1}"]) for i in range(6)], axis=1)
     theirs = _impedance_on_mujoco(model, data, model.body("wrist_3_link").id, jax.tree.map(np.asarray, gains), ref,
-                                  table_z, env, steps)
-    assert float(np.asarray(traj["f_n"]).max()) > 10.0  # it came down and pressed
+                                  table_z, env, steps, gate)
+    f_n = np.asarray(traj["f_n"])
+    assert float(f_n.max()) > 10.0  # it came down and pressed
+    assert gate == 0 or np.any((f_n > 0) & (f_n < gate))  # samples inside the gate's ramp
     np.testing.assert_allclose(ours, theirs[: len(ours)], rtol=0, atol=1e-12)  # measured 1e-15
