@@ -13,6 +13,7 @@ import sys
 import threading
 import time
 
+ANNOUNCE_S = 10.0  # work planned beyond this says its estimate before it starts
 _state = threading.local()
 _alarms = {"count": 0}  # XLA alarms seen since the current phase began
 ENABLED = {"on": True}  # library callers (tests, loops of many runs) may switch phases off
@@ -40,14 +41,29 @@ def terminal():
     return _terminal["stream"] or sys.stderr
 
 
-def _line(label: str, elapsed: float, done: bool) -> str:
+def _line(label: str, elapsed: float, done: bool, planned: float | None = None) -> str:
     slow = " (a slow compile)" if _alarms["count"] else ""
-    return f"{label}: {'done in ' if done else ''}{elapsed:.0f} s{slow}" if done else f"{label} ... {elapsed:.0f} s{slow}"
+    if done:
+        return f"{label}: done in {elapsed:.0f} s{slow}"
+    if planned is None:
+        return f"{label} ... {elapsed:.0f} s{slow}"
+    left = f"about {planned - elapsed:.0f} s left" if elapsed < planned else "past the plan"
+    return f"{label} ... {elapsed:.0f} s of {planned:.0f} s planned, {left}{slow}"
+
+
+def _planned_text(seconds: float) -> str:
+    return f"{seconds:.3g} s" if seconds < 120 else f"{seconds / 60:.3g} min" if seconds < 7200 else f"{seconds / 3600:.3g} h"
 
 
 @contextlib.contextmanager
-def phase(label: str, enabled: bool = True):
-    """Say what the block is doing, with its elapsed time, until it ends."""
+def phase(label: str, enabled: bool = True, planned_s: float | None = None):
+    """Say what the block is doing, with its elapsed time, until it ends. With `planned_s` (the
+    work's estimate, studies/budget.py: compiling not counted) beyond ANNOUNCE_S, the first line
+    says the estimate, and the terminal's line the time left by it."""
+    if planned_s is not None and planned_s >= ANNOUNCE_S:
+        label = f"{label} (planned: about {_planned_text(planned_s)} after compiling)"
+    else:
+        planned_s = None
     if not (enabled and ENABLED["on"]) or getattr(_state, "active", False):  # phases do not nest on screen
         yield
         return
@@ -60,7 +76,7 @@ def phase(label: str, enabled: bool = True):
 
     def tick():
         while not stop.wait(1.0):
-            stream.write("\r" + _line(label, time.perf_counter() - t0, False) + "\033[K")
+            stream.write("\r" + _line(label, time.perf_counter() - t0, False, planned_s) + "\033[K")
             stream.flush()
     ticker = threading.Thread(target=tick, daemon=True) if tty else None
     stream.write(_line(label, 0.0, False) + ("" if tty else "\n"))

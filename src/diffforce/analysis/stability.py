@@ -282,6 +282,12 @@ def _poles_and_rest(scn: Scenario, start: Array | None = None, from_start: Array
     return _planar_poles(scn, lag), (jnp.zeros(0, scn.dt.dtype) if start is None else start)
 
 
+def approach_horizons(scn: Scenario) -> float:
+    """How many of the scenario's horizons a margin rolls out before Newton (its approach and as
+    long again held: `_fixed_point`); 0 where the rest is solved without one (a planar loop)."""
+    return 2.0 if system_of(scn) is spatial_system else 0.0
+
+
 def rest_size(batch: Scenario) -> int:
     """The length of a Newton start (the undelayed loop's state) of a batch's scenarios (leading
     axis): 0 for planar arms."""

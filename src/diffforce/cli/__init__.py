@@ -48,6 +48,10 @@ def _changes(p, set_help: str = "parameter changes, e.g. k_e=3000,k_e_model=1000
     p.add_argument("--set", help=f"{set_help}; `diffforce parameters NAME` lists the names, units and valid ranges")
 
 
+def _allow_large(p, what: str) -> None:
+    p.add_argument("--allow-large", action="store_true", help=f"run {what}")
+
+
 HORIZON = "(default: the scenario's own, which `diffforce parameters NAME` prints)"
 
 
@@ -77,6 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="controller timing: continuous (at every integrator stage) or sampled (held over each period dt) "
                         "(default: the scenario's: continuous for the planar arms, sampled for robots)")
     p.add_argument("--out", required=True, help="the CSV file to write (one row per sample from t = 0)")
+    _allow_large(p, "a horizon planned beyond an hour")
     p.set_defaults(run="simulate_command")
 
     p = sub.add_parser("reproduce", help="the seed's figures, the robots' figures and a summary table (or those of "
@@ -94,7 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, help="the most evaluations of value and gradient, line-search trials "
                    "included (default: the config's [tune] steps)")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
-    p.add_argument("--allow-large", action="store_true", help="run tunings planned beyond 24 h or half the memory")
+    p.add_argument("--force", action="store_true", help="replace a tuning run that --out holds already")
+    _allow_large(p, "tunings planned beyond 24 h or half the memory, or one horizon beyond an hour")
     p.add_argument("--check-gradient", action="store_true", help="instead of tuning: the loss's gradient at the initial "
                    "gains against central differences at several steps, along each gain and 3 random directions "
                    "(gradient_check.json in --out)")
@@ -113,6 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", choices=MODEL_RULES, default="fixed", help="while the plant's k_e varies, the controller "
                    "keeps its model's k_e (fixed, default) or knows each plant's (follows)")
     p.add_argument("--out", required=True, help="output folder: settling.csv and settling.png")
+    _allow_large(p, "rollouts planned beyond an hour")
     p.set_defaults(run="settling_command")
 
     p = sub.add_parser("stability", help="poles and stability margins of the closed loop over the plant's k_e, or "
@@ -133,6 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "keeps its model's k_e (fixed, default) or knows each plant's (follows)")
     p.add_argument("--out", required=True, help="output folder: poles.csv, stability.csv and figures (with --delays: "
                    "stiffness_limits.csv and its figure)")
+    _allow_large(p, "approaches (a robot's rollouts to its fixed point) planned beyond an hour")
     p.set_defaults(run="stability_command")
 
     p = sub.add_parser("explore", help="an interactive tuner in the browser: sliders for the gains and the plant, live "
@@ -154,9 +162,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("config", metavar="CONFIG.toml", help="a sweep config (see sweeps/ for examples)")
     p.add_argument("--out", required=True, help="output folder: sweep.csv, sweep.json, chunks/, figures")
     p.add_argument("--resume", action="store_true", help="continue the sweep in --out after its last complete chunk")
+    p.add_argument("--force", action="store_true", help="replace a sweep that --out holds already")
     p.add_argument("--chunk", type=int, help="rows per chunk (default: the config's, else 4096); memory grows with it")
     p.add_argument("--figures", help="folder for the figures (default: --out)")
-    p.add_argument("--allow-large", action="store_true", help="run sweeps beyond 10^9 rows or 24 h of expected run time")
+    _allow_large(p, "sweeps beyond 10^9 rows or 24 h of expected run time, or one row's horizon beyond an hour")
     p.set_defaults(run="sweep")
 
     p = sub.add_parser("identify", help="identify the arm (and a surface) from the robot's own logs: inertials, friction, "

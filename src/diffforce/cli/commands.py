@@ -6,7 +6,7 @@ import jax
 import numpy as np
 
 from diffforce import _io, plots
-from diffforce.progress import phase
+from diffforce.progress import ANNOUNCE_S, phase
 from diffforce.analysis import stability
 from diffforce.cli import reproduce
 from diffforce.control import laws
@@ -121,7 +121,9 @@ def simulate_command(args) -> None:
         raise UsageError(f"--duration {scn.duration:g} s at dt {float(scn.dt):g} s is {float(scn.steps):.3g} samples, about "
                          f"{need / 2**30:.3g} GiB to store, beyond {MEMORY_SHARE:.0%} of this machine's memory: "
                          "shorten the horizon or lengthen dt")
-    traj = simulate(scn)
+    planned = budget.plan(scn, "simulate", allow_large=args.allow_large)
+    with phase(f"{args.name}: {scn.steps:,} samples", enabled=planned >= ANNOUNCE_S, planned_s=planned):
+        traj = simulate(scn)
     keys = system.columns(traj)
     _io.write_csv(args.out, {k: np.asarray(traj[k]) for k in keys})
     print(f"wrote {args.out}: {scn.steps + 1} samples of {args.name}, f_n(T) = {float(traj['f_n'][-1]):.6f} N, "
@@ -140,7 +142,8 @@ def reproduce_command(args) -> None:
 def tune(args) -> None:
     if args.check_gradient:
         return check_gradient(args)
-    result = tuning.tune(args.config, args.out, steps=args.steps, resume=args.resume, allow_large=args.allow_large)
+    result = tuning.tune(args.config, args.out, steps=args.steps, resume=args.resume, allow_large=args.allow_large,
+                          force=args.force)
     task, out = result.task, Path(args.out)
     initial, final = result.initial_values, result.final_values
     plots.plot_loss_history(result.history, task.name, out / f"tuning_{task.name}_loss.png")
@@ -188,17 +191,21 @@ def settling_command(args) -> None:
     k_e = parse_ke(args.ke)
     metric = args.metric or laws.settling_metric(scn.gains)
     _io.output_folder(args.out, create=False)
+    # each plant's rollout with its tangent (forward mode): about two rollouts' work
+    planned = budget.plan(scn, "settling", rollouts=len(k_e), cost=2.0, batched=True, allow_large=args.allow_large)
     with phase(f"{args.name}: {args.channel} settling time and its derivative at {len(k_e)} plant stiffnesses (compiling, then "
-               "rolling out)"):
+               "rolling out)", planned_s=planned):
         curve = settling.settling_curve(scn, args.channel, k_e, metric, model=args.model, where="--ke")  # checks every plant first
     out = _io.output_folder(args.out)
     columns = curve.columns(args.check_fd)
     _io.write_csv(out / "settling.csv", columns)
     plots.plot_settling(curve, out / "settling.png")
     n_jumps = int(columns["jump_to_next"].sum())
-    print(f"{args.name} {args.channel} ({metric}): t_s from {np.nanmin(columns['t_s']):.4g} to {np.nanmax(columns['t_s']):.4g} s "
-          f"over k_e = {columns['k_e'][0]:g}..{columns['k_e'][-1]:g} N/m, {n_jumps} jumps, "
-          f"{int((1 - columns['settled']).sum())} points never settle")
+    settled = columns["t_s"][columns["settled"] == 1]
+    span = (f"t_s from {settled.min():.4g} to {settled.max():.4g} s" if settled.size
+            else f"no point settles within the {scn.duration:g} s horizon")
+    print(f"{args.name} {args.channel} ({metric}): {span} over k_e = {columns['k_e'][0]:g}..{columns['k_e'][-1]:g} N/m, "
+          f"{n_jumps} jumps, {int((1 - columns['settled']).sum())} points never settle")
     print(f"wrote {out / 'settling.csv'} and {out / 'settling.png'}")
 
 
@@ -211,7 +218,9 @@ def stability_command(args) -> None:
             raise UsageError(f"--delay {args.delay} and --delays {args.delays!r}: give one (--delay: poles and margins "
                              "at one delay; --delays: the largest stable k_e at each of several)")
         return _stiffness_limits(args, scn, k_e)
-    with phase(f"{args.name}: linearising the held loop at {len(k_e)} plant stiffnesses and solving its boundaries"):
+    planned = _planned_approaches(args, scn, k_e)
+    with phase(f"{args.name}: linearising the held loop at {len(k_e)} plant stiffnesses and solving its boundaries",
+               planned_s=planned):
         curve = stability.stability_curve(scn, k_e, args.model, where="--ke")  # checks every plant first
     out = _io.output_folder(args.out)
     poles, margins = curve.tables()
@@ -228,6 +237,15 @@ def stability_command(args) -> None:
     print(f"wrote {out / 'poles.csv'}, {out / 'stability.csv'}, stability_poles.png, stability_margin.png")
 
 
+def _planned_approaches(args, scn, k_e) -> float:
+    """The seconds planned for the margins' approaches to their fixed points (a robot's rollouts of
+    two horizons each, one at a time), refused beyond an hour unless --allow-large."""
+    horizons = stability.approach_horizons(scn)
+    if not horizons:
+        return 0.0
+    return budget.plan(scn, "stability", rollouts=len(k_e), cost=horizons, allow_large=args.allow_large)
+
+
 def _stiffness_limits(args, scn, k_e) -> None:
     try:
         delays = [int(d) for d in args.delays.split(",")]
@@ -239,8 +257,9 @@ def _stiffness_limits(args, scn, k_e) -> None:
         raise UsageError(f"--delays needs --ke to give at least two values to search between, not {args.ke!r}")
     check(scn.replace(control="sampled", delay=max(delays)))  # a delay too long is named as such
     gains = [f.name for f in scn.gains.fields()]
+    planned = _planned_approaches(args, scn, k_e)
     with phase(f"{args.name}: the largest stable k_e for {len(delays)} delay(s) over {len(k_e)} plant stiffnesses, with "
-               f"its derivatives in {len(gains)} gains"):
+               f"its derivatives in {len(gains)} gains", planned_s=planned):
         limits = stability.stiffness_limits(scn, k_e, delays, gains, args.model)
     out = _io.output_folder(args.out)
     columns = {"delay": np.array([r.delay for r in limits]),
@@ -265,7 +284,8 @@ def _stiffness_limits(args, scn, k_e) -> None:
 def sweep(args) -> None:
     if args.figures is not None:
         _io.output_folder(args.figures, "--figures", create=False)  # before any work
-    result = sweep_run.run(args.config, args.out, resume=args.resume, chunk=args.chunk, allow_large=args.allow_large)
+    result = sweep_run.run(args.config, args.out, resume=args.resume, chunk=args.chunk, allow_large=args.allow_large,
+                           force=args.force)
     if jax.process_index() != 0:  # several hosts: process 0 reports and writes
         return
     definition, summary = result.sweep, result.summary

@@ -32,6 +32,19 @@ class HalfSpace(NamedTuple):
     def outward(self, x) -> Array:
         return self.normal
 
+    def section(self, across, around, half_width=1.0) -> Array:
+        """(SECTION_POINTS, 2) points (a, z) of the surface's trace in the vertical plane through
+        the world origin spanned by the horizontal unit vector `across` and z (a: along `across`),
+        around the plane's point `around` (a, z): its line, or NaN where the plane misses it."""
+        n_a, n_z = _dot(self.normal, across), self.normal[2]
+        s = jnp.linspace(-half_width, half_width, SECTION_POINTS)
+        flat = jnp.abs(n_z) >= jnp.abs(n_a)  # a table: z as a function of a; a wall: a as a function of z
+        safe = lambda d: jnp.where(jnp.abs(d) > 1e-12, d, 1.0)
+        a, z = around[0] + s, around[1] + s
+        points = jnp.where(flat, jnp.stack([a, (self.offset - a * n_a) / safe(n_z)], axis=1),
+                           jnp.stack([(self.offset - z * n_z) / safe(n_a), z], axis=1))
+        return jnp.where(jnp.hypot(n_a, n_z) > 1e-12, points, jnp.nan)  # a plane parallel to the drawing's
+
     def fields(self) -> tuple[Field, ...]:
         return (Field("offset", ("offset",), "m", "position of the plane along its outward normal n (n·x = offset on it; "
                       "a table's height)"),)
@@ -49,6 +62,15 @@ class Sphere(NamedTuple):
     def outward(self, x) -> Array:
         d = x - self.center
         return d / _norm(d)
+
+    def section(self, across, around, half_width=1.0) -> Array:
+        """The circle the vertical plane of `across` cuts from the sphere (`HalfSpace.section`)."""
+        c = jnp.stack([_dot(self.center, across), self.center[2]])
+        off_plane = _dot(self.center, jnp.cross(across, jnp.array([0.0, 0.0, 1.0])))
+        rho2 = self.radius**2 - off_plane**2
+        theta = jnp.linspace(0.0, 2 * jnp.pi, SECTION_POINTS)
+        circle = c + jnp.sqrt(jnp.maximum(rho2, 0.0)) * jnp.stack([jnp.cos(theta), jnp.sin(theta)], axis=1)
+        return jnp.where(rho2 > 0, circle, jnp.nan)
 
     def fields(self) -> tuple[Field, ...]:
         return (*(Field(f"center_{c}", ("center", k), "m", f"centre of the sphere, world {c}") for k, c in enumerate("xyz")),
@@ -73,6 +95,32 @@ class Cylinder(NamedTuple):
         r = self._radial(x)
         return r / _norm(r)
 
+    def section(self, across, around, half_width=1.0) -> Array:
+        """The cylinder's trace in the vertical plane of `across` (`HalfSpace.section`): an ellipse,
+        or two lines where the axis lies in the plane. In the plane's coordinates w = (a, z) the
+        squared radial distance is wᵀMw - 2b·w + c with M = I - vvᵀ (v: the axis in the plane)."""
+        plane = jnp.stack([across, jnp.array([0.0, 0.0, 1.0])])  # (2, 3): the plane's axes
+        v, p, pu = plane @ self.axis, plane @ self.point, _dot(self.point, self.axis)
+        M = jnp.eye(2) - jnp.outer(v, v)
+        b = p - pu * v
+        c = _dot(self.point, self.point) - pu**2 - self.radius**2
+        theta = jnp.linspace(0.0, 2 * jnp.pi, SECTION_POINTS)
+        d = jnp.stack([jnp.cos(theta), jnp.sin(theta)], axis=1)
+        det = 1.0 - _dot(v, v)
+        slanted = det > 1e-9  # the axis crosses the plane: an ellipse about w0, where the quadratic is least
+        w0 = jnp.linalg.solve(jnp.where(slanted, M, jnp.eye(2)), b)
+        q0 = c - _dot(b, w0)
+        ellipse = w0 + jnp.sqrt(jnp.maximum(-q0, 0.0) / jnp.einsum("ki,ij,kj->k", d, M, d))[:, None] * d
+        ellipse = jnp.where(q0 < 0, ellipse, jnp.nan)
+        # the axis in the plane: (n·w)² - 2β(n·w) + c = 0 with n ⟂ v, two lines n·w = β ± √(β² - c)
+        n = jnp.stack([-v[1], v[0]]) / jnp.maximum(_norm(v), 1e-12)
+        beta = _dot(b, n)
+        tau = _dot(v, around) + jnp.linspace(-half_width, half_width, SECTION_POINTS // 2)
+        lines = [jnp.outer(tau, v) + (beta + sign * jnp.sqrt(jnp.maximum(beta**2 - c, 0.0))) * n for sign in (-1, 1)]
+        lines = jnp.concatenate([lines[0], jnp.full((SECTION_POINTS - 2 * len(tau), 2), jnp.nan), lines[1]])
+        lines = jnp.where(beta**2 > c, lines, jnp.nan)
+        return jnp.where(slanted, ellipse, lines)
+
     def fields(self) -> tuple[Field, ...]:
         return (*(Field(f"axis_point_{c}", ("point", k), "m", f"a point on the cylinder's axis, world {c}")
                   for k, c in enumerate("xyz")),
@@ -80,6 +128,7 @@ class Cylinder(NamedTuple):
 
 
 Solid = HalfSpace | Sphere | Cylinder
+SECTION_POINTS = 121  # the points of a solid's drawn section (`section`)
 
 
 def table(height=0.0) -> HalfSpace:

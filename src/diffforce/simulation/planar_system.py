@@ -31,11 +31,20 @@ POSITION_UNIT = ("m", 1.0)
 LOOP_ON_CPU = False  # its step fuses into one kernel: vmap vectorises the lanes
 study_columns = ()
 effort_limited = False  # no actuator limits: the commanded force is applied as it is
+GRADIENT_COST = 5.0  # a value and gradient / a loss (benchmarks/bench_tuning.py, reverse mode)
 COLUMNS = ("t", "q1", "q2", "dq1", "dq2", "u", "v", "f_n", "f_t", "tau1", "tau2", "v_d", "f_d", "u_d", "manipulability")
 
 
 def dof(arm) -> int:
     return 2
+
+
+def planned_rate(arm, batched: bool) -> tuple[float, str]:
+    """Integrator steps per second planned for studies (studies/budget.py), and their benchmark:
+    a batch's rollouts together (twice bench_sweep.py's two-pass rate) or one alone (bench_rollout.py)."""
+    if batched:
+        return 2e8, "a planar arm (benchmarks/bench_sweep.py)"
+    return 2.2e7, "a planar arm (benchmarks/bench_rollout.py)"
 
 
 def gravity(arm, q) -> Array:

@@ -31,10 +31,19 @@ START_DEPTH = validation.SPATIAL_START_DEPTH
 POSITION_UNIT = ("mm", 1e3)  # a robot's tool moves millimetres
 LOOP_ON_CPU = True  # a batch's lanes one at a time on CPU (system.over_lanes)
 study_columns = ("saturated_s",)  # how long any joint's command was beyond its effort limit
+GRADIENT_COST = 6.5  # a value and gradient / a loss (`benchmarks/bench_spatial.py gradients`)
 
 
 def dof(arm) -> int:
     return arm.dof
+
+
+def planned_rate(arm, batched: bool) -> tuple[float, str]:
+    """Integrator steps per second planned for studies (studies/budget.py), and their benchmark:
+    about in proportion to the joints, from the 7-joint Panda of bench_spatial.py (batched on 2 CPU
+    devices: 2.1e6 steps/s × joints; one rollout alone: 8.4e5)."""
+    n = dof(arm)
+    return (2.1e6 if batched else 8.4e5) / n, f"a {n}-joint spatial arm (benchmarks/bench_spatial.py)"
 
 
 def gravity(arm, q):

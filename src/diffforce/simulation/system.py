@@ -5,6 +5,8 @@ for scenarios whose arm is its `ARM`, everything the layers above the physics as
 - `check(scn, step_size)`: the eager checks particular to the system (its sizes, its start: inside
   a surface, beyond a joint limit, near a singularity), after validation's common ones;
 - `step_rate(scn)`: the integrator's step-size rule; `valid_bodies(scn)`: its traced physical rules;
+- `planned_rate(arm, batched)`: the integrator steps per second that studies plan with, and the
+  benchmark they come from; `GRADIENT_COST`: a value and gradient's cost in losses;
 - `NAME`; `dof(arm)`, `describe(arm)`, `gravity(arm, q)`, `start_depth(scn)`, `held(scn, t)` (the
   references held at t, for linearising);
 - `columns(traj)`: a trajectory's CSV columns in order; `sample_width(arm)`: how many; and

@@ -1,28 +1,21 @@
-"""What a study will cost before it runs: planned step rates by kind of system, and the time and
-memory a tuning run or a sweep needs, so that work beyond a day (or beyond the machine) is refused
-with its estimate instead of starting blind.
-
-The rates are those the benchmarks measure on the project's 2-core CPU (benchmarks/results/):
-- planar arms, batched over two devices: benchmarks/bench_sweep.py (twice its two-pass
-  rollout_steps_per_s, sweep.json); one rollout at a time: benchmarks/bench_rollout.py (the public
-  API's ISE rollout, rollout.json);
-- spatial arms cost about in proportion to their joints: benchmarks/bench_spatial.py's 7-joint Panda
-  (batched_steps_per_s on 2 CPU devices, and single_steps_per_s, spatial.json) times 7, per joint;
-- a value and gradient costs a multiple of the loss: benchmarks/bench_tuning.py (the planar tasks'
-  reverse mode, tuning.json) and `bench_spatial.py gradients` (spatial_gradients.json).
+"""What a study will cost before it runs: the time and memory a tuning run, a sweep or a command's
+rollouts need, from the step rates each kind of system plans (its `planned_rate` and
+`GRADIENT_COST`, measured by benchmarks/), so that work beyond a day (or beyond the machine) is
+refused with its estimate instead of starting blind, a horizon planned beyond an hour asks for
+--allow-large, and long work says its estimate before it starts (progress.phase).
 """
+from diffforce.errors import ConfigError
 from diffforce.simulation.system import system_of
 
-PLANAR_STEP_RATE = 2e8  # steps/s, batched
-PLANAR_SINGLE_STEP_RATE = 2.2e7  # steps/s, one rollout
-SPATIAL_JOINT_STEP_RATE = 2.1e6  # steps/s × joints, batched
-SPATIAL_JOINT_SINGLE_STEP_RATE = 8.4e5  # steps/s × joints, one rollout
-GRADIENT_COST = {"planar": 5.0, "spatial": 6.5}  # value and gradient / loss
 # A lane's working memory in doubles per joint squared: above what XLA's compiled evaluator reports
 # as its temporaries per lane (memory_analysis) for the planar arms and the Panda. A reverse-mode
 # gradient keeps one carry of this size per step (each step is recomputed from it).
 LANE_WORDS = 32
-LIMIT_HOURS = 24.0
+LIMIT_HOURS = 24.0  # a resumable study (a sweep, a tune) planned beyond this is refused
+# A command planned beyond this (one rollout's horizon, or the whole of a command that cannot be
+# resumed: simulate, settling, stability) asks for --allow-large: it is more likely a typo in a
+# horizon or a step than an intended run.
+LARGE_HOURS = 1.0
 
 
 def machine_memory() -> int:
@@ -31,23 +24,41 @@ def machine_memory() -> int:
     return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
 
 
-def kind_of(scn) -> str:
-    return system_of(scn).NAME
-
-
 def dof(scn) -> int:
     return system_of(scn).dof(scn.plant.arm)
 
 
 def step_rate(scn, batched: bool = True) -> tuple[float, str]:
-    """Planned integrator steps per second of one rollout (each of a batch, or alone), and the
-    kind of system and benchmark it comes from."""
-    if kind_of(scn) == "spatial":
-        rate = SPATIAL_JOINT_STEP_RATE if batched else SPATIAL_JOINT_SINGLE_STEP_RATE
-        return rate / dof(scn), f"a {dof(scn)}-joint spatial arm (benchmarks/bench_spatial.py)"
-    if batched:
-        return PLANAR_STEP_RATE, "a planar arm (benchmarks/bench_sweep.py)"
-    return PLANAR_SINGLE_STEP_RATE, "a planar arm (benchmarks/bench_rollout.py)"
+    """Planned integrator steps per second (of a batch's rollouts together, or of one alone), and
+    the benchmark it comes from: the system's own `planned_rate`."""
+    return system_of(scn).planned_rate(scn.plant.arm, batched)
+
+
+def gradient_cost(scn) -> float:
+    """A value and gradient's cost in loss evaluations, as the system's benchmark measured it."""
+    return system_of(scn).GRADIENT_COST
+
+
+def plan(scn, what: str, rollouts: int = 1, cost: float = 1.0, batched: bool = False, resumable: bool = False,
+         allow_large: bool = False) -> float:
+    """The planned seconds of `rollouts` rollouts of scn's horizon (each `cost` times a rollout:
+    two horizons, a derivative), refused with the estimate where one rollout's horizon, or the
+    whole of work that cannot be resumed, passes LARGE_HOURS (unless allow_large). `what` names
+    the work in the message."""
+    steps = int(scn.steps) * int(scn.substeps)
+    single, source = step_rate(scn, batched=False)
+    horizon_s = cost * steps / single
+    rate = min(step_rate(scn, batched=True)[0], rollouts * single) if batched else single  # a few lanes fill no batch
+    seconds = rollouts * cost * steps / rate
+    if allow_large:
+        return seconds
+    if horizon_s > 3600 * LARGE_HOURS or (not resumable and seconds > 3600 * LARGE_HOURS):
+        which = "one rollout of its horizon" if horizon_s > 3600 * LARGE_HOURS else f"its {rollouts} rollout(s)"
+        raise ConfigError(f"{what}: {which} ({scn.duration:g} s at dt {float(scn.dt):g} s, {steps:,} integrator steps "
+                          f"each) needs about {duration_text(max(horizon_s, seconds) / 3600)} at {single:.3g} steps/s "
+                          f"({source}): beyond {LARGE_HOURS:g} h; shorten the horizon or lengthen dt, or pass "
+                          "--allow-large to run it anyway")
+    return seconds
 
 
 def lane_state_bytes(scn) -> int:
@@ -65,6 +76,6 @@ def tuning(scn, evaluations: int, rollouts: int, reverse: bool) -> dict:
     each (plants × passes), every one scn.steps × scn.substeps integrator steps."""
     steps = scn.steps * scn.substeps
     rate, source = step_rate(scn, batched=False)
-    seconds = evaluations * rollouts * steps * GRADIENT_COST[kind_of(scn)] / rate
+    seconds = evaluations * rollouts * steps * gradient_cost(scn) / rate
     memory = rollouts * (steps if reverse else 1) * lane_state_bytes(scn)
     return {"steps": steps, "rate": rate, "rate_source": source, "hours": seconds / 3600, "memory": memory}

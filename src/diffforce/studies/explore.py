@@ -198,14 +198,10 @@ def _surface_line(scn: Scenario, view: View, traj):
     if view.across is None:  # an ellipse
         phi = jnp.deg2rad(jnp.linspace(-60.0, 60.0, 61))
         return jnp.stack(surface.point(phi), axis=1)
-    # a half-space: its trace n·x = offset in the plane spanned by `across` and z
-    n_s, n_z = surface.normal @ jnp.asarray(view.across), surface.normal[2]
-    a = jnp.linspace(-1.0, 1.0, 2)
-    flat = jnp.abs(n_z) >= jnp.abs(n_s)  # a table: z as a function of the horizontal coordinate
-    safe = lambda d: jnp.where(jnp.abs(d) > 1e-12, d, 1.0)
-    horizontal = jnp.stack([a, (surface.offset - a * n_s) / safe(n_z)], axis=1)
-    vertical = jnp.stack([(surface.offset - (a + 0.5) * n_z) / safe(n_s), a + 0.5], axis=1)
-    return jnp.where(flat, horizontal, vertical)
+    # a solid's trace in the plane spanned by `across` and z, around the tool's path
+    across = jnp.asarray(view.across)
+    path = jnp.stack([traj["x"] * across[0] + traj["y"] * across[1], traj["z"]], axis=1)
+    return surface.section(across, jnp.nanmean(path, axis=0))
 
 
 class Responses(NamedTuple):

@@ -38,8 +38,8 @@ class RunFolder:
     """The output folder of one run of `kind` ("tuning run", "sweep") for a config with `digest`.
 
     `owned()` holds the folder's lock while the run writes; `start(resume, found)` decides whether a
-    run may begin here: a folder that holds this kind of run already needs resume, and a resume
-    needs the digest recorded there (`found`) to be this config's.
+    run may begin here: a folder that holds this kind of run already needs resume (or `replace`
+    first: --force), and a resume needs the digest recorded there (`found`) to be this config's.
     """
 
     def __init__(self, path, kind: str, digest: str):
@@ -61,13 +61,24 @@ class RunFolder:
         if not holds_run:
             return False
         if not resume:
-            raise InputError(f"{self.path} holds a {self.kind} already: pass --resume to continue it, or choose another --out")
+            raise InputError(f"{self.path} holds a {self.kind} already: pass --resume to continue it, --force to replace it, "
+                             "or choose another --out")
         if found_digest is None:
             return False
         if found_digest != self.digest:
             raise InputError(f"{record} was written for another config or settings (digest {found_digest!r}, this one "
                              f"{self.digest!r}): run without --resume into another --out")
         return True
+
+    def replace(self, names) -> None:
+        """Remove the run's own files and folders `names` (--force): a new run starts here."""
+        import shutil
+        for name in names:
+            path = self / name
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path)
+            elif path.exists() or path.is_symlink():
+                path.unlink()
 
     def read_json(self, name: str, keys: tuple = (), remedy: str = "choose another --out") -> dict:
         """A JSON object recorded in the folder, holding at least `keys`; a damaged one is named

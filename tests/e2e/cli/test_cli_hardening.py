@@ -233,9 +233,12 @@ def test_a_stiffness_search_beyond_the_substep_limit_is_refused_with_the_largest
     assert not (tmp_path / "s").exists()
 
 
+# The planar arm's planned rates (bench_rollout.py's one rollout alone; bench_tuning.py's value and gradient in losses).
+PLANAR_SINGLE_RATE, PLANAR_GRADIENT_COST = 2.2e7, 5.0
+
+
 @pytest.mark.parametrize("change,said", [("duration = 1e9", "duration 1e+09 s"), ("dt = 1e-12", "dt 1e-12 s")])
 def test_a_tuning_run_beyond_a_day_is_refused_with_its_estimate_before_compiling(capsys, tmp_path, monkeypatch, change, said):
-    from diffforce.studies import budget
     from diffforce.studies.tuning import loop
     text = (ROOT / "tuning" / "stiffness_slanted_fast.toml").read_text()
     key = change.split(" = ")[0]
@@ -247,7 +250,7 @@ def test_a_tuning_run_beyond_a_day_is_refused_with_its_estimate_before_compiling
     assert code == 2 and err.count("\n") == 1 and said in err and "beyond 24 h" in err and "--allow-large" in err, err
     days = float(re.search(r"about ([0-9.e+]+) days", err)[1])
     steps = 1e12 if key == "duration" else 1e13  # 10⁹ s at 1 ms, or 10 s at 10⁻¹² s
-    planned = 150 * 2 * steps * budget.GRADIENT_COST["planar"] / budget.PLANAR_SINGLE_STEP_RATE / 86400
+    planned = 150 * 2 * steps * PLANAR_GRADIENT_COST / PLANAR_SINGLE_RATE / 86400
     assert days == pytest.approx(planned, rel=1e-2)
     assert not (tmp_path / "o").exists()
 

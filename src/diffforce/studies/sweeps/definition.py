@@ -250,6 +250,7 @@ def estimate(sweep: Sweep, devices: int = 1) -> dict:
     files = -(-rows // sweep.chunk)
     steps = sweep.base.steps * sweep.base.substeps  # substeps counted: each is a step of the integrator
     rate, source = budget.step_rate(sweep.base)
+    rate = min(rate, rows * budget.step_rate(sweep.base, batched=False)[0])  # a few rows fill no batch
     chunk = -(-min(sweep.chunk, rows) // devices) * devices
     lanes = devices * min(sweep.lanes, chunk // devices)
     return {"rows": rows, "steps": steps, "passes": sweep.passes, "rate": rate, "rate_source": source,
@@ -276,6 +277,7 @@ def check_size(sweep: Sweep, out, allow_large: bool = False) -> dict:
             f"{est['rate']:.3g} steps/s ({est['rate_source']})")
     if est["bytes"] > free:
         raise ConfigError(f"the sweep needs {said}, but {where} has {free / 1e9:.3g} GB free")
+    budget.plan(sweep.base, "the sweep", cost=sweep.passes, resumable=True, allow_large=allow_large)  # one row's horizon
     if allow_large:
         return est
     if est["rows"] > LIMITS["rows"] or est["hours"] > LIMITS["hours"]:

@@ -10,8 +10,9 @@ import msgspec
 import numpy as np
 
 from diffforce import _io
+from diffforce import progress as progress_lib
 from diffforce.errors import ConfigError, InputError
-from diffforce.studies import records, runs
+from diffforce.studies import budget, records, runs
 from diffforce.studies.config import reader
 from diffforce.studies.sweeps.definition import Sweep, check_size, sweep_from_config
 from diffforce.studies.sweeps.evaluation import Float64Difference, float64_difference, run_chunks
@@ -71,9 +72,12 @@ class SweepResult:
 
 
 def run(cfg: dict | str | Path, out, resume: bool = False, chunk: int | None = None, progress: bool = True,
-        allow_large: bool = False) -> SweepResult:
+        allow_large: bool = False, force: bool = False) -> SweepResult:
     """Run (or resume) the sweep of a config (a parsed TOML dict or a .toml path) into out/:
-    chunks/*.parquet, sweep.csv and sweep.json. One run at a time owns out/ (a lock)."""
+    chunks/*.parquet, sweep.csv and sweep.json. One run at a time owns out/ (a lock). A folder that
+    holds a sweep already needs resume, or force (its rows and summary replaced)."""
+    if force and resume:
+        raise ConfigError("--force and --resume: give one (--resume continues the sweep in --out, --force replaces it)")
     for folder in (Path(out), RowStore(out, []).chunks):  # before any work: a file, a loop of links in the way
         _io.output_folder(folder, "--out", create=False)
     cfg = reader.load(cfg) if isinstance(cfg, str | Path) else cfg
@@ -82,12 +86,18 @@ def run(cfg: dict | str | Path, out, resume: bool = False, chunk: int | None = N
         if chunk < 1:
             raise ConfigError(f"--chunk={chunk!r} must be a positive number of rows")
         sweep = dataclasses.replace(sweep, chunk=chunk)
-    check_size(sweep, out, allow_large)
+    est = check_size(sweep, out, allow_large)
+    if progress and jax.process_index() == 0 and 3600 * est["hours"] >= progress_lib.ANNOUNCE_S:
+        print(f"sweep {sweep.base.name}: {est['rows']:,} rows × {est['steps']:,} steps × {est['passes']} pass(es), planned "
+              f"at about {budget.duration_text(est['hours'])} on this machine ({est['rate']:.3g} steps/s, "
+              f"{est['rate_source']}), compiling apart", file=progress_lib.terminal(), flush=True)
     # figures are drawn from the stored rows: changing them on --resume redraws, it recomputes nothing
     folder = runs.RunFolder(out, "sweep", runs.digest({k: v for k, v in cfg.items() if k != "figure"}))
     if jax.process_index() != 0:  # several processes: only process 0 writes
         return _run(sweep, cfg, folder, resume, progress)
     with folder.owned():
+        if force:
+            folder.replace((RowStore(out, []).chunks.name, RowStore(out, []).csv.name, SUMMARY))
         return _run(sweep, cfg, folder, resume, progress)
 
 

@@ -317,7 +317,7 @@ def gains_document(base, values: dict) -> dict:
 
 
 def tune(cfg: dict | str | Path, out=None, steps: int | None = None, resume: bool = False, progress: bool = True,
-         stability: bool = True, on_evaluation=None, allow_large: bool = False) -> TuneResult:
+         stability: bool = True, on_evaluation=None, allow_large: bool = False, force: bool = False) -> TuneResult:
     """Run the tuning task of a config (a parsed TOML dict, or the path of a .toml file).
 
     Returns the `TuneResult`: initial and final (best) parameters and losses, why it stopped,
@@ -330,7 +330,10 @@ def tune(cfg: dict | str | Path, out=None, steps: int | None = None, resume: boo
     on_evaluation(entry, best), called after each evaluation with its history entry and the best
     so far, may return True to stop there (stopped: "caller"). A run planned beyond
     budget.LIMIT_HOURS or half the machine's memory is refused with its estimate unless allow_large.
+    A folder that holds a tuning run already needs resume, or force (its run's files replaced).
     """
+    if force and resume:
+        raise ConfigError("--force and --resume: give one (--resume continues the run in --out, --force replaces it)")
     cfg = reader.load(cfg) if isinstance(cfg, str | Path) else cfg
     task, settings = task_and_settings(cfg)
     if steps is not None:
@@ -342,6 +345,8 @@ def tune(cfg: dict | str | Path, out=None, steps: int | None = None, resume: boo
     if out is None:
         return _tune(task, settings, digest, None, False, progress, stability, on_evaluation)
     with runs.RunFolder(out, "tuning run", digest).owned() as folder:
+        if force:
+            folder.replace((CHECKPOINT, RESULT, GAINS))
         return _tune(task, settings, digest, folder, resume, progress, stability, on_evaluation)
 
 
@@ -381,6 +386,7 @@ def check_size(task: Task, settings: schema.TunerSettings, allow_large: bool = F
         raise ConfigError(f"the tuning run needs {said}: beyond half of this machine's {memory / 1e9:.3g} GB; "
                           "shorten duration or lengthen dt (a reverse-mode gradient keeps a state per step), or pass "
                           "--allow-large to run it anyway")
+    budget.plan(task.base, "the tuning run", resumable=True, allow_large=allow_large)  # one horizon beyond an hour
     return est
 
 
