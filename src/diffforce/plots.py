@@ -6,7 +6,6 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 from diffforce import _io  # noqa: E402
 
 
@@ -42,7 +41,8 @@ def save(fig, path, dtype: str = "float64") -> None:
         if ax.get_legend_handles_labels()[0] and ax.get_legend() is None:  # a legend placed by hand stays
             ax.legend(fontsize=8, loc="best")
     stamp(fig, dtype)
-    fig.tight_layout()
+    if not any(ax.name == "3d" for ax in fig.axes):  # a figure with a 3-D panel sets its spacing by hand
+        fig.tight_layout()
     _io.save_figure(fig, path, dpi=120)
     plt.close(fig)
 
@@ -110,11 +110,12 @@ def _environment_label(ax, surface: np.ndarray, inside: np.ndarray) -> None:
 
 def plot_robot_response(traj, title: str, path, drawing: dict) -> None:
     """A spatial arm's rollout: the arm in 3-D at a few instants with the surface (drawing: "links"
-    (frames, joints + 2, 3) base, joint origins and tool point [m], "times" [s], "surface" (4, 3)
-    corners of the surface patch drawn, "path" (k, 3) the tool point's path); beside it the joint
+    (frames, joints + 2, 3) base, joint origins and tool point [m], "times" [s], "surface" (k, k, 3)
+    a grid of points on the surface's patch drawn, "path" (k, 3) the tool point's path); beside it the joint
     positions, the normal force and the tool's height and tangent error."""
     fig = plt.figure(figsize=(13.5, 7.5))
-    grid = fig.add_gridspec(3, 2, width_ratios=(1.1, 1), hspace=0.35, wspace=0.28)
+    grid = fig.add_gridspec(3, 2, width_ratios=(1.1, 1), hspace=0.35, wspace=0.28, left=0.02, right=0.93, top=0.91,
+                            bottom=0.08)
     fig.suptitle(title, fontsize=11)
     t = np.asarray(traj["t"])
     n = sum(1 for k in traj if k.startswith("q") and k[1:].isdigit())
@@ -142,8 +143,10 @@ def plot_robot_response(traj, title: str, path, drawing: dict) -> None:
         ax_q.set_title(f"effort limit reached (joint: time) {seconds}", fontsize=8, color="C3")
 
     ax3 = fig.add_subplot(grid[:, 0], projection="3d")
-    corners = np.asarray(drawing["surface"])
-    ax3.add_collection3d(Poly3DCollection([corners], facecolor="0.6", alpha=0.3, edgecolor="0.4"))
+    patch = np.asarray(drawing["surface"])
+    ax3.plot_surface(patch[..., 0], patch[..., 1], patch[..., 2], color="0.6", alpha=0.3, edgecolor="0.45", lw=0.3,
+                     rstride=4, cstride=4, shade=False)
+    corners = patch.reshape(-1, 3)
     path_ = np.asarray(drawing["path"])
     ax3.plot(path_[:, 0], path_[:, 1], path_[:, 2], color="C3", lw=1, label="tool path")
     colors = plt.cm.viridis(np.linspace(0.0, 0.85, len(drawing["times"])))

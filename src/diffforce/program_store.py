@@ -219,3 +219,38 @@ def _bounded(where: Path, kept: int | None = None) -> None:
             break
         entry.unlink(missing_ok=True)
         total -= size
+
+
+# JAX's own timings of making a program: tracing, lowering, and compiling it or loading it from the
+# persistent cache (the last one covers both)
+_COMPILE_EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/jaxpr_to_mlir_module_duration",
+                   "/jax/core/compile/backend_compile_duration")
+_clocks: list = []
+_listening = False
+
+
+class CompileClock:
+    """`with CompileClock() as clock:` — clock.seconds is the time JAX spent inside the block making
+    programs (tracing, lowering, compiling or loading them from the cache); the rest ran them."""
+
+    def __init__(self):
+        self.seconds = 0.0
+
+    def __enter__(self):
+        global _listening
+        if not _listening:  # JAX's listeners cannot be removed: one, for every clock
+            from jax import monitoring
+            monitoring.register_event_duration_secs_listener(_record)
+            _listening = True
+        _clocks.append(self)
+        return self
+
+    def __exit__(self, *exc):
+        _clocks.remove(self)
+        return False
+
+
+def _record(event: str, duration: float, **_) -> None:
+    if event in _COMPILE_EVENTS:
+        for clock in _clocks:
+            clock.seconds += duration

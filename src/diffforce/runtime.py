@@ -43,41 +43,6 @@ def configure(float64: bool = True, cpu_devices: int | str | None = None) -> Non
         jax.config.update("jax_enable_x64", True)
 
 
-# JAX's own timings of making a program: tracing, lowering, and compiling it or loading it from the
-# persistent cache (the last one covers both)
-_COMPILE_EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/jaxpr_to_mlir_module_duration",
-                   "/jax/core/compile/backend_compile_duration")
-_clocks: list = []
-_listening = False
-
-
-class CompileClock:
-    """`with CompileClock() as clock:` — clock.seconds is the time JAX spent inside the block making
-    programs (tracing, lowering, compiling or loading them from the cache); the rest ran them."""
-
-    def __init__(self):
-        self.seconds = 0.0
-
-    def __enter__(self):
-        global _listening
-        if not _listening:  # JAX's listeners cannot be removed: one, for every clock
-            from jax import monitoring
-            monitoring.register_event_duration_secs_listener(_record)
-            _listening = True
-        _clocks.append(self)
-        return self
-
-    def __exit__(self, *exc):
-        _clocks.remove(self)
-        return False
-
-
-def _record(event: str, duration: float, **_) -> None:
-    if event in _COMPILE_EVENTS:
-        for clock in _clocks:
-            clock.seconds += duration
-
-
 def free_programs() -> None:
     """Give back the memory of the compiled programs this process holds: JAX's in-memory caches,
     the programs diffforce compiled ahead, and, with glibc, the freed heap (which glibc otherwise

@@ -99,7 +99,7 @@ def test_the_robot_figure_keeps_its_joint_legend_off_the_curves_and_names_its_lo
     traj = {"t": t, "f_n": 10 * t, "f_d": 10 * t, "h": 0.05 * (1 - t), "e_t": 0 * t, "x": t, "y": t, "z": t,
             **{f"q{i}": i * t for i in (1, 2, 3)}, **{f"sat{i}": 0 * t for i in (1, 2, 3)}}
     drawing = {"links": np.zeros((2, 5, 3)) + [[[0.0]], [[0.1]]], "times": [0.0, 1.0],
-               "surface": np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float), "path": np.zeros((11, 3))}
+               "surface": np.stack(np.meshgrid([0.0, 1.0], [0.0, 1.0], [0.0]), -1)[:, :, 0], "path": np.zeros((11, 3))}
     figures = []
     monkeypatch.setattr(plots._io, "save_figure", lambda fig, path, dpi: figures.append(fig))
     monkeypatch.setattr(plots.plt, "close", lambda fig: None)

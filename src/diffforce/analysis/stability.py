@@ -40,8 +40,6 @@ from diffforce.physics import surfaces
 from diffforce.physics.vec import Vec2, solve2
 from diffforce.simulation.parameters import get_param, table, vary, with_params
 from diffforce.errors import InputError
-from diffforce.simulation import planar_system, spatial_system
-from diffforce.simulation.planar_system import inverse_mass, vector_field
 from diffforce.simulation.rollout import poisoned
 from diffforce.simulation.system import over_lanes, system_of
 from diffforce.simulation.scenario import Scenario
@@ -70,8 +68,18 @@ def _guess(scn: Scenario) -> Vec2:
     return q
 
 
+def _continuous_field(scn: Scenario):
+    """(t, q, q̇) -> (q̇, q̈) of the continuously controlled loop: the system's `continuous_field`
+    (the planar arms'; a robot is linearised over its sampled period map instead)."""
+    kind = system_of(scn)
+    if not hasattr(kind, "continuous_field"):
+        raise InputError(f"scenario {scn.name!r}: a {kind.NAME} arm's loop is linearised under sampled control only "
+                         "(control = \"sampled\")")
+    return kind.continuous_field(scn)
+
+
 def _acceleration(scn: Scenario):
-    field = vector_field(scn, None, inverse_mass(scn))
+    field = _continuous_field(scn)
     t = scn.dt * scn.steps
     zero = Vec2(jnp.zeros((), scn.dt.dtype), jnp.zeros((), scn.dt.dtype))
     return lambda q: field(t, Vec2.of(q), zero)[1].array()
@@ -93,7 +101,7 @@ def equilibrium(scn: Scenario) -> Array:
 def continuous_matrix(scn: Scenario) -> Array:
     """(4, 4) A = ∂F/∂x of the held, continuously controlled loop at its equilibrium, x = (q, q̇)."""
     q_star = equilibrium(scn)
-    field = vector_field(scn, None, inverse_mass(scn))
+    field = _continuous_field(scn)
     t = scn.dt * scn.steps
 
     def F(x):
@@ -277,7 +285,7 @@ def _poles_and_rest(scn: Scenario, start: Array | None = None, from_start: Array
     point (`_fixed_point`: from `start` where `from_start`); a planar loop's rest is solved in
     closed form, and `start` passes through."""
     moving, scn = scn, held(scn)
-    if system_of(scn) is spatial_system:
+    if system_of(scn).REST_BY_APPROACH:
         return _spatial_poles(scn, moving, start, from_start, lag)
     return _planar_poles(scn, lag), (jnp.zeros(0, scn.dt.dtype) if start is None else start)
 
@@ -285,13 +293,13 @@ def _poles_and_rest(scn: Scenario, start: Array | None = None, from_start: Array
 def approach_horizons(scn: Scenario) -> float:
     """How many of the scenario's horizons a margin rolls out before Newton (its approach and as
     long again held: `_fixed_point`); 0 where the rest is solved without one (a planar loop)."""
-    return 2.0 if system_of(scn) is spatial_system else 0.0
+    return 2.0 if system_of(scn).REST_BY_APPROACH else 0.0
 
 
 def rest_size(batch: Scenario) -> int:
     """The length of a Newton start (the undelayed loop's state) of a batch's scenarios (leading
     axis): 0 for planar arms."""
-    if system_of(batch) is not spatial_system:
+    if not system_of(batch).REST_BY_APPROACH:
         return 0
     key = _signature(rest_size, (batch,), {})
     if key not in _rest_sizes:  # traced once per structure (half a second for a robot)

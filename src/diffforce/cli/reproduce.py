@@ -43,6 +43,7 @@ FIGURES = {  # scenario -> (file name, title)
 FRAMES = (0.0, 1.5, 3.0, 4.5, 10.0)  # instants at which the revolute arm is drawn [s]
 ROBOT_FRAMES = 4  # the most instants at which a spatial arm is drawn
 POSE_APART = 0.02  # [m] a drawn pose differs from every other drawn one by more than this at some point
+PATCH_HALF, PATCH_POINTS = 0.25, 21  # [m] the drawn surface patch's half-width, and its grid's points per side
 
 
 def drawing(scn, traj) -> dict:
@@ -88,8 +89,8 @@ def distinct_instants(poses: np.ndarray, most: int = ROBOT_FRAMES, apart: float 
 
 def robot_drawing(scn, traj) -> dict:
     """What plots.plot_robot_response draws: the arm's joint origins and tool point at a few
-    instants of distinct poses (on a round time grid), the tool's path, and a patch of the surface's
-    tangent plane around it."""
+    instants of distinct poses (on a round time grid), the tool's path, and a patch of the surface
+    around it: (PATCH_POINTS, PATCH_POINTS, 3) points on the solid."""
     arm = scn.plant.arm
     n = arm.dof
     t = np.asarray(traj["t"])
@@ -105,17 +106,20 @@ def robot_drawing(scn, traj) -> dict:
     links, k = links[keep], k[keep]
     path = np.stack([np.asarray(traj[c]) for c in "xyz"], axis=1)
     surface = scn.plant.surface
-    # the surface's tangent patch where the path is: any solid has a depth and an outward normal
-    # (a plane's patch lies in it; a sphere's or a cylinder's touches it there)
+    # a patch of the surface where the path is: a grid on its tangent plane there, each point moved
+    # along the outward normal by its depth onto the solid (exact for a plane, a sphere or a
+    # cylinder, whose depth is the distance along that normal)
     centre = path.mean(axis=0)
     normal = np.asarray(surface.outward(jnp.asarray(centre)))
     centre = centre + float(surface.depth(jnp.asarray(centre))) * normal  # onto the surface
     u = np.cross(normal, [0.0, 0.0, 1.0] if abs(normal[2]) < 0.9 else [1.0, 0.0, 0.0])
     u /= np.linalg.norm(u)
     w = np.cross(normal, u)
-    half = 0.25
-    corners = np.array([centre + a * half * u + b * half * w for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
-    return {"links": links, "times": [float(x) for x in t[k]], "surface": corners, "path": path}
+    a = np.linspace(-PATCH_HALF, PATCH_HALF, PATCH_POINTS)
+    flat = centre + a[:, None, None] * u + a[None, :, None] * w  # (k, k, 3)
+    onto = jax.vmap(lambda p: p + surface.depth(p) * surface.outward(p))
+    patch = np.asarray(onto(jnp.asarray(flat.reshape(-1, 3)))).reshape(flat.shape)
+    return {"links": links, "times": [float(x) for x in t[k]], "surface": patch, "path": path}
 
 
 def _fmt(value, settled=True, unit="s"):

@@ -14,7 +14,7 @@ vector of R_d Rᵀ to third order, in world axes.
 Laws with memory (a force integral, the admittance's virtual mass, the servo's joint reference)
 carry a state that the rollout updates once per control period, as a controller on the robot does.
 """
-from typing import NamedTuple, Union
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -407,10 +407,13 @@ class StartInertia(NamedTuple):
 class Law:
     """A control law of spatial arms. A new law is a subclass naming its `gains` type (a NamedTuple
     of arrays with `fields()`: name, unit, rule and meaning of each gain) and its `torque`, plus, where
-    it has memory, `init` and `update`, and its `rates`; then one line in LAWS."""
+    it has memory, `init` and `update`, and its `rates`; then its line in control/laws.py."""
 
     gains: type
     settles = "tracking"  # the settling metric that fits it: "step" (to a set point) or "tracking"
+    # The fewest joints the law works with: 6 where it inverts the tool's 6 × 6 task-space inertia
+    # J M⁻¹ Jᵀ (singular on an arm of fewer joints: the command would be NaN from the start).
+    min_joints = 1
 
     @staticmethod
     def torque(g, model, ref: SpatialReference, t, q, dq, contact: TipContact, state):
@@ -480,6 +483,7 @@ class ForceIntegralLaw(Law):
 class Impedance(ForceIntegralLaw):
     gains = ImpedanceGains
     torque = staticmethod(_impedance)
+    min_joints = 6  # the task-space inertia per axis
 
     @staticmethod
     def rates(g, start):
@@ -500,6 +504,7 @@ class ShapedImpedance(Impedance):
 class OperationalHybrid(ForceIntegralLaw):
     gains = OperationalHybridGains
     torque = staticmethod(_hybrid)
+    min_joints = 6  # Λ = (J M⁻¹ Jᵀ)⁻¹
 
     @staticmethod
     def rates(g, start):
@@ -537,29 +542,6 @@ class Admittance(Law):
         return 0.0, 0.0, [2 * g.w_i]
 
 
-LAWS: dict[type, type[Law]] = {law.gains: law for law in (JointPD, Stiffness6D, Impedance, ShapedImpedance,
-                                                           OperationalHybrid, Admittance)}
-from diffforce.control import deployed  # noqa: E402,F401  (the deployed controllers' laws register into LAWS)
-
-SPATIAL_LAWS = tuple(LAWS)  # the gains types of every law
-SpatialGains = Union[SPATIAL_LAWS]  # noqa: UP007 (a union of the registry's types, for annotations)
-
-
-def law_of(gains) -> type[Law]:
-    """The law a gains object selects (its type)."""
-    return LAWS[type(gains)]
-
-
-def torque(gains: SpatialGains, model, ref: SpatialReference, t, q, dq, contact: TipContact, state):
-    """(τ: joint torques [N m or N], desired values) of the law the gains' type selects."""
-    return law_of(gains).torque(gains, model, ref, t, q, dq, contact, state)
-
-
-def initial_state(gains: SpatialGains, model, ref: SpatialReference, q0, dq0):
-    """The law's memory at t = 0."""
-    return law_of(gains).init(gains, model, ref, q0, dq0)
-
-
-def update_state(gains: SpatialGains, model, ref: SpatialReference, t, q, dq, contact: TipContact, state, dt):
-    """The memory for the period starting at t + dt, from the measurements at t."""
-    return law_of(gains).update(gains, model, ref, t, q, dq, contact, state, dt)
+# The spatial laws of the project's own (control/laws.py joins them with the deployed controllers'
+# into the one registry).
+BUILT_IN = (JointPD, Stiffness6D, Impedance, ShapedImpedance, OperationalHybrid, Admittance)

@@ -13,9 +13,17 @@ import numpy as np
 from diffforce.errors import InputError
 
 
-def half_width(t: np.ndarray, window: float) -> int:
-    """w samples each side for a window of `window` seconds at the segment's median step."""
-    return max(1, int(round(0.5 * window / np.median(np.diff(t)))))
+def half_width(t: np.ndarray, window: float, degree: int = 2) -> int:
+    """w samples each side for a window of `window` seconds at the segment's median step; an
+    InputError where the window holds too few samples for a polynomial of `degree` (a time column in
+    milliseconds, a window shorter than a few samples), naming the window and the step."""
+    step = float(np.median(np.diff(t)))
+    w = max(1, int(round(0.5 * window / step)))
+    if 2 * w + 1 <= degree:
+        raise InputError(f"smoothing window={window:g} s holds {2 * w + 1} samples at the log's median time step of "
+                         f"{step:.3g} s, too few for a polynomial of degree {degree}: widen the window, or check that "
+                         "column t is in seconds")
+    return w
 
 
 def local_polynomial(t: np.ndarray, x: np.ndarray, w: int, degree: int, derivatives: int):
@@ -53,7 +61,7 @@ def samples(segments, window: float = 0.04, degree: int = 2, smooth_velocity: bo
     for seg in segments:
         if len(seg.t) < 3:
             continue
-        w = half_width(seg.t, window)
+        w = half_width(seg.t, window, degree + (seg.dq is None))
         if len(seg.t) < 2 * w + 1 + degree:
             continue
         if seg.dq is None:

@@ -70,23 +70,24 @@ def fit(arm: spatial.SpatialArm, q, dq, f_n, normal=(0.0, 0.0, 1.0), threshold: 
 def _window_force(arm, normal, params, q0, dq0, tau, h, substeps: int, vector: bool = False):
     """f_n (w,) at each sample of one window (with `vector` the force on the tool (w, 3), world
     axes), simulated from (q0, q̇0) under the logged torques τ (w, n) held over each step h (w,): the
-    project's plant (spatial_system.field: the arm's forward dynamics with the tip's contact)
+    project's plant (the spatial system's field: the arm's forward dynamics with the tip's contact)
     integrated by RK4 in `substeps` steps per sample. params: k_e, b_e, offset and, when 4, μ."""
     from types import SimpleNamespace
     from diffforce.physics import contact as contact_lib, solids
     from diffforce.physics.plant import Plant
-    from diffforce.simulation import spatial_system
     from diffforce.simulation.integrators import rk4
+    from diffforce.simulation.system import system_of
     k_e, b_e, offset, *mu = params
     plant = Plant(arm, solids.HalfSpace(normal, offset), contact_lib.environment(k_e, b_e, mu[0] if mu else None))
     system = SimpleNamespace(plant=plant)
+    kind = system_of(arm)  # the spatial system: its contact and its forward dynamics
 
     def step(state, inputs):
         q, dq = state
         torque, dt = inputs
-        contact = spatial_system.measure(system, q, dq)
+        contact = kind.measure(system, q, dq)
         f_n = contact.force if vector else contact.normal_force
-        field = spatial_system.field(system, torque, None)
+        field = kind.field(system, torque, None)
         for _ in range(substeps):
             q, dq = rk4(field, 0.0, q, dq, dt / substeps, as_loop=True)
         return (q, dq), f_n

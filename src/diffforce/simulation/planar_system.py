@@ -31,6 +31,8 @@ POSITION_UNIT = ("m", 1.0)
 LOOP_ON_CPU = False  # its step fuses into one kernel: vmap vectorises the lanes
 study_columns = ()
 effort_limited = False  # no actuator limits: the commanded force is applied as it is
+REST_BY_APPROACH = False  # its held loop's rest is solved from the equations of motion (q̈ = 0 at q̇ = 0)
+FROM_URDF = False  # its arm is no URDF robot: an identification does not describe it
 GRADIENT_COST = 5.0  # a value and gradient / a loss (benchmarks/bench_tuning.py, reverse mode)
 COLUMNS = ("t", "q1", "q2", "dq1", "dq2", "u", "v", "f_n", "f_t", "tau1", "tau2", "v_d", "f_d", "u_d", "manipulability")
 
@@ -128,6 +130,11 @@ def vector_field(scn: Scenario, held_tau, inv_mass):
             return dq, _solve_mass(scn, q, tau - _passive(scn, q, dq, f), inv_mass)
         return dq, accelerations(scn, q, dq, held_tau, inv_mass)[0]
     return field
+
+
+def continuous_field(scn: Scenario):
+    """(t, q, q̇) -> (q̇, q̈) of the continuously controlled loop (for its linearisation)."""
+    return vector_field(scn, None, inverse_mass(scn))
 
 
 def advance(scn: Scenario, t, q, dq, held_tau, inv_mass):

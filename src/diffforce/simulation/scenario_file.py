@@ -18,6 +18,7 @@ import msgspec
 import numpy as np
 from msgspec import Meta, Struct
 
+from diffforce import decoding
 from diffforce.errors import ConfigError, InputError
 from diffforce.modes import CONTROL_TIMINGS, INTEGRATORS
 
@@ -225,7 +226,7 @@ class File(Table, kw_only=True):
 
 
 # ---------------------------------------------------------------------------------------------
-# Laws by name: the gains types of operational.LAWS, named from their classes
+# Laws by name: the gains types of laws.SPATIAL, named from their classes
 
 def _snake(cls) -> str:
     name = cls.__name__.removesuffix("Gains")
@@ -235,9 +236,9 @@ def _snake(cls) -> str:
 
 
 def laws() -> dict:
-    """{law name: gains type} of every spatial law of the registry (operational.LAWS)."""
-    from diffforce.control import operational
-    return {_snake(cls): cls for cls in operational.LAWS}
+    """{law name: gains type} of every spatial law of the registry (control/laws.py)."""
+    from diffforce.control import laws as registry
+    return {_snake(cls): cls for cls in registry.SPATIAL}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -276,7 +277,6 @@ def _non_finite(node, key: str = ""):
 
 
 def decode(raw: dict, where: str) -> File:
-    from diffforce.studies.config.schema import decode as decode_config  # the configs' messages
     # every number a file gives is finite: no key of the format means "unbounded", and an inf or a
     # nan would otherwise surface later under another name (a rate of inf as dt = 0, a gain of nan
     # as a missing gain)
@@ -284,7 +284,7 @@ def decode(raw: dict, where: str) -> File:
     if found:
         _fail(where, f"key {found[0]} = {_toml_value(found[1])}: must be a finite number")
     try:
-        return decode_config(raw, File)
+        return decoding.decode(raw, File)
     except ConfigError as err:
         raise ConfigError(f"{where}: {str(err).removeprefix('config: ')}") from None
 
@@ -298,15 +298,26 @@ def load(path, **static):
     return build(spec, path.resolve().parent, str(path), name, **static)
 
 
+# A rotation matrix written with 7 digits, or from float32, is one to about 1e-7: accepted, and made
+# exactly orthonormal (the nearest rotation), as the writer does before it writes one.
+ROTATION_TOL = 1e-6
+
+
+def nearest_rotation(R) -> np.ndarray:
+    """The rotation nearest R (its polar factor, by SVD), in float64."""
+    u, _, vt = np.linalg.svd(np.asarray(R, np.float64))
+    return u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+
+
 def _rotation(rpy, matrix, where: str, default=None) -> np.ndarray:
     from diffforce.physics.urdf import _origin
     if rpy is not None and matrix is not None:
         _fail(where, "give rpy or rotation, not both")
     if matrix is not None:
         R = np.asarray(matrix, float)
-        if not (np.allclose(R.T @ R, np.eye(3), atol=1e-9) and np.linalg.det(R) > 0):
-            _fail(where, f"rotation = {R.tolist()!r} is not a rotation matrix (RᵀR = 1, det R = 1)")
-        return R
+        if not (np.allclose(R.T @ R, np.eye(3), atol=ROTATION_TOL) and np.linalg.det(R) > 0):
+            _fail(where, f"rotation = {R.tolist()!r} is not a rotation matrix (RᵀR = 1 within {ROTATION_TOL:g}, det R = 1)")
+        return nearest_rotation(R)
     if rpy is not None:
         from types import SimpleNamespace  # an <origin rpy="..."> element: URDF's own convention
         return _origin(SimpleNamespace(get=lambda k: " ".join(map(repr, rpy)) if k == "rpy" else None), where)[:3, :3]
@@ -807,8 +818,9 @@ def _start_checks(scn, spec: File, where: str) -> None:
     c1, c2 = (np.asarray(jax.vmap(sig)(jnp.asarray(t))) for sig in (ref.position, ref.lateral))
     points = np.asarray(ref.origin)[None] + c1[:, None] * np.asarray(ref.frame[0]) + c2[:, None] * np.asarray(ref.frame[1])
     far = np.linalg.norm(points - shoulder, axis=1)
-    if np.any(far > reach):
-        k = int(np.argmax(far > reach))
+    beyond = far > reach * (1 + 1e-9) + 1e-12  # on the reach's sphere is within it (a stretched arm's own pose)
+    if np.any(beyond):
+        k = int(np.argmax(beyond))
         _fail(where, f"[reference.path]: at t = {t[k]:.4g} s the path is at (c1, c2) = ({c1[k]:.4g}, {c2[k]:.4g}) m, "
                      f"{far[k]:.3g} m from the arm's first joint, beyond its reach of {reach:.3g} m")
     gravity = np.abs(np.asarray(_gravity()(arm, scn.q0)))
@@ -903,7 +915,7 @@ def document(scn, robot: dict | None = None, description: str | None = None) -> 
     robot.update(q0=_floats(scn.q0), armature=_floats(arm.armature), damping=_floats(arm.damping),
                  friction=_floats(arm.friction), stribeck=_floats(arm.stribeck),
                  stribeck_speed=_floats(arm.stribeck_speed), gravity=_floats(arm.gravity), tool=tool,
-                 base={"xyz": _floats(arm.base_translation), "rotation": _floats(arm.base_rotation)})
+                 base={"xyz": _floats(arm.base_translation), "rotation": _floats(nearest_rotation(arm.base_rotation))})
     s, env = scn.plant.surface, scn.plant.contact
     if isinstance(s, solids.HalfSpace):
         normal = _floats(s.normal)
@@ -927,7 +939,7 @@ def document(scn, robot: dict | None = None, description: str | None = None) -> 
     ref = scn.reference
     controller = {"law": names[type(scn.gains)], "gains": {f: _floats(v) for f, v in zip(scn.gains._fields, scn.gains)},
                   "model": model or None, "control": scn.control, "delay": scn.delay, "substeps": scn.substeps}
-    reference = {"origin": _floats(ref.origin), "frame": _floats(ref.frame), "rotation": _floats(ref.rotation),
+    reference = {"origin": _floats(ref.origin), "frame": _floats(ref.frame), "rotation": _floats(nearest_rotation(ref.rotation)),
                  "posture": _floats(ref.posture), "home": _floats(scn.q0),
                  "force": _signal_table(ref.force), "height": _signal_table(ref.height),
                  "path": {"type": "signals", "c1": _signal_table(ref.position), "c2": _signal_table(ref.lateral)}}
@@ -964,7 +976,10 @@ def to_file(scn, path, robot: dict | None = None, description: str | None = None
     if tree != tree2:
         raise InputError(f"scenario {scn.name!r} cannot be written as a file: its structure ({tree}) is not one a file describes")
     for (where, a), (_, b) in zip(flat, flat2):
-        if not np.array_equal(np.asarray(a), np.asarray(b)):
+        a, b = np.asarray(a), np.asarray(b)
+        # the same to the arrays' own round-off (a float32 rotation is written as its nearest rotation)
+        eps = 4 * np.finfo(a.dtype).eps if np.issubdtype(a.dtype, np.floating) else 0
+        if a.shape != b.shape or not np.allclose(a, b, rtol=eps, atol=eps, equal_nan=True):
             raise InputError(f"scenario {scn.name!r} cannot be written as a file: its {jax.tree_util.keystr(where)} "
                              "differs from what the file's robot and keys give")
     _io.atomic_write_text(path, text)

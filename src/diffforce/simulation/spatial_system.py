@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from diffforce.control import operational
+from diffforce.control import laws, operational
 from diffforce.control.signals import signal
 from diffforce.errors import InputError
 from diffforce.physics import solids, spatial
@@ -31,6 +31,10 @@ START_DEPTH = validation.SPATIAL_START_DEPTH
 POSITION_UNIT = ("mm", 1e3)  # a robot's tool moves millimetres
 LOOP_ON_CPU = True  # a batch's lanes one at a time on CPU (system.over_lanes)
 study_columns = ("saturated_s",)  # how long any joint's command was beyond its effort limit
+# Its held loop's rest is found by rolling out to it and Newton on the period map (a force
+# integral frozen out of contact also rests hovering: analysis/stability.py)
+REST_BY_APPROACH = True
+FROM_URDF = True  # its arm is a URDF robot: an identification names its joints
 GRADIENT_COST = 6.5  # a value and gradient / a loss (`benchmarks/bench_spatial.py gradients`)
 
 
@@ -143,7 +147,7 @@ def measure(scn, q, dq) -> solids.TipContact:
 
 def commanded(scn, t, q, dq, contact, state):
     """(τ the controller commands, desired values)."""
-    return operational.torque(scn.gains, scn.model, scn.reference, t, q, dq, contact, state)
+    return laws.torque(scn.gains, scn.model, scn.reference, t, q, dq, contact, state)
 
 
 def saturate(scn, tau):
@@ -165,7 +169,7 @@ def field(scn, held_tau, state):
 
 
 def initial_state(scn):
-    law = operational.initial_state(scn.gains, scn.model, scn.reference, scn.q0, scn.dq0)
+    law = laws.initial_state(scn.gains, scn.model, scn.reference, scn.q0, scn.dq0)
     if scn.sensors is None:
         return law
     contact = measure(scn, scn.q0, scn.dq0)  # the filter starts at the first reading, the actuators at the first command
@@ -175,7 +179,7 @@ def initial_state(scn):
 
 
 def update_state(scn, t, q, dq, contact, state):
-    return operational.update_state(scn.gains, scn.model, scn.reference, t, q, dq, contact, state, scn.dt)
+    return laws.update_state(scn.gains, scn.model, scn.reference, t, q, dq, contact, state, scn.dt)
 
 
 def sample(scn, t, q, dq, tau, command, contact: solids.TipContact, desired) -> samples.Sample:
@@ -246,10 +250,15 @@ def check(scn: Scenario, step_size: bool = True) -> Scenario:
                          f"control={scn.control!r}")
     if scn.sensors is not None:
         sensors_lib.check(scn.sensors, validation.concrete(scn.dt))
-    if type(scn.gains) not in operational.LAWS:
+    if type(scn.gains) not in laws.SPATIAL:
         raise InputError(f"gains of type {type(scn.gains).__name__} are no spatial law (a planar law?); a spatial arm takes one "
-                         f"of {', '.join(t.__name__ for t in operational.LAWS)}")
+                         f"of {', '.join(t.__name__ for t in laws.SPATIAL)}")
     n = scn.plant.arm.dof
+    law = laws.SPATIAL[type(scn.gains)]
+    if n < law.min_joints:
+        raise InputError(f"the {law.__name__} law needs an arm of at least {law.min_joints} joints (it inverts the tool's "
+                         f"6 x 6 task-space inertia J M⁻¹ Jᵀ); {scn.plant.arm.name!r} has {n}: use a joint-space or "
+                         "Jacobian-transpose law (joint_pd, spatial_stiffness)")
     for who, size in (("model arm", scn.model.arm.dof), ("q0", scn.q0.shape[-1]), ("dq0", scn.dq0.shape[-1]),
                       ("reference posture", scn.reference.posture.shape[-1])):
         if size != n:
@@ -299,7 +308,7 @@ def step_rate(scn: Scenario) -> Array:
     M_ii = jnp.diagonal(M)
     k_e, b_e = scn.plant.contact.k_e, scn.plant.contact.damping
     stiff, damp = k_e, (jnp.zeros_like(k_e) if b_e is None else b_e)
-    law_stiff, law_damp, law_rates = operational.law_of(g).rates(g, operational.StartInertia(m, M_ii, k_e, scn.model.contact.k_e))
+    law_stiff, law_damp, law_rates = laws.SPATIAL[type(g)].rates(g, operational.StartInertia(m, M_ii, k_e, scn.model.contact.k_e))
     stiff, damp = stiff + law_stiff, damp + law_damp
     rates = [jnp.max(arm.damping / M_ii), *law_rates]
     rates += [jnp.sqrt(stiff / m), damp / m]

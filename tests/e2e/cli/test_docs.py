@@ -55,8 +55,8 @@ def test_the_specification_lists_every_parameter_as_the_code_declares_it():
                 # a spatial arm's per-joint rows are documented once, as NAME_i (kp_qi for joint PD)
                 name = re.sub(r"(_q?)\d+$", r"\1i", f.name) if part in PER_JOINT else f.name
                 declared[(part, name)] = (f.unit or "-", f.rule.text if f.rule else "finite")
-    from diffforce.control import operational
-    for gains in operational.LAWS:  # every registered law, in a built-in scenario or not
+    from diffforce.control import laws
+    for gains in laws.SPATIAL:  # every registered law, in a built-in scenario or not
         for f in gains(*(np.zeros(7) for _ in gains._fields)).fields():
             name = re.sub(r"(_q?)\d+$", r"\1i", f.name) if gains.__name__ in PER_JOINT else f.name
             declared[(gains.__name__, name)] = (f.unit or "-", f.rule.text if f.rule else "finite")

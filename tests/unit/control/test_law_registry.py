@@ -1,17 +1,17 @@
-"""The law registries (control/operational.py for spatial arms, control/controllers.py for the
-planar ones): every law is one class holding its gains, torque, memory and step-rate rule, and
+"""The law registry (control/laws.py: the spatial laws of control/operational.py and control/deployed/,
+the planar ones of control/controllers.py): every law is one class holding its gains, torque, memory and step-rate rule, and
 nothing outside them names a law."""
 import re
 import numpy as np
 import pytest
 
 import diffforce as df
-from diffforce.control import controllers, operational
+from diffforce.control import controllers, laws, operational
 from paths import ROOT
 
 
 
-@pytest.mark.parametrize("registry,base", [(operational.LAWS, operational.Law), (controllers.LAWS, controllers.PlanarLaw)])
+@pytest.mark.parametrize("registry,base", [(laws.SPATIAL, operational.Law), (controllers.LAWS, controllers.PlanarLaw)])
 def test_every_law_is_one_class_with_its_gains_and_torque(registry, base):
     assert registry and len({law.__name__ for law in registry.values()}) == len(registry)
     for gains, law in registry.items():
@@ -26,13 +26,13 @@ def test_every_law_is_one_class_with_its_gains_and_torque(registry, base):
 
 def test_the_spatial_registry_is_what_checks_and_documents_the_laws():
     spec = (ROOT / "docs" / "spec.md").read_text()
-    for gains in operational.LAWS:
+    for gains in laws.SPATIAL:
         assert f"`{gains.__name__}`" in spec, f"docs/spec.md does not list {gains.__name__}"
-    assert operational.SPATIAL_LAWS == tuple(operational.LAWS)
+    assert set(laws.SPATIAL) >= {law.gains for law in operational.BUILT_IN}
 
 
 def test_nothing_outside_the_registries_branches_on_a_law():
-    names = "|".join(g.__name__ for g in (*operational.LAWS, *controllers.LAWS))
+    names = "|".join(g.__name__ for g in (*laws.SPATIAL, *controllers.LAWS))
     pattern = re.compile(rf"isinstance\([^)]*\b({names})\b")
     for path in (ROOT / "src" / "diffforce").rglob("*.py"):
         if path.name in ("operational.py", "controllers.py"):
@@ -48,7 +48,7 @@ def test_every_built_in_scenario_has_a_registered_law_with_a_finite_step_rate(na
         pytest.importorskip("cmeel")
     df.configure()
     scn = df.scenario(name)
-    registry = operational.LAWS if isinstance(scn.plant.arm, df.spatial.SpatialArm) else controllers.LAWS
+    registry = laws.SPATIAL if isinstance(scn.plant.arm, df.spatial.SpatialArm) else controllers.LAWS
     assert type(scn.gains) in registry
     from diffforce.simulation.validation import step_rate
     assert np.isfinite(float(step_rate(scn))) and float(step_rate(scn)) > 0

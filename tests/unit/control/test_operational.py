@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import diffforce as df
-from diffforce.control import operational as op
+from diffforce.control import laws, operational as op
 from diffforce.control.signals import signal
 from diffforce.errors import InputError
 from diffforce.physics import solids, spatial, urdf
@@ -82,7 +82,7 @@ def test_hybrid_law_gives_the_commanded_task_acceleration(press):
         @jax.jit
         def residual(scn, q, dq, state, t):
             contact = spatial_system.measure(scn, q, dq)
-            tau, _ = op.torque(scn.gains, scn.model, scn.reference, t, q, dq, contact, state)
+            tau, _ = laws.torque(scn.gains, scn.model, scn.reference, t, q, dq, contact, state)
             arm = scn.plant.arm
             J = spatial.tool_jacobian(arm, q)
             ddq = spatial.forward_dynamics(arm, q, dq, tau + J[:3].T @ contact.force)
@@ -241,7 +241,7 @@ def test_shaped_impedance_gives_each_task_axis_the_shaped_inertia(robot):
     @jax.jit
     def residual(scn, q, dq, state, t):
         contact = spatial_system.measure(scn, q, dq)
-        tau, _ = op.torque(scn.gains, scn.model, scn.reference, t, q, dq, contact, state)
+        tau, _ = laws.torque(scn.gains, scn.model, scn.reference, t, q, dq, contact, state)
         arm, g, ref = scn.plant.arm, scn.gains, scn.reference
         J = spatial.tool_jacobian(arm, q)
         ddq = spatial.forward_dynamics(arm, q, dq, tau + J[:3].T @ contact.force)

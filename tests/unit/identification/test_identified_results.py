@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from diffforce.errors import ConfigError
-from diffforce.identification import plants
+from diffforce.studies import identified as plants
 from diffforce.simulation import robots
 from diffforce.studies.config import schema
 
@@ -156,3 +156,13 @@ def test_a_null_standard_error_of_a_varied_parameter_is_named(press):
     with pytest.raises(ConfigError, match=r"the standard error of 'friction_2' \(friction_2\) is null in the result"):
         plants.batch(press, r, spec(sigma=2))
     assert list(plants.batch(press, r, spec(sigma=2, parameters=["mass_7"]))) == ["mass_7"]  # the others are fine
+
+
+@pytest.mark.slow
+def test_a_value_far_from_the_scenarios_own_is_refused_where_the_file_names_no_prior(press):
+    # a file without prior_values: the scenario's URDF is the prior (the Panda's link 7: 1.4955 kg)
+    r = panda_result(mass=1e30)
+    with pytest.raises(ConfigError, match=r"values.panda_link7.mass = 1e\+30: beyond 100 times scenario "
+                                          r"'panda_press_table''s own mass_7 = 1.4955"):
+        plants.apply(press, r)
+    assert float(plants.apply(press, panda_result(mass=140.0)).plant.arm.mass[6]) == 140.0  # within 100 x: the user's

@@ -129,3 +129,18 @@ def test_a_log_timed_in_milliseconds_is_named_at_the_command_line(still, tmp_pat
                  str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "column 't' has a median step of 1 s" in err and "0.001 times" in err, err
+
+
+def test_a_window_that_holds_too_few_samples_names_the_window_and_the_step():
+    """A log in ms without velocities: nothing to compare the time column with, but the smoothing
+    window of 0.04 s holds 1 sample at a step of 1 "s": named with the step, never as a degree the
+    user did not give."""
+    from diffforce.identification import smoothing
+    t = np.arange(200) * 1.0  # milliseconds read as seconds
+    seg = types.SimpleNamespace(t=t, q=np.sin(1e-3 * t)[:, None], dq=None,
+                                tau=np.zeros((200, 1)), force={}, file="ms.csv")
+    with pytest.raises(InputError, match=r"^smoothing window=0.04 s holds 3 samples at the log's median time step of 1 s, "
+                                         r"too few for a polynomial of degree 3: widen the window, or check that column "
+                                         r"t is in seconds$"):
+        smoothing.samples([seg], window=0.04)
+    assert smoothing.half_width(np.arange(200) * 1e-3, 0.04) == 20  # seconds: 41 samples per window

@@ -8,7 +8,7 @@ import pytest
 
 import diffforce as df
 from diffforce.errors import ConfigError
-from diffforce.identification import plants
+from diffforce.studies import identified as plants
 from diffforce.simulation import robots
 from diffforce.simulation.parameters import get_param
 from diffforce.studies.config import reader, schema

@@ -218,3 +218,39 @@ def test_a_files_description_comes_back_when_written_out(tmp_path):
     shipped = df.scenario("panda_press_table")  # a built-in: the shipped file's own line
     assert scenario_file.read(shipped.to_file(tmp_path / "press.toml")).description == \
         scenario_file.read(scenario_file.shipped("panda_press_table")).description
+
+
+@pytest.mark.slow
+@needs_robots
+def test_a_scenario_of_a_float32_process_is_written_out_and_read_back(tmp_path):
+    """Without df.configure() the arrays are float32: the reference's rotation is one to 1e-7, and
+    is written as its nearest rotation (it failed the reader's check before)."""
+    import subprocess
+    import sys
+    (tmp_path / "cell.toml").write_text(CELL)
+    code = ("import diffforce as df, jax; s = df.Scenario.from_file('cell.toml'); assert not jax.config.jax_enable_x64; "
+            "s.to_file('again.toml'); t = df.Scenario.from_file('again.toml'); "
+            "import numpy as np; assert np.allclose(np.asarray(t.reference.rotation), np.asarray(s.reference.rotation), atol=1e-6)")
+    done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert scenario_file.read(tmp_path / "again.toml").description == scenario_file.read(tmp_path / "cell.toml").description
+
+
+@pytest.mark.slow
+@needs_robots
+def test_a_task_space_law_on_an_arm_of_fewer_joints_is_refused_in_one_line(tmp_path, capsys):
+    (tmp_path / "one.urdf").write_text(ONE_JOINT)
+    cell = CELL.replace('description = "ur_description/urdf/ur5_robot.urdf"\nend_link = "tool0"\nq0 = [0.0, '
+                        '-1.5707963267948966, 1.5707963267948966, -1.5707963267948966, -1.5707963267948966, 0.0]',
+                        'urdf = "one.urdf"\nend_link = "arm"\nq0 = [0.0]')
+    cell = cell.replace("length = 0.1", "xyz = [0.3, 0.0, 0.0]")
+    gains = ("kp = [1500.0, 1500.0, 1000.0, 200.0, 200.0, 100.0]\nkd = [100.0, 100.0, 80.0, 20.0, 20.0, 10.0]")
+    impedance = cell.replace('law = "joint_pd"', 'law = "impedance"').replace(
+        gains, "k_t = [800.0, 800.0, 400.0]\nk_r = [40.0, 40.0, 40.0]\nzeta_t = 1.0\nzeta_r = 1.0\nk_null = 0.0\n"
+               "d_null = 0.0\nkf_p = 0.5\nkf_i = 1.0")
+    (tmp_path / "imp.toml").write_text(impedance)
+    assert cli.main(["simulate", str(tmp_path / "imp.toml"), "--out", str(tmp_path / "t.csv")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "the Impedance law needs an arm of at least 6 joints" in err and "'one' has 1" in err, err
+    (tmp_path / "pd.toml").write_text(cell.replace(gains, "kp = [10.0]\nkd = [1.0]"))  # a joint-space law runs it
+    assert cli.main(["simulate", str(tmp_path / "pd.toml"), "--duration", "0.01", "--out", str(tmp_path / "t.csv")]) == 0

@@ -5,9 +5,8 @@ the parameter files the robot loads for them (`ros_parameters`, written by `diff
 - mayr.py: Mayr et al.'s cartesian_impedance_controller (ROS 2 controller_manager file);
 - fzi.py: FZI's cartesian_compliance_controller with the forward-dynamics solver (ROS 2 file).
 
-Each law registers its gains type in operational.LAWS on import.
+control/laws.py registers each law.
 """
-from diffforce.control import operational
 from diffforce.control.deployed.franka import (FRANKA_CONTROLLER, FRANKA_DELTA_TAU_MAX, FRANKA_FILTER_PARAMS,  # noqa: F401
                                                FRANKA_NULLSPACE_START, FRANKA_PINV_DAMPING, FRANKA_RECONFIGURE,
                                                FRANKA_RECONFIGURE_NODE, FRANKA_TYPE, FrankaCartesianImpedance,
@@ -21,11 +20,11 @@ from diffforce.control.deployed.mayr import (MAYR_CONTROLLER, MAYR_DECLARED, MAY
                                              MayrCartesianImpedanceGains, MayrState, _mayr_init, filter_step, mayr_command,
                                              mayr_files, mayr_gains, read_mayr_parameters, rotation_vector)
 
-EXPORTS = {"franka_ros": franka_files, "mayr": mayr_files, "fzi": fzi_files}
+EXPORTS = {FrankaCartesianImpedanceGains: franka_files, MayrCartesianImpedanceGains: mayr_files,
+           FziCartesianComplianceGains: fzi_files}  # by the gains' type: a deployed law's parameter files
 
 
 def ros_parameters(scn) -> dict | None:
     """{file name: YAML text} the deployed law of scn's gains loads on the robot; None for other laws."""
-    law = operational.LAWS.get(type(scn.gains))  # a planar law has none
-    export = EXPORTS.get(getattr(law, "ros", None))
+    export = EXPORTS.get(type(scn.gains))
     return None if export is None else export(scn)

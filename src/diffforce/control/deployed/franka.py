@@ -160,7 +160,6 @@ def franka_command(g, model, ref, t, q, dq, state: FrankaState) -> FrankaState:
 class FrankaCartesianImpedance(operational.Law):
     gains = FrankaCartesianImpedanceGains
     init = staticmethod(_franka_init)
-    ros = "franka_ros"  # exports a ROS parameter file (ros_parameters)
 
     @staticmethod
     def update(g, model, ref, t, q, dq, contact, state, dt):
@@ -177,7 +176,6 @@ class FrankaCartesianImpedance(operational.Law):
         return K, 2.0 * _safe_sqrt(K), [2.0 * _safe_sqrt(K) / start.m, _safe_sqrt(K / start.m)]
 
 
-operational.LAWS[FrankaCartesianImpedanceGains] = FrankaCartesianImpedance
 
 
 # ----------------------------------------------------------------------------------------------

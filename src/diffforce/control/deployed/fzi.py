@@ -204,7 +204,6 @@ def servo_torque(g, model, q, dq, q_cmd):
 class FziCartesianCompliance(operational.Law):
     gains = FziCartesianComplianceGains
     init = staticmethod(_fzi_init)
-    ros = "fzi"  # exports a ROS 2 parameter file (deployed.ros_parameters)
 
     @staticmethod
     def update(g, model, ref, t, q, dq, contact, state, dt):
@@ -220,7 +219,6 @@ class FziCartesianCompliance(operational.Law):
         return 0.0, 0.0, [2.0 * g.servo_bandwidth]
 
 
-operational.LAWS[FziCartesianComplianceGains] = FziCartesianCompliance
 
 
 # ----------------------------------------------------------------------------------------------

@@ -202,7 +202,6 @@ def mayr_command(g: MayrCartesianImpedanceGains, model, ref, t, q, dq, s: MayrSt
 class MayrCartesianImpedance(operational.Law):
     gains = MayrCartesianImpedanceGains
     init = staticmethod(_mayr_init)
-    ros = "mayr"  # exports a ROS 2 parameter file (deployed.ros_parameters)
 
     @staticmethod
     def update(g, model, ref, t, q, dq, contact, state, dt):
@@ -220,7 +219,6 @@ class MayrCartesianImpedance(operational.Law):
         return K, D, [D / start.m, _safe_sqrt(K / start.m)]
 
 
-operational.LAWS[MayrCartesianImpedanceGains] = MayrCartesianImpedance
 
 
 # ----------------------------------------------------------------------------------------------

@@ -19,7 +19,7 @@ import optax
 from tqdm import tqdm
 
 from diffforce.errors import ConfigError, InputError
-from diffforce import _io, program_store, runtime
+from diffforce import _io, program_store
 from diffforce.progress import phase, terminal
 from diffforce.simulation.parameters import get_param, knot_names, table
 from diffforce.simulation.validation import check_plants
@@ -493,7 +493,7 @@ def _tune(task: Task, settings: schema.TunerSettings, digest: str, folder: runs.
     if stability:
         t0 = time.perf_counter()
         ahead.join()  # the report's program compiled (or failed: the report compiles it, and says why)
-        with runtime.CompileClock() as clock, phase(
+        with program_store.CompileClock() as clock, phase(
                 f"{task.name}: stability report (margins on {task.n_plants} plant(s), the stable range of "
                 f"{', '.join(p for p in task.batch if p not in margins.UNSEEN) or 'k_e'}; compiling, then solving)", progress):
             report = margins.report(task, best_values)

@@ -17,6 +17,7 @@ from diffforce.simulation.rollout import rollout
 from diffforce.simulation.scenario import Scenario
 from diffforce.simulation.system import over_lanes
 from diffforce.simulation.validation import check_plants
+from diffforce.studies import identified as identified_plants
 from diffforce.studies.config import reader, schema
 
 
@@ -130,7 +131,6 @@ def task_from_config(cfg: dict) -> tuple[Task, schema.TuneConfig]:
     identified = schema.identified_batch(cfg.get("batch", {}))
     if identified is not None:
         # the identified mean is the plant and the model, the batch its ± sigma plants ([set] still wins)
-        from diffforce.identification import plants as identified_plants
         result = identified_plants.read(identified.from_)
         base = with_params(identified_plants.apply(base, result), **c.set)
         batch = identified_plants.batch(base, result, identified)

@@ -16,7 +16,7 @@ import diffforce as df
 from diffforce.errors import InputError
 
 pytest.importorskip("cmeel")
-from diffforce.control import deployed, operational  # noqa: E402
+from diffforce.control import deployed, laws, operational  # noqa: E402
 from diffforce.physics import spatial  # noqa: E402
 from diffforce.simulation import spatial_system  # noqa: E402
 
@@ -100,7 +100,7 @@ def test_the_law_matches_a_numpy_reimplementation_at_random_states(press):
         t = float(rng.uniform(0, 0.5))
         ref_mem, ref_tau = numpy_law(press, g, t, q, dq, mem)
         new = deployed.franka_command(press.gains, press.model, press.reference, t, q, dq, _jax_memory(mem))
-        tau, _ = operational.torque(press.gains, press.model, press.reference, t, q, dq, None, new)
+        tau, _ = laws.torque(press.gains, press.model, press.reference, t, q, dq, None, new)
         np.testing.assert_allclose(np.asarray(tau), ref_tau, rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(np.asarray(new.x_d), ref_mem["x_d"], rtol=0, atol=1e-12)
         x, y, z, w = ref_mem["rot_d"].as_quat()
@@ -141,7 +141,7 @@ def test_without_filters_and_limits_it_is_the_textbook_impedance(press):
         dq = rng.normal(0, 0.3, 7)
         t = float(rng.uniform(0, 1.0))
         mem = deployed.franka_command(g, model, ref, t, q, dq, deployed._franka_init(g, model, ref, press.q0, press.dq0))
-        tau, _ = operational.torque(g, model, ref, t, q, dq, None, mem)
+        tau, _ = laws.torque(g, model, ref, t, q, dq, None, mem)
         J = np.asarray(spatial.tool_jacobian(model.arm, q))
         Linv = J @ np.linalg.solve(np.asarray(spatial.mass_matrix(model.arm, q)), J.T)
         E = np.asarray(ref.frame)
@@ -150,7 +150,7 @@ def test_without_filters_and_limits_it_is_the_textbook_impedance(press):
         textbook = operational.ImpedanceGains(k_t=np.full(3, 300.0), k_r=np.full(3, 10.0), zeta_t=1 / np.sqrt(m[:3]),
                                               zeta_r=np.sqrt(2 / m[3:]), k_null=0.0, d_null=0.0, kf_p=0.0, kf_i=0.0)
         contact = spatial_system.measure(press, q, dq)
-        tau_ref, _ = operational.torque(textbook, model, ref, t, q, dq, contact, np.zeros(()))
+        tau_ref, _ = laws.torque(textbook, model, ref, t, q, dq, contact, np.zeros(()))
         np.testing.assert_allclose(np.asarray(tau), np.asarray(tau_ref), rtol=1e-12, atol=1e-12 * np.abs(tau_ref).max())
 
 

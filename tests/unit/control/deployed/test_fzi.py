@@ -16,7 +16,7 @@ import diffforce as df
 from diffforce.errors import InputError
 
 pytest.importorskip("cmeel")
-from diffforce.control import deployed, operational  # noqa: E402
+from diffforce.control import deployed, laws, operational  # noqa: E402
 from diffforce.physics import spatial  # noqa: E402
 from diffforce.simulation import spatial_system  # noqa: E402
 
@@ -115,7 +115,7 @@ def test_the_law_matches_a_numpy_reimplementation_at_random_states(scn):
         ref_mem, ref_tau = numpy_law(scn, GAINS, t, q, dq, F_c, mem)
         contact = spatial_system.measure(scn, q, dq)._replace(force=F_c)
         new = deployed.fzi_command(scn.gains, scn.model, scn.reference, t, q, contact, deployed.FziState(**mem))
-        tau, _ = operational.torque(scn.gains, scn.model, scn.reference, t, q, dq, contact, new)
+        tau, _ = laws.torque(scn.gains, scn.model, scn.reference, t, q, dq, contact, new)
         np.testing.assert_allclose(np.asarray(tau), ref_tau, rtol=1e-9, atol=1e-9)
         for key, v in ref_mem.items():
             np.testing.assert_allclose(np.asarray(getattr(new, key)), v, rtol=1e-9, atol=1e-12)
@@ -157,7 +157,7 @@ def test_one_control_step_from_rest_is_the_textbook_impedance_wrench(scn):
         momentum = np.asarray(spatial.mass_matrix(deployed.virtual_arm(arm, 0.1), q)) @ np.asarray(new.dq_v) / (0.9 * 0.02 * s * p)
         textbook = operational.ImpedanceGains(k_t=np.full(3, k), k_r=np.full(3, kr), zeta_t=0.0, zeta_r=0.0, k_null=0.0,
                                               d_null=0.0, kf_p=0.0, kf_i=0.0)
-        tau_imp, _ = operational.torque(textbook, scn.model, ref, t, q, dq, contact, np.zeros(()))
+        tau_imp, _ = laws.torque(textbook, scn.model, ref, t, q, dq, contact, np.zeros(()))
         rest = np.asarray(spatial.bias(arm, q, dq) + spatial.joint_friction(arm, dq))
         J = np.asarray(spatial.tool_jacobian(arm, q))
         expected = np.asarray(tau_imp) - rest + J[:3].T @ np.asarray(contact.force)

@@ -15,7 +15,7 @@ import diffforce as df
 from diffforce.errors import InputError
 
 pytest.importorskip("cmeel")
-from diffforce.control import deployed, operational  # noqa: E402
+from diffforce.control import deployed, laws, operational  # noqa: E402
 from diffforce.physics import spatial  # noqa: E402
 from diffforce.simulation import spatial_system  # noqa: E402
 
@@ -101,7 +101,7 @@ def test_the_law_matches_a_numpy_reimplementation_at_random_states(scn):
         t = float(rng.uniform(0, 0.5))
         ref_mem, ref_tau = numpy_law(scn, GAINS, t, q, dq, mem)
         new = deployed.mayr_command(scn.gains, scn.model, scn.reference, t, q, dq, _jax_memory(mem))
-        tau, _ = operational.torque(scn.gains, scn.model, scn.reference, t, q, dq, None, new)
+        tau, _ = laws.torque(scn.gains, scn.model, scn.reference, t, q, dq, None, new)
         np.testing.assert_allclose(np.asarray(tau), ref_tau, rtol=1e-9, atol=1e-9)
         for key in ("K", "D", "q_ns", "x_d", "F"):
             np.testing.assert_allclose(np.asarray(getattr(new, key if key != "F" else "wrench")), ref_mem[key], atol=1e-12)
@@ -158,7 +158,7 @@ def test_without_filters_and_limits_it_is_the_textbook_impedance_without_corioli
         t = float(rng.uniform(0, 1.0))
         ref = scn.reference._replace(rotation=spatial.tool_pose(arm, q)[0])
         mem = deployed.mayr_command(g, model, ref, t, q, dq, deployed._mayr_init(g, model, ref, scn.q0, scn.dq0))
-        tau, _ = operational.torque(g, model, ref, t, q, dq, None, mem)
+        tau, _ = laws.torque(g, model, ref, t, q, dq, None, mem)
         J = np.asarray(spatial.tool_jacobian(model.arm, q))
         Linv = J @ np.linalg.solve(np.asarray(spatial.mass_matrix(model.arm, q)), J.T)
         E6 = np.block([[E, np.zeros((3, 3))], [np.zeros((3, 3)), E]])
@@ -166,7 +166,7 @@ def test_without_filters_and_limits_it_is_the_textbook_impedance_without_corioli
         textbook = operational.ImpedanceGains(k_t=P @ kt, k_r=P @ kr, zeta_t=(P @ zt) / np.sqrt(m[:3]),
                                               zeta_r=(P @ zr) / np.sqrt(m[3:]), k_null=0.0, d_null=0.0, kf_p=0.0, kf_i=0.0)
         contact = spatial_system.measure(scn, q, dq)
-        tau_ref, _ = operational.torque(textbook, model, ref, t, q, dq, contact, np.zeros(()))
+        tau_ref, _ = laws.torque(textbook, model, ref, t, q, dq, contact, np.zeros(()))
         coriolis = np.asarray(spatial.bias(model.arm, q, dq) - spatial.gravity(model.arm, q))
         np.testing.assert_allclose(np.asarray(tau), np.asarray(tau_ref) - coriolis, rtol=1e-12,
                                    atol=1e-12 * np.abs(tau_ref).max())

@@ -20,9 +20,8 @@ import msgspec
 import numpy as np
 
 from diffforce.errors import ConfigError
-from diffforce.simulation import spatial_system
 from diffforce.simulation.system import system_of
-from diffforce.simulation.parameters import parameter_names, with_params
+from diffforce.simulation.parameters import get_param, parameter_names, with_params
 from diffforce.simulation.scenario import Scenario
 
 JOINT_KEYS = ("damping", "friction", "stribeck", "armature")  # identified per joint under the scenario's names
@@ -75,7 +74,7 @@ def read(path, where: str = "[batch] from") -> dict:
     standard errors >= 0, values in their physical range and near the prior, a square, symmetric,
     positive semi-definite covariance over identified names); ConfigError naming the file, the key
     and the rule."""
-    from diffforce.studies.config.schema import decode
+    from diffforce.decoding import decode
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"{where} = {str(path)!r}: no such file (an identification's result.json: "
@@ -171,7 +170,7 @@ def named(result: dict) -> dict[str, tuple[str, float, float]]:
 
 def check_robot(base: Scenario, result: dict, where: str) -> None:
     arm = base.plant.arm
-    if system_of(arm) is not spatial_system:
+    if not system_of(arm).FROM_URDF:
         raise ConfigError(f"{where}: scenario {base.name!r} has no URDF robot (its arm is {type(arm).__name__}); "
                           f"the identification is of {result.get('robot')!r}")
     ours, theirs = list(arm.names), list(result["joints"])
@@ -184,6 +183,14 @@ def apply(base: Scenario, result: dict, where: str = "[batch] from") -> Scenario
     """The scenario with the identified mean as its plant and the controller's model."""
     check_robot(base, result, where)
     values = result["values"]
+    priors = result.get("prior_values") or {}
+    for name, (key, v, _) in named(result).items():  # the URDF's own value where the file gave no prior
+        if key in priors or key.startswith("surface."):
+            continue
+        prior = float(get_param(base, name))
+        if math.isfinite(prior) and abs(v - prior) > PRIOR_FACTOR * max(abs(prior), 1.0):
+            raise ConfigError(f"{where}: key values.{key} = {v!r}: beyond {PRIOR_FACTOR:g} times scenario "
+                              f"{base.name!r}'s own {name} = {prior!r}: another robot's identification, or a damaged file")
     scn = with_params(base, **{k: v for k, (_, v, _) in named(result).items()})  # the model follows
     links = [k for k, link in enumerate(result["links"]) if f"{link}.com_x" in values]
     if not links:
