@@ -7,6 +7,9 @@ for scenarios whose arm is its `ARM`, everything the layers above the physics as
 - `step_rate(scn)`: the integrator's step-size rule; `valid_bodies(scn)`: its traced physical rules;
 - `planned_rate(arm, batched)`: the integrator steps per second that studies plan with, and the
   benchmark they come from; `GRADIENT_COST`: a value and gradient's cost in losses;
+- `REST_BY_APPROACH`: whether the held loop's rest is found by rolling out to it (else solved from
+  the equations of motion: `continuous_field(scn)`, the continuously controlled loop's field);
+  `FROM_URDF`: whether its arm is a URDF robot that an identification describes;
 - `NAME`; `dof(arm)`, `describe(arm)`, `gravity(arm, q)`, `start_depth(scn)`, `held(scn, t)` (the
   references held at t, for linearising);
 - `columns(traj)`: a trajectory's CSV columns in order; `sample_width(arm)`: how many; and
