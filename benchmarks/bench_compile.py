@@ -62,9 +62,8 @@ def run_explore(name: str, cache: Path) -> dict:
     its poles (bench_explore.py's page hooks), with the page's own compile times."""
     import shutil
 
-    from playwright.sync_api import sync_playwright
-
     import bench_explore
+    from playwright.sync_api import sync_playwright
     before = programs(cache)
     t0 = time.perf_counter()
     process, url = bench_explore.serve(name, _env(cache))

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from diffforce import _io
+
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
          "--disable-component-update", "--disable-sync"]
 FIGURES = Path(__file__).resolve().parents[1] / "figures"  # the README's screenshots, taken after the last move

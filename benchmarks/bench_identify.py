@@ -29,8 +29,9 @@ PANDA = "panda_description/urdf/panda.urdf"
 
 
 def logs(folder: Path, samples: int = 10_000) -> dict:
-    import diffforce as df
     import jax
+
+    import diffforce as df
     df.configure()
     from diffforce import _io
     from diffforce.physics import spatial, urdf

@@ -8,25 +8,25 @@ Anchors timed in the same process:
 
 Run: python benchmarks/bench_rollout.py   (writes benchmarks/results/rollout.json)
 """
-import json
 import math
 import os
 import platform
 import time
 from pathlib import Path
 
+import jax
+
 import diffforce as df  # first: it configures XLA before JAX starts its backend
 from diffforce import _io  # noqa: E402  (strict JSON: non-finite numbers as null)
-import jax
 
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
+from report import print_table  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 
 from diffforce.analysis import metrics  # noqa: E402
-from report import print_table  # noqa: E402
 
 S2 = math.sqrt(2.0)
 U_E, K_E, KP, KV, V_D, F_D, M1, M12 = 3 / S2, 1000.0, 10.0, 10.0, 3.0, 2.0, 1.0, 2.0

@@ -24,22 +24,24 @@ YNNPACK fusions as XLA makes them by itself, and with XLA's fusion emitters off
 Run: python benchmarks/bench_spatial.py   (writes benchmarks/results/spatial.json)
      python benchmarks/bench_spatial.py gradients   (writes benchmarks/results/spatial_gradients.json)
 """
-import sys
 import json
 import re
+import sys
 import time
 from pathlib import Path
 
-import diffforce  # noqa: F401  (first: it configures XLA before JAX starts its backend)
-from diffforce import _io  # noqa: E402  (strict JSON: non-finite numbers as null)
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+import diffforce  # noqa: F401  (first: it configures XLA before JAX starts its backend)
+from diffforce import _io  # noqa: E402  (strict JSON: non-finite numbers as null)
+
 jax.config.update("jax_enable_x64", True)
+from report import print_table  # noqa: E402
+
 from diffforce.physics import spatial, urdf  # noqa: E402
 from diffforce.simulation.integrators import rk4  # noqa: E402
-from report import print_table  # noqa: E402
 
 STEPS, DT, REPEATS = 2000, 1e-3, 5
 KP, KD = 100.0, 20.0
@@ -126,8 +128,9 @@ def public_api_rollouts(devices: int = 1):
     table out of reach; the step also evaluates the tip contact and the sample's columns), one
     lane and vmapped over LANES gains on each of `devices` CPU devices (shard_map, as `diffforce
     sweep` splits its rows)."""
-    import diffforce as df
     from jax.sharding import NamedSharding, PartitionSpec
+
+    import diffforce as df
     from diffforce.analysis import losses
     from diffforce.control import operational
     df.configure(cpu_devices=devices if devices > 1 else None)
@@ -235,7 +238,6 @@ def mujoco_batch() -> float:
 
 def mjx_rollouts(dtype: str, steps: int, single_only: bool = False) -> dict:
     """MJX under the anchor's PD + gravity compensation in a lax.scan: one lane and LANES lanes."""
-    import mujoco
     from mujoco import mjx
     jax.config.update("jax_enable_x64", dtype == "float64")
     model = mujoco_model()

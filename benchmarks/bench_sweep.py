@@ -10,8 +10,10 @@ Run: python benchmarks/bench_sweep.py [--skip-memory]   (writes benchmarks/resul
 import os
 
 os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={len(os.sched_getaffinity(0))}")
-from diffforce import _xla  # noqa: E402
-from diffforce import _io  # noqa: E402  (strict JSON: non-finite numbers as null)
+from diffforce import (
+    _io,  # noqa: E402  (strict JSON: non-finite numbers as null)
+    _xla,  # noqa: E402
+)
 
 _xla.configure(_xla.NO_GRADIENT_OPTIONS)
 
@@ -29,9 +31,11 @@ import jax  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: E402
-
-from diffforce.studies.sweeps import definition as sweep, evaluation, run as sweep_run  # noqa: E402
 from report import print_table  # noqa: E402
+
+from diffforce.studies.sweeps import definition as sweep  # noqa: E402
+from diffforce.studies.sweeps import evaluation
+from diffforce.studies.sweeps import run as sweep_run
 
 BATCH = 4096
 CONFIG = {"scenario": "stiffness_slanted", "axes": {"kp": {"log": [2.0, 200.0, 64]}, "kv": {"log": [2.0, 100.0, 64]}}}

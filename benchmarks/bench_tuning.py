@@ -33,7 +33,8 @@ from scipy.optimize import minimize  # noqa: E402
 from diffforce import _io  # noqa: E402
 from diffforce.studies import runs  # noqa: E402
 from diffforce.studies.config import reader as config  # noqa: E402
-from diffforce.studies.tuning import loop as tuning, margins  # noqa: E402
+from diffforce.studies.tuning import loop as tuning  # noqa: E402
+from diffforce.studies.tuning import margins
 
 ROOT = Path(__file__).resolve().parents[1]
 PLANAR = {"hybrid_slanted_robust": 0.03, "stiffness_impact": 6.40}  # config -> target J
@@ -148,7 +149,7 @@ def bench(name: str, budget: float, seeds, target: float | None = None, stabilit
     row(f"SciPy L-BFGS-B on the {mode}-mode gradient", f.trace, f.best, f.x, time.perf_counter() - t0)
 
     if stability:  # the margin of each method's best gains on every training plant
-        for label, r in rows.items():
+        for r in rows.values():
             if r["x"] is not None:
                 plants, _ = margins.plant_margins(task, task.decode(jnp.asarray(r["x"])))
                 r["stable_on_every_plant"] = all(p["stable"] is True for p in plants)

@@ -7,10 +7,11 @@
 
 Run: python examples/autotune.py
 """
-import diffforce as df
 import jax
 import jax.numpy as jnp
 import optax
+
+import diffforce as df
 
 df.configure()
 
@@ -36,7 +37,7 @@ log_gains = jnp.log(jnp.array([10.0, 10.0, 10.0, 10.0]))  # the book's gains
 opt = optax.adam(0.2)
 state = opt.init(log_gains)
 first, _ = value_and_grad(log_gains)
-for i in range(40):
+for _ in range(40):
     value, grad = value_and_grad(log_gains)
     updates, state = opt.update(grad, state)
     log_gains = optax.apply_updates(log_gains, updates)

@@ -2,8 +2,9 @@
 
 Run: python examples/quickstart.py
 """
-import diffforce as df  # before JAX computes anything: it sets the XLA options its loops need
 import jax
+
+import diffforce as df  # before JAX computes anything: it sets the XLA options its loops need
 
 df.configure()  # float64, as the seed's reference values are
 

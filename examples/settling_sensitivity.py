@@ -7,9 +7,10 @@ crossings that tell where t_s jumps. `diffforce settling` does the same from the
 
 Run: python examples/settling_sensitivity.py
 """
-import diffforce as df
 import jax
 import numpy as np
+
+import diffforce as df
 
 df.configure()
 

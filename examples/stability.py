@@ -6,8 +6,9 @@ dominant pole left of a limit.
 
 Run: python examples/stability.py
 """
-import diffforce as df
 import numpy as np
+
+import diffforce as df
 
 df.configure()
 

@@ -6,10 +6,11 @@ For bigger studies, with files, resume and figures, use `diffforce sweep CONFIG.
 
 Run: python examples/vmapped_study.py
 """
-import diffforce as df
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+import diffforce as df
 
 df.configure()
 

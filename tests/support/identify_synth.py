@@ -130,6 +130,7 @@ def panda_logs(folder, samples=3000, seed=0, noise_tau=0.05):
     torques from the project's inverse dynamics along a Fourier trajectory, with noise. Returns
     the true arm."""
     import jax
+
     from diffforce import _io
     from diffforce.physics import spatial, urdf
     prior = urdf.load(urdf.robot_description(PANDA), end_link="panda_link8")

@@ -78,6 +78,7 @@ def test_drawn_poses_differ_and_their_times_are_round():
 
 def test_the_environment_label_stays_on_its_side_of_a_wall_and_inside_the_axes():
     import matplotlib.pyplot as plt
+
     from diffforce import plots
     fig, ax = plt.subplots(figsize=(4, 5))
     wall = np.array([[1.2, -1.1], [1.2, 1.7]])

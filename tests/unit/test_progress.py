@@ -5,7 +5,8 @@ import sys
 
 import pytest
 
-from diffforce.studies.tuning import loop as tuning, margins
+from diffforce.studies.tuning import loop as tuning
+from diffforce.studies.tuning import margins
 
 ALARM = (b"E1221 15:29:34.123456   1234 slow_operation_alarm.cc:73] \n\n" + b"*" * 32 + b"\n"
          b"[Compiling module jit_tuning_value_and_grad] Very slow compile? If you want to file a bug, run with envvar "

@@ -19,10 +19,10 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from diffforce.errors import InputError
 from diffforce.simulation import samples
 from diffforce.simulation.rollout import Reducer, combine, rollout
 from diffforce.simulation.samples import Sample, value
-from diffforce.errors import InputError
 from diffforce.simulation.scenario import Scenario
 
 # channel -> (sample field of the response, sample field of its reference)

@@ -31,18 +31,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
-
 from jax.flatten_util import ravel_pytree
 
 from diffforce import program_store
+from diffforce.errors import InputError
 from diffforce.fields import POSITIVE
 from diffforce.physics import surfaces
 from diffforce.physics.vec import Vec2, solve2
 from diffforce.simulation.parameters import get_param, table, vary, with_params
-from diffforce.errors import InputError
 from diffforce.simulation.rollout import poisoned
-from diffforce.simulation.system import over_lanes, system_of
 from diffforce.simulation.scenario import Scenario
+from diffforce.simulation.system import over_lanes, system_of
 from diffforce.simulation.validation import MAX_SUBSTEPS, accurate_substeps, check_plants, valid
 
 NEWTON_STEPS = 30

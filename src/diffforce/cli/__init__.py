@@ -12,7 +12,8 @@ from pathlib import Path
 from diffforce import _io, _xla, progress
 from diffforce.errors import InputError
 from diffforce.modes import CONTROL_TIMINGS, MODEL_RULES
-from diffforce.simulation.catalog import ALL as SCENARIOS, ROBOTS
+from diffforce.simulation.catalog import ALL as SCENARIOS
+from diffforce.simulation.catalog import ROBOTS
 
 
 class Parser(argparse.ArgumentParser):

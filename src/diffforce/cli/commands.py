@@ -6,20 +6,21 @@ import jax
 import numpy as np
 
 from diffforce import _io, plots
-from diffforce.progress import ANNOUNCE_S, phase
 from diffforce.analysis import stability
 from diffforce.cli import reproduce
 from diffforce.control import laws
 from diffforce.errors import UsageError
+from diffforce.progress import ANNOUNCE_S, phase
 from diffforce.simulation.library import scenario
 from diffforce.simulation.parameters import get_param, table, value_of, with_params
 from diffforce.simulation.rollout import simulate
-from diffforce.simulation.system import system_of
 from diffforce.simulation.scenario import Scenario
+from diffforce.simulation.system import system_of
 from diffforce.simulation.validation import check
 from diffforce.studies import budget, records, settling
 from diffforce.studies.sweeps import run as sweep_run
-from diffforce.studies.tuning import loop as tuning, margins
+from diffforce.studies.tuning import loop as tuning
+from diffforce.studies.tuning import margins
 
 MEMORY_SHARE = 0.5  # a trajectory may take at most this share of the machine's memory
 

@@ -8,12 +8,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from diffforce import _io, plots
+from diffforce.analysis import metrics
+from diffforce.errors import InputError
 from diffforce.physics import spatial, surfaces
 from diffforce.physics.vec import Vec2
-from diffforce.analysis import metrics
-from diffforce.simulation import robots
-from diffforce.errors import InputError
-from diffforce.simulation import scenario_file
+from diffforce.simulation import robots, scenario_file
 from diffforce.simulation.library import SCENARIOS, scenario
 from diffforce.simulation.rollout import simulate
 from diffforce.simulation.system import system_of

@@ -9,8 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from diffforce.errors import InputError
 from diffforce.control.signals import Reference
+from diffforce.errors import InputError
 from diffforce.fields import NON_NEGATIVE, POSITIVE, Field
 from diffforce.physics import arms, surfaces
 from diffforce.physics.plant import Plant

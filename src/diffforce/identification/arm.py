@@ -208,7 +208,6 @@ def regressor(prior: spatial.SpatialArm, q, dq, ddq) -> np.ndarray:
 
 def arm_of(lay: Layout, theta):
     """(SpatialArm, offsets (n,)) of θ (JAX), its payload as the prior's when not identified."""
-    n = lay.prior.dof
     arm = lay.prior
     if lay.links:
         mass, com, I = list(arm.mass), list(arm.com), list(arm.inertia)
@@ -311,7 +310,7 @@ def solve(problem: Problem, theta, inv_sigma, iterations: int = 100, tol: float 
     A, g, _ = problem.normal(theta, inv_sigma)
     cost = cost_of(theta)
     lam, used = 1e-4, 0
-    for used in range(1, iterations + 1):
+    for used in range(1, iterations + 1):  # noqa: B007 (the iterations used are read after the loop)
         H = A + np.diag(w)
         grad = g + w * (theta - lay.theta0)
         step = np.linalg.solve(H + lam * np.diag(np.diag(H)), -grad)

@@ -73,7 +73,9 @@ def _window_force(arm, normal, params, q0, dq0, tau, h, substeps: int, vector: b
     project's plant (the spatial system's field: the arm's forward dynamics with the tip's contact)
     integrated by RK4 in `substeps` steps per sample. params: k_e, b_e, offset and, when 4, μ."""
     from types import SimpleNamespace
-    from diffforce.physics import contact as contact_lib, solids
+
+    from diffforce.physics import contact as contact_lib
+    from diffforce.physics import solids
     from diffforce.physics.plant import Plant
     from diffforce.simulation.integrators import rk4
     from diffforce.simulation.system import system_of

@@ -27,11 +27,9 @@ def write(source, path, arm, identified_links, end_link: str | None = None) -> N
     root = tree.getroot()
     links = {link.get("name"): link for link in root.findall("link")}
     joints = {joint.get("name"): joint for joint in root.findall("joint")}
-    by_child = {j.find("child").get("link"): j for j in joints.values()}
     children = {}
     for j in joints.values():
         children.setdefault(j.find("parent").get("link"), []).append(j)
-    moving = {name: k for k, name in enumerate(arm.links)}
     path_joints = set(arm.names)
     mass, com, inertia = (np.asarray(x, float) for x in (arm.mass, arm.com, arm.inertia))
     for k in identified_links:

@@ -358,7 +358,7 @@ def load(source, end_link: str | None = None, tool=None, armature=None, gravity=
     # walk the path: fixed joints fold into the placement of the next movable joint (or the tool),
     # and their links' bodies into the body of the movable joint's link
     placement = np.eye(4)  # the current frame in the frame of the last movable joint's link (or the base)
-    joints, bodies, base = [], [], None
+    joints, bodies = [], []
     body_of_current = subtree_body(root)
     for j in path:
         T = origin(j)
@@ -378,9 +378,8 @@ def load(source, end_link: str | None = None, tool=None, armature=None, gravity=
     flange = placement  # the end link in the last movable joint's link frame
     tool = flange @ _transform(tool)
 
-    n = len(joints)
     arm_armature = _armature(armature, [j.name for j, _ in joints])
-    for (j, _), (m, _, I), a in zip(joints, bodies, arm_armature):
+    for (j, _), (m, _, _inertia), a in zip(joints, bodies, arm_armature):
         if m == 0.0 and a == 0.0:  # then I = 0 too (_check_inertials: no inertia without mass)
             raise InputError(f"link {j.child!r}, moved by joint {j.name!r}, has no inertial and carries nothing: "
                              "its joint would have no inertia; give it an <inertial> (or an armature > 0)")

@@ -5,9 +5,10 @@ import math
 import jax.numpy as jnp
 
 from diffforce.control.controllers import HybridGains, Model, StiffnessGains
-from diffforce.errors import InputError
 from diffforce.control.signals import Reference, signal
-from diffforce.physics import arms, contact as contact_lib, surfaces
+from diffforce.errors import InputError
+from diffforce.physics import arms, surfaces
+from diffforce.physics import contact as contact_lib
 from diffforce.simulation import catalog, robots, scenario_file
 from diffforce.simulation.scenario import Plant, Scenario, steps_for
 

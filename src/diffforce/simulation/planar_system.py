@@ -13,18 +13,19 @@ import numpy as np
 from jax import Array
 
 from diffforce.control import controllers
+from diffforce.control.signals import Reference, signal
 from diffforce.errors import InputError
 from diffforce.fields import POSITIVE
-from diffforce.physics import arms, contact as contact_lib, surfaces
-from diffforce.physics.arms import Arm as ARM
+from diffforce.physics import arms, surfaces
+from diffforce.physics import contact as contact_lib
 from diffforce.physics.vec import Vec2, inverse2, matvec, solve2
 from diffforce.simulation import validation
 from diffforce.simulation.integrators import integrate_period
-from diffforce.simulation.scenario import Scenario
 from diffforce.simulation.samples import SCALARS, Sample
+from diffforce.simulation.scenario import Scenario
 from diffforce.simulation.system import Step
-from diffforce.control.signals import Reference, signal
 
+ARM = arms.Arm  # the arms it simulates: the seed's planar two-link arms
 NAME = "planar"
 START_DEPTH = validation.START_DEPTH
 POSITION_UNIT = ("m", 1.0)
@@ -176,7 +177,7 @@ def check(scn: Scenario, step_size: bool = True) -> Scenario:
     validation.check_static(scn)
     values = validation.check_values(scn)
     dt = values["dt"]
-    for who, surface in (("", scn.plant.surface), ("_model", scn.model.surface)):
+    for who in ("", "_model"):
         a, b = values.get(f"a{who}"), values.get(f"b{who}")
         if a is not None and b is not None and np.any(np.isclose(a, b, rtol=1e-6)):
             raise InputError(f"a{who}={a.item()!r}, b{who}={b.item()!r}: the semi-axes must differ (on a circle v vanishes)")

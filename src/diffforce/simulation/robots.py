@@ -30,10 +30,11 @@ import jax.numpy as jnp
 
 from diffforce.control import operational
 from diffforce.control.operational import SpatialReference
-from diffforce.physics import contact as contact_lib, spatial, urdf
+from diffforce.physics import contact as contact_lib
+from diffforce.physics import spatial, urdf
 from diffforce.physics.plant import Plant
-from diffforce.simulation.scenario import Scenario
 from diffforce.simulation import catalog
+from diffforce.simulation.scenario import Scenario
 
 PANDA_READY = (0.0, -math.pi / 4, 0.0, -3 * math.pi / 4, 0.0, math.pi / 2, math.pi / 4)
 UR5_READY = (0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)

@@ -15,11 +15,12 @@ import numpy as np
 from jax import Array
 
 from diffforce.control.signals import knot_windows
+from diffforce.physics import sensors as sensors_lib
 from diffforce.simulation.samples import Sample, columns
 from diffforce.simulation.scenario import Scenario
-from diffforce.physics import sensors as sensors_lib
 from diffforce.simulation.system import Switch, system_of
 from diffforce.simulation.validation import SINGULAR, check, computable
+
 
 class Reducer(NamedTuple):
     """A streaming reduction over samples, as a pair of pure functions plus a finaliser.

@@ -5,6 +5,7 @@ so new values never recompile; its static fields (steps, integrator, control tim
 select what gets compiled.
 """
 import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np

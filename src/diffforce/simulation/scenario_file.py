@@ -399,9 +399,10 @@ def _ik(arm, q, target, R_d, iterations=100):
 
     from diffforce.control import operational
     from diffforce.control.operational import SpatialReference
-    from diffforce.physics import contact as contact_lib, solids
-    from diffforce.physics.plant import Plant
     from diffforce.control.signals import signal
+    from diffforce.physics import contact as contact_lib
+    from diffforce.physics import solids
+    from diffforce.physics.plant import Plant
     model = Plant(arm, solids.table(0.0), contact_lib.environment(1.0))
     ref = SpatialReference(*(signal(0.0),) * 4, jnp.zeros(3), jnp.eye(3), jnp.asarray(R_d, float), jnp.asarray(q, float))
     step = jax.jit(lambda q: operational._ik_step(model, ref, q, jnp.asarray(target, float)))
@@ -415,7 +416,8 @@ def _surface(s: Surface, where: str, x_home, tip_radius):
     """(solid, contact) of a [surface] table, placed by clearance from the tip at home where asked."""
     import jax.numpy as jnp
 
-    from diffforce.physics import contact as contact_lib, solids
+    from diffforce.physics import contact as contact_lib
+    from diffforce.physics import solids
     key = lambda k: f"key surface.{k} = {getattr(s, k)!r}"
     allowed = {"table": ("height", "clearance"), "plane": ("normal", "point", "offset", "clearance"),
                "sphere": ("center", "radius"), "cylinder": ("point", "axis", "radius")}[s.type]
@@ -631,7 +633,6 @@ def build(spec: File, folder: Path, where: str, name: str, **static):
 
     from diffforce.control.controllers import Model
     from diffforce.control.operational import SpatialReference
-    from diffforce.physics import spatial
     from diffforce.physics.plant import Plant
     from diffforce.simulation.parameters import with_params
     from diffforce.simulation.scenario import Scenario, steps_for
@@ -805,7 +806,6 @@ def _start_checks(scn, spec: File, where: str) -> None:
     import jax
     import jax.numpy as jnp
 
-    from diffforce.physics import spatial
     from diffforce.simulation.validation import check
     arm = scn.plant.arm
     shoulder, reach = _reach(arm)
@@ -897,8 +897,8 @@ def _signal_table(sig) -> dict:
 def document(scn, robot: dict | None = None, description: str | None = None) -> dict:
     """The file of a spatial Scenario as a dict, every value explicit (its arrays as they are)."""
     from diffforce.physics import solids
-    from diffforce.simulation.parameters import table, value_of
     from diffforce.simulation import spatial_system
+    from diffforce.simulation.parameters import table, value_of
     from diffforce.simulation.system import system_of
     if system_of(scn) is not spatial_system:
         raise InputError(f"scenario {scn.name!r} is a planar arm's: only robot (URDF) scenarios are written as files")
@@ -1018,7 +1018,7 @@ def format_reference() -> str:
             rows.append(f"| `{f.name}` | {_type_name(core)} | {default} | {doc} |")
         if rows:
             out.append(f"### {title}\n\n| key | type | default | meaning |\n|---|---|---|---|\n" + "\n".join(rows) + "\n")
-        for name, sub, doc in nested:
+        for name, sub, _doc in nested:
             walk(sub, f"[{title.strip('[]')}.{name}]" if title != "top level" else f"[{name}]")
 
     walk(info, "top level")

@@ -16,13 +16,12 @@ from jax import Array
 from diffforce.control import laws, operational
 from diffforce.control.signals import signal
 from diffforce.errors import InputError
-from diffforce.physics import solids, spatial
 from diffforce.physics import sensors as sensors_lib
+from diffforce.physics import solids, spatial
 from diffforce.simulation import samples, validation
 from diffforce.simulation.integrators import integrate_period
 from diffforce.simulation.scenario import Scenario
 from diffforce.simulation.system import Step, Switch
-
 
 ARM = spatial.SpatialArm
 NAME = "spatial"

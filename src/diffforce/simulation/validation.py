@@ -9,7 +9,8 @@ from jax import Array
 
 from diffforce.errors import InputError
 from diffforce.fields import POSITIVE
-from diffforce.physics import contact as contact_lib, surfaces
+from diffforce.physics import contact as contact_lib
+from diffforce.physics import surfaces
 from diffforce.simulation.parameters import table, value_of, vary
 from diffforce.simulation.scenario import CONTROL_TIMINGS, INTEGRATORS, Scenario
 

@@ -20,9 +20,9 @@ import msgspec
 import numpy as np
 
 from diffforce.errors import ConfigError
-from diffforce.simulation.system import system_of
 from diffforce.simulation.parameters import get_param, parameter_names, with_params
 from diffforce.simulation.scenario import Scenario
+from diffforce.simulation.system import system_of
 
 JOINT_KEYS = ("damping", "friction", "stribeck", "armature")  # identified per joint under the scenario's names
 NON_NEGATIVE = ("mass_", "damping_", "friction_", "stribeck", "armature_", "payload", "k_e", "b_e", "mu")  # payload_x.. are not

@@ -31,8 +31,22 @@ from bokeh.application import Application  # noqa: E402
 from bokeh.application.handlers.function import FunctionHandler  # noqa: E402
 from bokeh.events import DocumentReady  # noqa: E402
 from bokeh.layouts import column, row  # noqa: E402
-from bokeh.models import (Button, ColumnDataSource, CustomJS, CustomJSTickFormatter, Div, FileInput, PreText,  # noqa: E402
-                          Select, Slider, Span, Spinner, TabPanel, Tabs, TextInput)
+from bokeh.models import (  # noqa: E402
+    Button,
+    ColumnDataSource,
+    CustomJS,
+    CustomJSTickFormatter,
+    Div,
+    FileInput,
+    PreText,
+    Select,
+    Slider,
+    Span,
+    Spinner,
+    TabPanel,
+    Tabs,
+    TextInput,
+)
 from bokeh.plotting import figure  # noqa: E402
 from bokeh.server.server import Server  # noqa: E402
 
@@ -41,7 +55,6 @@ from diffforce.plots import s_plane  # noqa: E402
 from diffforce.simulation import catalog, scenario_file  # noqa: E402
 from diffforce.simulation.system import system_of  # noqa: E402
 from diffforce.studies.config import reader  # noqa: E402
-from diffforce.simulation.system import system_of  # noqa: E402
 from diffforce.studies.explore import FRAMES, Explorer, Responses, Stability  # noqa: E402
 from diffforce.studies.tuning import loop as tuning  # noqa: E402
 
@@ -176,10 +189,10 @@ def _packed(arrays: dict[str, dict[str, np.ndarray]]) -> tuple[str, list]:
     """{source: {column: array}} as one float64 buffer (base64) and its layout [source, column, start, stop]."""
     parts, layout, start = [], [], 0
     for name, columns in arrays.items():
-        for column, values in columns.items():
+        for key, values in columns.items():
             values = np.asarray(values, dtype=np.float64).ravel()
             parts.append(values)
-            layout.append([name, column, start, start + values.size])
+            layout.append([name, key, start, start + values.size])
             start += values.size
     return base64.b64encode(np.concatenate(parts).astype("<f8").tobytes()).decode("ascii"), layout
 
@@ -331,7 +344,7 @@ class Page:
                   "status": self.status, "painted": self.painted}, code=SETUP_JS + REDRAW_JS))
         self.painted.on_change("tags", lambda attr, old, new: self._painted())
         fam = self.ex.family
-        for channel, (key, ref, label) in CHANNEL_KEYS.items():
+        for channel, (_key, _ref, label) in CHANNEL_KEYS.items():
             label = label.replace("[m]", f"[{self.position_unit}]")
             f = figure(width=PLOT_WIDTH, height=300, x_axis_label="time t [s]", y_axis_label=label, title=f"{channel} response",
                        tools="pan,wheel_zoom,box_zoom,reset,save")

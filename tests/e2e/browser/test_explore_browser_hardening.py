@@ -4,7 +4,6 @@ name shows as text and runs nothing; a config nested too deeply is a one-line me
 import json
 
 import pytest
-
 from test_explore_browser import Server, browser, open_page, wait_for_text  # noqa: F401 (browser: a fixture)
 
 PWN = "<img src=x onerror=\"window.pwned=(window.pwned||0)+1\">"

@@ -4,7 +4,6 @@ the file's own values, and the poles of a sampled loop in the s-plane (issue 38)
 browser: tests/unit/studies/test_explore_files.py."""
 import numpy as np
 import pytest
-
 from explore_cell import FORCE, RATE, cell_file, needs_robots
 
 

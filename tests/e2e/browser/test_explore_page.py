@@ -5,11 +5,10 @@ import re
 
 import numpy as np
 import pytest
+from test_explore_browser import CHROMIUM, FLAGS, Server, artifacts  # noqa: F401 (skips without a browser)
 
 from diffforce.simulation import robots
 from diffforce.web.explore import INSTRUCTIONS, is_step
-
-from test_explore_browser import CHROMIUM, FLAGS, Server, artifacts  # noqa: F401 (skips without a browser)
 
 playwright = pytest.importorskip("playwright.sync_api")
 UNIT = re.compile(r"\[[^\]]+\]|\(count\)$")  # "[N/m]", "[-]", or a count

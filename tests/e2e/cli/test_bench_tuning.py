@@ -6,7 +6,6 @@ import importlib.util
 import json
 
 import pytest
-
 from paths import ROOT
 
 

@@ -8,6 +8,7 @@ import re
 
 import numpy as np
 import pytest
+from paths import ROOT
 
 from diffforce import _io, cli
 from diffforce.errors import InputError
@@ -15,8 +16,8 @@ from diffforce.simulation.library import scenario
 from diffforce.simulation.parameters import get_param, vary, with_params
 from diffforce.simulation.validation import MAX_SUBSTEPS, accurate_substeps
 from diffforce.studies import settling
-from diffforce.studies.tuning import loop as tuning, margins
-from paths import ROOT
+from diffforce.studies.tuning import loop as tuning
+from diffforce.studies.tuning import margins
 
 
 def one_line_error(capsys, argv, code=2) -> str:

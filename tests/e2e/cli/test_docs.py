@@ -5,7 +5,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from paths import ROOT
 
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
@@ -104,6 +103,7 @@ def test_every_python_page_starts_with_a_self_contained_block():
 def test_every_documented_command_line_parses():
     """Each `diffforce ...` line of a bash block or an indented synopsis, with its options as written."""
     import shlex
+
     from diffforce.cli import build_parser
     parser = build_parser()
     seen = 0
@@ -139,6 +139,7 @@ def test_every_documented_command_line_parses():
 def test_every_benchmarked_command_line_parses():
     """The compile benchmark's commands (benchmarks/bench_compile.py), as it runs them."""
     import importlib.util
+
     from diffforce.cli import build_parser
     spec = importlib.util.spec_from_file_location("bench_compile", ROOT / "benchmarks" / "bench_compile.py")
     bench = importlib.util.module_from_spec(spec)

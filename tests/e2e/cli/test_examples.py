@@ -4,7 +4,6 @@ import subprocess
 import sys
 
 import pytest
-
 from paths import ROOT
 
 EXAMPLES = sorted((ROOT / "examples").glob("*.py"))

@@ -11,9 +11,9 @@ import pytest
 
 from diffforce import cli
 from diffforce.errors import ConfigError, InputError
-from diffforce.studies import budget
 from diffforce.simulation import robots
 from diffforce.simulation.library import scenario
+from diffforce.studies import budget
 
 PLANAR_SINGLE_RATE = 2.2e7  # steps/s: the planar arm's one rollout alone (benchmarks/bench_rollout.py)
 

@@ -9,7 +9,6 @@ import subprocess
 import sys
 
 import pytest
-
 from paths import ROOT
 
 CONFIG = (ROOT / "tuning" / "hybrid_slanted_robust.toml").read_text()

@@ -1,11 +1,11 @@
 """J and J̇q̇ from autodiff against the seed's closed forms (Ex. 9.2-1 eq. (5), Ex. 9.2-2 eq. (11))."""
 import numpy as np
 import pytest
+from oracle import ellipse_h, ellipse_J, ellipse_Jdot
 
 import diffforce as df
 from diffforce.physics import surfaces
 from diffforce.physics.vec import Vec2
-from oracle import ellipse_J, ellipse_Jdot, ellipse_h
 
 TOL = 1e-12
 rng = np.random.default_rng(0)

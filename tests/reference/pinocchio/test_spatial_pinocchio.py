@@ -8,9 +8,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from robot_states import ROBOTS, random_states
 
 from diffforce.physics import spatial, urdf
-from robot_states import ROBOTS, random_states
 
 pin = pytest.importorskip("pinocchio")
 
@@ -87,8 +87,9 @@ def test_a_one_percent_error_in_a_mass_or_a_length_fails_the_comparison(change):
 
 
 def test_urdf_origins_are_rotated_by_fixed_axis_roll_pitch_yaw_as_pinocchio_reads_them():
-    from diffforce.physics.urdf import _origin
     from lxml import etree
+
+    from diffforce.physics.urdf import _origin
     rng = np.random.default_rng(3)
     for r, p, y in rng.uniform(-np.pi, np.pi, size=(50, 3)).tolist():
         xyz = rng.normal(size=3).tolist()

@@ -3,9 +3,9 @@ metrics' checks: tests/unit/analysis/test_metrics.py)."""
 import control
 import numpy as np
 import pytest
+from step_responses import DT, T, as_trajectory, second_order_step
 
 from diffforce.analysis import metrics
-from step_responses import DT, T, as_trajectory, second_order_step
 
 
 @pytest.mark.parametrize("wn,zeta", [(2.0, 0.3), (3.0, 0.6), (1.5, 0.8)])

@@ -4,14 +4,14 @@ the terms built on them: tests/unit/control/test_reference_knots.py.)"""
 import jax
 import jax.numpy as jnp
 import numpy as np
+import oracle as ref
 import pytest
 from scipy.integrate import solve_ivp
 from scipy.interpolate import BSpline
+from shaped_reference import COEFFS, STEP, shaped_scenario
 
 import diffforce as df
 from diffforce.control.signals import signal
-import oracle as ref
-from shaped_reference import COEFFS, STEP, shaped_scenario
 
 
 def scipy_spline(t, derivative=0):

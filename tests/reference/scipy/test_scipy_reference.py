@@ -1,10 +1,10 @@
 """All five scenarios against SciPy's solve_ivp (DOP853) on an independent NumPy model."""
 import numpy as np
+import oracle as ref
 import pytest
 from scipy.integrate import solve_ivp
 
 import diffforce as df
-import oracle as ref
 
 # RK4 at 1 ms against DOP853 at rtol 1e-11. Each case has its own tolerances, about ten times the
 # error measured here, so that a 1 % error in any parameter the case exercises fails it: RK4 drops

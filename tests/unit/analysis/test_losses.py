@@ -168,6 +168,7 @@ def test_saturation_and_lateral_terms_equal_their_numpy_evaluation():
     command before the clip (the sample's tau_cmd, whose clip is the applied tau), and the lateral
     channel is the second tangent coordinate."""
     import msgspec
+
     from diffforce.analysis import terms as T
     base = df.scenario("panda_wipe_impedance", duration=0.3)
     limit = 3.0

@@ -5,13 +5,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from step_responses import DT, T, as_trajectory, second_order_step
 
 import diffforce as df
 from diffforce.analysis import metrics
 from diffforce.cli import commands
-from diffforce.studies import settling
 from diffforce.errors import InputError
-from step_responses import DT, T, as_trajectory, second_order_step
+from diffforce.studies import settling
 
 
 def test_never_settling_is_reported():
@@ -84,7 +84,7 @@ def test_settling_jumps_are_flagged_only_where_t_s_is_discontinuous():
 
 @pytest.mark.slow
 def test_the_settling_command_writes_its_curve_and_figure(tmp_path):
-    from diffforce import cli, _io
+    from diffforce import _io, cli
     assert cli.main(["settling", "stiffness_slanted", "--channel", "force", "--ke", "500,1000,2000", "--duration", "6",
                      "--check-fd", "--out", str(tmp_path)]) == 0
     table = _io.read_csv(tmp_path / "settling.csv")

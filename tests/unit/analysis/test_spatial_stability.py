@@ -7,12 +7,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from planar_urdf import as_spatial, planar_urdf
 
 import diffforce as df
 from diffforce.analysis import stability
 from diffforce.physics import urdf
 from diffforce.simulation import spatial_system
-from planar_urdf import as_spatial, planar_urdf
 
 pytest.importorskip("cmeel")  # example-robot-data's runtime (the Panda)
 

@@ -4,14 +4,13 @@ the commanded torque, as loss terms (losses.impact_ratio, losses.chatter; terms 
 import json
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import diffforce as df
 from diffforce.analysis import losses, metrics
-from diffforce.studies.tuning import loop as tuning
 from diffforce.studies.config import reader as config
+from diffforce.studies.tuning import loop as tuning
 
 
 @pytest.fixture(autouse=True)

@@ -9,7 +9,6 @@ pytest.importorskip("cmeel")  # example-robot-data's runtime: the robots' URDFs
 import diffforce as df  # noqa: E402
 from diffforce.control import laws, operational  # noqa: E402
 from diffforce.physics import solids, spatial  # noqa: E402
-from diffforce.simulation import spatial_system  # noqa: E402
 
 
 def touching(normal_force):

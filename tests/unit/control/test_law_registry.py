@@ -2,13 +2,13 @@
 the planar ones of control/controllers.py): every law is one class holding its gains, torque, memory and step-rate rule, and
 nothing outside them names a law."""
 import re
+
 import numpy as np
 import pytest
+from paths import ROOT
 
 import diffforce as df
 from diffforce.control import controllers, laws, operational
-from paths import ROOT
-
 
 
 @pytest.mark.parametrize("registry,base", [(laws.SPATIAL, operational.Law), (controllers.LAWS, controllers.PlanarLaw)])
@@ -18,7 +18,7 @@ def test_every_law_is_one_class_with_its_gains_and_torque(registry, base):
         assert issubclass(law, base) and law.gains is gains, law
         assert law.torque is not base.torque, f"{law.__name__} has no torque"
         assert law.rates is not base.rates or base is operational.Law, f"{law.__name__} has no step-rate rule"
-        assert callable(getattr(gains, "fields")), f"{gains.__name__} declares no fields"
+        assert callable(gains.fields), f"{gains.__name__} declares no fields"
         if base is operational.Law:  # memory comes in pairs: a law that starts one updates it
             assert (law.init is base.init) == (law.update is base.update), law
         assert law.settles in ("step", "tracking")

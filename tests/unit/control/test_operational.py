@@ -9,14 +9,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from planar_urdf import as_spatial, planar_urdf
 
 import diffforce as df
-from diffforce.control import laws, operational as op
+from diffforce.control import laws
+from diffforce.control import operational as op
 from diffforce.control.signals import signal
 from diffforce.errors import InputError
-from diffforce.physics import solids, spatial, urdf
+from diffforce.physics import spatial, urdf
 from diffforce.simulation import robots, spatial_system
-from planar_urdf import as_spatial, planar_urdf
 
 pytest.importorskip("cmeel")  # example-robot-data's runtime: where it is missing, the robots are
 

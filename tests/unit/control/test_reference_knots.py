@@ -5,12 +5,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from shaped_reference import COEFFS, shaped_scenario
 
 import diffforce as df
 from diffforce.analysis import losses
-from diffforce.simulation.parameters import with_knots
 from diffforce.errors import InputError
-from shaped_reference import COEFFS, shaped_scenario
+from diffforce.simulation.parameters import with_knots
 
 
 @pytest.mark.slow

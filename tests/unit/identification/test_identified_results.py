@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from diffforce.errors import ConfigError
-from diffforce.studies import identified as plants
 from diffforce.simulation import robots
+from diffforce.studies import identified as plants
 from diffforce.studies.config import schema
 
 

@@ -6,6 +6,7 @@ keep every link physical (checked through Pinocchio's inertia), match or beat li
 on Pinocchio's joint-torque regressor, and write a URDF that Pinocchio reads as the identified arm."""
 import json
 
+import identify_synth as S
 import numpy as np
 import pytest
 
@@ -14,8 +15,6 @@ from diffforce import _io
 from diffforce.cli import main
 from diffforce.identification import logs, smoothing
 from diffforce.physics import spatial, urdf
-
-import identify_synth as S
 
 pin = pytest.importorskip("pinocchio")
 pytest.importorskip("mujoco")
@@ -48,7 +47,7 @@ def test_recovers_the_true_parameters_within_their_standard_errors(run):
     _, result = run
     values, se = result["values"], result["standard_errors"]
     truth = {}
-    for k, (m, c, I) in enumerate(S.true_links()):
+    for k, (m, c, _inertia) in enumerate(S.true_links()):
         truth[f"l{k + 1}.mass"] = m
         truth.update({f"l{k + 1}.com_{x}": c[i] for i, x in enumerate("xyz")})
     for j in range(3):

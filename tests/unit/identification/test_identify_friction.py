@@ -6,14 +6,13 @@ to the noise floor, where the Coulomb-only model cannot; the identified arm simu
 (spatial.joint_friction), checked against the closed form."""
 import json
 
+import identify_synth as S
 import numpy as np
 import pytest
 
 import diffforce as df
 from diffforce import _io
-from diffforce.physics import spatial, urdf
-
-import identify_synth as S
+from diffforce.physics import spatial
 
 pytest.importorskip("mujoco")
 pytestmark = pytest.mark.slow

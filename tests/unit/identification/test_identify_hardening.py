@@ -3,6 +3,7 @@ already (issue 50, classes 4 and 5): one line naming what is wrong, or a result 
 import json
 import types
 
+import identify_synth as S
 import numpy as np
 import pytest
 
@@ -10,8 +11,6 @@ from diffforce import _io
 from diffforce.cli import main
 from diffforce.errors import InputError
 from diffforce.identification import arm, command, logs
-
-import identify_synth as S
 
 
 @pytest.mark.parametrize("scale,refused", [(1.0, False), (1e-3, True), (1e-6, True), (3.0, False), (20.0, True)])

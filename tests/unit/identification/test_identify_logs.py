@@ -5,11 +5,11 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from paths import ROOT
 
 from diffforce import _io
 from diffforce.errors import InputError
 from diffforce.identification import inertia, logs, smoothing
-from paths import ROOT
 
 
 def _log(k=200, n=3, dt=1e-3):

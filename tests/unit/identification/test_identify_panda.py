@@ -3,12 +3,12 @@ benchmark's synthetic logs (benchmarks/bench_identify.py: a perturbed Panda, noi
 jitter, offsets): the validation error at the noise floor, every link physical."""
 import importlib.util
 import json
+
 import numpy as np
 import pytest
-
-from diffforce.cli import main
 from paths import ROOT
 
+from diffforce.cli import main
 
 
 @pytest.mark.slow

@@ -48,6 +48,7 @@ def wipe():
     """The Panda wiping the table (sliding under force control) with μ = 0.3, the wrist force
     (fx, fy, fz: the force on the tool) logged with noise."""
     import jax
+
     from diffforce.simulation import spatial_system
     df.configure()
     scn = df.with_params(df.scenario("panda_wipe_table", duration=0.6), mu=MU, k_e=K_E, b_e=B_E)

@@ -3,18 +3,17 @@
 (in log space for a mass) read from result.json (and samples have its covariance), the controller's model the mean."""
 import json
 
+import identify_synth as S
 import numpy as np
 import pytest
 
 import diffforce as df
 from diffforce.errors import ConfigError
-from diffforce.studies import identified as plants
 from diffforce.simulation import robots
 from diffforce.simulation.parameters import get_param
+from diffforce.studies import identified as plants
 from diffforce.studies.config import reader, schema
 from diffforce.studies.tuning.loop import task_and_settings
-
-import identify_synth as S
 
 pytestmark = pytest.mark.skipif(not robots.available(), reason="needs example-robot-data")
 

@@ -3,14 +3,14 @@ arm and of the Cartesian arm, and the structure any Lagrangian arm must have."""
 import jax
 import jax.numpy as jnp
 import numpy as np
+import oracle as ref
 import pytest
 
 import diffforce as df
-import oracle as ref
+from diffforce.errors import InputError
 from diffforce.physics import arms
 from diffforce.physics.vec import Vec2
 from diffforce.simulation.integrators import INTEGRATOR_STEPS
-from diffforce.errors import InputError
 
 RNG = np.random.default_rng(7)
 

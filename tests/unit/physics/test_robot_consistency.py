@@ -7,14 +7,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from planar_urdf import as_spatial, planar_urdf
 
 import diffforce as df
 from diffforce.analysis import stability
 from diffforce.errors import InputError
 from diffforce.physics import spatial, urdf
 from diffforce.simulation import validation
-from planar_urdf import as_spatial, planar_urdf
-
 
 
 def link(name, mass=1.0, inertia=(0.1, 0.1, 0.1, 0.0, 0.0, 0.0)):

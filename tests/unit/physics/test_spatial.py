@@ -6,14 +6,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from planar_urdf import planar_urdf
+from robot_states import ROBOTS, random_states
 
 import diffforce as df
 from diffforce.errors import InputError
 from diffforce.physics import arms, spatial, urdf
 from diffforce.physics.vec import Vec2
 from diffforce.simulation.integrators import rk4
-from planar_urdf import planar_urdf
-from robot_states import ROBOTS, random_states
 
 # as before its comparisons with Pinocchio moved to tests/reference/pinocchio/: run where Pinocchio is installed
 pytest.importorskip("pinocchio")

@@ -1,12 +1,12 @@
 """Integrators, sub-steps and the sampled controller's delay line, against theory and an independent model."""
 import jax
 import numpy as np
+import oracle as ref
 import pytest
 
 import diffforce as df
-from diffforce.simulation.planar_system import controlled
 from diffforce.physics.vec import Vec2
-import oracle as ref
+from diffforce.simulation.planar_system import controlled
 
 R1, R2 = -5 + np.sqrt(15), -5 - np.sqrt(15)
 

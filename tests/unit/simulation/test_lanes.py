@@ -5,11 +5,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from planar_urdf import as_spatial, planar_urdf
 
 import diffforce as df
 from diffforce.physics import urdf
 from diffforce.simulation.system import over_lanes
-from planar_urdf import as_spatial, planar_urdf
 
 
 def _loops_over(jaxpr, lanes: int) -> bool:

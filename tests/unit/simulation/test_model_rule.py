@@ -13,10 +13,9 @@ import pytest
 import diffforce as df
 from diffforce import cli
 from diffforce.analysis import metrics, stability
+from diffforce.errors import ConfigError, InputError
 from diffforce.studies.sweeps import definition as sweep
 from diffforce.studies.tuning import task as task_lib
-from diffforce.errors import ConfigError
-from diffforce.errors import InputError
 
 K_E, K_E_MODEL = 2000.0, 1000.0
 

@@ -8,10 +8,10 @@ import pytest
 
 import diffforce as df
 from diffforce.cli import main
-from diffforce.control.signals import signal
-from diffforce.errors import InputError
 from diffforce.control.controllers import Model
 from diffforce.control.operational import SpatialReference
+from diffforce.control.signals import signal
+from diffforce.errors import InputError
 from diffforce.physics import contact, solids, spatial, urdf
 from diffforce.physics.plant import Plant
 from diffforce.simulation import catalog, robots, scenario_file

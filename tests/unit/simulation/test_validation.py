@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 import diffforce as df
-from diffforce.physics.vec import Vec2
-from diffforce.simulation.scenario import steps_for
 from diffforce import cli
 from diffforce.errors import InputError
+from diffforce.physics.vec import Vec2
+from diffforce.simulation.scenario import steps_for
 
 
 def base(name="stiffness_slanted"):

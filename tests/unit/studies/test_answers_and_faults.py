@@ -4,25 +4,22 @@ plants, names that are not paths, bounded sizes, real file-system faults (a full
 folder, dangling and looping symbolic links) and resumes after them."""
 import json
 import os
-import shutil
 import subprocess
 import sys
 import tomllib
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
-
-import diffforce as df
-from diffforce.simulation import validation
-from diffforce import cli
-from diffforce.errors import ConfigError, InputError
-from diffforce.studies.sweeps import run as sweep_run
-from diffforce.studies.tuning import loop as tuning
-
 from paths import ROOT
 from test_integrity import SWEEP  # a small grid: 6 rows of 0.3 s, chunks of 4
+
+import diffforce as df
+from diffforce import cli
+from diffforce.errors import ConfigError, InputError
+from diffforce.simulation import validation
+from diffforce.studies.sweeps import run as sweep_run
+from diffforce.studies.tuning import loop as tuning
 
 TUNING = ROOT / "tuning"
 

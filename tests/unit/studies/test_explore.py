@@ -2,9 +2,9 @@
 the commands and functions that compute them on their own, its compile count, its input errors."""
 import tomllib
 
-import jax
 import numpy as np
 import pytest
+from compile_counter import CompileCounter
 
 from diffforce.analysis import stability
 from diffforce.errors import InputError
@@ -16,7 +16,6 @@ from diffforce.studies import settling
 from diffforce.studies.config import schema
 from diffforce.studies.config.reader import base_scenario
 from diffforce.studies.explore import Explorer, envelope, family_of
-from compile_counter import CompileCounter
 
 GAINS = {"kp": 25.0, "kv": 7.0}
 

@@ -2,13 +2,13 @@
 saved anywhere reads it, the configs beside a file that name it, and a deployed law's robot file.
 The page of such a file in a browser: tests/e2e/browser/test_explore_file_page.py."""
 import pytest
+from explore_cell import FORCE, cell_file, needs_robots
+from paths import ROOT
 
 from diffforce.simulation.library import scenario
 from diffforce.studies.config import reader
 from diffforce.studies.explore import Explorer
 from diffforce.web.explore import shipped_configs
-from explore_cell import FORCE, cell_file, needs_robots
-from paths import ROOT
 
 
 @needs_robots

@@ -4,14 +4,14 @@ import stat
 import subprocess
 import sys
 import textwrap
+import tomllib
 
 import pytest
 
 from diffforce import _io, cli
+from diffforce.errors import InputError
 from diffforce.studies.sweeps import definition as sweep
 from diffforce.studies.sweeps import run as sweep_run
-from diffforce.errors import InputError
-import tomllib
 
 SWEEP = textwrap.dedent("""
     scenario = "stiffness_slanted"
@@ -82,6 +82,7 @@ def test_an_invalid_traced_parameter_gives_nan_not_a_number():
     import jax
     import jax.numpy as jnp
     import numpy as np
+
     import diffforce as df
     base = df.scenario("stiffness_slanted").replace(steps=200)
     final_force = jax.jit(lambda m1: df.rollout(df.with_params(base, m1=m1))["f_n"][-1])

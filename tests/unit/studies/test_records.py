@@ -7,6 +7,7 @@ import math
 import msgspec
 import numpy as np
 import pytest
+from paths import ROOT
 
 from diffforce import _io
 from diffforce.errors import InputError
@@ -14,8 +15,8 @@ from diffforce.studies import records
 from diffforce.studies.config import schema
 from diffforce.studies.sweeps import run as sweep_run
 from diffforce.studies.sweeps.evaluation import Float64Difference, Spread
-from diffforce.studies.tuning import loop as tuning, margins, optimize
-from paths import ROOT
+from diffforce.studies.tuning import loop as tuning
+from diffforce.studies.tuning import margins, optimize
 
 # The keys docs/spec.md §7 and docs/tuning.md give each file, in the order they are written.
 REPORT_KEYS = ["margin", "stable_below", "units", "plants", "ranges"]

@@ -9,10 +9,10 @@ import json
 import socket
 from html.parser import HTMLParser
 
-import jax
 import numpy as np
 import pytest
 from bokeh.document import Document
+from compile_counter import CompileCounter
 
 from diffforce import cli
 from diffforce.errors import InputError, UsageError
@@ -20,7 +20,6 @@ from diffforce.simulation.library import scenario
 from diffforce.studies import explore as studies
 from diffforce.studies.explore import MAX_STEPS, Explorer, Family, Responses
 from diffforce.web import explore as web
-from compile_counter import CompileCounter
 
 HOSTILE = "<img src=x onerror=\"window.pwned=1\">'&"
 TAGS = {"b", "span", "code", "table", "tr", "td", "th", "div", "h2"}  # what the page's own markup uses

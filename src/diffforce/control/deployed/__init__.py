@@ -7,18 +7,58 @@ the parameter files the robot loads for them (`ros_parameters`, written by `diff
 
 control/laws.py registers each law.
 """
-from diffforce.control.deployed.franka import (FRANKA_CONTROLLER, FRANKA_DELTA_TAU_MAX, FRANKA_FILTER_PARAMS,  # noqa: F401
-                                               FRANKA_NULLSPACE_START, FRANKA_PINV_DAMPING, FRANKA_RECONFIGURE,
-                                               FRANKA_RECONFIGURE_NODE, FRANKA_TYPE, FrankaCartesianImpedance,
-                                               FrankaCartesianImpedanceGains, FrankaState, _franka_init, _franka_targets,
-                                               franka_command, franka_files, franka_gains, quat_from_matrix, quat_mul,
-                                               read_franka_parameters, slerp)
-from diffforce.control.deployed.fzi import (FZI_CONTROLLER, FZI_DECLARED, FZI_REQUIRED, FziCartesianCompliance,  # noqa: F401
-                                            FziCartesianComplianceGains, FziState, _fzi_init, fzi_command, fzi_files,
-                                            fzi_gains, read_fzi_parameters, servo_torque, virtual_arm)
-from diffforce.control.deployed.mayr import (MAYR_CONTROLLER, MAYR_DECLARED, MAYR_REQUIRED, MayrCartesianImpedance,  # noqa: F401
-                                             MayrCartesianImpedanceGains, MayrState, _mayr_init, filter_step, mayr_command,
-                                             mayr_files, mayr_gains, read_mayr_parameters, rotation_vector)
+from diffforce.control.deployed.franka import (  # noqa: F401
+    FRANKA_CONTROLLER,
+    FRANKA_DELTA_TAU_MAX,
+    FRANKA_FILTER_PARAMS,
+    FRANKA_NULLSPACE_START,
+    FRANKA_PINV_DAMPING,
+    FRANKA_RECONFIGURE,
+    FRANKA_RECONFIGURE_NODE,
+    FRANKA_TYPE,
+    FrankaCartesianImpedance,
+    FrankaCartesianImpedanceGains,
+    FrankaState,
+    _franka_init,
+    _franka_targets,
+    franka_command,
+    franka_files,
+    franka_gains,
+    quat_from_matrix,
+    quat_mul,
+    read_franka_parameters,
+    slerp,
+)
+from diffforce.control.deployed.fzi import (  # noqa: F401
+    FZI_CONTROLLER,
+    FZI_DECLARED,
+    FZI_REQUIRED,
+    FziCartesianCompliance,
+    FziCartesianComplianceGains,
+    FziState,
+    _fzi_init,
+    fzi_command,
+    fzi_files,
+    fzi_gains,
+    read_fzi_parameters,
+    servo_torque,
+    virtual_arm,
+)
+from diffforce.control.deployed.mayr import (  # noqa: F401
+    MAYR_CONTROLLER,
+    MAYR_DECLARED,
+    MAYR_REQUIRED,
+    MayrCartesianImpedance,
+    MayrCartesianImpedanceGains,
+    MayrState,
+    _mayr_init,
+    filter_step,
+    mayr_command,
+    mayr_files,
+    mayr_gains,
+    read_mayr_parameters,
+    rotation_vector,
+)
 
 EXPORTS = {FrankaCartesianImpedanceGains: franka_files, MayrCartesianImpedanceGains: mayr_files,
            FziCartesianComplianceGains: fzi_files}  # by the gains' type: a deployed law's parameter files

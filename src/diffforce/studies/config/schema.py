@@ -13,7 +13,6 @@ from msgspec import Meta, Struct
 
 from diffforce import decoding
 from diffforce.analysis.terms import TERMS, AnyTerm, NonNegative, Positive
-from diffforce.errors import ConfigError
 from diffforce.simulation.library import SCENARIOS
 from diffforce.simulation.parameters import MODEL_RULES
 from diffforce.simulation.scenario import CONTROL_TIMINGS, INTEGRATORS

@@ -16,13 +16,14 @@ import jax.numpy as jnp
 import msgspec
 import numpy as np
 
-from diffforce.analysis import metrics, stability as stability_lib
+from diffforce.analysis import metrics
+from diffforce.analysis import stability as stability_lib
+from diffforce.errors import ConfigError, InputError
 from diffforce.simulation.parameters import parameter_names, vary
-from diffforce.simulation.system import system_of
 from diffforce.simulation.rollout import combine, rollout
 from diffforce.simulation.scenario import Scenario
+from diffforce.simulation.system import system_of
 from diffforce.simulation.validation import SINGULAR, STABLE_STEP, check, computable, step_rate, valid
-from diffforce.errors import ConfigError, InputError
 from diffforce.studies import budget
 from diffforce.studies.config import reader, schema
 

@@ -18,8 +18,8 @@ import numpy as np
 import optax
 from tqdm import tqdm
 
-from diffforce.errors import ConfigError, InputError
 from diffforce import _io, program_store
+from diffforce.errors import ConfigError, InputError
 from diffforce.progress import phase, terminal
 from diffforce.simulation.parameters import get_param, knot_names, table
 from diffforce.simulation.validation import check_plants

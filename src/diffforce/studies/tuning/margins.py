@@ -13,9 +13,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from diffforce.analysis import stability
-from diffforce.studies import records
-from diffforce.simulation.parameters import get_param, table
 from diffforce.fields import NON_NEGATIVE, POSITIVE
+from diffforce.simulation.parameters import get_param, table
+from diffforce.studies import records
 
 SEARCH = 100.0  # positive parameters are searched from training min / SEARCH to max · SEARCH
 POINTS = 41  # grid points of the search, before each boundary is solved exactly

@@ -10,7 +10,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from diffforce.analysis import losses, terms as terms_lib
+from diffforce.analysis import losses
+from diffforce.analysis import terms as terms_lib
 from diffforce.errors import ConfigError
 from diffforce.simulation.parameters import get_param, knot_names, parameter_names, vary, with_params
 from diffforce.simulation.rollout import rollout
@@ -19,7 +20,6 @@ from diffforce.simulation.system import over_lanes
 from diffforce.simulation.validation import check_plants
 from diffforce.studies import identified as identified_plants
 from diffforce.studies.config import reader, schema
-
 
 MAX_PLANTS = 4096  # plants a tuning [batch] may hold
 

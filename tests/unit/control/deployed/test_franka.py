@@ -7,7 +7,6 @@ import re
 
 import numpy as np
 import pytest
-
 from deployed_files import write_tuned
 from paths import DATA
 from scipy.spatial.transform import Rotation, Slerp

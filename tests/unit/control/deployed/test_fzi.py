@@ -2,12 +2,10 @@
 re-implementation of the package's solver (the virtual model's inertia summed from point masses
 and the link Jacobians, SciPy rotation vectors), one control step against the textbook impedance,
 and its ROS 2 parameter file against the package's declarations (tests/data/cartesian_controllers/)."""
-import dataclasses
 import re
 
 import numpy as np
 import pytest
-
 from deployed_files import write_tuned
 from paths import DATA
 from scipy.spatial.transform import Rotation

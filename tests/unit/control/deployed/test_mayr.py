@@ -6,7 +6,6 @@ import dataclasses
 
 import numpy as np
 import pytest
-
 from deployed_files import write_tuned
 from paths import DATA
 from scipy.spatial.transform import Rotation, Slerp

@@ -7,18 +7,18 @@ import sys
 import jax
 import numpy as np
 import pytest
+from paths import ROOT
+from sweep_configs import SHORT, parsed, short_sweep
 
 from diffforce import _io, plots
 from diffforce.analysis import metrics
+from diffforce.errors import ConfigError, InputError
 from diffforce.simulation import spatial_system
 from diffforce.simulation.system import system_of
 from diffforce.studies.config import reader as config
-from diffforce.studies.sweeps import evaluation
 from diffforce.studies.sweeps import definition as sweep
+from diffforce.studies.sweeps import evaluation
 from diffforce.studies.sweeps import run as sweep_run
-from diffforce.errors import ConfigError, InputError
-from paths import ROOT
-from sweep_configs import SHORT, parsed, short_sweep
 
 
 def evaluate_all(s) -> dict[str, np.ndarray]:

@@ -10,13 +10,13 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from paths import ROOT
 
 import diffforce as df
 from diffforce import _io, cli
 from diffforce.errors import ConfigError, InputError
 from diffforce.studies.sweeps import definition, evaluation, store
 from diffforce.studies.sweeps import run as sweep_run
-from paths import ROOT
 
 SWEEP = textwrap.dedent("""
     scenario = "stiffness_slanted"

@@ -5,12 +5,12 @@ import json
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tuning_configs import small_cfg
 
 from diffforce.control import operational
 from diffforce.control.signals import signal
 from diffforce.studies.tuning import gradcheck, optimize
 from diffforce.studies.tuning import loop as tuning
-from tuning_configs import small_cfg
 
 
 def _check(f, grad, x, **kw):

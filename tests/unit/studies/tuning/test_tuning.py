@@ -5,18 +5,19 @@ import jax
 import jax.numpy as jnp
 import msgspec
 import numpy as np
+import oracle as ref
 import pytest
 from jax.test_util import check_grads
+from paths import ROOT
+from tuning_configs import small_cfg
 
 import diffforce as df
 from diffforce.analysis import losses
-from diffforce.studies.config import reader as config, schema
-from diffforce.studies.tuning import optimize
-from diffforce.studies.tuning import loop as tuning
 from diffforce.errors import InputError
-import oracle as ref
-from paths import ROOT
-from tuning_configs import small_cfg
+from diffforce.studies.config import reader as config
+from diffforce.studies.config import schema
+from diffforce.studies.tuning import loop as tuning
+from diffforce.studies.tuning import optimize
 
 CANONICAL = ROOT / "tuning" / "hybrid_slanted_robust.toml"
 
