@@ -190,15 +190,17 @@ class Sensors(Table, kw_only=True):
     force_noise: Annotated[NonNegative, _doc("[N] standard deviation of the wrist force sensor's white noise, per axis")] = 0.0
     force_bias: Annotated[Vec3, _doc("[N] the wrist force sensor's bias, world axes")] = \
         msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0])
-    force_cutoff: Annotated[NonNegative, _doc("[Hz] cut-off of its low-pass (0: none)")] = 0.0
+    force_cutoff: Annotated[NonNegative, _doc("[Hz] cut-off of its low-pass (0: none); below the sensor's "
+                                                          "Nyquist frequency 1/(2 T_s), T_s = max(dt, 1/force_rate)")] = 0.0
     force_order: Annotated[Literal[1, 2], _doc("order of its low-pass: 1 (first order) or 2 (Butterworth)")] = 1
     force_rate: Annotated[NonNegative, _doc("[Hz] its own sampling rate, held between samples (0: every control "
-                                            "period)")] = 0.0
-    force_delay: Annotated[int, _doc("[periods] how late the controller reads it", ge=0)] = 0
-    position_quantum: Annotated[NonNegative, _doc("[rad or m] the joint encoders' resolution (0: none)")] = 0.0
+                                            "period); at most the control rate 1/dt")] = 0.0
+    force_delay: Annotated[int, _doc("[periods] how late the controller reads it: at most 1000, shorter "
+                                          "than the horizon", ge=0)] = 0
+    position_quantum: Annotated[NonNegative, _doc("[rad or m] the joint encoders' resolution (0: none); at most 0.01")] = 0.0
     velocity_cutoff: Annotated[NonNegative, _doc("[Hz] estimate the joint velocities by position differences "
                                                  "through a first-order low-pass at this cut-off (0: the velocity "
-                                                 "sensor)")] = 0.0
+                                                 "sensor); below the control rate's Nyquist frequency 1/(2 dt)")] = 0.0
     velocity_noise: Annotated[NonNegative, _doc("[rad/s or m/s] standard deviation of the joint velocity noise")] = 0.0
     velocity_quantum: Annotated[NonNegative, _doc("[rad/s or m/s] quantisation of the joint velocities (0: none)")] = 0.0
     torque_rate: Annotated[NonNegative, _doc("[N m/s or N/s] the actuators' torque-rate limit (0: none)")] = 0.0
