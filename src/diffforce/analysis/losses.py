@@ -68,7 +68,7 @@ def saturation(arm, weight: float = 1.0, softness: float = 0.01) -> Term:
     """weight·Σ_i hinge(|τ_cmd,i|/τ_max,i - 1, softness): the squared relative excess of each joint's
     commanded torque over its effort limit (τ_max from the URDF), smooth over `softness` (a fraction
     of the limit). The applied torque is already clipped, so the command is what the term sees."""
-    if not system_of(arm).effort_limited:
+    if not system_of(arm).EFFORT_LIMITED:
         raise InputError("the saturation term needs an arm with effort limits (a spatial arm from URDF); "
                          "for a planar arm use torque_limit")
     if not softness > 0:

@@ -129,7 +129,7 @@ def simulate_command(args) -> None:
     _io.write_csv(args.out, {k: np.asarray(traj[k]) for k in keys})
     print(f"wrote {args.out}: {scn.steps + 1} samples of {args.name}, f_n(T) = {float(traj['f_n'][-1]):.6f} N, "
           f"v(T) = {float(traj['v'][-1]):.6f} m")
-    if system.effort_limited:
+    if system.EFFORT_LIMITED:
         held = {name: float(np.sum(np.asarray(traj[f"sat{i + 1}"]))) * float(scn.dt)
                 for i, name in enumerate(scn.plant.arm.names)}
         if any(held.values()):

@@ -30,8 +30,8 @@ NAME = "planar"
 START_DEPTH = validation.START_DEPTH
 POSITION_UNIT = ("m", 1.0)
 LOOP_ON_CPU = False  # its step fuses into one kernel: vmap vectorises the lanes
-study_columns = ()
-effort_limited = False  # no actuator limits: the commanded force is applied as it is
+STUDY_COLUMNS = ()
+EFFORT_LIMITED = False  # no actuator limits: the commanded force is applied as it is
 REST_BY_APPROACH = False  # its held loop's rest is solved from the equations of motion (q̈ = 0 at q̇ = 0)
 FROM_URDF = False  # its arm is no URDF robot: an identification does not describe it
 GRADIENT_COST = 5.0  # a value and gradient / a loss (benchmarks/bench_tuning.py, reverse mode)

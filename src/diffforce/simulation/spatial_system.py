@@ -25,11 +25,11 @@ from diffforce.simulation.system import Step, Switch
 
 ARM = spatial.SpatialArm
 NAME = "spatial"
-effort_limited = True  # the URDF's effort limits clip every command
+EFFORT_LIMITED = True  # the URDF's effort limits clip every command
 START_DEPTH = validation.SPATIAL_START_DEPTH
 POSITION_UNIT = ("mm", 1e3)  # a robot's tool moves millimetres
 LOOP_ON_CPU = True  # a batch's lanes one at a time on CPU (system.over_lanes)
-study_columns = ("saturated_s",)  # how long any joint's command was beyond its effort limit
+STUDY_COLUMNS = ("saturated_s",)  # how long any joint's command was beyond its effort limit
 # Its held loop's rest is found by rolling out to it and Newton on the period map (a force
 # integral frozen out of contact also rests hovering: analysis/stability.py)
 REST_BY_APPROACH = True

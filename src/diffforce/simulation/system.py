@@ -1,29 +1,17 @@
-"""The kinds of plant diffforce simulates, behind one protocol: a `System` is a module that says,
-for scenarios whose arm is its `ARM`, everything the layers above the physics ask of a plant:
+"""The kinds of plant diffforce simulates, behind one protocol: a `System` (the Protocol below) is
+a module that says, for scenarios whose arm is its `ARM`, everything the layers above the physics
+ask of a plant: what the rollout's loop needs (`step`), its eager checks, its step-size rule, the
+sample's columns, how a study plans its cost and how its held loop's rest is found.
 
-- `step(scn) -> Step`: what the rollout's loop needs (simulation/rollout.py holds only the scan);
-- `check(scn, step_size)`: the eager checks particular to the system (its sizes, its start: inside
-  a surface, beyond a joint limit, near a singularity), after validation's common ones;
-- `step_rate(scn)`: the integrator's step-size rule; `valid_bodies(scn)`: its traced physical rules;
-- `planned_rate(arm, batched)`: the integrator steps per second that studies plan with, and the
-  benchmark they come from; `GRADIENT_COST`: a value and gradient's cost in losses;
-- `REST_BY_APPROACH`: whether the held loop's rest is found by rolling out to it (else solved from
-  the equations of motion: `continuous_field(scn)`, the continuously controlled loop's field);
-  `FROM_URDF`: whether its arm is a URDF robot that an identification describes;
-- `NAME`; `dof(arm)`, `describe(arm)`, `gravity(arm, q)`, `start_depth(scn)`, `held(scn, t)` (the
-  references held at t, for linearising);
-- `columns(traj)`: a trajectory's CSV columns in order; `sample_width(arm)`: how many; and
-  `study_columns`: what a sweep row adds; `effort_limited`: whether commands are clipped;
-- `START_DEPTH` [m]: how far inside a surface a start may be; `POSITION_UNIT`: the position
-  channel's display unit and scale; `LOOP_ON_CPU`: whether a batch of its scenarios runs one
-  lane at a time on CPU (`over_lanes`).
-
-`planar_system` (the seed's two-link arms) and `spatial_system` (URDF arms) implement it;
-`system_of(scn or arm)` is the one dispatch. A third kind of plant (a mobile manipulator, a cable
-robot) is one new module implementing the protocol and one line in `kinds()`.
+`planar_system` (the seed's two-link arms) and `spatial_system` (URDF arms) implement it, and a
+test checks that each has every member; `system_of(scn or arm)` is the one dispatch. A third kind
+of plant (a mobile manipulator, a cable robot) is one new module implementing the protocol and one
+line in `kinds()`. No module outside simulation/ imports a system module (pyproject.toml's import
+contract).
 """
 import functools
-from typing import Callable, NamedTuple
+import typing
+from typing import Any, Callable, NamedTuple, Protocol, runtime_checkable
 
 import jax
 
@@ -47,6 +35,62 @@ class Step(NamedTuple):
     peel_first: bool
 
 
+@runtime_checkable
+class System(Protocol):
+    """What a kind of plant's module provides (a module satisfies a Protocol by its attributes)."""
+
+    ARM: Any  # the arms it simulates: a class or a union of classes (isinstance's second argument)
+    NAME: str
+    START_DEPTH: float  # [m] how far inside a surface a start may be
+    POSITION_UNIT: tuple[str, float]  # the position channel's display unit and scale from metres
+    LOOP_ON_CPU: bool  # a batch of its scenarios runs one lane at a time on CPU (`over_lanes`)
+    EFFORT_LIMITED: bool  # commands are clipped at the actuators' limits
+    STUDY_COLUMNS: tuple[str, ...]  # what a sweep row adds
+    GRADIENT_COST: float  # a value and gradient's cost in losses (studies/budget.py)
+    REST_BY_APPROACH: bool  # the held loop's rest is found by rolling out to it (else from the equations at rest)
+    FROM_URDF: bool  # its arm is a URDF robot that an identification describes
+
+    def step(self, scn) -> "Step":
+        """What the rollout's loop needs (simulation/rollout.py holds only the scan)."""
+        ...
+
+    def check(self, scn, step_size: bool = True) -> Any:
+        """The eager checks particular to the system (sizes, the start), after validation's common ones."""
+        ...
+
+    def step_rate(self, scn) -> Any:
+        """The integrator's step-size rule (validation.step_rate)."""
+        ...
+
+    def valid_bodies(self, scn) -> Any:
+        """Its traced physical rules (a bool)."""
+        ...
+
+    def planned_rate(self, arm, batched: bool) -> tuple[float, str]:
+        """Integrator steps per second that studies plan with, and the benchmark they come from."""
+        ...
+
+    def dof(self, arm) -> int: ...
+
+    def describe(self, arm) -> str: ...
+
+    def gravity(self, arm, q) -> Any: ...
+
+    def start_depth(self, scn) -> Any: ...
+
+    def held(self, scn, t) -> Any:
+        """The scenario with its references held at their values at t (for linearising)."""
+        ...
+
+    def columns(self, traj) -> list[str]:
+        """A trajectory's CSV columns in order."""
+        ...
+
+    def sample_width(self, arm) -> int:
+        """How many columns a sample has."""
+        ...
+
+
 class Switch(NamedTuple):
     """A held command that changes within its period (control jitter, physics/sensors.py): `before`
     until `at` [s] into the period, then `after`. Only systems with sensors receive one."""
@@ -62,14 +106,14 @@ def kinds() -> tuple:
     return (planar_system, spatial_system)
 
 
-def system_of(x):
+def system_of(x) -> System:
     """The System module of a scenario (by its plant's arm) or of an arm."""
     arm = x.plant.arm if hasattr(x, "plant") else x
     for kind in kinds():
         if isinstance(arm, kind.ARM):
             return kind
     raise InputError(f"an arm of type {type(arm).__name__} is no kind of plant diffforce simulates "
-                     f"({', '.join(k.ARM.__name__ for k in kinds())})")
+                     f"({'; '.join(f'{k.NAME}: ' + ', '.join(c.__name__ for c in typing.get_args(k.ARM) or (k.ARM,)) for k in kinds())})")
 
 
 def over_lanes(scn, f, *lanes):
@@ -77,10 +121,9 @@ def over_lanes(scn, f, *lanes):
     by): vmapped, or one lane at a time (lax.map) on CPU where scn's system says `LOOP_ON_CPU`.
 
     A vmapped batch of varied robot scenarios holds every field once per lane (the arm's inertias
-    included), and a while loop (Newton's) runs every lane as long as the slowest one. On the Panda
-    press (measured, CPU), 41 margins ran in 1.8 s in the loop against 4.3 s vmapped and compiled in
-    45 s against 57 s; the 6 plants' tuning loss and gradient ran in 0.62 s against 0.70 s and
-    compiled in 75 s against 190 s. A planar arm's step fuses into one kernel that vmap vectorises."""
+    included), and a while loop (Newton's) runs every lane as long as the slowest one: on CPU the
+    loop runs and compiles faster for a robot (docs/changelog.md has the measurement), while a
+    planar arm's step fuses into one kernel that vmap vectorises."""
     if system_of(scn).LOOP_ON_CPU and jax.default_backend() == "cpu":
         return jax.lax.map(lambda args: f(*args), lanes)
     return jax.vmap(f)(*lanes)

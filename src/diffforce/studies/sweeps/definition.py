@@ -103,7 +103,7 @@ class Sweep:
     def columns(self) -> list[str]:
         metric_columns = [f"{c}_{m}" for c in metrics.CHANNELS for m in self.metrics]
         singular = ["singular"] if self.base.plant.arm.can_be_singular else []
-        saturated = list(system_of(self.base).study_columns)
+        saturated = list(system_of(self.base).STUDY_COLUMNS)
         return ["row", *self.names, *metric_columns, "stable", *self.margin_columns, "dt_ok", "valid", *singular,
                 *saturated]
 
@@ -160,7 +160,7 @@ class Sweep:
         singular = scn.plant.arm.can_be_singular
         if singular:  # how close the arm came to a singular J_p
             reducers["reach"] = metrics.least("manipulability")
-        if system_of(scn).effort_limited:  # how long any joint's command was beyond its effort limit
+        if system_of(scn).EFFORT_LIMITED:  # how long any joint's command was beyond its effort limit
             reducers["saturated"] = metrics.saturation_time(scn.plant.arm.dof)
         result = rollout(scn, combine(**reducers))
         # Rows are checked one by one (the axes' combinations included): an invalid row, or one
