@@ -74,14 +74,17 @@ def run(method, f: Counted, x0, lo, hi) -> Counted:
     return f
 
 
-def median_time(fn, x, repeats):
+def fastest_time(fn, x, repeats):
+    """The fastest of `repeats` timed calls [s] (after one to compile): the least disturbed by other
+    work on the machine, so that the loss-equivalents a value and gradient costs are not inflated
+    by a neighbour (a ratio of medians measured under load read 34 for a true 10)."""
     jax.block_until_ready(fn(x))
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         jax.block_until_ready(fn(x))
         times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+    return float(np.min(times))
 
 
 def best_within(trace, budget: float) -> float:
@@ -110,7 +113,7 @@ def bench(name: str, budget: float, seeds, target: float | None = None, stabilit
     loss = jax.jit(task.loss)
     vg = jax.jit(tuning.value_and_grad_forward(task.loss) if mode == "forward" else jax.value_and_grad(task.loss))
     repeats = 10 if task.base.steps * task.n_plants < 10**5 else 3
-    t_loss, t_vg = median_time(loss, jnp.asarray(x0), repeats), median_time(vg, jnp.asarray(x0), repeats)
+    t_loss, t_vg = fastest_time(loss, jnp.asarray(x0), repeats), fastest_time(vg, jnp.asarray(x0), repeats)
     ratio = t_vg / t_loss
     rows = {}
 

@@ -3,22 +3,22 @@ scenario: hybrid_slanted
 task: hybrid_slanted_robust
 gains:
   kTp:
-    value: 1937.6778480596302
+    value: 1937.6778481858917
     unit: 1/s²
     meaning: tangent position loop, proportional
     tuned: true
   kTv:
-    value: 62.33379034887488
+    value: 62.33379033880458
     unit: 1/s
     meaning: tangent position loop, derivative
     tuned: true
   kNp:
-    value: 370936.7793337018
+    value: 370936.7802301762
     unit: 1/s²
     meaning: normal force loop, proportional
     tuned: true
   kNv:
-    value: 395.1981374877865
+    value: 395.19813874432396
     unit: 1/s
     meaning: normal force loop, derivative
     tuned: true
@@ -30,7 +30,7 @@ training_plants:
 - k_e: 2000.0
 loss:
   initial: 9.775200752876337
-  final: 0.028304538210117483
+  final: 0.028304538210112203
 stability:
   margin: spectral_radius
   stable_below: 1.0
@@ -41,19 +41,19 @@ stability:
     k_e: N/m
   plants:
   - k_e: 500.0
-    spectral_radius: 0.9688317958114063
-    damping_ratio: 0.7080320965454737
-    natural_frequency: 44.721514247004166
+    spectral_radius: 0.968831795816636
+    damping_ratio: 0.7080320964035683
+    natural_frequency: 44.72151424834341
     stable: true
   - k_e: 1000.0
-    spectral_radius: 0.9688317958114063
-    damping_ratio: 0.7080320965454585
-    natural_frequency: 44.72151424700506
+    spectral_radius: 0.9688317958166359
+    damping_ratio: 0.7080320964035673
+    natural_frequency: 44.72151424834363
     stable: true
   - k_e: 2000.0
-    spectral_radius: 0.9874417171933076
-    damping_ratio: 0.01409793506888594
-    natural_frequency: 896.4294735810557
+    spectral_radius: 0.9874417170110886
+    damping_ratio: 0.014097935255077156
+    natural_frequency: 896.4294748315288
     stable: true
   ranges:
     k_e:
@@ -63,7 +63,7 @@ stability:
       - 2000.0
       status: stable
       stable_from: below the searched range (5 N/m)
-      stable_to: 2134.843545571592
+      stable_to: 2134.843547189231
       searched:
       - 5.0
       - 200000.0

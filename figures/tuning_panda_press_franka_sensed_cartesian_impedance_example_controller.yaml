@@ -1,6 +1,6 @@
 # diffforce: tuned gains of panda_press_franka_sensed for franka_example_controllers' cartesian_impedance_example_controller
 # load with: rosparam load this.yaml (before spawning the controller)
-# NOTE: filter_params = 0.0009618476240663127 differs from the compiled-in 0.005 of cartesian_impedance_example_controller.h: set it there and rebuild
+# NOTE: filter_params = 0.0009702067631381638 differs from the compiled-in 0.005 of cartesian_impedance_example_controller.h: set it there and rebuild
 cartesian_impedance_example_controller:
   type: franka_example_controllers/CartesianImpedanceExampleController
   arm_id: panda
@@ -14,5 +14,5 @@ cartesian_impedance_example_controller:
     - panda_joint7
   dynamic_reconfigure_compliance_param_node:
     translational_stiffness: 399.9999999999999
-    rotational_stiffness: 10.387370871069702
-    nullspace_stiffness: 0.5387605118896545
+    rotational_stiffness: 9.692055311166474
+    nullspace_stiffness: 0.8421886065642765

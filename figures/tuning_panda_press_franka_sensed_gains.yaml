@@ -8,18 +8,18 @@ gains:
     meaning: Cartesian translational stiffness (damping 2√K)
     tuned: true
   rotational_stiffness:
-    value: 10.387370871069702
+    value: 9.692055311166474
     unit: N m/rad
     meaning: Cartesian rotational stiffness, on the error quaternion's vector part
       (damping 2√K)
     tuned: true
   nullspace_stiffness:
-    value: 0.5387605118896545
+    value: 0.8421886065642765
     unit: N m/rad
     meaning: null-space stiffness toward the posture (damping 2√K)
     tuned: true
   filter_params:
-    value: 0.0009618476240663127
+    value: 0.0009702067631381638
     unit: ''
     meaning: first-order filter of set-point and stiffness, per period
     tuned: true
@@ -57,8 +57,8 @@ training_plants:
   offset: 0.44528
   seed: 1.0
 loss:
-  initial: 60496.8832673585
-  final: 15.391832326508665
+  initial: 60496.88326735902
+  final: 15.378476523151683
 stability:
   margin: spectral_radius
   stable_below: 1.0
@@ -73,66 +73,66 @@ stability:
   - k_e: 5000.0
     offset: 0.43528
     seed: 0.0
-    spectral_radius: 0.999819539466716
+    spectral_radius: 0.9998176458411361
     damping_ratio: 1.0
-    natural_frequency: 0.1804768182452827
+    natural_frequency: 0.18237078740509835
     stable: true
   - k_e: 50000.0
     offset: 0.43528
     seed: 0.0
-    spectral_radius: 0.9998314234500102
+    spectral_radius: 0.9998296811538676
     damping_ratio: 1.0
-    natural_frequency: 0.1685907606134849
+    natural_frequency: 0.17033335203417196
     stable: true
   - k_e: 5000.0
     offset: 0.44528
     seed: 0.0
-    spectral_radius: 0.999879910233652
+    spectral_radius: 0.9998791283865291
     damping_ratio: 1.0
-    natural_frequency: 0.12009697770136685
+    natural_frequency: 0.12087891903301957
     stable: true
   - k_e: 50000.0
     offset: 0.44528
     seed: 0.0
-    spectral_radius: .nan
-    damping_ratio: .nan
-    natural_frequency: .nan
-    stable: null
+    spectral_radius: 0.9998871558256093
+    damping_ratio: 1.0
+    natural_frequency: 0.11285054177359109
+    stable: true
   - k_e: 5000.0
     offset: 0.43528
     seed: 1.0
-    spectral_radius: 0.9998195629456396
+    spectral_radius: 0.9998176656342781
     damping_ratio: 1.0
-    natural_frequency: 0.18045333508419148
+    natural_frequency: 0.18235099065325994
     stable: true
   - k_e: 50000.0
     offset: 0.43528
     seed: 1.0
-    spectral_radius: 0.9998314452108978
+    spectral_radius: 0.9998296994059797
     damping_ratio: 1.0
-    natural_frequency: 0.16856899605708053
+    natural_frequency: 0.1703150968130864
     stable: true
   - k_e: 5000.0
     offset: 0.44528
     seed: 1.0
-    spectral_radius: 0.9998799216895576
+    spectral_radius: 0.9998791379083647
     damping_ratio: 1.0
-    natural_frequency: 0.12008552041986167
+    natural_frequency: 0.1208693960464639
     stable: true
   - k_e: 50000.0
     offset: 0.44528
     seed: 1.0
-    spectral_radius: .nan
-    damping_ratio: .nan
-    natural_frequency: .nan
-    stable: null
+    spectral_radius: 0.9998871645651553
+    damping_ratio: 1.0
+    natural_frequency: 0.11284180124133533
+    stable: true
   ranges:
     k_e:
       unit: N/m
       training:
       - 5000.0
       - 50000.0
-      status: unknown
+      status: stable
       stable_from: below the searched range (50 N/m)
       stable_to: beyond the searched range (5e+06 N/m)
       searched:
@@ -151,10 +151,4 @@ stability:
       - -0.56472
       - 1.44528
       log: false
-warnings:
-- 'the linearised loop has no fixed point found on a training plant (k_e=50000, offset=0.44528,
-  seed=0): its stability is unknown, not shown'
-- 'the linearised loop has no fixed point found on a training plant (k_e=50000, offset=0.44528,
-  seed=1): its stability is unknown, not shown'
-- 'the stability over the training range of k_e is unknown: no fixed point found at
-  some k_e in it'
+warnings: []

@@ -3,42 +3,42 @@ scenario: panda_press_table
 task: panda_press_robust
 gains:
   k_t1:
-    value: 806.944746495891
+    value: 2117.6681178802783
     unit: N/m
     meaning: translational stiffness, along t1
     tuned: true
   k_t2:
-    value: 800.0022328455573
+    value: 12476.45584008002
     unit: N/m
     meaning: translational stiffness, along t2
     tuned: true
   k_n:
-    value: 734.5846975925178
+    value: 4576.146717706504
     unit: N/m
     meaning: translational stiffness, along n
     tuned: true
   k_r_t1:
-    value: 40.00053585070926
+    value: 29.34651862995677
     unit: N m/rad
     meaning: rotational stiffness, along t1
     tuned: true
   k_r_t2:
-    value: 40.05300053584215
+    value: 277.0506266581471
     unit: N m/rad
     meaning: rotational stiffness, along t2
     tuned: true
   k_r_n:
-    value: 40.00003396869791
+    value: 49.6174514207851
     unit: N m/rad
     meaning: rotational stiffness, along n
     tuned: true
   zeta_t:
-    value: 2.3873867612655517
+    value: 2.0350090146586264
     unit: ''
     meaning: damping ratio of the translational axes
     tuned: true
   zeta_r:
-    value: 1.002717343813904
+    value: 9.651771649814803
     unit: ''
     meaning: damping ratio of the rotational axes
     tuned: true
@@ -53,15 +53,21 @@ gains:
     meaning: null-space damping
     tuned: false
   kf_p:
-    value: 0.498992082169696
+    value: 10.913153132241534
     unit: ''
     meaning: force loop, proportional
     tuned: true
   kf_i:
-    value: 8.942225815292193
+    value: 56.381685453910734
     unit: 1/s
     meaning: force loop, integral
     tuned: true
+  f_gate:
+    value: 0.5
+    unit: N
+    meaning: 'the force integral''s contact gate: it opens linearly over the first
+      f_gate newtons of contact (0: at the first sample in contact, a switch)'
+    tuned: false
 model:
   k_e_model: 20000.0
   offset_model: 0.4402820523028393
@@ -86,8 +92,8 @@ training_plants:
   offset: 0.44028
   payload: 1.0
 loss:
-  initial: 70.19819968121232
-  final: 41.12259257458759
+  initial: 70.20276558156975
+  final: 15.287411317390465
 stability:
   margin: spectral_radius
   stable_below: 1.0
@@ -102,44 +108,44 @@ stability:
   - k_e: 2000.0
     offset: 0.43028
     payload: 0.0
-    spectral_radius: 0.9968151537569432
-    damping_ratio: 0.5028918091977232
-    natural_frequency: 6.343170840174583
+    spectral_radius: 0.9991925286453643
+    damping_ratio: 1.0
+    natural_frequency: 0.8077975352294143
     stable: true
   - k_e: 200000.0
     offset: 0.43028
     payload: 1.0
-    spectral_radius: 0.9968836095469166
-    damping_ratio: 0.5077640885465431
-    natural_frequency: 6.147060378107896
+    spectral_radius: 0.9992182863100242
+    damping_ratio: 1.0
+    natural_frequency: 0.782019387444677
     stable: true
   - k_e: 2000.0
     offset: 0.45028
     payload: 1.0
-    spectral_radius: 0.9968576182109888
-    damping_ratio: 0.5046524056482407
-    natural_frequency: 6.2366282278524015
+    spectral_radius: 0.9992166209874959
+    damping_ratio: 1.0
+    natural_frequency: 0.7836860141856739
     stable: true
   - k_e: 200000.0
     offset: 0.45028
     payload: 0.0
-    spectral_radius: 0.9967584043949469
-    damping_ratio: 0.5068972608307006
-    natural_frequency: 6.40536299724287
+    spectral_radius: 0.9991896675316745
+    damping_ratio: 1.0
+    natural_frequency: 0.810660965153211
     stable: true
   - k_e: 20000.0
     offset: 0.44028
     payload: 0.0
-    spectral_radius: 0.996779688750332
-    damping_ratio: 0.5063751434005943
-    natural_frequency: 6.369798464458367
+    spectral_radius: 0.9991905369200889
+    damping_ratio: 1.0
+    natural_frequency: 0.8097908720523745
     stable: true
   - k_e: 20000.0
     offset: 0.44028
     payload: 1.0
-    spectral_radius: 0.996863548683784
-    damping_ratio: 0.5080589248624412
-    natural_frequency: 6.183102264202523
+    spectral_radius: 0.999217119323988
+    damping_ratio: 1.0
+    natural_frequency: 0.7831872871254459
     stable: true
   ranges:
     k_e:
@@ -149,7 +155,7 @@ stability:
       - 200000.0
       status: stable
       stable_from: below the searched range (20 N/m)
-      stable_to: 1391752.8745738044
+      stable_to: 252486.10003578372
       searched:
       - 20.0
       - 20000000.0
@@ -178,4 +184,7 @@ stability:
       - 0.0
       - 2.0
       log: false
-warnings: []
+warnings:
+- 'the loss is not smooth at the tuned gains: zeta_t: not smooth at any step tried
+  (h = 1e-06 to 0.001): the differences +252, +180, +6.68, +7.24 do not settle; the
+  gradient says +7.237'

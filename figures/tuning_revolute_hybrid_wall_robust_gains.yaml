@@ -3,12 +3,12 @@ scenario: revolute_hybrid_wall
 task: revolute_hybrid_wall_robust
 gains:
   kTp:
-    value: 932.7681538099807
+    value: 932.7676981305511
     unit: 1/s²
     meaning: tangent position loop, proportional
     tuned: true
   kTv:
-    value: 35.52675760476522
+    value: 35.52673824447767
     unit: 1/s
     meaning: tangent position loop, derivative
     tuned: true
@@ -29,8 +29,8 @@ training_plants:
 - m2: 1.0
 - m2: 1.4
 loss:
-  initial: 65699.66006061897
-  final: 5.931697683823708
+  initial: 65699.66006061896
+  final: 5.931697683824433
 stability:
   margin: spectral_radius
   stable_below: 1.0
@@ -41,19 +41,19 @@ stability:
     m2: kg
   plants:
   - m2: 0.7
-    spectral_radius: 0.9959865595574938
+    spectral_radius: 0.9959865595574969
     damping_ratio: 1.0
-    natural_frequency: 4.021515908776251
+    natural_frequency: 4.0215159087731305
     stable: true
   - m2: 1.0
-    spectral_radius: 0.995978720066057
+    spectral_radius: 0.995978720066056
     damping_ratio: 1.0
-    natural_frequency: 4.029387021307199
+    natural_frequency: 4.029387021308203
     stable: true
   - m2: 1.4
-    spectral_radius: 0.9959681025179578
+    spectral_radius: 0.9959681025179546
     damping_ratio: 1.0
-    natural_frequency: 4.04004749474856
+    natural_frequency: 4.040047494751681
     stable: true
   ranges:
     m2:
@@ -62,8 +62,8 @@ stability:
       - 0.7
       - 1.4
       status: stable
-      stable_from: 0.194629046112427
-      stable_to: 98.7340299328088
+      stable_from: 0.19462904491063415
+      stable_to: 102.30493806497587
       searched:
       - 0.006999999999999999
       - 140.0
