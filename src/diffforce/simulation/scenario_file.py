@@ -306,8 +306,12 @@ ROTATION_TOL = 1e-6
 
 
 def nearest_rotation(R) -> np.ndarray:
-    """The rotation nearest R (its polar factor, by SVD), in float64."""
-    u, _, vt = np.linalg.svd(np.asarray(R, np.float64))
+    """The rotation nearest R (its polar factor, by SVD), in float64; R itself where it is one to
+    float64's round-off (a file's matrix then reads back bit for bit)."""
+    R = np.asarray(R, np.float64)
+    if np.max(np.abs(R.T @ R - np.eye(3))) <= 8 * np.finfo(np.float64).eps and np.linalg.det(R) > 0:
+        return R
+    u, _, vt = np.linalg.svd(R)
     return u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
 
 
