@@ -98,7 +98,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("config", metavar="CONFIG.toml", help="a tuning config (see tuning/ for examples)")
     p.add_argument("--out", required=True, help="output folder: result.json, gains.yaml, checkpoint.json, figures")
     p.add_argument("--steps", type=int, help="the most evaluations of value and gradient, line-search trials "
-                   "included (default: the config's [tune] steps)")
+                   "included, for the whole run: a CMA-ES phase's loss calls count as a value and gradient's share "
+                   "(5 to one for a planar arm, 6.5 for a robot) (default: the config's [tune] steps)")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
     p.add_argument("--force", action="store_true", help="replace a tuning run that --out holds already")
     _allow_large(p, "tunings planned beyond 24 h or half the memory, or one horizon beyond an hour")

@@ -449,7 +449,9 @@ def _tune(task: Task, settings: schema.TunerSettings, digest: str, folder: runs.
         stop_reason = _should_stop(history, state, opt, settings)
         if isinstance(opt, optimize.Hybrid):
             searching = state.phase == "search"
-            state, stop_reason = _hand_over(evaluator, opt, state, stop_reason, len(history), bar.write)
+            # --steps bounds the whole run: a search's loss calls count at the system's planned cost
+            left = int((settings.steps - counts[gradient_key]) * budget.gradient_cost(task.base))
+            state, stop_reason = _hand_over(evaluator, opt, state, stop_reason, len(history), bar.write, left)
             if state.phase == "search" and not searching:  # the bar counts the search's loss calls too
                 bar.total += state.cma.budget
         if on_evaluation is not None and on_evaluation(history[-1], best) and stop_reason is None:
@@ -516,11 +518,13 @@ def _final_check(evaluator: Evaluator, task: Task, values, loss: float) -> gradc
                            gradcheck.directions_of(task.gains), FINAL_CHECK_STEPS, f0=loss)
 
 
-def _hand_over(evaluator: Evaluator, opt: optimize.Hybrid, state, stop_reason: str | None, evaluation: int, say):
+def _hand_over(evaluator: Evaluator, opt: optimize.Hybrid, state, stop_reason: str | None, evaluation: int, say,
+               left: int | None = None):
     """(state, stop reason) after the slope check, where L-BFGS stops making progress (a stopping
     rule other than FINAL) or its line search has rejected CHECK_AT_BACKTRACK trials: CMA-ES takes
-    over where the gradient does not predict the loss; else the run goes on, or stops as it would,
-    the check's finding in its reason. A loss merely curved at L-BFGS's first steps is not checked:
+    over where the gradient does not predict the loss, with at most `left` loss calls (what the
+    run's --steps leaves); else the run goes on, or stops as it would, the check's finding in its
+    reason. A loss merely curved at L-BFGS's first steps is not checked:
     its line search shortens them."""
     failing = stop_reason is not None and stop_reason not in FINAL
     backtracking = stop_reason is None and opt.needs_gradient(state) and state.lbfgs.backtracks == CHECK_AT_BACKTRACK
@@ -529,7 +533,7 @@ def _hand_over(evaluator: Evaluator, opt: optimize.Hybrid, state, stop_reason: s
     smooth, said = _slope_check(evaluator, opt, state)
     what = stop_reason.split(":")[0] if failing else f"line search rejected {CHECK_AT_BACKTRACK} trials"
     why = f"evaluation {evaluation}: L-BFGS {what} ({said})"
-    handed = None if smooth else opt.search(state, why)
+    handed = None if smooth else opt.search(state, why, left)
     if handed is not None:
         say(why + "; CMA-ES on loss values takes over from the best point")
         return handed, None

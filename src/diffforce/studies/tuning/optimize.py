@@ -477,10 +477,10 @@ class Hybrid:
                             spent=state.spent + search.spent, notes=(*state.notes, note))
         return state, False  # a search's points are samples, not steps: the best of them is the next start
 
-    def search(self, state: HybridState, why: str) -> HybridState | None:
+    def search(self, state: HybridState, why: str, cap: int | None = None) -> HybridState | None:
         """The state that hands over to CMA-ES from L-BFGS's best point, or None where the budget
-        does not allow one more generation."""
-        left = self.budget - state.spent
+        (at most `cap` loss calls: what the run's own limit leaves) does not allow one more generation."""
+        left = self.budget - state.spent if cap is None else min(self.budget - state.spent, cap)
         lam = self.cma.popsize or 4 + int(3 * np.log(max(len(self.lo), 1)))
         x, _, _ = self.lbfgs.current(state.lbfgs)
         if x is None or left < lam:

@@ -86,8 +86,8 @@ def failing_gradient(monkeypatch):
     monkeypatch.setattr(tuning, "_slope_check", lambda *a: (False, "forced by the test"))
 
 
-def _search_cfg(tmp_path, evaluations=24):
-    cfg = small_cfg(tmp_path, "lbfgs", steps=20)
+def _search_cfg(tmp_path, evaluations=24, steps=40):
+    cfg = small_cfg(tmp_path, "lbfgs", steps=steps)
     cfg["tune"].update(search_evaluations=evaluations, rtol=1e-2, window=2)
     return cfg
 
@@ -129,6 +129,20 @@ def test_a_run_killed_inside_a_cma_es_phase_resumes_to_the_same_result(tmp_path,
         resumed = tuning.tune(cfg, tmp_path / f"killed{kill_at}", resume=True, progress=False, stability=False)
         assert [h["loss"] for h in resumed.history] == [h["loss"] for h in whole.history], kill_at
         assert resumed.final == whole.final and resumed.counts["loss"] == whole.counts["loss"], kill_at
+
+
+@pytest.mark.slow
+def test_steps_bound_the_whole_run_a_search_counted_at_the_systems_gradient_cost(tmp_path, failing_gradient):
+    """--steps N: N value-and-gradient evaluations in all, a CMA-ES phase's loss calls counted at
+    the planar system's GRADIENT_COST (5 losses per evaluation): 2 evaluations left leave 10 calls."""
+    roomy = tuning.tune(_search_cfg(tmp_path), None, progress=False, stability=False)
+    handed = next(h["evaluation"] for h in roomy.history if h.get("kind") == "search") - 1  # the evaluations before
+    tight = tuning.tune(_search_cfg(tmp_path, steps=handed + 2), None, progress=False, stability=False)
+    calls = sum(1 for h in tight.history if h.get("kind") == "search")
+    assert 0 < calls <= 2 * 5 < sum(1 for h in roomy.history if h.get("kind") == "search")
+    assert "10 loss calls left" in tight.stopped
+    none = tuning.tune(_search_cfg(tmp_path, steps=handed), None, progress=False, stability=False)
+    assert not any(h.get("kind") == "search" for h in none.history)  # no evaluation left: no search
 
 
 @pytest.mark.slow
