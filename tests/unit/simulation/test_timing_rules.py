@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from ur5_cell import UR5_CELL
 
 import diffforce as df
 from diffforce import cli
@@ -155,27 +156,7 @@ def test_a_tool_that_no_joint_moves_is_singular_not_nan(tmp_path):
 # ---------------------------------------------------------------------------------------------
 # Through a scenario file and the command line (each compiles a robot's start checks: slow)
 
-CELL = """description = "a UR5 \\"cell\\" for issue 50 — ünïcode, kept"
-[robot]
-description = "ur_description/urdf/ur5_robot.urdf"
-end_link = "tool0"
-q0 = [0.0, -1.5707963267948966, 1.5707963267948966, -1.5707963267948966, -1.5707963267948966, 0.0]
-armature = 0.1
-[robot.tool]
-length = 0.1
-[surface]
-type = "table"
-clearance = 0.05
-k_e = 20000.0
-[controller]
-law = "joint_pd"
-[controller.gains]
-kp = [1500.0, 1500.0, 1000.0, 200.0, 200.0, 100.0]
-kd = [100.0, 100.0, 80.0, 20.0, 20.0, 10.0]
-[horizon]
-duration = 0.1
-dt = 0.002
-"""
+CELL = 'description = "a UR5 \\"cell\\" for issue 50 — ünïcode, kept"\n' + UR5_CELL
 
 needs_robots = pytest.mark.skipif(not robots.available(), reason="example-robot-data is not installed")
 
